@@ -1,0 +1,101 @@
+// Context: everything an op needs that is not a tensor argument.
+//
+// There is no global state in libnn. A Context holds the thread count used by the kernels'
+// OpenMP regions, a seeded RNG, a scratch arena for temporaries (im2col buffers and the like),
+// and the autograd tape. One Context belongs to one calling thread; two threads that run ops at
+// the same time each use their own Context.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <random>
+#include <vector>
+
+#include "nn/tensor.h"
+
+namespace nn {
+
+class Tape;
+
+// Bump allocator for temporaries. mark() / release(mark) bracket a kernel's scratch use;
+// pointers stay valid until the matching release. Memory is reused across calls, so the hot
+// loop does not allocate once the arena has grown to the largest request.
+class Arena {
+ public:
+  struct Mark {
+    size_t block;
+    size_t used;
+  };
+  Mark mark() const { return {current_, blocks_.empty() ? 0 : blocks_[current_].used}; }
+  void release(Mark m);
+  template <class T> T* alloc(size_t n) { return static_cast<T*>(alloc_bytes(n * sizeof(T))); }
+  size_t capacity() const;
+
+ private:
+  struct Block {
+    std::unique_ptr<Storage> mem;
+    size_t used = 0;
+  };
+  void* alloc_bytes(size_t bytes);
+  std::vector<Block> blocks_;
+  size_t current_ = 0;
+};
+
+// RAII scratch scope: releases everything allocated inside it.
+class ScratchScope {
+ public:
+  explicit ScratchScope(Arena& a) : arena_(a), mark_(a.mark()) {}
+  ~ScratchScope() { arena_.release(mark_); }
+  template <class T> T* alloc(size_t n) { return arena_.alloc<T>(n); }
+
+ private:
+  Arena& arena_;
+  Arena::Mark mark_;
+};
+
+class Context {
+ public:
+  explicit Context(int threads = 1, uint64_t seed = 0);
+  Context(const Context&) = delete;
+  Context& operator=(const Context&) = delete;
+
+  int threads() const { return threads_; }
+  void set_threads(int t) { threads_ = t < 1 ? 1 : t; }
+
+  std::mt19937_64& rng() { return rng_; }
+  void seed(uint64_t s) { rng_.seed(s); }
+  Arena& scratch() { return arena_; }
+
+  // Autograd: ops record onto the tape, when one is attached, only while grad mode is on.
+  // The context does not own the tape, so inference code links no autograd at all
+  // (see GradContext in nn/autograd.h for a context that carries its own tape).
+  Tape* tape() const { return tape_; }
+  void set_tape(Tape* t) { tape_ = t; }
+  bool grad_enabled() const { return grad_enabled_ && tape_ != nullptr; }
+  bool grad_mode() const { return grad_enabled_; }
+  void set_grad_enabled(bool on) { grad_enabled_ = on; }
+
+  // Random tensors (deterministic for a given seed and call order).
+  Tensor randn(const Shape& shape, DType dt = DType::F32, double stddev = 1.0);
+  Tensor uniform(const Shape& shape, double lo, double hi, DType dt = DType::F32);
+
+ private:
+  int threads_;
+  std::mt19937_64 rng_;
+  Arena arena_;
+  Tape* tape_ = nullptr;
+  bool grad_enabled_ = true;
+};
+
+// Disables gradient recording for a scope.
+class NoGradGuard {
+ public:
+  explicit NoGradGuard(Context& c) : ctx_(c), prev_(c.grad_mode()) { c.set_grad_enabled(false); }
+  ~NoGradGuard() { ctx_.set_grad_enabled(prev_); }
+
+ private:
+  Context& ctx_;
+  bool prev_;
+};
+
+}  // namespace nn

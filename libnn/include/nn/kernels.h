@@ -1,0 +1,146 @@
+// Tensor kernels: the numerical work of every op, forward and backward, with no autograd.
+//
+// Forward kernels live in nn_core (the inference library links them); backward kernels live in
+// nn_autograd. Kernels accept any layout (they call contiguous() where they need dense data) and
+// return fresh contiguous tensors. All run in float32 and float64.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "nn/context.h"
+#include "nn/tensor.h"
+
+namespace nn {
+
+// ---- typed parameter structs ----------------------------------------------------------------
+struct Conv2dParams {
+  std::array<int64_t, 2> stride{1, 1};
+  std::array<int64_t, 2> padding{0, 0};
+  std::array<int64_t, 2> dilation{1, 1};
+  int64_t groups = 1;
+};
+
+struct DeformConv2dParams {
+  std::array<int64_t, 2> stride{1, 1};
+  std::array<int64_t, 2> padding{0, 0};
+  std::array<int64_t, 2> dilation{1, 1};
+};
+
+struct Pool2dParams {
+  std::array<int64_t, 2> kernel{2, 2};
+  std::array<int64_t, 2> stride{2, 2};
+  std::array<int64_t, 2> padding{0, 0};
+};
+
+struct BatchNormParams {
+  double eps = 1e-3;       // YOLOv5 / AeroLite default
+  double momentum = 0.03;  // running = (1 - momentum) * running + momentum * batch
+};
+
+enum class UnaryOp { Neg, Exp, Log, Sigmoid, SiLU, ReLU, Atan, Pow, Clamp, Affine };
+// Scalar arguments: Pow: a = exponent; Clamp: [a, b]; Affine: y = a * x + b.
+struct UnaryArgs {
+  double a = 0;
+  double b = 0;
+};
+
+enum class BinaryOp { Add, Sub, Mul, Div };
+
+namespace kernels {
+
+// ---- elementwise ----------------------------------------------------------------------------
+Tensor unary(Context& ctx, const Tensor& x, UnaryOp op, UnaryArgs args = {});
+// gx = gy * d op(x) / dx; y is the forward output (used by sigmoid / exp).
+Tensor unary_backward(Context& ctx, const Tensor& x, const Tensor& y, const Tensor& gy, UnaryOp op,
+                      UnaryArgs args = {});
+Tensor binary(Context& ctx, const Tensor& a, const Tensor& b, BinaryOp op);  // numpy broadcasting
+
+// ---- reductions -------------------------------------------------------------------------------
+// Empty `axes` reduces over all axes.
+Tensor sum(const Tensor& x, std::vector<int64_t> axes, bool keepdim);
+Tensor mean(const Tensor& x, std::vector<int64_t> axes, bool keepdim);
+// Max over axes; when `argmax` is given it receives, for each output element, the flat index
+// into x (row-major) of the first maximum, which the backward pass routes the gradient to.
+Tensor max(const Tensor& x, std::vector<int64_t> axes, bool keepdim, std::vector<int64_t>* argmax = nullptr);
+Tensor softmax(const Tensor& x, int64_t axis);
+Tensor log_softmax(const Tensor& x, int64_t axis);
+
+// ---- shape ------------------------------------------------------------------------------------
+Tensor concat(const std::vector<Tensor>& xs, int64_t axis);
+// inp (B,C,H,W) -> (B,C,H*s,W*s)
+Tensor upsample_nearest(const Tensor& x, int64_t scale);
+Tensor upsample_nearest_backward(const Tensor& gy, int64_t scale);
+
+// ---- pooling ------------------------------------------------------------------------------------
+// inp (B,C,H,W); padding reads as -inf. `argmax` (optional) gets per-output flat input indices.
+Tensor max_pool2d(Context& ctx, const Tensor& x, const Pool2dParams& p, std::vector<int64_t>* argmax = nullptr);
+Tensor max_pool2d_backward(const Tensor& gy, const Shape& x_shape, const std::vector<int64_t>& argmax);
+
+// ---- matmul / linear ------------------------------------------------------------------------------
+// (M,K) x (K,N) or batched (B,M,K) x (B,K,N)
+Tensor matmul(Context& ctx, const Tensor& a, const Tensor& b);
+// x (N,in), w (out,in), bias (out) or undefined -> (N,out)
+Tensor linear(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias);
+
+// ---- convolution ----------------------------------------------------------------------------------
+// inp (B,C,H,W), weight (OC,C/G,KH,KW), bias (OC) or undefined -> (B,OC,OH,OW)
+Tensor conv2d(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dParams& p);
+struct Conv2dGrads {
+  Tensor x, w, bias;
+};
+Conv2dGrads conv2d_backward(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& gy,
+                            const Conv2dParams& p, bool need_x, bool need_w, bool need_bias);
+
+// Deformable conv, torchvision.ops.deform_conv2d semantics (one offset group, no weight groups).
+// inp (B,C,H,W), offset (B,2*KH*KW,OH,OW) [channel 2i = dy, 2i+1 = dx of kernel tap i = ky*KW+kx],
+// mask (B,KH*KW,OH,OW) or undefined (DCNv1), weight (OC,C,KH,KW), bias (OC) or undefined.
+Tensor deform_conv2d(Context& ctx, const Tensor& x, const Tensor& offset, const Tensor& mask, const Tensor& w,
+                     const Tensor& bias, const DeformConv2dParams& p);
+struct DeformConv2dGrads {
+  Tensor x, offset, mask, w, bias;
+};
+DeformConv2dGrads deform_conv2d_backward(Context& ctx, const Tensor& x, const Tensor& offset, const Tensor& mask,
+                                         const Tensor& w, const Tensor& gy, const DeformConv2dParams& p,
+                                         bool need_bias);
+
+// ---- batch norm ------------------------------------------------------------------------------------
+// inp (B,C,H,W), gamma/beta/running stats (C). Training mode normalises with the batch statistics,
+// updates running_mean/running_var in place (unbiased variance, as PyTorch) and saves the batch mean
+// and 1/sqrt(var+eps) for backward.
+Tensor batch_norm2d_train(Context& ctx, const Tensor& x, const Tensor& gamma, const Tensor& beta,
+                          Tensor& running_mean, Tensor& running_var, const BatchNormParams& p,
+                          Tensor* saved_mean, Tensor* saved_invstd);
+Tensor batch_norm2d_eval(Context& ctx, const Tensor& x, const Tensor& gamma, const Tensor& beta,
+                         const Tensor& running_mean, const Tensor& running_var, const BatchNormParams& p);
+struct BatchNormGrads {
+  Tensor x, gamma, beta;
+};
+// Training: mean/invstd are the saved batch statistics; eval: the running statistics' mean and
+// 1/sqrt(running_var+eps) (the normalisation is then an affine map with constant coefficients).
+BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x, const Tensor& gamma, const Tensor& mean,
+                                     const Tensor& invstd, const Tensor& gy, bool training);
+
+// ---- losses (elementwise parts; reductions are done by the ops) --------------------------------------
+// Elementwise BCE with logits: -(pw*t*log s(x) + (1-t)*log(1-s(x))) * w. weight and pos_weight
+// broadcast against x and may be undefined.
+Tensor bce_with_logits(const Tensor& x, const Tensor& t, const Tensor& weight, const Tensor& pos_weight);
+Tensor bce_with_logits_backward(const Tensor& x, const Tensor& t, const Tensor& weight, const Tensor& pos_weight,
+                                const Tensor& gy);
+// YOLOv5 FocalLoss, elementwise: bce * alpha_factor * (1 - p_t)^gamma.
+Tensor focal_bce(const Tensor& x, const Tensor& t, double gamma, double alpha);
+Tensor focal_bce_backward(const Tensor& x, const Tensor& t, double gamma, double alpha, const Tensor& gy);
+// CIoU of box pairs (N,4) as (x,y,w,h) -> (N). detach_alpha: YOLOv5's alpha computed without grad.
+Tensor ciou(const Tensor& box1, const Tensor& box2);
+void ciou_backward(const Tensor& box1, const Tensor& box2, const Tensor& gy, bool detach_alpha, Tensor* g1,
+                   Tensor* g2);
+// Dice loss over (B,C,H,W) logits and binary targets: mean over included classes of
+// 1 - (2*sum(p*t)+1)/(sum(p)+sum(t)+1), p = sigmoid(logits); a class is included if it has target
+// pixels or any p > 0.5. Returns a 0-d tensor.
+Tensor dice_loss(const Tensor& logits, const Tensor& targets);
+Tensor dice_loss_backward(const Tensor& logits, const Tensor& targets, double gy);
+
+}  // namespace kernels
+}  // namespace nn

@@ -1,0 +1,76 @@
+#include "nn/gemm.h"
+
+#include <Eigen/Core>
+#include <algorithm>
+
+namespace nn {
+
+namespace {
+
+template <class T>
+using RowMat = Eigen::Matrix<T, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+template <class T>
+using CMap = Eigen::Map<const RowMat<T>, 0, Eigen::OuterStride<>>;
+template <class T>
+using MMap = Eigen::Map<RowMat<T>, 0, Eigen::OuterStride<>>;
+
+// One panel: rows [m0, m0+mm) and columns [n0, n0+nn) of C.
+template <class T>
+void gemm_panel(bool ta, bool tb, int64_t m0, int64_t mm, int64_t n0, int64_t nn, int64_t K, T alpha,
+                const T* A, int64_t lda, const T* B, int64_t ldb, T beta, T* C, int64_t ldc) {
+  MMap<T> c(C + m0 * ldc + n0, mm, nn, Eigen::OuterStride<>(ldc));
+  if (beta == T(0)) c.setZero();
+  else if (beta != T(1)) c *= beta;
+  if (K == 0) return;
+  // A block: rows m0.. of op(A); B block: columns n0.. of op(B).
+  if (!ta && !tb) {
+    CMap<T> a(A + m0 * lda, mm, K, Eigen::OuterStride<>(lda));
+    CMap<T> b(B + n0, K, nn, Eigen::OuterStride<>(ldb));
+    c.noalias() += alpha * a * b;
+  } else if (ta && !tb) {
+    CMap<T> a(A + m0, K, mm, Eigen::OuterStride<>(lda));
+    CMap<T> b(B + n0, K, nn, Eigen::OuterStride<>(ldb));
+    c.noalias() += alpha * a.transpose() * b;
+  } else if (!ta && tb) {
+    CMap<T> a(A + m0 * lda, mm, K, Eigen::OuterStride<>(lda));
+    CMap<T> b(B + n0 * ldb, nn, K, Eigen::OuterStride<>(ldb));
+    c.noalias() += alpha * a * b.transpose();
+  } else {
+    CMap<T> a(A + m0, K, mm, Eigen::OuterStride<>(lda));
+    CMap<T> b(B + n0 * ldb, nn, K, Eigen::OuterStride<>(ldb));
+    c.noalias() += alpha * a.transpose() * b.transpose();
+  }
+}
+
+}  // namespace
+
+template <class T>
+void gemm(Context& ctx, bool ta, bool tb, int64_t M, int64_t N, int64_t K, T alpha, const T* A, int64_t lda,
+          const T* B, int64_t ldb, T beta, T* C, int64_t ldc) {
+  if (M <= 0 || N <= 0) return;
+  const int threads = ctx.threads();
+  const double flops = 2.0 * M * N * K;
+  if (threads <= 1 || flops < 2e5) {
+    gemm_panel<T>(ta, tb, 0, M, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
+    return;
+  }
+  // Split the larger output dimension into `threads` panels (multiples of 16 keep SIMD widths whole).
+  const bool split_n = N >= M;
+  const int64_t D = split_n ? N : M;
+  int64_t chunk = (D + threads - 1) / threads;
+  chunk = std::max<int64_t>(16, (chunk + 15) / 16 * 16);
+  const int64_t parts = (D + chunk - 1) / chunk;
+#pragma omp parallel for num_threads(threads) schedule(static)
+  for (int64_t p = 0; p < parts; ++p) {
+    const int64_t s = p * chunk, len = std::min(chunk, D - s);
+    if (split_n) gemm_panel<T>(ta, tb, 0, M, s, len, K, alpha, A, lda, B, ldb, beta, C, ldc);
+    else gemm_panel<T>(ta, tb, s, len, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
+  }
+}
+
+template void gemm<float>(Context&, bool, bool, int64_t, int64_t, int64_t, float, const float*, int64_t,
+                          const float*, int64_t, float, float*, int64_t);
+template void gemm<double>(Context&, bool, bool, int64_t, int64_t, int64_t, double, const double*, int64_t,
+                           const double*, int64_t, double, double*, int64_t);
+
+}  // namespace nn

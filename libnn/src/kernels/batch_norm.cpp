@@ -1,0 +1,113 @@
+// batch_norm2d forward, training (batch statistics) and eval (running statistics).
+// inp (B,C,H,W), gamma/beta/running_mean/running_var (C).
+#include <cmath>
+
+#include "nn/dispatch.h"
+#include "nn/kernels.h"
+
+namespace nn::kernels {
+
+namespace {
+void check_bn(const Tensor& x, const Tensor& gamma, const Tensor& beta, const Tensor& rm, const Tensor& rv) {
+  NN_CHECK(x.dim() == 4, "batch_norm2d: input must be (B,C,H,W), got " + x.str());
+  const Shape c{x.size(1)};
+  NN_CHECK(gamma.shape() == c && beta.shape() == c && rm.shape() == c && rv.shape() == c,
+           "batch_norm2d: weight " + gamma.str() + ", bias " + beta.str() + ", running_mean " + rm.str() +
+               ", running_var " + rv.str() + " must all be " + shape_str(c) + " for input " + x.str());
+}
+
+// y = x * scale[c] + shift[c]
+template <class T>
+void apply_affine(Context& ctx, const T* x, T* y, int64_t B, int64_t C, int64_t HW, const std::vector<double>& scale,
+                  const std::vector<double>& shift) {
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+  for (int64_t bc = 0; bc < B * C; ++bc) {
+    const int64_t c = bc % C;
+    const T s = static_cast<T>(scale[c]), t = static_cast<T>(shift[c]);
+    const T* in = x + bc * HW;
+    T* out = y + bc * HW;
+    for (int64_t i = 0; i < HW; ++i) out[i] = in[i] * s + t;
+  }
+}
+}  // namespace
+
+Tensor batch_norm2d_train(Context& ctx, const Tensor& x_in, const Tensor& gamma, const Tensor& beta,
+                          Tensor& running_mean, Tensor& running_var, const BatchNormParams& p, Tensor* saved_mean,
+                          Tensor* saved_invstd) {
+  check_bn(x_in, gamma, beta, running_mean, running_var);
+  Tensor x = x_in.contiguous();
+  const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3), M = B * HW;
+  NN_CHECK(M > 1, "batch_norm2d: training needs more than one value per channel, input is " + x.str());
+  Tensor y = Tensor::empty(x.shape(), x.dtype());
+  std::vector<double> mean(C), var(C), scale(C), shift(C);
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* px = x.data<T>();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+    for (int64_t c = 0; c < C; ++c) {
+      double s = 0;
+      for (int64_t b = 0; b < B; ++b) {
+        const T* in = px + (b * C + c) * HW;
+        for (int64_t i = 0; i < HW; ++i) s += in[i];
+      }
+      const double m = s / M;
+      double v = 0;  // two-pass variance: exact enough in float32 for large activations
+      for (int64_t b = 0; b < B; ++b) {
+        const T* in = px + (b * C + c) * HW;
+        for (int64_t i = 0; i < HW; ++i) {
+          const double d = in[i] - m;
+          v += d * d;
+        }
+      }
+      mean[c] = m;
+      var[c] = v / M;
+    }
+    const Tensor g = gamma.to(x.dtype()).contiguous(), bt = beta.to(x.dtype()).contiguous();
+    for (int64_t c = 0; c < C; ++c) {
+      const double inv = 1.0 / std::sqrt(var[c] + p.eps);
+      scale[c] = g.data<T>()[c] * inv;
+      shift[c] = bt.data<T>()[c] - mean[c] * scale[c];
+    }
+    apply_affine<T>(ctx, px, y.data<T>(), B, C, HW, scale, shift);
+  });
+  // Running statistics (unbiased variance, as PyTorch), updated in place.
+  dispatch(running_mean.dtype(), [&](auto tag_R) {
+    using R = NN_TYPE(tag_R);
+    R* rm = running_mean.data<R>();
+    R* rv = running_var.data<R>();
+    NN_CHECK(running_mean.is_contiguous() && running_var.is_contiguous(), "batch_norm2d: running stats must be contiguous");
+    for (int64_t c = 0; c < C; ++c) {
+      rm[c] = static_cast<R>((1 - p.momentum) * rm[c] + p.momentum * mean[c]);
+      rv[c] = static_cast<R>((1 - p.momentum) * rv[c] + p.momentum * var[c] * M / (M - 1));
+    }
+  });
+  if (saved_mean) {
+    *saved_mean = Tensor::empty({C}, DType::F64);
+    *saved_invstd = Tensor::empty({C}, DType::F64);
+    for (int64_t c = 0; c < C; ++c) {
+      saved_mean->data<double>()[c] = mean[c];
+      saved_invstd->data<double>()[c] = 1.0 / std::sqrt(var[c] + p.eps);
+    }
+  }
+  return y;
+}
+
+Tensor batch_norm2d_eval(Context& ctx, const Tensor& x_in, const Tensor& gamma, const Tensor& beta,
+                         const Tensor& running_mean, const Tensor& running_var, const BatchNormParams& p) {
+  check_bn(x_in, gamma, beta, running_mean, running_var);
+  Tensor x = x_in.contiguous();
+  const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
+  Tensor y = Tensor::empty(x.shape(), x.dtype());
+  const std::vector<double> g = gamma.to_vector(), bt = beta.to_vector(), rm = running_mean.to_vector(),
+                            rv = running_var.to_vector();
+  std::vector<double> scale(C), shift(C);
+  for (int64_t c = 0; c < C; ++c) {
+    scale[c] = g[c] / std::sqrt(rv[c] + p.eps);
+    shift[c] = bt[c] - rm[c] * scale[c];
+  }
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T); apply_affine<T>(ctx, x.data<T>(), y.data<T>(), B, C, HW, scale, shift); });
+  return y;
+}
+
+}  // namespace nn::kernels

@@ -1,0 +1,73 @@
+// conv2d forward: per image and group, y_g (OC/G, OH*OW) = W_g (OC/G, C/G*KH*KW) x col.
+// 1x1 stride-1 unpadded convs skip im2col: the input plane already is the column matrix.
+#include "im2col_inl.h"
+#include "nn/dispatch.h"
+#include "nn/gemm.h"
+#include "nn/kernels.h"
+
+namespace nn::kernels {
+
+namespace {
+void check_conv_args(const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dParams& p) {
+  NN_CHECK(x.dim() == 4, "conv2d: input must be (B,C,H,W), got " + x.str());
+  NN_CHECK(w.dim() == 4, "conv2d: weight must be (OC,C/G,KH,KW), got " + w.str());
+  NN_CHECK(x.dtype() == w.dtype(), "conv2d: input " + x.str() + " and weight " + w.str() + " differ in dtype");
+  NN_CHECK(p.groups >= 1 && x.size(1) % p.groups == 0 && w.size(0) % p.groups == 0,
+           "conv2d: groups " + std::to_string(p.groups) + " do not divide channels of " + x.str() + " / " + w.str());
+  NN_CHECK(w.size(1) * p.groups == x.size(1),
+           "conv2d: weight " + w.str() + " expects " + std::to_string(w.size(1) * p.groups) +
+               " input channels, input is " + x.str());
+  NN_CHECK(!bias.defined() || (bias.dim() == 1 && bias.size(0) == w.size(0)),
+           "conv2d: bias " + bias.str() + " does not match weight " + w.str());
+  NN_CHECK(p.stride[0] >= 1 && p.stride[1] >= 1 && p.dilation[0] >= 1 && p.dilation[1] >= 1 && p.padding[0] >= 0 &&
+               p.padding[1] >= 0,
+           "conv2d: stride and dilation must be >= 1, padding >= 0");
+}
+}  // namespace
+
+Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor& bias, const Conv2dParams& p) {
+  check_conv_args(x_in, w_in, bias, p);
+  Tensor x = x_in.contiguous(), w = w_in.contiguous();
+  const int64_t B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
+  const int64_t OC = w.size(0), KH = w.size(2), KW = w.size(3), G = p.groups;
+  const int64_t OH = conv_out_size(H, KH, p.stride[0], p.padding[0], p.dilation[0]);
+  const int64_t OW = conv_out_size(W, KW, p.stride[1], p.padding[1], p.dilation[1]);
+  NN_CHECK(OH > 0 && OW > 0, "conv2d: output would be empty for input " + x.str() + " and weight " + w.str());
+  const int64_t Cg = C / G, OCg = OC / G, K = Cg * KH * KW, N = OH * OW;
+  const bool direct = KH == 1 && KW == 1 && p.stride[0] == 1 && p.stride[1] == 1 && p.padding[0] == 0 &&
+                      p.padding[1] == 0;
+  Tensor y = Tensor::empty({B, OC, OH, OW}, x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    ScratchScope scratch(ctx.scratch());
+    T* col = direct ? nullptr : scratch.alloc<T>(K * N);
+    const T* px = x.data<T>();
+    const T* pw = w.data<T>();
+    T* py = y.data<T>();
+    const Tensor bias_c = bias.defined() ? bias.contiguous() : Tensor();
+    const T* pb = bias.defined() ? bias_c.data<T>() : nullptr;
+    for (int64_t b = 0; b < B; ++b)
+      for (int64_t g = 0; g < G; ++g) {
+        const T* xin = px + (b * C + g * Cg) * H * W;
+        const T* cols = xin;
+        if (!direct) {
+          im2col<T>(ctx, xin, Cg, H, W, KH, KW, p, OH, OW, col);
+          cols = col;
+        }
+        T* yout = py + (b * OC + g * OCg) * N;
+        T beta = T(0);
+        if (pb) {
+          for (int64_t o = 0; o < OCg; ++o) {
+            T* row = yout + o * N;
+            const T bv = pb[g * OCg + o];
+            for (int64_t i = 0; i < N; ++i) row[i] = bv;
+          }
+          beta = T(1);
+        }
+        gemm<T>(ctx, false, false, OCg, N, K, T(1), pw + g * OCg * K, K, cols, N, beta, yout, N);
+      }
+  });
+  return y;
+}
+
+}  // namespace nn::kernels

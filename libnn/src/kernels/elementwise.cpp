@@ -1,0 +1,94 @@
+// Elementwise forward kernels: unary maps and broadcasting binary ops.
+#include <cmath>
+
+#include "nn/dispatch.h"
+#include "nn/kernels.h"
+#include "math_inl.h"
+
+namespace nn::kernels {
+
+namespace {
+
+template <class T>
+inline T apply_unary(T x, UnaryOp op, T a, T b) {
+  switch (op) {
+    case UnaryOp::Neg: return -x;
+    case UnaryOp::Exp: return std::exp(x);
+    case UnaryOp::Log: return std::log(x);
+    case UnaryOp::Sigmoid: return sigmoid_t(x);
+    case UnaryOp::SiLU: return x * sigmoid_t(x);
+    case UnaryOp::ReLU: return x > 0 ? x : T(0);
+    case UnaryOp::Atan: return std::atan(x);
+    case UnaryOp::Pow: return std::pow(x, a);
+    case UnaryOp::Clamp: return x < a ? a : (x > b ? b : x);
+    case UnaryOp::Affine: return a * x + b;
+  }
+  return x;
+}
+
+template <class T, class F>
+void map_unary(Context& ctx, const T* x, T* y, int64_t n, F f) {
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+  for (int64_t i = 0; i < n; ++i) y[i] = f(x[i]);
+}
+
+}  // namespace
+
+Tensor unary(Context& ctx, const Tensor& x_in, UnaryOp op, UnaryArgs args) {
+  Tensor x = x_in.contiguous();
+  Tensor y = Tensor::empty(x.shape(), x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T a = static_cast<T>(args.a), b = static_cast<T>(args.b);
+    const T* px = x.data<T>();
+    T* py = y.data<T>();
+    // Switch outside the loop so each op gets its own vectorisable loop.
+    switch (op) {
+      case UnaryOp::SiLU: map_unary(ctx, px, py, x.numel(), [](T v) { return v * sigmoid_t(v); }); break;
+      case UnaryOp::Sigmoid: map_unary(ctx, px, py, x.numel(), [](T v) { return sigmoid_t(v); }); break;
+      case UnaryOp::ReLU: map_unary(ctx, px, py, x.numel(), [](T v) { return v > 0 ? v : T(0); }); break;
+      case UnaryOp::Affine: map_unary(ctx, px, py, x.numel(), [a, b](T v) { return a * v + b; }); break;
+      default: map_unary(ctx, px, py, x.numel(), [op, a, b](T v) { return apply_unary(v, op, a, b); }); break;
+    }
+  });
+  return y;
+}
+
+Tensor binary(Context& ctx, const Tensor& a, const Tensor& b, BinaryOp op) {
+  NN_CHECK(a.dtype() == b.dtype(), std::string("binary op: dtypes differ: ") + a.str() + " vs " + b.str());
+  const Shape out_shape = broadcast_shapes(a.shape(), b.shape(), "binary op");
+  Tensor y = Tensor::empty(out_shape, a.dtype());
+  dispatch(a.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    auto f = [op](T u, T v) -> T {
+      switch (op) {
+        case BinaryOp::Add: return u + v;
+        case BinaryOp::Sub: return u - v;
+        case BinaryOp::Mul: return u * v;
+        case BinaryOp::Div: return u / v;
+      }
+      return u;
+    };
+    T* py = y.data<T>();
+    const int64_t n = y.numel();
+    if (a.shape() == b.shape() && a.is_contiguous() && b.is_contiguous()) {
+      const T* pa = a.data<T>();
+      const T* pb = b.data<T>();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+      for (int64_t i = 0; i < n; ++i) py[i] = f(pa[i], pb[i]);
+    } else {
+      const Tensor ea = a.expand(out_shape), eb = b.expand(out_shape);
+      const T* pa = ea.data<T>();
+      const T* pb = eb.data<T>();
+      const Shape ys = y.strides();
+      strided_for_each<3>(out_shape, {&ys, &ea.strides(), &eb.strides()},
+                          [&](const std::array<int64_t, 3>& o, int64_t cnt, const std::array<int64_t, 3>& s) {
+                            for (int64_t i = 0; i < cnt; ++i)
+                              py[o[0] + i * s[0]] = f(pa[o[1] + i * s[1]], pb[o[2] + i * s[2]]);
+                          });
+    }
+  });
+  return y;
+}
+
+}  // namespace nn::kernels

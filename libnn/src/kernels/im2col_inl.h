@@ -1,0 +1,72 @@
+// im2col / col2im for conv2d (internal header).
+//   im (C,H,W) -> col (C*KH*KW, OH*OW), row r = (c*KH + kh)*KW + kw; zero padding.
+#pragma once
+
+#include <cstdint>
+
+#include "nn/kernels.h"
+
+namespace nn::kernels {
+
+template <class T>
+void im2col(Context& ctx, const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW,
+            const Conv2dParams& p, int64_t OH, int64_t OW, T* col) {
+  const int64_t rows = C * KH * KW;
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (rows * OH * OW > 65536)
+  for (int64_t r = 0; r < rows; ++r) {
+    const int64_t kw = r % KW, kh = (r / KW) % KH, c = r / (KH * KW);
+    const T* plane = im + c * H * W;
+    T* out = col + r * OH * OW;
+    for (int64_t oh = 0; oh < OH; ++oh) {
+      const int64_t ih = oh * p.stride[0] - p.padding[0] + kh * p.dilation[0];
+      T* orow = out + oh * OW;
+      if (ih < 0 || ih >= H) {
+        for (int64_t ow = 0; ow < OW; ++ow) orow[ow] = T(0);
+        continue;
+      }
+      const T* irow = plane + ih * W;
+      const int64_t off = kw * p.dilation[1] - p.padding[1];
+      if (p.stride[1] == 1) {
+        for (int64_t ow = 0; ow < OW; ++ow) {
+          const int64_t iw = ow + off;
+          orow[ow] = (iw >= 0 && iw < W) ? irow[iw] : T(0);
+        }
+      } else {
+        for (int64_t ow = 0; ow < OW; ++ow) {
+          const int64_t iw = ow * p.stride[1] + off;
+          orow[ow] = (iw >= 0 && iw < W) ? irow[iw] : T(0);
+        }
+      }
+    }
+  }
+}
+
+// im (C,H,W) += col2im(col). Parallel over channels: each channel's plane is written by one thread.
+template <class T>
+void col2im_add(Context& ctx, const T* col, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW,
+                const Conv2dParams& p, int64_t OH, int64_t OW, T* im) {
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (C * KH * KW * OH * OW > 65536)
+  for (int64_t c = 0; c < C; ++c) {
+    T* plane = im + c * H * W;
+    for (int64_t kh = 0; kh < KH; ++kh)
+      for (int64_t kw = 0; kw < KW; ++kw) {
+        const T* in = col + ((c * KH + kh) * KW + kw) * OH * OW;
+        for (int64_t oh = 0; oh < OH; ++oh) {
+          const int64_t ih = oh * p.stride[0] - p.padding[0] + kh * p.dilation[0];
+          if (ih < 0 || ih >= H) continue;
+          T* irow = plane + ih * W;
+          const T* crow = in + oh * OW;
+          for (int64_t ow = 0; ow < OW; ++ow) {
+            const int64_t iw = ow * p.stride[1] - p.padding[1] + kw * p.dilation[1];
+            if (iw >= 0 && iw < W) irow[iw] += crow[ow];
+          }
+        }
+      }
+  }
+}
+
+inline int64_t conv_out_size(int64_t in, int64_t k, int64_t s, int64_t pad, int64_t dil) {
+  return (in + 2 * pad - dil * (k - 1) - 1) / s + 1;
+}
+
+}  // namespace nn::kernels

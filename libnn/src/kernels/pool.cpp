@@ -1,0 +1,68 @@
+// max_pool2d forward and backward. Padding reads as -inf (PyTorch semantics).
+#include <limits>
+
+#include "nn/dispatch.h"
+#include "nn/kernels.h"
+
+namespace nn::kernels {
+
+static int64_t pool_out(int64_t in, int64_t k, int64_t s, int64_t p) { return (in + 2 * p - k) / s + 1; }
+
+Tensor max_pool2d(Context& ctx, const Tensor& x_in, const Pool2dParams& p, std::vector<int64_t>* argmax) {
+  NN_CHECK(x_in.dim() == 4, "max_pool2d: expects (B,C,H,W), got " + x_in.str());
+  NN_CHECK(p.padding[0] * 2 <= p.kernel[0] && p.padding[1] * 2 <= p.kernel[1],
+           "max_pool2d: padding must be at most half the kernel");
+  Tensor x = x_in.contiguous();
+  const int64_t B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
+  const int64_t OH = pool_out(H, p.kernel[0], p.stride[0], p.padding[0]);
+  const int64_t OW = pool_out(W, p.kernel[1], p.stride[1], p.padding[1]);
+  NN_CHECK(OH > 0 && OW > 0, "max_pool2d: output would be empty for input " + x.str());
+  Tensor y = Tensor::empty({B, C, OH, OW}, x.dtype());
+  if (argmax) argmax->assign(B * C * OH * OW, 0);
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* px = x.data<T>();
+    T* py = y.data<T>();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+    for (int64_t bc = 0; bc < B * C; ++bc) {
+      const T* plane = px + bc * H * W;
+      for (int64_t oh = 0; oh < OH; ++oh)
+        for (int64_t ow = 0; ow < OW; ++ow) {
+          T best = -std::numeric_limits<T>::infinity();
+          int64_t bi = -1;
+          for (int64_t kh = 0; kh < p.kernel[0]; ++kh) {
+            const int64_t ih = oh * p.stride[0] - p.padding[0] + kh;
+            if (ih < 0 || ih >= H) continue;
+            for (int64_t kw = 0; kw < p.kernel[1]; ++kw) {
+              const int64_t iw = ow * p.stride[1] - p.padding[1] + kw;
+              if (iw < 0 || iw >= W) continue;
+              const T v = plane[ih * W + iw];
+              if (bi < 0 || v > best) {
+                best = v;
+                bi = ih * W + iw;
+              }
+            }
+          }
+          const int64_t o = (bc * OH + oh) * OW + ow;
+          py[o] = best;
+          if (argmax) (*argmax)[o] = bc * H * W + bi;
+        }
+    }
+  });
+  return y;
+}
+
+Tensor max_pool2d_backward(const Tensor& gy_in, const Shape& x_shape, const std::vector<int64_t>& argmax) {
+  Tensor gy = gy_in.contiguous();
+  NN_CHECK(static_cast<int64_t>(argmax.size()) == gy.numel(), "max_pool2d_backward: argmax size mismatch");
+  Tensor gx = Tensor::zeros(x_shape, gy.dtype());
+  dispatch(gy.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* pg = gy.data<T>();
+    T* px = gx.data<T>();
+    for (int64_t i = 0; i < gy.numel(); ++i) px[argmax[i]] += pg[i];
+  });
+  return gx;
+}
+
+}  // namespace nn::kernels

@@ -1,0 +1,147 @@
+// Reductions over axes (sum, mean, max) and softmax / log-softmax along one axis.
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+
+#include "nn/dispatch.h"
+#include "nn/kernels.h"
+
+namespace nn::kernels {
+
+namespace {
+
+struct ReducePlan {
+  std::vector<int64_t> order;  // kept axes first, then reduced axes
+  Shape out_shape;             // with or without the reduced axes, per keepdim
+  int64_t outer = 1, inner = 1;
+};
+
+ReducePlan plan_reduce(const Shape& shape, std::vector<int64_t> axes, bool keepdim, const char* what) {
+  const int64_t nd = static_cast<int64_t>(shape.size());
+  std::vector<bool> red(nd, axes.empty());
+  for (auto a : axes) red[wrap_axis(a, nd, what)] = true;
+  ReducePlan p;
+  for (int64_t i = 0; i < nd; ++i)
+    if (!red[i]) {
+      p.order.push_back(i);
+      p.outer *= shape[i];
+      p.out_shape.push_back(shape[i]);
+    }
+  if (keepdim) {
+    p.out_shape.clear();
+    for (int64_t i = 0; i < nd; ++i) p.out_shape.push_back(red[i] ? 1 : shape[i]);
+  }
+  for (int64_t i = 0; i < nd; ++i)
+    if (red[i]) {
+      p.order.push_back(i);
+      p.inner *= shape[i];
+    }
+  return p;
+}
+
+// Visit x in the plan's order: fn(out_index, value, flat_input_index) for each element, with all
+// `inner` elements of one output visited consecutively.
+template <class T, class Fn>
+void visit_planned(const Tensor& x, const ReducePlan& p, Fn&& fn) {
+  const Tensor xp = x.permute(p.order);
+  const Shape flat = contiguous_strides(x.shape());
+  Shape flat_p(p.order.size());
+  for (size_t i = 0; i < p.order.size(); ++i) flat_p[i] = flat[p.order[i]];
+  const T* base = x.data<T>();
+  int64_t count = 0;
+  const int64_t inner = std::max<int64_t>(p.inner, 1);
+  strided_for_each<2>(xp.shape(), {&xp.strides(), &flat_p},
+                      [&](const std::array<int64_t, 2>& o, int64_t n, const std::array<int64_t, 2>& s) {
+                        for (int64_t i = 0; i < n; ++i, ++count)
+                          fn(count / inner, base[o[0] + i * s[0]], o[1] + i * s[1]);
+                      });
+}
+
+}  // namespace
+
+Tensor sum(const Tensor& x, std::vector<int64_t> axes, bool keepdim) {
+  ReducePlan p = plan_reduce(x.shape(), axes, keepdim, "sum");
+  Tensor y = Tensor::zeros(p.out_shape, x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    std::vector<double> acc(p.outer, 0.0);
+    visit_planned<T>(x, p, [&](int64_t o, T v, int64_t) { acc[o] += v; });
+    T* py = y.data<T>();
+    for (int64_t i = 0; i < p.outer; ++i) py[i] = static_cast<T>(acc[i]);
+  });
+  return y;
+}
+
+Tensor mean(const Tensor& x, std::vector<int64_t> axes, bool keepdim) {
+  ReducePlan p = plan_reduce(x.shape(), axes, keepdim, "mean");
+  NN_CHECK(p.inner > 0, "mean: reducing over an empty axis of " + x.str());
+  Tensor y = Tensor::zeros(p.out_shape, x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    std::vector<double> acc(p.outer, 0.0);
+    visit_planned<T>(x, p, [&](int64_t o, T v, int64_t) { acc[o] += v; });
+    T* py = y.data<T>();
+    for (int64_t i = 0; i < p.outer; ++i) py[i] = static_cast<T>(acc[i] / static_cast<double>(p.inner));
+  });
+  return y;
+}
+
+Tensor max(const Tensor& x, std::vector<int64_t> axes, bool keepdim, std::vector<int64_t>* argmax) {
+  ReducePlan p = plan_reduce(x.shape(), axes, keepdim, "max");
+  NN_CHECK(p.inner > 0, "max: reducing over an empty axis of " + x.str());
+  Tensor y = Tensor::empty(p.out_shape, x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    std::vector<T> best(p.outer, -std::numeric_limits<T>::infinity());
+    std::vector<int64_t> idx(p.outer, -1);
+    visit_planned<T>(x, p, [&](int64_t o, T v, int64_t flat) {
+      // NaN propagates, as in PyTorch; otherwise the first maximum wins.
+      if (idx[o] < 0 || v > best[o] || (std::isnan(v) && !std::isnan(best[o]))) {
+        best[o] = v;
+        idx[o] = flat;
+      }
+    });
+    T* py = y.data<T>();
+    for (int64_t i = 0; i < p.outer; ++i) py[i] = best[i];
+    if (argmax) *argmax = std::move(idx);
+  });
+  return y;
+}
+
+namespace {
+Tensor softmax_impl(const Tensor& x, int64_t axis, bool log) {
+  const int64_t a = wrap_axis(axis, x.dim(), log ? "log_softmax" : "softmax");
+  std::vector<int64_t> order(x.dim());
+  std::iota(order.begin(), order.end(), 0);
+  std::swap(order[a], order.back());
+  Tensor xp = x.permute(order).contiguous();
+  Tensor yp = Tensor::empty(xp.shape(), x.dtype());
+  const int64_t n = xp.dim() ? xp.size(-1) : 1;
+  const int64_t rows = n ? xp.numel() / n : 0;
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* px = xp.data<T>();
+    T* py = yp.data<T>();
+    for (int64_t r = 0; r < rows; ++r) {
+      const T* in = px + r * n;
+      T* out = py + r * n;
+      T m = *std::max_element(in, in + n);
+      double s = 0;
+      for (int64_t i = 0; i < n; ++i) s += std::exp(static_cast<double>(in[i] - m));
+      if (log) {
+        const T ls = static_cast<T>(std::log(s));
+        for (int64_t i = 0; i < n; ++i) out[i] = in[i] - m - ls;
+      } else {
+        for (int64_t i = 0; i < n; ++i) out[i] = static_cast<T>(std::exp(static_cast<double>(in[i] - m)) / s);
+      }
+    }
+  });
+  return yp.permute(order).contiguous();  // the swap is its own inverse
+}
+}  // namespace
+
+Tensor softmax(const Tensor& x, int64_t axis) { return softmax_impl(x, axis, false); }
+Tensor log_softmax(const Tensor& x, int64_t axis) { return softmax_impl(x, axis, true); }
+
+}  // namespace nn::kernels

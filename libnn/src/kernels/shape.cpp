@@ -1,0 +1,70 @@
+// Shape kernels that move data: concat and nearest upsampling.
+#include "nn/dispatch.h"
+#include "nn/kernels.h"
+
+namespace nn::kernels {
+
+Tensor concat(const std::vector<Tensor>& xs, int64_t axis) {
+  NN_CHECK(!xs.empty(), "concat: no tensors");
+  const Tensor& first = xs[0];
+  const int64_t a = wrap_axis(axis, first.dim(), "concat");
+  Shape out = first.shape();
+  out[a] = 0;
+  for (size_t i = 0; i < xs.size(); ++i) {
+    const Tensor& t = xs[i];
+    NN_CHECK(t.dim() == first.dim() && t.dtype() == first.dtype(),
+             "concat: tensor " + std::to_string(i) + " is " + t.str() + ", first is " + first.str());
+    for (int64_t d = 0; d < t.dim(); ++d)
+      NN_CHECK(d == a || t.size(d) == first.size(d),
+               "concat: tensor " + std::to_string(i) + " " + t.str() + " does not match " + first.str() +
+                   " outside axis " + std::to_string(a));
+    out[a] += t.size(a);
+  }
+  Tensor y = Tensor::empty(out, first.dtype());
+  int64_t at = 0;
+  for (const Tensor& t : xs) {
+    y.slice(a, at, at + t.size(a)).copy_from(t);
+    at += t.size(a);
+  }
+  return y;
+}
+
+Tensor upsample_nearest(const Tensor& x_in, int64_t s) {
+  NN_CHECK(x_in.dim() == 4, "upsample_nearest: expects (B,C,H,W), got " + x_in.str());
+  NN_CHECK(s >= 1, "upsample_nearest: scale must be >= 1");
+  Tensor x = x_in.contiguous();
+  const int64_t BC = x.size(0) * x.size(1), H = x.size(2), W = x.size(3);
+  Tensor y = Tensor::empty({x.size(0), x.size(1), H * s, W * s}, x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* px = x.data<T>();
+    T* py = y.data<T>();
+    for (int64_t p = 0; p < BC; ++p)
+      for (int64_t h = 0; h < H * s; ++h) {
+        const T* row = px + (p * H + h / s) * W;
+        T* out = py + (p * H * s + h) * W * s;
+        for (int64_t w = 0; w < W * s; ++w) out[w] = row[w / s];
+      }
+  });
+  return y;
+}
+
+Tensor upsample_nearest_backward(const Tensor& gy_in, int64_t s) {
+  Tensor gy = gy_in.contiguous();
+  const int64_t H = gy.size(2) / s, W = gy.size(3) / s, BC = gy.size(0) * gy.size(1);
+  Tensor gx = Tensor::zeros({gy.size(0), gy.size(1), H, W}, gy.dtype());
+  dispatch(gy.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* pg = gy.data<T>();
+    T* px = gx.data<T>();
+    for (int64_t p = 0; p < BC; ++p)
+      for (int64_t h = 0; h < H * s; ++h) {
+        T* row = px + (p * H + h / s) * W;
+        const T* in = pg + (p * H * s + h) * W * s;
+        for (int64_t w = 0; w < W * s; ++w) row[w / s] += in[w];
+      }
+  });
+  return gx;
+}
+
+}  // namespace nn::kernels

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Installs the Debian 12 packages AeroLite needs to build and test. A no-op when all are present.
+# Run as root (or with sudo available). Set AEROLITE_WITH_TORCH=1 to also install the PyTorch
+# reference tools (only needed to regenerate fixtures or run the PyTorch benchmark comparison).
+set -euo pipefail
+
+PKGS=(
+  build-essential cmake pkg-config
+  libeigen3-dev          # GEMM kernels
+  libomp-dev             # OpenMP runtime headers (GCC's libgomp ships with g++)
+  nlohmann-json3-dev     # safetensors headers, configs
+  libstb-dev             # image I/O for the lean inference build
+  catch2                 # unit tests (Catch2 v2)
+  libopencv-dev          # video / camera I/O and drawing
+)
+if [[ "${AEROLITE_WITH_TORCH:-0}" == "1" ]]; then
+  PKGS+=(python3-torch python3-torchvision python3-numpy)
+fi
+
+missing=()
+for p in "${PKGS[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]} == 0)); then
+  echo "setup: all ${#PKGS[@]} packages present"
+  exit 0
+fi
+
+SUDO=""
+if [[ $(id -u) -ne 0 ]]; then SUDO="sudo"; fi
+echo "setup: installing ${missing[*]}"
+export DEBIAN_FRONTEND=noninteractive
+$SUDO apt-get update -qq
+$SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+echo "setup: done"

@@ -1,0 +1,19 @@
+find_package(Catch2 2 REQUIRED)
+include(Catch)
+
+add_library(aerolite_catch_main OBJECT catch_main.cpp)
+target_link_libraries(aerolite_catch_main PUBLIC Catch2::Catch2)
+
+# One executable per area keeps rebuilds small; each test case is registered with CTest.
+function(aerolite_test name)
+  add_executable(${name} ${ARGN} $<TARGET_OBJECTS:aerolite_catch_main>)
+  target_link_libraries(${name} PRIVATE nn_autograd Catch2::Catch2)
+  target_compile_definitions(${name} PRIVATE AEROLITE_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/reference/fixtures")
+  catch_discover_tests(${name} TEST_PREFIX "${name}:" PROPERTIES TIMEOUT 600)
+endfunction()
+
+aerolite_test(test_tensor test_tensor.cpp)
+aerolite_test(test_gradcheck test_gradcheck.cpp)
+aerolite_test(test_torch_fixtures test_torch_fixtures.cpp)
+aerolite_test(test_safetensors test_safetensors.cpp)
+aerolite_test(test_optim test_optim.cpp)

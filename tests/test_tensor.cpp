@@ -1,0 +1,174 @@
+// Tensor layout, context, GEMM and forward values of the simple ops against direct formulas.
+#include <catch2/catch.hpp>
+#include <cmath>
+#include <cstring>
+
+#include "nn/gemm.h"
+#include "nn/ops.h"
+
+using namespace nn;
+using Catch::Matchers::Contains;
+
+TEST_CASE("views share storage and index correctly", "[tensor]") {
+  Tensor t = Tensor::from_data({2, 3}, std::vector<float>{0, 1, 2, 3, 4, 5});
+  Tensor tt = t.transpose(0, 1);
+  CHECK(tt.shape() == Shape{3, 2});
+  CHECK_FALSE(tt.is_contiguous());
+  CHECK(tt.at({2, 1}) == 5);
+  CHECK(tt.at({1, 0}) == 1);
+  Tensor c = tt.contiguous();
+  CHECK(c.is_contiguous());
+  CHECK(c.to_vector() == std::vector<double>{0, 3, 1, 4, 2, 5});
+  Tensor s = t.slice(1, 0, 3, 2);
+  CHECK(s.shape() == Shape{2, 2});
+  CHECK(s.to_vector() == std::vector<double>{0, 2, 3, 5});
+  s.fill(9);  // writes through the view
+  CHECK(t.to_vector() == std::vector<double>{9, 1, 9, 9, 4, 9});
+  Tensor e = Tensor::from_data({3, 1}, std::vector<float>{1, 2, 3}).expand({2, 3, 4});
+  CHECK(e.strides() == Shape{0, 1, 0});
+  CHECK(e.at({1, 2, 3}) == 3);
+  CHECK(t.view({3, 2}).at({2, 1}) == 9);
+  CHECK(t.view({-1}).shape() == Shape{6});
+}
+
+TEST_CASE("shape errors name the op and the shapes", "[tensor]") {
+  Tensor t = Tensor::zeros({2, 3});
+  REQUIRE_THROWS_WITH(t.transpose(0, 1).view({6}), Contains("not contiguous"));
+  REQUIRE_THROWS_WITH(t.view({4, 2}), Contains("[2,3]") && Contains("[4,2]"));
+  REQUIRE_THROWS_WITH(broadcast_shapes({2, 3}, {4}, "add"), Contains("add") && Contains("[2,3]"));
+  Context ctx;
+  REQUIRE_THROWS_WITH(kernels::conv2d(ctx, Tensor::zeros({1, 3, 5, 5}), Tensor::zeros({4, 2, 3, 3}), Tensor(), {}),
+                      Contains("conv2d") && Contains("[4,2,3,3]"));
+  REQUIRE_THROWS_WITH(t.data<double>(), Contains("F32"));
+}
+
+TEST_CASE("arena reuses memory and keeps pointers valid", "[context]") {
+  Context ctx;
+  Arena& a = ctx.scratch();
+  {
+    ScratchScope s(a);
+    float* p = s.alloc<float>(1000);
+    p[999] = 1.5f;
+    float* q = s.alloc<float>(1 << 20);  // forces a second block
+    q[0] = 2.5f;
+    CHECK(p[999] == 1.5f);
+  }
+  const size_t cap = a.capacity();
+  {
+    ScratchScope s(a);
+    s.alloc<float>(1000);
+    s.alloc<float>(1 << 20);
+  }
+  CHECK(a.capacity() == cap);  // second pass needs no growth
+}
+
+TEST_CASE("gemm matches a naive product for all transposes and is deterministic across calls", "[gemm]") {
+  Context c1(1, 7), c2(2, 7);
+  for (int ta = 0; ta < 2; ++ta)
+    for (int tb = 0; tb < 2; ++tb) {
+      const int64_t M = 37, N = 300, K = 19;
+      Tensor A = c1.randn(ta ? Shape{K, M} : Shape{M, K}, DType::F64);
+      Tensor B = c1.randn(tb ? Shape{N, K} : Shape{K, N}, DType::F64);
+      Tensor C1 = Tensor::zeros({M, N}, DType::F64), C2 = Tensor::zeros({M, N}, DType::F64);
+      gemm<double>(c1, ta, tb, M, N, K, 1.0, A.data<double>(), A.size(1), B.data<double>(), B.size(1), 0.0,
+                   C1.data<double>(), N);
+      gemm<double>(c2, ta, tb, M, N, K, 1.0, A.data<double>(), A.size(1), B.data<double>(), B.size(1), 0.0,
+                   C2.data<double>(), N);
+      double maxerr = 0;
+      for (int64_t m = 0; m < M; ++m)
+        for (int64_t n = 0; n < N; ++n) {
+          double s = 0;
+          for (int64_t k = 0; k < K; ++k) s += (ta ? A.at({k, m}) : A.at({m, k})) * (tb ? B.at({n, k}) : B.at({k, n}));
+          maxerr = std::max(maxerr, std::abs(s - C1.at({m, n})));
+          maxerr = std::max(maxerr, std::abs(s - C2.at({m, n})));
+        }
+      CHECK(maxerr < 1e-12);
+    }
+}
+
+TEST_CASE("conv2d is bitwise deterministic for a given thread count", "[conv2d][determinism]") {
+  Context c(2, 3);
+  Tensor x = c.randn({2, 16, 20, 20}), w = c.randn({32, 16, 3, 3});
+  Conv2dParams p;
+  p.padding = {1, 1};
+  Tensor y1 = kernels::conv2d(c, x, w, Tensor(), p);
+  Tensor y2 = kernels::conv2d(c, x, w, Tensor(), p);
+  REQUIRE(std::memcmp(y1.raw_data(), y2.raw_data(), y1.numel() * 4) == 0);
+  Context c1(1, 3);
+  Tensor y3 = kernels::conv2d(c1, x, w, Tensor(), p);
+  double maxerr = 0;
+  for (int64_t i = 0; i < y1.numel(); ++i) maxerr = std::max<double>(maxerr, std::abs(y1.data<float>()[i] - y3.data<float>()[i]));
+  CHECK(maxerr < 1e-4);  // different thread counts: same math, float32 rounding may differ
+}
+
+TEST_CASE("elementwise forward values match the formulas", "[ops][forward]") {
+  Context c;
+  Tensor x = Tensor::from_data({5}, std::vector<double>{-3.0, -0.5, 0.0, 0.7, 40.0});
+  auto check = [&](UnaryOp op, UnaryArgs a, auto f) {
+    Tensor y = kernels::unary(c, x, op, a);
+    for (int64_t i = 0; i < 5; ++i) CHECK(y.at({i}) == Approx(f(x.at({i}))).margin(1e-15));
+  };
+  check(UnaryOp::Neg, {}, [](double v) { return -v; });
+  check(UnaryOp::Exp, {}, [](double v) { return std::exp(v); });
+  check(UnaryOp::Sigmoid, {}, [](double v) { return 1 / (1 + std::exp(-v)); });
+  check(UnaryOp::SiLU, {}, [](double v) { return v / (1 + std::exp(-v)); });
+  check(UnaryOp::ReLU, {}, [](double v) { return v > 0 ? v : 0; });
+  check(UnaryOp::Atan, {}, [](double v) { return std::atan(v); });
+  check(UnaryOp::Pow, {2, 0}, [](double v) { return v * v; });
+  check(UnaryOp::Clamp, {-1, 1}, [](double v) { return std::min(1.0, std::max(-1.0, v)); });
+  check(UnaryOp::Affine, {2, 1}, [](double v) { return 2 * v + 1; });
+  // Sigmoid stays finite far out.
+  Tensor big = kernels::unary(c, Tensor::from_data({2}, std::vector<float>{-1000, 1000}), UnaryOp::Sigmoid);
+  CHECK(big.at({0}) == 0.0);
+  CHECK(big.at({1}) == 1.0);
+  Tensor a = Tensor::from_data({2, 1}, std::vector<double>{1, 2}), b = Tensor::from_data({3}, std::vector<double>{10, 20, 30});
+  CHECK(kernels::binary(c, a, b, BinaryOp::Add).to_vector() == std::vector<double>{11, 21, 31, 12, 22, 32});
+  CHECK(kernels::binary(c, a, b, BinaryOp::Sub).to_vector() == std::vector<double>{-9, -19, -29, -8, -18, -28});
+  CHECK(kernels::binary(c, b, a, BinaryOp::Div).to_vector() == std::vector<double>{10, 20, 30, 5, 10, 15});
+}
+
+TEST_CASE("reductions, softmax and concat forward values", "[ops][forward]") {
+  Context c;
+  Tensor x = Tensor::from_data({2, 3}, std::vector<double>{1, 5, 3, -2, 0, 4});
+  CHECK(kernels::sum(x, {}, false).item() == 11);
+  CHECK(kernels::sum(x, {0}, false).to_vector() == std::vector<double>{-1, 5, 7});
+  CHECK(kernels::mean(x, {1}, true).shape() == Shape{2, 1});
+  CHECK(kernels::mean(x, {1}, false).to_vector() == std::vector<double>{3, 2.0 / 3.0});
+  std::vector<int64_t> am;
+  CHECK(kernels::max(x, {1}, false, &am).to_vector() == std::vector<double>{5, 4});
+  CHECK(am == std::vector<int64_t>{1, 5});
+  CHECK(kernels::max(x.transpose(0, 1), {1}, false, &am).to_vector() == std::vector<double>{1, 5, 4});
+  CHECK(am == std::vector<int64_t>{0, 2, 5});  // row-major flat indices over the view's shape
+  Tensor sm = kernels::softmax(x, 1);
+  CHECK(kernels::sum(sm, {1}, false).to_vector()[0] == Approx(1.0));
+  CHECK(sm.at({0, 1}) == Approx(std::exp(5.0) / (std::exp(1.0) + std::exp(5.0) + std::exp(3.0))));
+  Tensor ls = kernels::log_softmax(x, 0);
+  CHECK(ls.at({1, 2}) == Approx(4 - std::log(std::exp(3.0) + std::exp(4.0))));
+  Tensor cat = kernels::concat({x, x.slice(1, 0, 1)}, 1);
+  CHECK(cat.to_vector() == std::vector<double>{1, 5, 3, 1, -2, 0, 4, -2});
+  Tensor lin = kernels::linear(c, x, Tensor::from_data({1, 3}, std::vector<double>{1, 1, 1}),
+                               Tensor::from_data({1}, std::vector<double>{0.5}));
+  CHECK(lin.to_vector() == std::vector<double>{9.5, 2.5});
+}
+
+TEST_CASE("tape frees intermediate gradients and keeps leaf gradients", "[autograd]") {
+  GradContext c;
+  Var a(Tensor::from_data({3}, std::vector<double>{1, 2, 3}), true);
+  Var b = mul(c, a, a);  // a^2
+  Var l = sum(c, b);
+  c.backward(l);
+  CHECK(a.grad().to_vector() == std::vector<double>{2, 4, 6});
+  CHECK_FALSE(b.grad().defined());
+  CHECK(c.tape()->size() == 0);
+  // Without grad mode nothing is recorded.
+  {
+    NoGradGuard ng(c);
+    Var d = mul(c, a, a);
+    CHECK_FALSE(d.requires_grad());
+  }
+  CHECK(c.tape()->size() == 0);
+  // Gradients accumulate across backward passes until zeroed (gradient accumulation).
+  c.backward(sum(c, mul(c, a, a)));
+  CHECK(a.grad().to_vector() == std::vector<double>{4, 8, 12});
+  REQUIRE_THROWS_WITH(c.backward(mul(c, a, a)), Contains("not a scalar"));
+}
