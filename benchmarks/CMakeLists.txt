@@ -1,1 +1,4 @@
-# benchmarks added below
+find_package(nlohmann_json 3 REQUIRED)
+add_executable(bench_ops bench_ops.cpp)
+target_link_libraries(bench_ops PRIVATE nn_autograd nlohmann_json::nlohmann_json)
+target_compile_definitions(bench_ops PRIVATE AEROLITE_BENCH_DIR="${CMAKE_CURRENT_SOURCE_DIR}")

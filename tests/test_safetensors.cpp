@@ -547,14 +547,15 @@ TEST_CASE("safetensors: layout compatible with tests/reference/st_io.py", "[safe
   }
   SECTION("writes byte-for-byte what st_io.py writes") {
     // st_io.save(path, {"bias": float32 [1.5, -2], "café": float64 [[-0.25]], "z.scale": float64 0.1},
-    //            {"epoch": "12", "note": "é✓"})  -- json.dumps escapes non-ASCII as \uXXXX
+    //            {"epoch": "12", "note": "é✓", "z": "a\x7f\x01\t\"\\😀"})
+    // json.dumps escapes non-ASCII and control characters as \uXXXX (surrogate pairs beyond the BMP).
     const std::string header =
         R"({"bias":{"dtype":"F32","shape":[2],"data_offsets":[0,8]},)"
         R"("caf\u00e9":{"dtype":"F64","shape":[1,1],"data_offsets":[8,16]},)"
         R"("z.scale":{"dtype":"F64","shape":[],"data_offsets":[16,24]},)"
-        R"("__metadata__":{"epoch":"12","note":"\u00e9\u2713"}}       )";
-    REQUIRE(header.size() == 240);
-    const std::string expected = std::string("\xf0\x00\x00\x00\x00\x00\x00\x00", 8) + header +
+        R"("__metadata__":{"epoch":"12","note":"\u00e9\u2713","z":"a\u007f\u0001\t\"\\\ud83d\ude00"}} )";
+    REQUIRE(header.size() == 272);
+    const std::string expected = std::string("\x10\x01\x00\x00\x00\x00\x00\x00", 8) + header +
                                  std::string("\x00\x00\xc0\x3f\x00\x00\x00\xc0", 8) +
                                  std::string("\x00\x00\x00\x00\x00\x00\xd0\xbf", 8) +
                                  std::string("\x9a\x99\x99\x99\x99\x99\xb9\x3f", 8);
@@ -563,11 +564,21 @@ TEST_CASE("safetensors: layout compatible with tests/reference/st_io.py", "[safe
                          {{"bias", Tensor::from_data({2}, std::vector<float>{1.5f, -2.0f})},
                           {"caf\xc3\xa9", Tensor::from_data({1, 1}, std::vector<double>{-0.25})},
                           {"z.scale", Tensor::scalar(0.1, DType::F64)}},
-                         {{"epoch", "12"}, {"note", "\xc3\xa9\xe2\x9c\x93"}});
+                         {{"epoch", "12"},
+                          {"note", "\xc3\xa9\xe2\x9c\x93"},
+                          {"z", "a\x7f\x01\t\"\\\xf0\x9f\x98\x80"}});
     REQUIRE(read_bytes(path) == expected);
     const auto tf = nn::load_safetensors(path);
     REQUIRE(tf.get("caf\xc3\xa9", {1, 1}).item() == -0.25);
     REQUIRE(tf.metadata.at("note") == "\xc3\xa9\xe2\x9c\x93");
+    REQUIRE(tf.metadata.at("z") == "a\x7f\x01\t\"\\\xf0\x9f\x98\x80");
+  }
+  SECTION("a header that is already a multiple of 8 bytes gets no padding") {
+    const std::string header = R"({"fc.0.weight":{"dtype":"F32","shape":[2],"data_offsets":[0,8]}})";
+    REQUIRE(header.size() == 64);
+    const std::string path = td.file("aligned.safetensors");
+    nn::save_safetensors(path, {{"fc.0.weight", Tensor::from_data({2}, std::vector<float>{1.5f, -2.0f})}});
+    REQUIRE(read_bytes(path) == le64(64) + header + f32_bytes({1.5f, -2.0f}));
   }
 }
 
@@ -592,6 +603,14 @@ TEST_CASE("safetensors: malformed files raise nn::Error naming the file and tens
       {"NUL padding", le64(8) + std::string("{}\0\0\0\0\0\0", 8), {"NUL byte"}},
       {"NUL then garbage", le64(16) + std::string("{}\0{\"x\":1}", 10) + std::string(6, ']'), {"NUL byte"}},
       {"JSON array", st_file("[1,2]", ""), {"not an object"}},
+      {"deeply nested JSON", st_file(std::string(200000, '[') + std::string(200000, ']'), ""), {"nests deeper"}},
+      {"deeply nested objects",
+       st_file("{\"layer.w\":" + [] {
+         std::string s;
+         for (int i = 0; i < 1000; ++i) s += "{\"a\":";
+         return s + "1" + std::string(1000, '}');
+       }() + "}", ""),
+       {"nests deeper"}},
       {"JSON string", st_file("\"layer.w\"", ""), {"not an object"}},
       {"entry not an object", st_file("{\"layer.w\":5}", ""), {"tensor 'layer.w'", "not a JSON object"}},
       {"missing dtype", st_file("{" + entry("layer.w", R"({"shape":[2],"data_offsets":[0,8]})") + "}", d8),

@@ -1,5 +1,6 @@
 #include "nn/tensor.h"
 
+#include <algorithm>
 #include <cstdlib>
 #include <cstring>
 #include <numeric>
@@ -75,7 +76,12 @@ Storage::Storage(size_t bytes) : bytes_(bytes) {
 Storage::~Storage() { std::free(data_); }
 
 Tensor Tensor::empty(const Shape& shape, DType dt) {
-  for (auto v : shape) NN_CHECK(v >= 0, "Tensor::empty: negative dimension in " + shape_str(shape));
+  int64_t n = 1;
+  for (auto v : shape) {
+    NN_CHECK(v >= 0, "Tensor::empty: negative dimension in " + shape_str(shape));
+    NN_CHECK(v == 0 || n <= (int64_t(1) << 40) / v, "Tensor::empty: shape " + shape_str(shape) + " is too large");
+    n *= v;
+  }
   Tensor t;
   t.storage_ = std::make_shared<Storage>(shape_numel(shape) * dtype_size(dt));
   t.dtype_ = dt;
@@ -121,6 +127,7 @@ void* Tensor::raw_data() const {
 }
 
 bool Tensor::is_contiguous() const {
+  if (numel() == 0) return true;
   int64_t acc = 1;
   for (int64_t i = dim() - 1; i >= 0; --i) {
     if (shape_[i] == 1) continue;
@@ -212,7 +219,7 @@ Tensor Tensor::expand(const Shape& shape) const {
     if (shape_[i] == shape[lead + i]) {
       t.strides_[lead + i] = strides_[i];
     } else {
-      NN_CHECK(shape_[i] == 1, "expand: cannot expand " + str() + " to " + shape_str(shape));
+      NN_CHECK(shape_[i] == 1 && shape[lead + i] >= 0, "expand: cannot expand " + str() + " to " + shape_str(shape));
       t.strides_[lead + i] = 0;
     }
   }
@@ -281,7 +288,7 @@ void Tensor::add_(const Tensor& src) {
 }
 
 double Tensor::item() const {
-  NN_CHECK(numel() == 1, "item(): tensor " + str() + " has more than one element");
+  NN_CHECK(numel() == 1, "item(): tensor " + str() + " does not have exactly one element");
   double v = 0;
   dispatch(dtype_, [&](auto tag_T) {
     using T = NN_TYPE(tag_T); v = static_cast<double>(*data<T>()); });

@@ -38,19 +38,19 @@ class Var {
   }
 
   bool defined() const { return p_ != nullptr; }
-  const Tensor& value() const { return p_->value; }
-  Tensor& mutable_value() const { return p_->value; }  // a Var is a handle: constness is shallow
-  const Tensor& grad() const { return p_->grad; }
-  Tensor& mutable_grad() const { return p_->grad; }
+  const Tensor& value() const { return impl().value; }
+  Tensor& mutable_value() const { return impl().value; }  // a Var is a handle: constness is shallow
+  const Tensor& grad() const { return impl().grad; }
+  Tensor& mutable_grad() const { return impl().grad; }
   bool requires_grad() const { return p_ && p_->requires_grad; }
-  void set_requires_grad(bool r) { p_->requires_grad = r; }
-  void zero_grad() const { p_->grad = Tensor(); }
-  const Shape& shape() const { return p_->value.shape(); }
-  int64_t size(int64_t d) const { return p_->value.size(d); }
-  int64_t dim() const { return p_->value.dim(); }
-  DType dtype() const { return p_->value.dtype(); }
-  double item() const { return p_->value.item(); }
-  bool is_leaf() const { return p_->is_leaf; }
+  void set_requires_grad(bool r) { impl().requires_grad = r; }
+  void zero_grad() const { impl().grad = Tensor(); }
+  const Shape& shape() const { return impl().value.shape(); }
+  int64_t size(int64_t d) const { return impl().value.size(d); }
+  int64_t dim() const { return impl().value.dim(); }
+  DType dtype() const { return impl().value.dtype(); }
+  double item() const { return impl().value.item(); }
+  bool is_leaf() const { return impl().is_leaf; }
   bool same(const Var& o) const { return p_ == o.p_; }
 
   // Adds g into the gradient (copying it on first use). g must have the value's shape.
@@ -59,6 +59,10 @@ class Var {
   void accumulate_grad_owned(Tensor g) const;
 
  private:
+  VarImpl& impl() const {
+    NN_CHECK(p_ != nullptr, "use of an undefined Var (e.g. an absent bias)");
+    return *p_;
+  }
   std::shared_ptr<VarImpl> p_;
 };
 

@@ -5,8 +5,9 @@
 // {"dtype": "F32", "shape": [..], "data_offsets": [begin, end]} (offsets relative to the start of
 // the data section) and may carry "__metadata__": {str: str}.
 //
-// Files written here are byte-identical to those of tests/reference/st_io.py for the same
-// tensors and metadata (ASCII-escaped compact JSON, tensors sorted by name, metadata last).
+// Files written here are byte-identical to those of tests/reference/st_io.py for the same tensors
+// and metadata given in sorted key order (compact JSON with non-ASCII escaped, keys per entry in
+// the order dtype, shape, data_offsets, tensors sorted by name, metadata last, no data padding).
 // Loading validates the whole header against the file size before reading any tensor data, so a
 // malformed or truncated file raises nn::Error (naming the file and, where there is one, the
 // tensor) and never reads out of bounds.

@@ -1,7 +1,6 @@
 #include "nn/safetensors.h"
 
 #include <fcntl.h>
-#include <sys/stat.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -12,6 +11,7 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <set>
 #include <nlohmann/json.hpp>
 #include <vector>
 
@@ -24,6 +24,7 @@ namespace {
 
 constexpr uint64_t kMaxHeaderBytes = 100ull << 20;  // same limit as the reference Rust reader
 constexpr size_t kChunkElems = 1 << 16;             // elements per conversion chunk
+constexpr int kMaxHeaderDepth = 16;
 
 // ---------------------------------------------------------------------------------------------
 // 16-bit float conversion
@@ -210,15 +211,16 @@ Entry parse_entry(const std::string& path, const std::string& name, const nlohma
   return en;
 }
 
-void read_exact(std::ifstream& f, const std::string& path, const std::string& name, uint64_t pos, void* dst,
+// `what` is "header" or "tensor 'name'".
+void read_exact(std::ifstream& f, const std::string& path, const std::string& what, uint64_t pos, void* dst,
                 uint64_t n) {
   if (n == 0) return;
   f.clear();
   f.seekg(static_cast<std::streamoff>(pos));
   f.read(static_cast<char*>(dst), static_cast<std::streamsize>(n));
   if (!f || static_cast<uint64_t>(f.gcount()) != n)
-    load_fail(path, name, "read of " + std::to_string(n) + " bytes at offset " + std::to_string(pos) +
-                              " failed (file changed while reading?)");
+    load_fail(path, what + ": read of " + std::to_string(n) + " bytes at offset " + std::to_string(pos) +
+                        " failed (file changed while reading?)");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -235,12 +237,12 @@ void read_exact(std::ifstream& f, const std::string& path, const std::string& na
 // The temporary file; removed on destruction unless committed.
 class TempFile {
  public:
-  TempFile(const std::string& path) : path_(path) {
+  explicit TempFile(const std::string& path) : path_(path) {
     static std::atomic<unsigned> counter{0};
     const std::string base = path + ".tmp." + std::to_string(static_cast<long>(::getpid())) + ".";
     for (int attempt = 0;; ++attempt) {
       name_ = base + std::to_string(counter.fetch_add(1));
-      const int fd = ::open(name_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+      const int fd = ::open(name_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
       if (fd >= 0) {
         fp_ = ::fdopen(fd, "wb");
         if (!fp_) {
@@ -402,7 +404,7 @@ TensorFile load_safetensors(const std::string& path) {
     load_fail(path, "file is " + std::to_string(fsize) + " bytes, too short for the 8-byte header length");
 
   unsigned char lenb[8];
-  read_exact(f, path, "(header length)", 0, lenb, 8);
+  read_exact(f, path, "header", 0, lenb, 8);
   uint64_t n = 0;
   for (int i = 7; i >= 0; --i) n = (n << 8) | lenb[i];
   if (n > kMaxHeaderBytes)
@@ -411,7 +413,7 @@ TensorFile load_safetensors(const std::string& path) {
     load_fail(path, "header length " + std::to_string(n) + " exceeds the file size (" + std::to_string(fsize) +
                         " bytes; file truncated?)");
   std::string header(static_cast<size_t>(n), '\0');
-  read_exact(f, path, "(header)", 8, header.data(), n);
+  read_exact(f, path, "header", 8, header.data(), n);
   // nlohmann's lexer takes a NUL byte for the end of input, which would accept "{}\0<garbage>".
   const size_t nul = header.find('\0');
   if (nul != std::string::npos)
@@ -419,8 +421,11 @@ TensorFile load_safetensors(const std::string& path) {
 
   // Parse, rejecting duplicate keys (nlohmann keeps the last one silently). keys_at[d] holds the
   // keys seen so far in the object whose keys are at depth d; depth 1 is the top level.
-  std::vector<std::vector<std::string>> keys_at;
+  std::vector<std::set<std::string>> keys_at;
   auto cb = [&](int depth, nlohmann::json::parse_event_t ev, nlohmann::json& parsed) {
+    // A valid header nests 3 levels deep; refusing deep nesting early bounds time and memory.
+    if (depth > kMaxHeaderDepth)
+      load_fail(path, "header JSON nests deeper than " + std::to_string(kMaxHeaderDepth) + " levels");
     if (ev == nlohmann::json::parse_event_t::object_start) {
       if (keys_at.size() < static_cast<size_t>(depth) + 2) keys_at.resize(depth + 2);
       keys_at[depth + 1].clear();
@@ -428,11 +433,10 @@ TensorFile load_safetensors(const std::string& path) {
       if (keys_at.size() <= static_cast<size_t>(depth)) keys_at.resize(depth + 1);
       auto& seen = keys_at[depth];
       const std::string k = parsed.get<std::string>();
-      if (std::find(seen.begin(), seen.end(), k) != seen.end()) {
+      if (!seen.insert(k).second) {
         if (depth == 1) load_fail(path, k, "duplicate tensor name in header");
         load_fail(path, "duplicate key " + squote(k) + " in header");
       }
-      seen.push_back(k);
     }
     return true;
   };
@@ -484,11 +488,11 @@ TensorFile load_safetensors(const std::string& path) {
     switch (e.dt) {
       case FileDType::F32:
         t = Tensor::empty(e.shape, DType::F32);
-        read_exact(f, path, e.name, pos, t.raw_data(), nbytes);
+        read_exact(f, path, "tensor " + squote(e.name), pos, t.raw_data(), nbytes);
         break;
       case FileDType::F64:
         t = Tensor::empty(e.shape, DType::F64);
-        read_exact(f, path, e.name, pos, t.raw_data(), nbytes);
+        read_exact(f, path, "tensor " + squote(e.name), pos, t.raw_data(), nbytes);
         break;
       case FileDType::F16:
       case FileDType::BF16: {
@@ -498,7 +502,8 @@ TensorFile load_safetensors(const std::string& path) {
         std::vector<uint16_t> buf(std::min<int64_t>(numel, kChunkElems));
         for (int64_t i0 = 0; i0 < numel; i0 += kChunkElems) {
           const int64_t m = std::min<int64_t>(kChunkElems, numel - i0);
-          read_exact(f, path, e.name, pos + static_cast<uint64_t>(i0) * 2, buf.data(), static_cast<uint64_t>(m) * 2);
+          read_exact(f, path, "tensor " + squote(e.name), pos + static_cast<uint64_t>(i0) * 2, buf.data(),
+                     static_cast<uint64_t>(m) * 2);
           if (e.dt == FileDType::F16)
             for (int64_t i = 0; i < m; ++i) dst[i0 + i] = f16_to_float(buf[i]);
           else
