@@ -31,6 +31,8 @@ if(AEROLITE_OPENMP)
 endif()
 
 add_subdirectory(libnn)
+add_subdirectory(models)
+add_subdirectory(infer)
 
 if(NOT AEROLITE_INFERENCE_ONLY)
   if(AEROLITE_BUILD_TESTS)

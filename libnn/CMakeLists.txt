@@ -30,6 +30,7 @@ if(NOT AEROLITE_INFERENCE_ONLY)
   set(NN_AUTOGRAD_SOURCES
     src/autograd.cpp
     src/kernels/elementwise_backward.cpp
+    src/kernels/shape_backward.cpp
     src/kernels/conv2d_backward.cpp
     src/kernels/deform_conv2d_backward.cpp
     src/kernels/batch_norm_backward.cpp

@@ -8,7 +8,8 @@ target_link_libraries(aerolite_catch_main PUBLIC Catch2::Catch2)
 function(aerolite_test name)
   add_executable(${name} ${ARGN} $<TARGET_OBJECTS:aerolite_catch_main>)
   target_link_libraries(${name} PRIVATE nn_autograd Catch2::Catch2)
-  target_compile_definitions(${name} PRIVATE AEROLITE_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/reference/fixtures")
+  target_compile_definitions(${name} PRIVATE AEROLITE_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/reference/fixtures"
+                                             AEROLITE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   catch_discover_tests(${name} TEST_PREFIX "${name}:" PROPERTIES TIMEOUT 600)
 endfunction()
 
@@ -17,3 +18,7 @@ aerolite_test(test_gradcheck test_gradcheck.cpp)
 aerolite_test(test_torch_fixtures test_torch_fixtures.cpp)
 aerolite_test(test_safetensors test_safetensors.cpp)
 aerolite_test(test_optim test_optim.cpp)
+aerolite_test(test_model test_model.cpp)
+target_link_libraries(test_model PRIVATE aerolite_model_train aerolite_infer)
+
+add_test(NAME infer_links_no_autograd COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_no_autograd.sh $<TARGET_FILE:aerolite-infer>)

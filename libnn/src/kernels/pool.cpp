@@ -52,17 +52,5 @@ Tensor max_pool2d(Context& ctx, const Tensor& x_in, const Pool2dParams& p, std::
   return y;
 }
 
-Tensor max_pool2d_backward(const Tensor& gy_in, const Shape& x_shape, const std::vector<int64_t>& argmax) {
-  Tensor gy = gy_in.contiguous();
-  NN_CHECK(static_cast<int64_t>(argmax.size()) == gy.numel(), "max_pool2d_backward: argmax size mismatch");
-  Tensor gx = Tensor::zeros(x_shape, gy.dtype());
-  dispatch(gy.dtype(), [&](auto tag_T) {
-    using T = NN_TYPE(tag_T);
-    const T* pg = gy.data<T>();
-    T* px = gx.data<T>();
-    for (int64_t i = 0; i < gy.numel(); ++i) px[argmax[i]] += pg[i];
-  });
-  return gx;
-}
 
 }  // namespace nn::kernels

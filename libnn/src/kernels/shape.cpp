@@ -49,22 +49,5 @@ Tensor upsample_nearest(const Tensor& x_in, int64_t s) {
   return y;
 }
 
-Tensor upsample_nearest_backward(const Tensor& gy_in, int64_t s) {
-  Tensor gy = gy_in.contiguous();
-  const int64_t H = gy.size(2) / s, W = gy.size(3) / s, BC = gy.size(0) * gy.size(1);
-  Tensor gx = Tensor::zeros({gy.size(0), gy.size(1), H, W}, gy.dtype());
-  dispatch(gy.dtype(), [&](auto tag_T) {
-    using T = NN_TYPE(tag_T);
-    const T* pg = gy.data<T>();
-    T* px = gx.data<T>();
-    for (int64_t p = 0; p < BC; ++p)
-      for (int64_t h = 0; h < H * s; ++h) {
-        T* row = px + (p * H + h / s) * W;
-        const T* in = pg + (p * H * s + h) * W * s;
-        for (int64_t w = 0; w < W * s; ++w) row[w / s] += in[w];
-      }
-  });
-  return gx;
-}
 
 }  // namespace nn::kernels

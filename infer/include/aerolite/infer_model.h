@@ -1,0 +1,46 @@
+// Inference executor of the AeroLite-MDNet graph: plain nn_core kernels, no tape, no gradient
+// buffers. At load time BatchNorm is folded into the preceding conv (or deformable conv) weights
+// and bias; activations are released as soon as their last consumer has run.
+#pragma once
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include "aerolite/graph.h"
+#include "aerolite/weights.h"
+#include "nn/context.h"
+
+namespace aerolite {
+
+struct InferOptions {
+  bool fuse_bn = true;  // false: run BatchNorm in eval mode as its own step (for cross-checks)
+};
+
+class InferModel {
+ public:
+  InferModel(Graph g, const Weights& w, InferOptions opt = {});
+
+  // x (B,3,H,W) float32 in [0,1], H and W multiples of 32. Outputs in graph order
+  // (det.0, det.1, det.2[, seg]); names in graph().output_names.
+  std::vector<nn::Tensor> run(nn::Context& ctx, const nn::Tensor& x) const;
+
+  const Graph& graph() const { return graph_; }
+  // Peak bytes of live activations in the last run (for memory reports).
+  size_t last_peak_activation_bytes() const { return peak_bytes_; }
+
+ private:
+  struct Layer {
+    nn::Tensor w, b;            // folded conv (or deform) weight and bias; b may be undefined
+    nn::Tensor ow, ob;          // deformable offset conv
+    nn::Tensor bn_g, bn_b, bn_m, bn_v;  // unfused BatchNorm
+    nn::Tensor fc_w, fc_b;      // channel attention
+  };
+  Graph graph_;
+  InferOptions opt_;
+  std::vector<Layer> layers_;
+  std::vector<int> last_use_;
+  mutable size_t peak_bytes_ = 0;
+};
+
+}  // namespace aerolite

@@ -1,0 +1,154 @@
+#include "aerolite/infer_model.h"
+
+#include <cmath>
+
+#include "nn/kernels.h"
+
+namespace aerolite {
+
+using nn::Tensor;
+namespace k = nn::kernels;
+
+namespace {
+// Fold BN (eval statistics) into conv weight (OC, ...) and bias: w' = w * g/sqrt(v+eps),
+// b' = beta + (b - mean) * g/sqrt(v+eps).
+void fold_bn(const Tensor& w, const Tensor& bias, const Tensor& g, const Tensor& beta, const Tensor& mean,
+             const Tensor& var, Tensor* w_out, Tensor* b_out) {
+  const int64_t oc = w.size(0), per = w.numel() / oc;
+  Tensor wf = w.to(nn::DType::F32).clone();
+  Tensor bf = Tensor::empty({oc});
+  const auto gv = g.to_vector(), bv = beta.to_vector(), mv = mean.to_vector(), vv = var.to_vector();
+  const std::vector<double> b0 = bias.defined() ? bias.to_vector() : std::vector<double>(oc, 0.0);
+  float* pw = wf.data<float>();
+  for (int64_t o = 0; o < oc; ++o) {
+    const double s = gv[o] / std::sqrt(vv[o] + kBnEps);
+    for (int64_t i = 0; i < per; ++i) pw[o * per + i] = static_cast<float>(pw[o * per + i] * s);
+    bf.data<float>()[o] = static_cast<float>(bv[o] + (b0[o] - mv[o]) * s);
+  }
+  *w_out = wf;
+  *b_out = bf;
+}
+}  // namespace
+
+InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std::move(g)), opt_(opt) {
+  check_weights(graph_, w, "InferModel", /*allow_extra=*/true);
+  auto get = [&](const std::string& n) { return w.at(n).to(nn::DType::F32).contiguous(); };
+  layers_.resize(graph_.nodes.size());
+  for (size_t i = 0; i < graph_.nodes.size(); ++i) {
+    const Node& n = graph_.nodes[i];
+    Layer& L = layers_[i];
+    auto take_bn = [&](const std::string& bn, const Tensor& wt) {
+      if (opt_.fuse_bn) {
+        fold_bn(wt, Tensor(), get(bn + ".weight"), get(bn + ".bias"), get(bn + ".running_mean"),
+                get(bn + ".running_var"), &L.w, &L.b);
+      } else {
+        L.w = wt;
+        L.bn_g = get(bn + ".weight"), L.bn_b = get(bn + ".bias");
+        L.bn_m = get(bn + ".running_mean"), L.bn_v = get(bn + ".running_var");
+      }
+    };
+    switch (n.kind) {
+      case NodeKind::ConvBnAct: take_bn(n.name + ".bn", get(n.name + ".conv.weight")); break;
+      case NodeKind::ConvBias:
+        L.w = get(n.name + ".weight");
+        L.b = get(n.name + ".bias");
+        break;
+      case NodeKind::DeformBnAct:
+        take_bn(n.name + ".bn", get(n.name + ".weight"));
+        L.ow = get(n.name + ".offset.weight");
+        L.ob = get(n.name + ".offset.bias");
+        break;
+      case NodeKind::ChannelAttn:
+        L.fc_w = get(n.name + ".fc.weight");
+        L.fc_b = get(n.name + ".fc.bias");
+        break;
+      case NodeKind::SpatialAttn: L.w = get(n.name + ".conv.weight"); break;
+      default: break;
+    }
+  }
+  last_use_.assign(graph_.nodes.size(), -1);
+  for (size_t i = 0; i < graph_.nodes.size(); ++i)
+    for (int j : graph_.nodes[i].inputs) last_use_[j] = static_cast<int>(i);
+  for (int o : graph_.outputs) last_use_[o] = static_cast<int>(graph_.nodes.size());
+}
+
+std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in) const {
+  NN_CHECK(x_in.dim() == 4 && x_in.size(1) == 3, "model input must be (B,3,H,W), got " + x_in.str());
+  NN_CHECK(x_in.size(2) % 32 == 0 && x_in.size(3) % 32 == 0,
+           "model input " + x_in.str() + ": height and width must be multiples of 32");
+  const Tensor x = x_in.to(nn::DType::F32).contiguous();
+  const nn::BatchNormParams bnp{kBnEps, kBnMomentum};
+  std::vector<Tensor> act(graph_.nodes.size());
+  size_t live = 0;
+  peak_bytes_ = 0;
+  auto bytes = [](const Tensor& t) { return t.defined() ? static_cast<size_t>(t.numel()) * 4 : 0; };
+  for (size_t i = 0; i < graph_.nodes.size(); ++i) {
+    const Node& n = graph_.nodes[i];
+    const Layer& L = layers_[i];
+    const Tensor& in = n.kind == NodeKind::Input ? x : act[n.inputs[0]];
+    auto finish_bn_act = [&](Tensor y) {
+      if (!opt_.fuse_bn) y = k::batch_norm2d_eval(ctx, y, L.bn_g, L.bn_b, L.bn_m, L.bn_v, bnp);
+      return k::unary(ctx, y, nn::UnaryOp::SiLU);
+    };
+    switch (n.kind) {
+      case NodeKind::Input: act[i] = x; break;
+      case NodeKind::ConvBnAct: {
+        nn::Conv2dParams p;
+        p.stride = {n.s, n.s};
+        p.padding = {n.p, n.p};
+        act[i] = finish_bn_act(k::conv2d(ctx, in, L.w, L.b, p));
+        break;
+      }
+      case NodeKind::ConvBias: act[i] = k::conv2d(ctx, in, L.w, L.b, nn::Conv2dParams{}); break;
+      case NodeKind::DeformBnAct: {
+        nn::Conv2dParams op;
+        op.stride = {n.s, n.s};
+        op.padding = {n.p, n.p};
+        Tensor om = k::conv2d(ctx, in, L.ow, L.ob, op);
+        const int64_t kk = n.k * n.k;
+        Tensor off = om.slice(1, 0, 2 * kk);
+        Tensor mask = n.modulated ? k::unary(ctx, om.slice(1, 2 * kk, 3 * kk), nn::UnaryOp::Sigmoid) : Tensor();
+        nn::DeformConv2dParams dp;
+        dp.stride = {n.s, n.s};
+        dp.padding = {n.p, n.p};
+        act[i] = finish_bn_act(k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp));
+        break;
+      }
+      case NodeKind::ChannelAttn: {
+        Tensor g = k::mean(in, {2, 3}, false);
+        Tensor s = k::unary(ctx, k::linear(ctx, g, L.fc_w, L.fc_b), nn::UnaryOp::Sigmoid);
+        act[i] = k::binary(ctx, in, s.view({s.size(0), s.size(1), 1, 1}), nn::BinaryOp::Mul);
+        break;
+      }
+      case NodeKind::SpatialAttn: {
+        Tensor v = k::concat({k::mean(in, {1}, true), k::max(in, {1}, true)}, 1);
+        Tensor a = k::unary(ctx, k::conv2d(ctx, v, L.w, Tensor(), nn::Conv2dParams{}), nn::UnaryOp::Sigmoid);
+        act[i] = k::binary(ctx, in, a, nn::BinaryOp::Mul);
+        break;
+      }
+      case NodeKind::MaxPool:
+        act[i] = k::max_pool2d(ctx, in, nn::Pool2dParams{{n.k, n.k}, {1, 1}, {n.p, n.p}});
+        break;
+      case NodeKind::Upsample: act[i] = k::upsample_nearest(in, 2); break;
+      case NodeKind::Concat: {
+        std::vector<Tensor> xs;
+        for (int j : n.inputs) xs.push_back(act[j]);
+        act[i] = k::concat(xs, 1);
+        break;
+      }
+      case NodeKind::Add: act[i] = k::binary(ctx, act[n.inputs[0]], act[n.inputs[1]], nn::BinaryOp::Add); break;
+    }
+    live += bytes(act[i]);
+    peak_bytes_ = std::max(peak_bytes_, live);
+    for (int j : n.inputs)
+      if (last_use_[j] == static_cast<int>(i)) {
+        live -= bytes(act[j]);
+        act[j] = Tensor();
+      }
+  }
+  std::vector<Tensor> out;
+  for (int o : graph_.outputs) out.push_back(act[o]);
+  return out;
+}
+
+}  // namespace aerolite

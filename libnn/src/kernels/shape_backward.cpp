@@ -1,0 +1,38 @@
+// Backward of max_pool2d and nearest upsampling (nn_autograd: not linked by inference).
+#include "nn/dispatch.h"
+#include "nn/kernels.h"
+
+namespace nn::kernels {
+
+Tensor max_pool2d_backward(const Tensor& gy_in, const Shape& x_shape, const std::vector<int64_t>& argmax) {
+  Tensor gy = gy_in.contiguous();
+  NN_CHECK(static_cast<int64_t>(argmax.size()) == gy.numel(), "max_pool2d_backward: argmax size mismatch");
+  Tensor gx = Tensor::zeros(x_shape, gy.dtype());
+  dispatch(gy.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* pg = gy.data<T>();
+    T* px = gx.data<T>();
+    for (int64_t i = 0; i < gy.numel(); ++i) px[argmax[i]] += pg[i];
+  });
+  return gx;
+}
+
+Tensor upsample_nearest_backward(const Tensor& gy_in, int64_t s) {
+  Tensor gy = gy_in.contiguous();
+  const int64_t H = gy.size(2) / s, W = gy.size(3) / s, BC = gy.size(0) * gy.size(1);
+  Tensor gx = Tensor::zeros({gy.size(0), gy.size(1), H, W}, gy.dtype());
+  dispatch(gy.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* pg = gy.data<T>();
+    T* px = gx.data<T>();
+    for (int64_t p = 0; p < BC; ++p)
+      for (int64_t h = 0; h < H * s; ++h) {
+        T* row = px + (p * H + h / s) * W;
+        const T* in = pg + (p * H * s + h) * W * s;
+        for (int64_t w = 0; w < W * s; ++w) row[w / s] += in[w];
+      }
+  });
+  return gx;
+}
+
+}  // namespace nn::kernels

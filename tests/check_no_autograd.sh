@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# The lean inference binary must not link autograd or training code (issue: lean inference).
+# Fails if any symbol of the tape, Vars, backward kernels, losses or optimisers is in the binary.
+set -euo pipefail
+bin="$1"
+[[ -x "$bin" ]] || { echo "no such binary: $bin"; exit 1; }
+syms=$(nm -C "$bin")
+bad=$(echo "$syms" | grep -E "nn::Tape|nn::Var\b|nn::VarImpl|_backward|nn::Optimizer|nn::Adam|nn::SGD|ModelEMA|TrainModel|kernels::(focal_bce|ciou|dice_loss|bce_with_logits)" || true)
+if [[ -n "$bad" ]]; then
+  echo "$bin links training-only code:"
+  echo "$bad" | head -20
+  exit 1
+fi
+# And it does contain the inference path (so the check cannot pass on an empty binary).
+grep -q "aerolite::InferModel::run" <<<"$syms" || { echo "$bin: InferModel::run not found"; exit 1; }
+echo "$bin: no autograd or training symbols ($(wc -l <<<"$syms") symbols checked)"
