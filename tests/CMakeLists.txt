@@ -20,5 +20,7 @@ aerolite_test(test_safetensors test_safetensors.cpp)
 aerolite_test(test_optim test_optim.cpp)
 aerolite_test(test_model test_model.cpp)
 target_link_libraries(test_model PRIVATE aerolite_model_train aerolite_infer)
+target_compile_definitions(test_model PRIVATE AEROLITE_INFER_BIN="$<TARGET_FILE:aerolite-infer>")
+add_dependencies(test_model aerolite-infer)
 
 add_test(NAME infer_links_no_autograd COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_no_autograd.sh $<TARGET_FILE:aerolite-infer>)

@@ -198,3 +198,150 @@ TEST_CASE("save and load weights round trip, F16 storage included", "[model][wei
   for (auto& [n, t] : w) CHECK(rel_error(h.at(n), t) <= 1e-3);
   std::filesystem::remove(path);
 }
+
+// ---- PyTorch reference fixtures (tests/reference/make_model_fixtures.py) ----
+namespace {
+
+struct ModelFixture {
+  ModelConfig cfg;
+  Graph graph;
+  Weights weights;
+  nn::TensorFile ref;
+};
+
+ModelFixture load_fixture(const std::string& tag) {
+  const std::string path = kFixtures + "/model_" + tag + ".safetensors";
+  nn::TensorFile ref = nn::load_safetensors(path);
+  ModelConfig cfg = ModelConfig::from_json_text(ref.metadata.at("config"), path);
+  Graph g = build_graph(cfg);
+  // The shared weights file holds the union of all variants' tensors; DCNv1 offsets live apart.
+  Weights all;
+  for (auto& [n, t] : nn::load_safetensors(kFixtures + "/model_weights.safetensors").tensors) all[n] = t;
+  if (!cfg.modulated)
+    for (auto& [n, t] : nn::load_safetensors(kFixtures + "/model_weights_dcnv1.safetensors").tensors) all[n] = t;
+  check_weights(g, all, "model_weights.safetensors", /*allow_extra=*/true);
+  Weights w;
+  for (auto& p : g.params()) {
+    // Each variant carries BN running statistics fitted to its own activations.
+    const std::string own = "eval.running." + p.name;
+    w[p.name] = (ref.has(own) ? ref.get(own) : all.at(p.name)).to(nn::DType::F32);
+  }
+  return {cfg, g, w, std::move(ref)};
+}
+
+std::vector<std::string> fixture_tags() {
+  std::vector<std::string> tags;
+  for (int v = 0; v < 16; ++v) {
+    std::ostringstream o;
+    o << "sca" << !(v & 8) << "_ca" << !(v & 4) << "_seg" << !(v & 2) << "_dcn" << !(v & 1) << "_mod1";
+    tags.push_back(o.str());
+  }
+  tags.push_back("sca1_ca1_seg1_dcn1_mod0");
+  return tags;
+}
+
+nn::Tensor fixture_input() { return nn::load_safetensors(kFixtures + "/model_input.safetensors").get("input").to(nn::DType::F32); }
+
+}  // namespace
+
+// The reference is computed in float64 and stored in float32 (storage rounding ~6e-8 of max|ref|).
+// float64 runs of our model must match it to 1e-6 (outputs) and 1e-5 (gradients), far inside
+// the 1e-4 / 1e-3 required; float32 runs must match at 1e-4 / 1e-3 on the default variant.
+// (This random-weight net amplifies float32 rounding: PyTorch's own float32 run of the
+// ablation variants differs from its float64 run by up to 1.3e-4 in eval mode, see
+// tests/reference/README.md, so float32 parity on every variant is not a meaningful test.)
+namespace {
+struct Tolerances {
+  double out, grad;
+};
+void check_against_reference(const std::string& tag, nn::DType dt, Tolerances tol, const nn::Tensor& x_in,
+                             const nn::TensorFile& R) {
+  ModelFixture f = load_fixture(tag);
+  const nn::Tensor x = x_in.to(dt);
+  nn::GradContext ctx(2);
+  {
+    TrainModel tm(f.graph, f.weights, dt);
+    nn::NoGradGuard ng(ctx);
+    auto out = tm.forward(ctx, nn::Var(x), false);
+    InferOptions io;
+    io.dtype = dt;
+    auto inf = InferModel(f.graph, f.weights, io).run(ctx, x);
+    for (size_t i = 0; i < out.size(); ++i) {
+      const std::string name = f.graph.output_names[i];
+      INFO(tag << " " << nn::dtype_name(dt) << " eval " << name);
+      CHECK(rel_error(out[i].value(), f.ref.get("eval." + name)) <= tol.out);
+      CHECK(rel_error(inf[i], f.ref.get("eval." + name)) <= tol.out);  // fused BN
+    }
+    CHECK(f.ref.has("eval.seg") == f.cfg.seg);
+  }
+  // Training mode: batch statistics, then gradients of L = sum_o sum(o * R_o).
+  TrainModel tm(f.graph, f.weights, dt);
+  auto out = tm.forward(ctx, nn::Var(x), true);
+  nn::Var loss;
+  for (size_t i = 0; i < out.size(); ++i) {
+    const std::string name = f.graph.output_names[i];
+    INFO(tag << " " << nn::dtype_name(dt) << " train " << name);
+    CHECK(rel_error(out[i].value(), f.ref.get("train." + name)) <= tol.out);
+    nn::Var term = nn::sum(ctx, nn::mul(ctx, out[i], nn::Var(R.get("R." + name).to(dt))));
+    loss = loss.defined() ? nn::add(ctx, loss, term) : term;
+  }
+  ctx.backward(loss);
+  int checked = 0;
+  for (const auto& [name, v] : tm.parameters()) {
+    if (!f.ref.has("grad." + name)) continue;
+    INFO(tag << " " << nn::dtype_name(dt) << " grad." << name);
+    REQUIRE(v.grad().defined());
+    CHECK(rel_error(v.grad(), f.ref.get("grad." + name)) <= tol.grad);
+    ++checked;
+  }
+  int buffers = 0;
+  for (const auto& [name, t] : tm.buffers())
+    if (f.ref.has("train.running." + name)) {
+      INFO(tag << " train.running." << name);
+      CHECK(rel_error(t, f.ref.get("train.running." + name)) <= tol.out);
+      ++buffers;
+    }
+  CHECK(buffers > 0);
+  // The fixture script leaves gradients out of a few variants to keep the files small.
+  if (f.ref.metadata.at("has_grads") == "true") CHECK(checked == static_cast<int>(tm.parameters().size()));
+  else CHECK(checked == 0);
+}
+}  // namespace
+
+TEST_CASE("C++ model matches the PyTorch reference in float64: all 17 variants, outputs and gradients",
+          "[model][torch]") {
+  const nn::Tensor x = fixture_input();
+  const nn::TensorFile R = nn::load_safetensors(kFixtures + "/model_R.safetensors");
+  for (const std::string& tag : fixture_tags())
+    DYNAMIC_SECTION(tag) { check_against_reference(tag, nn::DType::F64, {1e-6, 1e-5}, x, R); }
+}
+
+TEST_CASE("C++ model matches the PyTorch reference in float32 (default model)", "[model][torch]") {
+  check_against_reference("sca1_ca1_seg1_dcn1_mod1", nn::DType::F32, {1e-4, 1e-3}, fixture_input(),
+                          nn::load_safetensors(kFixtures + "/model_R.safetensors"));
+}
+
+TEST_CASE("aerolite-infer --dump-raw writes the PyTorch reference outputs", "[model][infer][cli]") {
+  ModelFixture f = load_fixture("sca1_ca1_seg1_dcn1_mod1");
+  const auto dir = std::filesystem::temp_directory_path() / "aerolite_dump_raw_test";
+  std::filesystem::create_directories(dir);
+  const std::string wpath = (dir / "w.safetensors").string(), xpath = (dir / "x.safetensors").string(),
+                    opath = (dir / "out.safetensors").string();
+  save_weights(wpath, f.graph, f.weights);
+  nn::save_safetensors(xpath, {{"input", fixture_input()}});
+  const std::string cmd = std::string(AEROLITE_INFER_BIN) + " --weights " + wpath + " --input-tensor " + xpath +
+                          " --dump-raw " + opath + " --threads 2";
+  REQUIRE(std::system(cmd.c_str()) == 0);
+  nn::TensorFile out = nn::load_safetensors(opath);
+  for (const char* name : {"det.0", "det.1", "det.2", "seg"}) {
+    INFO(name);
+    CHECK(rel_error(out.get(name), f.ref.get(std::string("eval.") + name)) <= 1e-4);
+  }
+  // A weights file for another variant is refused with the tensor named.
+  ModelFixture g = load_fixture("sca0_ca1_seg1_dcn1_mod1");
+  save_weights(wpath, g.graph, g.weights);
+  const std::string bad = std::string(AEROLITE_INFER_BIN) + " --weights " + wpath + " --config " + kDefaultConfig +
+                          " --input-tensor " + xpath + " --dump-raw " + opath + " 2>/dev/null";
+  CHECK(std::system(bad.c_str()) != 0);
+  std::filesystem::remove_all(dir);
+}

@@ -15,24 +15,22 @@ namespace {
 void fold_bn(const Tensor& w, const Tensor& bias, const Tensor& g, const Tensor& beta, const Tensor& mean,
              const Tensor& var, Tensor* w_out, Tensor* b_out) {
   const int64_t oc = w.size(0), per = w.numel() / oc;
-  Tensor wf = w.to(nn::DType::F32).clone();
-  Tensor bf = Tensor::empty({oc});
   const auto gv = g.to_vector(), bv = beta.to_vector(), mv = mean.to_vector(), vv = var.to_vector();
   const std::vector<double> b0 = bias.defined() ? bias.to_vector() : std::vector<double>(oc, 0.0);
-  float* pw = wf.data<float>();
+  std::vector<double> wv = w.to_vector(), bo(oc);
   for (int64_t o = 0; o < oc; ++o) {
     const double s = gv[o] / std::sqrt(vv[o] + kBnEps);
-    for (int64_t i = 0; i < per; ++i) pw[o * per + i] = static_cast<float>(pw[o * per + i] * s);
-    bf.data<float>()[o] = static_cast<float>(bv[o] + (b0[o] - mv[o]) * s);
+    for (int64_t i = 0; i < per; ++i) wv[o * per + i] *= s;
+    bo[o] = bv[o] + (b0[o] - mv[o]) * s;
   }
-  *w_out = wf;
-  *b_out = bf;
+  *w_out = Tensor::from_data(w.shape(), wv).to(w.dtype());
+  *b_out = Tensor::from_data({oc}, bo).to(w.dtype());
 }
 }  // namespace
 
 InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std::move(g)), opt_(opt) {
   check_weights(graph_, w, "InferModel", /*allow_extra=*/true);
-  auto get = [&](const std::string& n) { return w.at(n).to(nn::DType::F32).contiguous(); };
+  auto get = [&](const std::string& n) { return w.at(n).to(opt_.dtype).contiguous(); };
   layers_.resize(graph_.nodes.size());
   for (size_t i = 0; i < graph_.nodes.size(); ++i) {
     const Node& n = graph_.nodes[i];
@@ -76,12 +74,12 @@ std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in) const 
   NN_CHECK(x_in.dim() == 4 && x_in.size(1) == 3, "model input must be (B,3,H,W), got " + x_in.str());
   NN_CHECK(x_in.size(2) % 32 == 0 && x_in.size(3) % 32 == 0,
            "model input " + x_in.str() + ": height and width must be multiples of 32");
-  const Tensor x = x_in.to(nn::DType::F32).contiguous();
+  const Tensor x = x_in.to(opt_.dtype).contiguous();
   const nn::BatchNormParams bnp{kBnEps, kBnMomentum};
   std::vector<Tensor> act(graph_.nodes.size());
   size_t live = 0;
   peak_bytes_ = 0;
-  auto bytes = [](const Tensor& t) { return t.defined() ? static_cast<size_t>(t.numel()) * 4 : 0; };
+  auto bytes = [](const Tensor& t) { return t.defined() ? static_cast<size_t>(t.numel()) * nn::dtype_size(t.dtype()) : 0; };
   for (size_t i = 0; i < graph_.nodes.size(); ++i) {
     const Node& n = graph_.nodes[i];
     const Layer& L = layers_[i];

@@ -6,10 +6,10 @@ namespace aerolite {
 
 using nn::Var;
 
-TrainModel::TrainModel(Graph g, const Weights& w) : graph_(std::move(g)) {
+TrainModel::TrainModel(Graph g, const Weights& w, nn::DType dt) : graph_(std::move(g)) {
   check_weights(graph_, w, "TrainModel", /*allow_extra=*/true);
   for (const ParamSpec& p : graph_.params()) {
-    nn::Tensor t = w.at(p.name).to(nn::DType::F32).clone();
+    nn::Tensor t = w.at(p.name).to(dt).clone();
     if (p.trainable()) {
       index_[p.name] = params_.size();
       params_.emplace_back(p.name, Var(t, true));

@@ -15,6 +15,7 @@ namespace aerolite {
 
 struct InferOptions {
   bool fuse_bn = true;  // false: run BatchNorm in eval mode as its own step (for cross-checks)
+  nn::DType dtype = nn::DType::F32;  // F64 for numerical cross-checks
 };
 
 class InferModel {

@@ -14,7 +14,8 @@ namespace aerolite {
 
 class TrainModel {
  public:
-  TrainModel(Graph g, const Weights& w);
+  // dt: F32 for training; F64 for numerical cross-checks.
+  TrainModel(Graph g, const Weights& w, nn::DType dt = nn::DType::F32);
 
   // Runs the network; returns the outputs in graph order (det.0, det.1, det.2[, seg]).
   // training: BatchNorm uses batch statistics and updates the running buffers.
