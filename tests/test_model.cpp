@@ -345,3 +345,17 @@ TEST_CASE("aerolite-infer --dump-raw writes the PyTorch reference outputs", "[mo
   CHECK(std::system(bad.c_str()) != 0);
   std::filesystem::remove_all(dir);
 }
+
+TEST_CASE("parameter counts of every variant equal the PyTorch reference", "[model][torch]") {
+  std::ifstream f(kFixtures + "/param_counts.json");
+  REQUIRE(f);
+  nlohmann::json j = nlohmann::json::parse(f);
+  ModelConfig base = ModelConfig::load(kDefaultConfig);
+  REQUIRE(j["variants"].size() == 24);
+  for (auto& v : j["variants"]) {
+    ModelConfig c = base;
+    c.sca = v["sca"], c.ca = v["ca"], c.seg = v["seg"], c.dcn = v["dcn"], c.modulated = v["modulated"];
+    INFO(c.variant_tag());
+    CHECK(build_graph(c).trainable_parameters() == v["params"].get<int64_t>());
+  }
+}

@@ -40,7 +40,7 @@ from torchvision.ops import deform_conv2d
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(os.path.dirname(HERE))
 DEFAULT_CONFIG_PATH = os.path.join(REPO, "models", "aerolite-mdnet.json")
-TENSORS_TXT = "/work/shared/docs/aerolite-mdnet-tensors.txt"
+TENSORS_TXT = os.path.join(HERE, "aerolite-mdnet-tensors.txt")  # copy of shared/docs/aerolite-mdnet-tensors.txt
 DEFAULT_PARAM_COUNT = 7881847
 
 BASE_CHANNELS = (64, 128, 256, 512, 1024)
@@ -360,15 +360,34 @@ def check(tensors_txt=TENSORS_TXT):
     print(f"default with modulated=false (DCNv1): {n_trainable(m):,}")
 
 
+def write_counts(path):
+    """Trainable parameter counts of all sca/ca/seg/dcn/modulated variants at default width, as JSON
+    (read by tests/test_model.cpp)."""
+    cfg = load_config()
+    rows = []
+    for sca, ca, seg, dcn, mod in itertools.product((True, False), repeat=5):
+        if not dcn and not mod:
+            continue  # modulated only matters with dcn
+        m = AeroLiteMDNet(variant(cfg, sca=sca, ca=ca, seg=seg, dcn=dcn, modulated=mod))
+        rows.append({"sca": sca, "ca": ca, "seg": seg, "dcn": dcn, "modulated": mod, "params": n_trainable(m)})
+    with open(path + ".tmp", "w") as f:
+        json.dump({"generator": "tests/reference/aerolite_mdnet.py --write-counts", "variants": rows}, f, indent=1)
+    os.replace(path + ".tmp", path)
+    print(f"wrote {path} ({len(rows)} variants)")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--check", action="store_true", help="verify against the tensors file; print counts")
     ap.add_argument("--tensors", default=TENSORS_TXT)
+    ap.add_argument("--write-counts", metavar="JSON", help="write the parameter counts of all variants")
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.check:
         check(args.tensors)
-    else:
+    if args.write_counts:
+        write_counts(args.write_counts)
+    if not (args.check or args.write_counts):
         ap.print_help()
 
 
