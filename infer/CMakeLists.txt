@@ -1,5 +1,5 @@
 # The lean inference runtime: nn_core kernels + the model definition. No autograd, no training code.
-add_library(aerolite_infer STATIC src/infer_model.cpp)
+add_library(aerolite_infer STATIC src/infer_model.cpp src/postprocess.cpp)
 target_include_directories(aerolite_infer PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(aerolite_infer PUBLIC aerolite_model nn_core)
 

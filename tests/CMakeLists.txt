@@ -24,3 +24,5 @@ target_compile_definitions(test_model PRIVATE AEROLITE_INFER_BIN="$<TARGET_FILE:
 add_dependencies(test_model aerolite-infer)
 
 add_test(NAME infer_links_no_autograd COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_no_autograd.sh $<TARGET_FILE:aerolite-infer>)
+aerolite_test(test_postprocess test_postprocess.cpp)
+target_link_libraries(test_postprocess PRIVATE aerolite_infer)

@@ -107,6 +107,8 @@ GRADCHECK("slice", "step 2 on axis 1", IN((Ins{U(c, {2, 7, 3})})), FW(slice(c, x
 GRADCHECK("slice", "negative start", IN((Ins{U(c, {4, 5})})), FW(slice(c, x[0], -1, -3, 5)));
 GRADCHECK("concat", "three inputs on channels", IN((Ins{U(c, {2, 1, 3}), UT(c, {2, 3, 3}), U(c, {2, 2, 3})})),
           FW(concat(c, {x[0], x[1], x[2]}, 1)));
+GRADCHECK("index_select", "repeated rows, non-contiguous input", IN((Ins{UT(c, {5, 3})})),
+          FW(index_select(c, x[0], {4, 0, 2, 0, 4, 4})));
 GRADCHECK("upsample_nearest", "x2", IN((Ins{U(c, {2, 3, 3, 4})})), FW(upsample_nearest(c, x[0], 2)));
 GRADCHECK("upsample_nearest", "x3", IN((Ins{U(c, {1, 2, 2, 3})})), FW(upsample_nearest(c, x[0], 3)));
 

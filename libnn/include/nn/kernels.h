@@ -70,6 +70,10 @@ Tensor log_softmax(const Tensor& x, int64_t axis);
 
 // ---- shape ------------------------------------------------------------------------------------
 Tensor concat(const std::vector<Tensor>& xs, int64_t axis);
+// x (N, ...) -> rows x[index[i]] (len(index), ...)
+Tensor index_select(const Tensor& x, const std::vector<int64_t>& index);
+// gx (N, ...) with gx[index[i]] += gy[i]
+Tensor index_select_backward(const Tensor& gy, const Shape& x_shape, const std::vector<int64_t>& index);
 // inp (B,C,H,W) -> (B,C,H*s,W*s)
 Tensor upsample_nearest(const Tensor& x, int64_t scale);
 Tensor upsample_nearest_backward(const Tensor& gy, int64_t scale);

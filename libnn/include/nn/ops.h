@@ -40,6 +40,8 @@ Var reshape(Context& ctx, const Var& x, Shape shape);
 Var permute(Context& ctx, const Var& x, std::vector<int64_t> order);
 Var slice(Context& ctx, const Var& x, int64_t axis, int64_t start, int64_t end, int64_t step = 1);
 Var concat(Context& ctx, const std::vector<Var>& xs, int64_t axis);
+// x (N, ...) -> (len(index), ...); repeated indices accumulate in backward.
+Var index_select(Context& ctx, const Var& x, const std::vector<int64_t>& index);
 Var upsample_nearest(Context& ctx, const Var& x, int64_t scale);
 
 // ---- layers ----

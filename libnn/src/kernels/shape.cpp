@@ -1,4 +1,6 @@
 // Shape kernels that move data: concat and nearest upsampling.
+#include <cstring>
+
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
 
@@ -25,6 +27,22 @@ Tensor concat(const std::vector<Tensor>& xs, int64_t axis) {
   for (const Tensor& t : xs) {
     y.slice(a, at, at + t.size(a)).copy_from(t);
     at += t.size(a);
+  }
+  return y;
+}
+
+Tensor index_select(const Tensor& x_in, const std::vector<int64_t>& index) {
+  NN_CHECK(x_in.dim() >= 1, "index_select: needs at least 1-d input");
+  Tensor x = x_in.contiguous();
+  const int64_t n = x.size(0), row = n ? x.numel() / n : 0;
+  Shape out = x.shape();
+  out[0] = static_cast<int64_t>(index.size());
+  Tensor y = Tensor::empty(out, x.dtype());
+  const size_t bytes = row * dtype_size(x.dtype());
+  for (size_t i = 0; i < index.size(); ++i) {
+    NN_CHECK(index[i] >= 0 && index[i] < n,
+             "index_select: index " + std::to_string(index[i]) + " out of range for " + x.str());
+    std::memcpy(static_cast<char*>(y.raw_data()) + i * bytes, static_cast<char*>(x.raw_data()) + index[i] * bytes, bytes);
   }
   return y;
 }

@@ -35,4 +35,18 @@ Tensor upsample_nearest_backward(const Tensor& gy_in, int64_t s) {
   return gx;
 }
 
+Tensor index_select_backward(const Tensor& gy_in, const Shape& x_shape, const std::vector<int64_t>& index) {
+  Tensor gy = gy_in.contiguous();
+  Tensor gx = Tensor::zeros(x_shape, gy.dtype());
+  const int64_t row = x_shape[0] ? shape_numel(x_shape) / x_shape[0] : 0;
+  dispatch(gy.dtype(), [&](auto tag) {
+    using T = NN_TYPE(tag);
+    const T* pg = gy.data<T>();
+    T* po = gx.data<T>();
+    for (size_t i = 0; i < index.size(); ++i)
+      for (int64_t k = 0; k < row; ++k) po[index[i] * row + k] += pg[i * row + k];
+  });
+  return gx;
+}
+
 }  // namespace nn::kernels

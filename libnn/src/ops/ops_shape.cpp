@@ -48,6 +48,13 @@ Var concat(Context& ctx, const std::vector<Var>& xs, int64_t axis) {
   return out;
 }
 
+Var index_select(Context& ctx, const Var& x, const std::vector<int64_t>& index) {
+  Tensor y = kernels::index_select(x.value(), index);
+  return record_op(ctx, y, {&x}, [x, index](const Tensor& gy) mutable {
+    acc_owned(x, kernels::index_select_backward(gy, x.shape(), index));
+  });
+}
+
 Var upsample_nearest(Context& ctx, const Var& x, int64_t scale) {
   Tensor y = kernels::upsample_nearest(x.value(), scale);
   return record_op(ctx, y, {&x}, [x, scale](const Tensor& gy) mutable {
