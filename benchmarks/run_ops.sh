@@ -14,7 +14,8 @@ OUT=$(mktemp -d)
 echo "CPU: $(lscpu | sed -n 's/^Model name:\s*//p' | head -1), $(nproc) cores"
 "$BUILD/benchmarks/bench_ops" "${ARGS[@]}" | tee "$OUT/aerolite.jsonl" >/dev/null
 if /usr/bin/python3 -c "import torch, torchvision" 2>/dev/null; then
-  /usr/bin/python3 benchmarks/bench_ops_torch.py "${ARGS[@]}" > "$OUT/pytorch.jsonl"
+  # OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE (set on some machines here) slow PyTorch down: unset them for it alone.
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE /usr/bin/python3 benchmarks/bench_ops_torch.py "${ARGS[@]}" > "$OUT/pytorch.jsonl"
 else
   echo "(PyTorch not installed: AEROLITE_WITH_TORCH=1 scripts/setup.sh installs Debian's python3-torch)"
   : > "$OUT/pytorch.jsonl"
