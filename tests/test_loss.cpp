@@ -1,0 +1,125 @@
+// Training losses against the PyTorch / YOLOv5 reference (tests/reference/make_loss_fixtures.py):
+// target assignment (same cells, anchors, boxes, classes, same order), loss values and gradients.
+#include <nlohmann/json.hpp>
+
+#include <catch2/catch.hpp>
+#include <cmath>
+
+#include "aerolite/train/loss.h"
+#include "nn/safetensors.h"
+
+using namespace aerolite;
+
+namespace {
+const std::string kFixtures = AEROLITE_FIXTURE_DIR;
+
+double rel_error(const nn::Tensor& ours, const nn::Tensor& ref) {
+  REQUIRE(ours.numel() == ref.numel());
+  const auto a = ours.to_vector(), b = ref.to_vector();
+  double num = 0, den = 0;
+  for (size_t i = 0; i < a.size(); ++i) {
+    num = std::max(num, std::abs(a[i] - b[i]));
+    den = std::max(den, std::abs(b[i]));
+  }
+  return den == 0 ? num : num / den;
+}
+
+struct DetFixture {
+  nn::TensorFile f;
+  nlohmann::json params;
+  ModelConfig cfg;
+};
+DetFixture det_fixture(const std::string& name) {
+  DetFixture d{nn::load_safetensors(kFixtures + "/" + name + ".safetensors"), {}, {}};
+  d.params = nlohmann::json::parse(d.f.metadata.at("params"));
+  d.cfg.nc = d.params["nc"];
+  d.cfg.names.assign(d.cfg.nc, "c");
+  auto a = d.params["anchors"];
+  for (int l = 0; l < 3; ++l)
+    for (int k = 0; k < 6; ++k) d.cfg.anchors[l][k] = a[l].is_array() && a[l][0].is_array() ? a[l][k / 2][k % 2].get<double>() : a[l][k].get<double>();
+  return d;
+}
+}  // namespace
+
+TEST_CASE("detection loss: YOLOv5 target assignment, loss parts and gradients", "[loss][torch]") {
+  for (const char* name : {"loss_det_basic", "loss_det_empty", "loss_det_nc1"})
+    for (nn::DType dt : {nn::DType::F64, nn::DType::F32}) {
+      DYNAMIC_SECTION(name << " " << nn::dtype_name(dt)) {
+        DetFixture d = det_fixture(name);
+        const double tol = dt == nn::DType::F64 ? 1e-10 : 1e-4, gtol = dt == nn::DType::F64 ? 1e-9 : 1e-3;
+        nn::GradContext ctx(2);
+        std::vector<nn::Var> p;
+        for (int i = 0; i < 3; ++i) p.emplace_back(d.f.get("p." + std::to_string(i)).to(dt).clone(), true);
+        const nn::Tensor targets = d.f.get("targets").to(dt);
+        DetectionLoss L = detection_loss(ctx, p, targets.numel() ? targets : nn::Tensor::zeros({0, 6}, dt), d.cfg,
+                                         d.params["imgsz"].get<int>());
+        for (int i = 0; i < 3; ++i) {
+          const std::string m = "match." + std::to_string(i) + ".";
+          const LevelMatch& lm = L.matches[i];
+          const auto b = d.f.get(m + "b").to_vector(), a = d.f.get(m + "a").to_vector(),
+                     gj = d.f.get(m + "gj").to_vector(), gi = d.f.get(m + "gi").to_vector(),
+                     tc = d.f.get(m + "tcls").to_vector(), tb = d.f.get(m + "tbox").to_vector(),
+                     an = d.f.get(m + "anchor").to_vector();
+          INFO("level " << i);
+          REQUIRE(lm.b.size() == b.size());
+          for (size_t k = 0; k < b.size(); ++k) {
+            INFO("match " << k);
+            CHECK(lm.b[k] == b[k]);
+            CHECK(lm.a[k] == a[k]);
+            CHECK(lm.gj[k] == gj[k]);
+            CHECK(lm.gi[k] == gi[k]);
+            CHECK(lm.tcls[k] == tc[k]);
+            for (int j = 0; j < 4; ++j) CHECK(lm.tbox[k][j] == Approx(tb[4 * k + j]).epsilon(1e-6));
+            CHECK(lm.anchor[k][0] == Approx(an[2 * k]).epsilon(1e-12));
+            CHECK(lm.anchor[k][1] == Approx(an[2 * k + 1]).epsilon(1e-12));
+          }
+        }
+        CHECK(rel_error(nn::Tensor::scalar(L.box, nn::DType::F64), d.f.get("loss.box")) <= tol);
+        CHECK(rel_error(nn::Tensor::scalar(L.obj, nn::DType::F64), d.f.get("loss.obj")) <= tol);
+        CHECK(rel_error(nn::Tensor::scalar(L.cls, nn::DType::F64), d.f.get("loss.cls")) <= tol);
+        CHECK(rel_error(L.total.value(), d.f.get("loss.total")) <= tol);
+        ctx.backward(L.total);
+        for (int i = 0; i < 3; ++i) {
+          INFO("grad.p." << i);
+          REQUIRE(p[i].grad().defined());
+          CHECK(rel_error(p[i].grad(), d.f.get("grad.p." + std::to_string(i))) <= gtol);
+        }
+      }
+    }
+}
+
+TEST_CASE("segmentation loss: 0.5 Dice + 0.25 weighted BCE + 0.25 focal", "[loss][torch]") {
+  for (const char* name : {"loss_seg_basic", "loss_seg_absent_class"})
+    for (nn::DType dt : {nn::DType::F64, nn::DType::F32}) {
+      DYNAMIC_SECTION(name << " " << nn::dtype_name(dt)) {
+        nn::TensorFile f = nn::load_safetensors(kFixtures + "/" + std::string(name) + ".safetensors");
+        const double tol = dt == nn::DType::F64 ? 1e-10 : 1e-4, gtol = dt == nn::DType::F64 ? 1e-9 : 1e-3;
+        nn::GradContext ctx;
+        nn::Var x(f.get("seg.logits").to(dt).clone(), true);
+        SegmentationLoss L = segmentation_loss(ctx, x, f.get("seg.masks").to(dt));
+        CHECK(rel_error(nn::Tensor::scalar(L.dice, nn::DType::F64), f.get("seg.dice")) <= tol);
+        CHECK(rel_error(nn::Tensor::scalar(L.wbce, nn::DType::F64), f.get("seg.wbce")) <= tol);
+        CHECK(rel_error(nn::Tensor::scalar(L.focal, nn::DType::F64), f.get("seg.focal")) <= tol);
+        CHECK(rel_error(L.total.value(), f.get("seg.total")) <= tol);
+        ctx.backward(L.total);
+        CHECK(rel_error(x.grad(), f.get("grad.seg.logits")) <= gtol);
+      }
+    }
+}
+
+TEST_CASE("total loss = L_det + lambda_seg * L_seg * batch", "[loss]") {
+  DetFixture d = det_fixture("loss_det_basic");
+  nn::GradContext ctx;
+  std::vector<nn::Var> outs;
+  for (int i = 0; i < 3; ++i) outs.emplace_back(d.f.get("p." + std::to_string(i)).clone(), true);
+  const int64_t B = outs[0].size(0), S = d.params["imgsz"];
+  nn::Var seg(ctx.uniform({B, 3, S, S}, -3, 3, nn::DType::F64), true);
+  outs.push_back(seg);
+  nn::Tensor masks = ctx.uniform({B, 3, S, S}, 0, 1, nn::DType::F64);
+  for (int64_t i = 0; i < masks.numel(); ++i) masks.data<double>()[i] = masks.data<double>()[i] > 0.7;
+  LossConfig lc;
+  lc.lambda_seg = 0.7;
+  TotalLoss T = total_loss(ctx, outs, d.f.get("targets"), masks, d.cfg, static_cast<int>(S), lc);
+  CHECK(T.total.item() == Approx(T.det.total.item() + 0.7 * T.seg.total.item() * B).epsilon(1e-12));
+  CHECK(T.det.total.item() == Approx(d.f.get("loss.total").item()).epsilon(1e-10));
+}

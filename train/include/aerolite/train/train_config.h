@@ -1,0 +1,42 @@
+// Every hyperparameter of a training run (SPEC section 3), loaded from a JSON file
+// (train/hyp.scratch.json is the paper's recipe) and overridable on the command line.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "aerolite/train/loss.h"
+
+namespace aerolite {
+
+struct TrainConfig {
+  int epochs = 300, batch = 16, imgsz = 640, workers = 2, threads = 2;
+  uint64_t seed = 0;
+  // Adam (beta1 = momentum), cosine schedule lr0 -> lr0 * lrf, YOLOv5 warm-up.
+  double lr0 = 0.001, lrf = 0.01, momentum = 0.937, beta2 = 0.999, weight_decay = 0.0005;
+  double warmup_epochs = 3.0, warmup_momentum = 0.8, warmup_bias_lr = 0.1;
+  int nbs = 64;  // nominal batch size: gradients accumulate over ceil(nbs / batch) batches
+  bool cos_lr = true;
+  double ema_decay = 0.9999, ema_tau = 2000;
+  // losses
+  double box = 0.05, obj = 1.0, cls = 0.5, anchor_t = 4.0, fl_gamma = 1.5, lambda_seg = 1.0;
+  // augmentation (YOLOv5 hyp.scratch names)
+  double hsv_h = 0.015, hsv_s = 0.7, hsv_v = 0.4, degrees = 0.0, translate = 0.1, scale = 0.5;
+  double flipud = 0.0, fliplr = 0.5, mosaic = 1.0, mixup = 0.0;
+  // validation
+  double val_conf = 0.001, val_iou = 0.6;
+  int val_every = 1;    // validate every N epochs (and always after the last)
+  int val_images = 0;   // 0: all validation images
+  int plot_images = 8;  // validation images drawn with predictions per validation
+
+  LossConfig loss_config() const;
+
+  // Reads a JSON object of the keys above; unknown keys and wrong types are errors naming the key.
+  static TrainConfig from_json_text(const std::string& text, const std::string& source);
+  static TrainConfig load(const std::string& path);
+  std::string to_json_text() const;
+  // "key=value" overrides (value parsed by the key's type). Throws naming the key.
+  void set(const std::string& assignment);
+};
+
+}  // namespace aerolite

@@ -1,0 +1,135 @@
+#include "aerolite/train/train_config.h"
+
+#include <nlohmann/json.hpp>
+
+#include <fstream>
+#include <functional>
+#include <map>
+#include <sstream>
+
+namespace aerolite {
+
+using nlohmann::json;
+
+namespace {
+// One table of keys binds JSON, overrides and output: key -> (reader, writer).
+struct Field {
+  std::function<void(TrainConfig&, const json&, const std::string&)> read;
+  std::function<json(const TrainConfig&)> write;
+};
+
+template <class T>
+Field field(T TrainConfig::*m) {
+  return {[m](TrainConfig& c, const json& v, const std::string& where) {
+            if constexpr (std::is_same_v<T, bool>) {
+              if (!v.is_boolean()) throw nn::Error(where + ": must be true or false, got " + v.dump());
+            } else if constexpr (std::is_integral_v<T>) {
+              if (!v.is_number_integer()) throw nn::Error(where + ": must be an integer, got " + v.dump());
+            } else {
+              if (!v.is_number()) throw nn::Error(where + ": must be a number, got " + v.dump());
+            }
+            c.*m = v.get<T>();
+          },
+          [m](const TrainConfig& c) { return json(c.*m); }};
+}
+
+const std::map<std::string, Field>& fields() {
+  static const std::map<std::string, Field> f = {
+      {"epochs", field(&TrainConfig::epochs)}, {"batch", field(&TrainConfig::batch)},
+      {"imgsz", field(&TrainConfig::imgsz)}, {"workers", field(&TrainConfig::workers)},
+      {"threads", field(&TrainConfig::threads)}, {"seed", field(&TrainConfig::seed)},
+      {"lr0", field(&TrainConfig::lr0)}, {"lrf", field(&TrainConfig::lrf)},
+      {"momentum", field(&TrainConfig::momentum)}, {"beta2", field(&TrainConfig::beta2)},
+      {"weight_decay", field(&TrainConfig::weight_decay)}, {"warmup_epochs", field(&TrainConfig::warmup_epochs)},
+      {"warmup_momentum", field(&TrainConfig::warmup_momentum)}, {"warmup_bias_lr", field(&TrainConfig::warmup_bias_lr)},
+      {"nbs", field(&TrainConfig::nbs)}, {"cos_lr", field(&TrainConfig::cos_lr)},
+      {"ema_decay", field(&TrainConfig::ema_decay)}, {"ema_tau", field(&TrainConfig::ema_tau)},
+      {"box", field(&TrainConfig::box)}, {"obj", field(&TrainConfig::obj)}, {"cls", field(&TrainConfig::cls)},
+      {"anchor_t", field(&TrainConfig::anchor_t)}, {"fl_gamma", field(&TrainConfig::fl_gamma)},
+      {"lambda_seg", field(&TrainConfig::lambda_seg)}, {"hsv_h", field(&TrainConfig::hsv_h)},
+      {"hsv_s", field(&TrainConfig::hsv_s)}, {"hsv_v", field(&TrainConfig::hsv_v)},
+      {"degrees", field(&TrainConfig::degrees)}, {"translate", field(&TrainConfig::translate)},
+      {"scale", field(&TrainConfig::scale)}, {"flipud", field(&TrainConfig::flipud)},
+      {"fliplr", field(&TrainConfig::fliplr)}, {"mosaic", field(&TrainConfig::mosaic)},
+      {"mixup", field(&TrainConfig::mixup)}, {"val_conf", field(&TrainConfig::val_conf)},
+      {"val_iou", field(&TrainConfig::val_iou)}, {"val_every", field(&TrainConfig::val_every)},
+      {"val_images", field(&TrainConfig::val_images)}, {"plot_images", field(&TrainConfig::plot_images)},
+  };
+  return f;
+}
+
+std::string known_keys() {
+  std::string s;
+  for (auto& [k, f] : fields()) s += (s.empty() ? "" : ", ") + k;
+  return s;
+}
+
+void validate(const TrainConfig& c, const std::string& src) {
+  auto bad = [&](const char* key, const std::string& what) { throw nn::Error(src + ": key \"" + key + "\": " + what); };
+  if (c.epochs < 1) bad("epochs", "must be at least 1");
+  if (c.batch < 1) bad("batch", "must be at least 1");
+  if (c.imgsz < 32 || c.imgsz % 32) bad("imgsz", "must be a positive multiple of 32, got " + std::to_string(c.imgsz));
+  if (c.workers < 1) bad("workers", "must be at least 1");
+  if (c.threads < 1) bad("threads", "must be at least 1");
+  if (!(c.lr0 > 0)) bad("lr0", "must be positive");
+  if (!(c.lrf > 0 && c.lrf <= 1)) bad("lrf", "must be in (0, 1]");
+  if (c.nbs < 1) bad("nbs", "must be at least 1");
+  if (c.val_every < 1) bad("val_every", "must be at least 1");
+}
+}  // namespace
+
+LossConfig TrainConfig::loss_config() const {
+  LossConfig l;
+  l.box = box, l.obj = obj, l.cls = cls, l.anchor_t = anchor_t, l.fl_gamma = fl_gamma, l.lambda_seg = lambda_seg;
+  return l;
+}
+
+TrainConfig TrainConfig::from_json_text(const std::string& text, const std::string& src) {
+  json j;
+  try {
+    j = json::parse(text);
+  } catch (const json::parse_error& e) {
+    throw nn::Error(src + ": not valid JSON: " + e.what());
+  }
+  if (!j.is_object()) throw nn::Error(src + ": the training config must be a JSON object");
+  TrainConfig c;
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    auto f = fields().find(it.key());
+    if (f == fields().end()) throw nn::Error(src + ": unknown key \"" + it.key() + "\" (known: " + known_keys() + ")");
+    f->second.read(c, it.value(), src + ": key \"" + it.key() + "\"");
+  }
+  validate(c, src);
+  return c;
+}
+
+TrainConfig TrainConfig::load(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw nn::Error("cannot open training config " + path);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return from_json_text(ss.str(), path);
+}
+
+std::string TrainConfig::to_json_text() const {
+  json j = json::object();
+  for (auto& [k, f] : fields()) j[k] = f.write(*this);
+  return j.dump(2);
+}
+
+void TrainConfig::set(const std::string& a) {
+  const size_t eq = a.find('=');
+  if (eq == std::string::npos || eq == 0) throw nn::Error("override \"" + a + "\": expected key=value");
+  const std::string key = a.substr(0, eq), val = a.substr(eq + 1);
+  auto f = fields().find(key);
+  if (f == fields().end()) throw nn::Error("override \"" + a + "\": unknown key \"" + key + "\" (known: " + known_keys() + ")");
+  json v;
+  try {
+    v = json::parse(val);
+  } catch (const json::parse_error&) {
+    throw nn::Error("override \"" + a + "\": cannot parse value \"" + val + "\"");
+  }
+  f->second.read(*this, v, "override \"" + a + "\"");
+  validate(*this, "override \"" + a + "\"");
+}
+
+}  // namespace aerolite
