@@ -31,13 +31,18 @@ struct Match {
 };
 std::vector<Match> prune_matches(std::vector<Match> m, bool resort_before_labels) {
   if (m.size() <= 1) return m;
-  std::stable_sort(m.begin(), m.end(), [](const Match& a, const Match& b) { return a.iou > b.iou; });
+  // numpy: matches[matches[:, 2].argsort()[::-1]], i.e. ascending (stable for small arrays), reversed:
+  // among equal IoUs the later pair comes first.
+  auto by_iou_desc = [](std::vector<Match>& v) {
+    std::stable_sort(v.begin(), v.end(), [](const Match& a, const Match& b) { return a.iou < b.iou; });
+    std::reverse(v.begin(), v.end());
+  };
+  by_iou_desc(m);
   std::map<size_t, Match> by_det;  // ordered by detection index
   for (const Match& x : m) by_det.emplace(x.det, x);
   std::vector<Match> d;
   for (auto& [k, v] : by_det) d.push_back(v);
-  if (resort_before_labels)
-    std::stable_sort(d.begin(), d.end(), [](const Match& a, const Match& b) { return a.iou > b.iou; });
+  if (resort_before_labels) by_iou_desc(d);
   std::map<size_t, Match> by_label;
   for (const Match& x : d) by_label.emplace(x.label, x);
   std::vector<Match> out;

@@ -25,7 +25,8 @@ struct PredBox {
 };
 
 // For one image: correct[d][k] = detection d matches a label of its class at IoU >= threshold k,
-// each label used at most once per threshold, highest IoU pairs first (YOLOv5 process_batch).
+// each label used at most once per threshold (YOLOv5 process_batch: each detection keeps its
+// highest-IoU label, then each label keeps the lowest-index detection among those).
 // iou(d, l) gives the IoU of detection d and label l (boxes or masks).
 std::vector<std::array<bool, kIouThresholds>> match_predictions(
     const std::vector<int>& pred_cls, const std::vector<int>& label_cls,

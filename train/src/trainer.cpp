@@ -1,0 +1,464 @@
+#include "aerolite/train/trainer.h"
+
+#include <nlohmann/json.hpp>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <unistd.h>
+
+#include "aerolite/data/loader.h"
+#include "aerolite/infer_model.h"
+#include "aerolite/train/loss.h"
+#include "aerolite/train/plots.h"
+#include "aerolite/train/validator.h"
+#include "aerolite/train_model.h"
+#include "nn/ema.h"
+#include "nn/optim.h"
+#include "nn/safetensors.h"
+#include "nn/schedule.h"
+
+namespace aerolite {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+DatasetPaths DatasetPaths::resolve(const std::string& data) {
+  DatasetPaths p;
+  if (fs::is_directory(data)) {
+    p.train_annotations = (fs::path(data) / "annotations" / "instances_train.json").string();
+    p.val_annotations = (fs::path(data) / "annotations" / "instances_val.json").string();
+    p.train_images = (fs::path(data) / "images" / "train").string();
+    p.val_images = (fs::path(data) / "images" / "val").string();
+  } else {
+    std::ifstream in(data);
+    if (!in) throw nn::Error("--data " + data + ": neither a dataset folder nor a readable JSON file");
+    json j;
+    try {
+      j = json::parse(in);
+    } catch (const json::parse_error& e) {
+      throw nn::Error(data + ": not valid JSON: " + e.what());
+    }
+    const fs::path base = fs::path(data).parent_path();
+    auto get = [&](const char* split, const char* key) {
+      if (!j.contains(split) || !j[split].contains(key) || !j[split][key].is_string())
+        throw nn::Error(data + ": needs \"" + std::string(split) + "\": {\"annotations\": ..., \"images\": ...}");
+      fs::path v = j[split][key].get<std::string>();
+      return (v.is_absolute() ? v : base / v).string();
+    };
+    p.train_annotations = get("train", "annotations"), p.train_images = get("train", "images");
+    p.val_annotations = get("val", "annotations"), p.val_images = get("val", "images");
+  }
+  for (const auto& f : {p.train_annotations, p.val_annotations})
+    if (!fs::exists(f)) throw nn::Error("--data " + data + ": annotation file " + f + " not found");
+  return p;
+}
+
+namespace {
+
+// Progress bar on a terminal, periodic lines otherwise (CI logs).
+class Progress {
+ public:
+  explicit Progress(bool on) : on_(on), tty_(isatty(2)) {}
+  void update(const std::string& line, double frac, bool force = false) {
+    if (!on_) return;
+    const auto now = std::chrono::steady_clock::now();
+    if (tty_) {
+      if (!force && now - last_ < std::chrono::milliseconds(200)) return;
+      std::fprintf(stderr, "\r%s\033[K", line.c_str());
+    } else {
+      // Lines at 0, 25, 50, 75 % and on demand.
+      const int q = static_cast<int>(frac * 4);
+      if (!force && q == last_q_) return;
+      last_q_ = q;
+      std::fprintf(stderr, "%s\n", line.c_str());
+    }
+    last_ = now;
+  }
+  void end_line() {
+    if (on_ && tty_) std::fprintf(stderr, "\n");
+    last_q_ = -1;
+  }
+
+ private:
+  bool on_, tty_;
+  int last_q_ = -1;
+  std::chrono::steady_clock::time_point last_{};
+};
+
+std::string hms(double s) {
+  if (!std::isfinite(s) || s < 0) return "?";
+  const int t = static_cast<int>(s);
+  char b[32];
+  if (t >= 3600) std::snprintf(b, sizeof b, "%d:%02d:%02d", t / 3600, t / 60 % 60, t % 60);
+  else std::snprintf(b, sizeof b, "%d:%02d", t / 60, t % 60);
+  return b;
+}
+
+nn::Tensor scalar64(double v) { return nn::Tensor::scalar(v, nn::DType::F64); }
+
+void write_text_atomic(const fs::path& path, const std::string& text) {
+  const fs::path tmp = path.string() + ".tmp";
+  {
+    std::ofstream o(tmp);
+    if (!o) throw nn::Error("cannot write " + tmp.string());
+    o << text;
+    if (!o) throw nn::Error("cannot write " + tmp.string());
+  }
+  fs::rename(tmp, path);
+}
+
+struct EpochRow {
+  int epoch;
+  double box, obj, cls, seg, lr;
+  double p, r, f1, map50, map, mask_map50, mask_map, miou;
+  std::vector<double> class_iou;
+  double fitness;
+  double img_per_s;
+};
+
+json row_json(const EpochRow& r) {
+  return {{"epoch", r.epoch}, {"train/box", r.box}, {"train/obj", r.obj}, {"train/cls", r.cls}, {"train/seg", r.seg},
+          {"lr", r.lr}, {"P", r.p}, {"R", r.r}, {"F1", r.f1}, {"mAP50", r.map50}, {"mAP50-95", r.map},
+          {"mask_mAP50", r.mask_map50}, {"mask_mAP50-95", r.mask_map}, {"mIoU", r.miou}, {"IoU", r.class_iou},
+          {"fitness", r.fitness}, {"img_per_s", r.img_per_s}};
+}
+// JSON has no NaN (epochs without validation): it is written as null and read back as NaN.
+double num(const json& v) { return v.is_null() ? NAN : v.get<double>(); }
+EpochRow row_from_json(const json& j) {
+  EpochRow r{};
+  r.epoch = j["epoch"];
+  r.box = num(j["train/box"]), r.obj = num(j["train/obj"]), r.cls = num(j["train/cls"]), r.seg = num(j["train/seg"]);
+  r.lr = num(j["lr"]), r.p = num(j["P"]), r.r = num(j["R"]), r.f1 = num(j["F1"]), r.map50 = num(j["mAP50"]);
+  r.map = num(j["mAP50-95"]), r.mask_map50 = num(j["mask_mAP50"]), r.mask_map = num(j["mask_mAP50-95"]);
+  r.miou = num(j["mIoU"]);
+  for (auto& v : j["IoU"]) r.class_iou.push_back(num(v));
+  r.fitness = num(j["fitness"]), r.img_per_s = num(j["img_per_s"]);
+  return r;
+}
+
+void write_results(const fs::path& dir, const std::vector<EpochRow>& rows, const std::vector<std::string>& names) {
+  std::ostringstream csv;
+  csv << "epoch,train/box,train/obj,train/cls,train/seg,lr,P,R,F1,mAP50,mAP50-95,mask_mAP50,mask_mAP50-95,mIoU";
+  for (auto& n : names) csv << ",IoU/" << n;
+  csv << ",fitness,img_per_s\n";
+  json arr = json::array();
+  for (const auto& r : rows) {
+    char b[512];
+    std::snprintf(b, sizeof b, "%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g", r.epoch, r.box, r.obj,
+                  r.cls, r.seg, r.lr, r.p, r.r, r.f1, r.map50, r.map, r.mask_map50, r.mask_map, r.miou);
+    csv << b;
+    for (size_t c = 0; c < names.size(); ++c) csv << "," << (c < r.class_iou.size() ? r.class_iou[c] : 0.0);
+    csv << "," << r.fitness << "," << r.img_per_s << "\n";
+    arr.push_back(row_json(r));
+  }
+  write_text_atomic(dir / "results.csv", csv.str());
+  write_text_atomic(dir / "results.json", json({{"epochs", arr}}).dump(1));
+  auto series = [&](const char* name, auto get) {
+    Series s{name, {}, {}};
+    for (const auto& r : rows) s.x.push_back(r.epoch), s.y.push_back(get(r));
+    return s;
+  };
+  std::vector<Panel> panels = {
+      {"train/box", {series("box", [](const EpochRow& r) { return r.box; })}},
+      {"train/obj", {series("obj", [](const EpochRow& r) { return r.obj; })}},
+      {"train/cls", {series("cls", [](const EpochRow& r) { return r.cls; })}},
+      {"train/seg", {series("seg", [](const EpochRow& r) { return r.seg; })}},
+      {"lr", {series("lr", [](const EpochRow& r) { return r.lr; })}},
+      {"precision / recall", {series("P", [](const EpochRow& r) { return r.p; }), series("R", [](const EpochRow& r) { return r.r; })}},
+      {"box mAP", {series("mAP50", [](const EpochRow& r) { return r.map50; }), series("mAP50-95", [](const EpochRow& r) { return r.map; })}},
+      {"mask mAP", {series("mAP50", [](const EpochRow& r) { return r.mask_map50; }), series("mAP50-95", [](const EpochRow& r) { return r.mask_map; })}},
+      {"mIoU", {series("mIoU", [](const EpochRow& r) { return r.miou; })}},
+      {"fitness", {series("fitness", [](const EpochRow& r) { return r.fitness; })}},
+  };
+  plot_panels((dir / "results.png").string(), panels);
+}
+
+struct State {
+  int epoch = 0;       // epoch of the next batch
+  int batch = 0;       // next batch within the epoch
+  int64_t last_opt_step = -1;
+  double best_fitness = -1;
+  std::vector<EpochRow> history;
+  double sums[4] = {0, 0, 0, 0};  // running loss sums of the current epoch (box, obj, cls, seg)
+  int64_t seen = 0;               // batches in the sums
+};
+
+}  // namespace
+
+TrainSummary train(const TrainOptions& opt_in) {
+  TrainOptions opt = opt_in;
+  State st;
+  nn::TensorFile resume_file;
+  ModelConfig mcfg;
+  if (!opt.resume.empty()) {
+    const fs::path sf = fs::path(opt.resume) / "weights" / "last.state.safetensors";
+    if (!fs::exists(sf)) throw nn::Error("--resume " + opt.resume + ": no checkpoint " + sf.string());
+    resume_file = nn::load_safetensors(sf.string());
+    const auto& md = resume_file.metadata;
+    for (const char* k : {"hyp", "model_config", "data", "epoch", "batch", "last_opt_step", "best_fitness", "history"})
+      if (!md.count(k)) throw nn::Error(sf.string() + ": metadata \"" + std::string(k) + "\" missing (not a training checkpoint?)");
+    opt.hyp = TrainConfig::from_json_text(md.at("hyp"), sf.string() + " (hyp)");
+    mcfg = ModelConfig::from_json_text(md.at("model_config"), sf.string() + " (model_config)");
+    opt.data = md.at("data");
+    opt.out_dir = opt.resume;
+    st.epoch = std::stoi(md.at("epoch"));
+    st.batch = std::stoi(md.at("batch"));
+    st.last_opt_step = std::stoll(md.at("last_opt_step"));
+    st.best_fitness = std::stod(md.at("best_fitness"));
+    for (auto& r : json::parse(md.at("history"))) st.history.push_back(row_from_json(r));
+    if (md.count("sums")) {
+      auto s = json::parse(md.at("sums"));
+      for (int k = 0; k < 4; ++k) st.sums[k] = s["sums"][k];
+      st.seen = s["seen"];
+    }
+  } else {
+    mcfg = ModelConfig::load(opt.model_cfg);
+  }
+  const TrainConfig& h = opt.hyp;
+  const fs::path out = opt.out_dir;
+  fs::create_directories(out / "weights");
+  if (opt.resume.empty()) {
+    write_text_atomic(out / "hyp.json", h.to_json_text());
+    write_text_atomic(out / "model.json", mcfg.to_json_text());
+  }
+
+  // ---- data ----
+  const DatasetPaths dp = DatasetPaths::resolve(opt.data);
+  data::CocoOptions co;
+  co.class_names = mcfg.names;
+  auto train_ds = std::make_shared<const data::CocoDataset>(data::load_coco(dp.train_annotations, dp.train_images, co));
+  auto val_ds = std::make_shared<const data::CocoDataset>(data::load_coco(dp.val_annotations, dp.val_images, co));
+  for (const auto* ds : {train_ds.get(), val_ds.get()})
+    for (const auto& w : ds->warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
+  NN_CHECK(!train_ds->images.empty(), dp.train_annotations + ": no training images");
+  data::PipelineConfig pc;
+  pc.imgsz = h.imgsz;
+  pc.hsv_h = h.hsv_h, pc.hsv_s = h.hsv_s, pc.hsv_v = h.hsv_v, pc.degrees = h.degrees, pc.translate = h.translate;
+  pc.scale = h.scale, pc.flipud = h.flipud, pc.fliplr = h.fliplr, pc.mosaic = h.mosaic, pc.mixup = h.mixup;
+  auto train_pipe = std::make_shared<const data::Pipeline>(train_ds, pc);
+  data::PipelineConfig vc = pc;
+  vc.augment = false;
+  const data::Pipeline val_pipe(val_ds, vc);
+  data::LoaderConfig lc;
+  lc.batch_size = h.batch;
+  lc.workers = h.workers;
+  lc.seed = h.seed;
+  lc.start_epoch = st.epoch;
+  data::BatchLoader loader(train_pipe, lc);
+  int64_t nb = loader.batches_per_epoch();
+  if (opt.max_batches > 0) nb = std::min<int64_t>(nb, opt.max_batches);
+
+  // ---- model, optimiser, EMA ----
+  nn::GradContext ctx(h.threads, h.seed);
+  const Graph graph = build_graph(mcfg);
+  Weights init;
+  if (!opt.init_weights.empty()) init = load_weights(graph, opt.init_weights);
+  else init = init_weights(graph, ctx);
+  TrainModel model(graph, init);
+  // YOLOv5 smart_optimizer: biases (bias group for warm-up), decayed weights, BN weights.
+  const int accumulate_nominal = nn::GradAccumulator::nominal_steps(h.nbs, h.batch);
+  const double wd = h.weight_decay * h.batch * accumulate_nominal / h.nbs;
+  nn::ParamGroup g_bias, g_decay, g_bn;
+  g_bias.name = "bias", g_bias.is_bias_group = true;
+  g_decay.name = "weights", g_decay.weight_decay = wd;
+  g_bn.name = "bn_weights";
+  std::map<std::string, ParamRole> roles;
+  for (const auto& p : graph.params()) roles[p.name] = p.role;
+  for (const auto& [name, v] : model.parameters()) {
+    const ParamRole r = roles.at(name);
+    if (r == ParamRole::ConvBias || r == ParamRole::LinearBias || r == ParamRole::BnBias) g_bias.params.push_back(v);
+    else if (r == ParamRole::BnWeight) g_bn.params.push_back(v);
+    else g_decay.params.push_back(v);
+  }
+  for (auto* g : {&g_bias, &g_decay, &g_bn}) {
+    g->lr = h.lr0;
+    g->beta1 = h.momentum;
+    g->beta2 = h.beta2;
+  }
+  nn::Adam optim({g_bias, g_decay, g_bn});
+  optim.set_threads(h.threads);
+  nn::ModelEMA ema(model.state(), h.ema_decay, h.ema_tau);
+  const nn::LrLambda lf = h.cos_lr ? nn::lr::cosine(h.epochs, h.lrf) : nn::lr::linear(h.epochs, h.lrf);
+  nn::WarmupConfig wc;
+  wc.warmup_epochs = h.warmup_epochs, wc.warmup_bias_lr = h.warmup_bias_lr, wc.warmup_momentum = h.warmup_momentum;
+  wc.momentum = h.momentum;
+  const int64_t nw = h.warmup_epochs > 0 ? nn::warmup_iterations(wc, nb) : -1;
+  const LossConfig lcfg = h.loss_config();
+
+  if (!opt.resume.empty()) {
+    Weights w;
+    std::map<std::string, nn::Tensor> os, es;
+    for (auto& [k, t] : resume_file.tensors) {
+      if (k.rfind("model.", 0) == 0) w[k.substr(6)] = t;
+      else if (k.rfind("optim.", 0) == 0) os[k.substr(6)] = t;
+      else if (k.rfind("ema.", 0) == 0) es[k.substr(4)] = t;
+    }
+    model.load_state(w);
+    optim.load_state_dict(os);
+    ema.load_state_dict(es);
+    for (auto& [name, v] : model.parameters())
+      if (resume_file.has("grad." + name)) v.mutable_grad() = resume_file.get("grad." + name).clone();
+    std::fprintf(stderr, "resuming %s at epoch %d, batch %d\n", opt.resume.c_str(), st.epoch + 1, st.batch);
+  }
+
+  auto save_checkpoint = [&](bool with_grads) {
+    std::map<std::string, nn::Tensor> t;
+    for (auto& [k, v] : model.state()) t["model." + k] = v;
+    for (auto& [k, v] : optim.state_dict()) t["optim." + k] = v;
+    for (auto& [k, v] : ema.state_dict()) t["ema." + k] = v;
+    if (with_grads)
+      for (auto& [name, v] : model.parameters())
+        if (v.grad().defined()) t["grad." + name] = v.grad();
+    json hist = json::array();
+    for (auto& r : st.history) hist.push_back(row_json(r));
+    std::map<std::string, std::string> md = {
+        {"hyp", h.to_json_text()}, {"model_config", mcfg.to_json_text()}, {"data", opt.data},
+        {"epoch", std::to_string(st.epoch)}, {"batch", std::to_string(st.batch)},
+        {"last_opt_step", std::to_string(st.last_opt_step)}, {"best_fitness", std::to_string(st.best_fitness)},
+        {"history", hist.dump()},
+        {"sums", json({{"sums", {st.sums[0], st.sums[1], st.sums[2], st.sums[3]}}, {"seen", st.seen}}).dump()}};
+    nn::save_safetensors((out / "weights" / "last.state.safetensors").string(), t, md);
+    // The EMA weights alone, loadable by aerolite-infer / aerolite-val.
+    save_weights((out / "weights" / "last.safetensors").string(), graph, ema.tensor_map());
+  };
+
+  // Skip the batches of a resumed epoch that were already trained (data only; cheap).
+  for (int k = 0; k < st.batch; ++k)
+    if (!loader.next()) throw nn::Error("resume: the epoch has fewer batches than the checkpoint says");
+
+  Progress bar(opt.progress);
+  TrainSummary summary;
+  std::fprintf(stderr, "training %s (%s, %lld params) on %zu images, %lld batches/epoch of %d, %d epochs, out %s\n",
+               mcfg.name.c_str(), mcfg.variant_tag().c_str(), static_cast<long long>(graph.trainable_parameters()),
+               train_ds->images.size(), static_cast<long long>(nb), h.batch, h.epochs, out.string().c_str());
+  for (; st.epoch < h.epochs; ++st.epoch) {
+    const auto t_epoch = std::chrono::steady_clock::now();
+    int64_t images = 0;
+    if (st.batch == 0) nn::set_epoch_lr(optim, lf, st.epoch);
+    for (; st.batch < nb; ++st.batch) {
+      std::optional<data::Batch> b = loader.next();
+      if (!b) break;
+      const int64_t ni = st.batch + nb * static_cast<int64_t>(st.epoch);
+      int accumulate = accumulate_nominal;
+      if (ni <= nw) {
+        accumulate = nn::warmup_accumulate(ni, nw, h.nbs, h.batch);
+        nn::apply_warmup(optim, ni, nw, st.epoch, lf, wc);
+      }
+      auto outs = model.forward(ctx, nn::Var(b->images), true);
+      TotalLoss L = total_loss(ctx, outs, b->targets, b->masks, mcfg, h.imgsz, lcfg);
+      const double parts[4] = {L.det.box, L.det.obj, L.det.cls, L.seg.total.defined() ? L.seg.total.item() : 0.0};
+      if (!std::isfinite(L.total.item())) {
+        ctx.tape()->clear();
+        bar.end_line();
+        summary.status = TrainStatus::NonFinite;
+        char m[256];
+        std::snprintf(m, sizeof m,
+                      "non-finite loss at epoch %d batch %d (box %g obj %g cls %g seg %g); stopped, the last good "
+                      "checkpoint in %s/weights is kept",
+                      st.epoch + 1, st.batch, parts[0], parts[1], parts[2], parts[3], out.string().c_str());
+        summary.message = m;
+        summary.epochs_done = st.epoch;
+        summary.best_fitness = st.best_fitness;
+        return summary;
+      }
+      ctx.backward(L.total);
+      if (ni - st.last_opt_step >= accumulate) {
+        optim.step();
+        optim.zero_grad();
+        ema.update(model.state());
+        st.last_opt_step = ni;
+      }
+      for (int k = 0; k < 4; ++k) st.sums[k] += parts[k];
+      ++st.seen;
+      images += b->images.size(0);
+      const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+      const double ips = images / std::max(el, 1e-9);
+      char line[256];
+      const int done = st.batch + 1, width = 20, fill = static_cast<int>(width * done / std::max<int64_t>(nb, 1));
+      std::snprintf(line, sizeof line, "epoch %d/%d %4d/%lld [%s%s] box %.4f obj %.4f cls %.4f seg %.4f %.1f img/s ETA %s",
+                    st.epoch + 1, h.epochs, done, static_cast<long long>(nb), std::string(fill, '=').c_str(),
+                    std::string(width - fill, ' ').c_str(), st.sums[0] / st.seen, st.sums[1] / st.seen,
+                    st.sums[2] / st.seen, st.sums[3] / st.seen, ips, hms((nb - done) * h.batch / std::max(ips, 1e-9)).c_str());
+      bar.update(line, static_cast<double>(done) / nb, done == nb);
+      if (opt.stop_flag && opt.stop_flag->load()) {
+        ++st.batch;
+        bar.end_line();
+        save_checkpoint(/*with_grads=*/true);
+        summary.status = TrainStatus::Interrupted;
+        summary.message = "interrupted at epoch " + std::to_string(st.epoch + 1) + " batch " + std::to_string(st.batch) +
+                          "; resumable checkpoint saved: --resume " + out.string();
+        summary.epochs_done = st.epoch;
+        summary.best_fitness = st.best_fitness;
+        return summary;
+      }
+    }
+    // Drain the rest of the loader's epoch when max_batches cut it short.
+    while (static_cast<int64_t>(st.batch) < loader.batches_per_epoch() && loader.next()) ++st.batch;
+    if (st.batch >= loader.batches_per_epoch()) loader.next();  // consume the end-of-epoch marker
+    bar.end_line();
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+    EpochRow row{};
+    row.epoch = st.epoch + 1;
+    row.box = st.sums[0] / std::max<int64_t>(st.seen, 1), row.obj = st.sums[1] / std::max<int64_t>(st.seen, 1);
+    row.cls = st.sums[2] / std::max<int64_t>(st.seen, 1), row.seg = st.sums[3] / std::max<int64_t>(st.seen, 1);
+    row.lr = optim.groups()[1].lr;
+    row.img_per_s = images / std::max(secs, 1e-9);
+    const bool last = st.epoch + 1 == h.epochs;
+    if ((st.epoch + 1) % h.val_every == 0 || last) {
+      InferModel em(graph, ema.tensor_map());
+      ValOptions vo;
+      vo.batch = std::max(1, h.batch);
+      vo.conf = static_cast<float>(h.val_conf), vo.iou = static_cast<float>(h.val_iou);
+      vo.max_images = h.val_images;
+      vo.keep_images = h.plot_images;
+      Progress vbar(opt.progress);
+      ValResult v = validate(ctx, em, val_pipe, vo, [&](int d, int t) {
+        vbar.update("  validating " + std::to_string(d) + "/" + std::to_string(t), static_cast<double>(d) / t, d == t);
+      });
+      vbar.end_line();
+      row.p = v.box.mp, row.r = v.box.mr, row.f1 = v.box.mf1, row.map50 = v.box.map50, row.map = v.box.map;
+      row.mask_map50 = v.mask.map50, row.mask_map = v.mask.map, row.miou = v.miou, row.class_iou = v.class_iou;
+      row.fitness = v.fitness();
+      plot_pr_curves((out / "PR_curve.png").string(), v.box, mcfg.names);
+      plot_confusion((out / "confusion_matrix.png").string(), v.confusion, mcfg.names);
+      plot_val_images((out / "val_predictions.png").string(), v.kept, mcfg.names);
+      std::fprintf(stderr,
+                   "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | P %.3f R %.3f mAP50 %.3f mAP50-95 %.3f | mask mAP50 "
+                   "%.3f | mIoU %.3f | %.1f img/s, val %.0f s\n",
+                   row.epoch, h.epochs, row.box, row.obj, row.cls, row.seg, row.p, row.r, row.map50, row.map,
+                   row.mask_map50, row.miou, row.img_per_s, v.seconds);
+    } else {
+      row.p = row.r = row.f1 = row.map50 = row.map = row.mask_map50 = row.mask_map = row.miou = NAN;
+      row.fitness = NAN;
+      std::fprintf(stderr, "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | %.1f img/s\n", row.epoch, h.epochs, row.box,
+                   row.obj, row.cls, row.seg, row.img_per_s);
+    }
+    st.history.push_back(row);
+    st.batch = 0;
+    st.sums[0] = st.sums[1] = st.sums[2] = st.sums[3] = 0;
+    st.seen = 0;
+    const bool improved = std::isfinite(row.fitness) && row.fitness > st.best_fitness;
+    if (improved) st.best_fitness = row.fitness;
+    ++st.epoch;  // the checkpoint resumes at the next epoch
+    save_checkpoint(/*with_grads=*/true);
+    if (improved) {
+      save_weights((out / "weights" / "best.safetensors").string(), graph, ema.tensor_map());
+      fs::copy_file(out / "weights" / "last.state.safetensors", out / "weights" / "best.state.safetensors.tmp",
+                    fs::copy_options::overwrite_existing);
+      fs::rename(out / "weights" / "best.state.safetensors.tmp", out / "weights" / "best.state.safetensors");
+    }
+    write_results(out, st.history, mcfg.names);
+    --st.epoch;
+  }
+  summary.epochs_done = h.epochs;
+  summary.best_fitness = st.best_fitness;
+  summary.message = "done: " + std::to_string(h.epochs) + " epochs; best fitness " + std::to_string(st.best_fitness) +
+                    "; weights in " + (out / "weights").string();
+  return summary;
+}
+
+}  // namespace aerolite
