@@ -71,6 +71,10 @@ InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std
 }
 
 std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in) const {
+  return run_nodes(ctx, x_in, graph_.outputs);
+}
+
+std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, const std::vector<int>& wanted) const {
   NN_CHECK(x_in.dim() == 4 && x_in.size(1) == 3, "model input must be (B,3,H,W), got " + x_in.str());
   NN_CHECK(x_in.size(2) % 32 == 0 && x_in.size(3) % 32 == 0,
            "model input " + x_in.str() + ": height and width must be multiples of 32");
@@ -78,9 +82,16 @@ std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in) const 
   const nn::BatchNormParams bnp{kBnEps, kBnMomentum};
   std::vector<Tensor> act(graph_.nodes.size());
   size_t live = 0;
+  int last_needed = 0;
+  std::vector<int> last_use = last_use_;
+  for (int n : wanted) {
+    NN_CHECK(n >= 0 && n < static_cast<int>(graph_.nodes.size()), "run_nodes: no node " + std::to_string(n));
+    last_needed = std::max(last_needed, n);
+    last_use[n] = static_cast<int>(graph_.nodes.size());  // keep requested outputs alive
+  }
   peak_bytes_ = 0;
   auto bytes = [](const Tensor& t) { return t.defined() ? static_cast<size_t>(t.numel()) * nn::dtype_size(t.dtype()) : 0; };
-  for (size_t i = 0; i < graph_.nodes.size(); ++i) {
+  for (size_t i = 0; i <= static_cast<size_t>(last_needed); ++i) {
     const Node& n = graph_.nodes[i];
     const Layer& L = layers_[i];
     const Tensor& in = n.kind == NodeKind::Input ? x : act[n.inputs[0]];
@@ -139,13 +150,13 @@ std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in) const 
     live += bytes(act[i]);
     peak_bytes_ = std::max(peak_bytes_, live);
     for (int j : n.inputs)
-      if (last_use_[j] == static_cast<int>(i)) {
+      if (last_use[j] == static_cast<int>(i)) {
         live -= bytes(act[j]);
         act[j] = Tensor();
       }
   }
   std::vector<Tensor> out;
-  for (int o : graph_.outputs) out.push_back(act[o]);
+  for (int o : wanted) out.push_back(act[o]);
   return out;
 }
 

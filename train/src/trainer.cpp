@@ -114,7 +114,7 @@ void write_text_atomic(const fs::path& path, const std::string& text) {
 struct EpochRow {
   int epoch;
   double box, obj, cls, seg, lr;
-  double p, r, f1, map50, map, mask_map50, mask_map, miou;
+  double p, r, f1, map50, map, mask_p, mask_r, mask_f1, mask_map50, mask_map, miou;
   std::vector<double> class_iou;
   double fitness;
   double img_per_s;
@@ -123,6 +123,7 @@ struct EpochRow {
 json row_json(const EpochRow& r) {
   return {{"epoch", r.epoch}, {"train/box", r.box}, {"train/obj", r.obj}, {"train/cls", r.cls}, {"train/seg", r.seg},
           {"lr", r.lr}, {"P", r.p}, {"R", r.r}, {"F1", r.f1}, {"mAP50", r.map50}, {"mAP50-95", r.map},
+          {"mask_P", r.mask_p}, {"mask_R", r.mask_r}, {"mask_F1", r.mask_f1},
           {"mask_mAP50", r.mask_map50}, {"mask_mAP50-95", r.mask_map}, {"mIoU", r.miou}, {"IoU", r.class_iou},
           {"fitness", r.fitness}, {"img_per_s", r.img_per_s}};
 }
@@ -134,6 +135,7 @@ EpochRow row_from_json(const json& j) {
   r.box = num(j["train/box"]), r.obj = num(j["train/obj"]), r.cls = num(j["train/cls"]), r.seg = num(j["train/seg"]);
   r.lr = num(j["lr"]), r.p = num(j["P"]), r.r = num(j["R"]), r.f1 = num(j["F1"]), r.map50 = num(j["mAP50"]);
   r.map = num(j["mAP50-95"]), r.mask_map50 = num(j["mask_mAP50"]), r.mask_map = num(j["mask_mAP50-95"]);
+  r.mask_p = num(j["mask_P"]), r.mask_r = num(j["mask_R"]), r.mask_f1 = num(j["mask_F1"]);
   r.miou = num(j["mIoU"]);
   for (auto& v : j["IoU"]) r.class_iou.push_back(num(v));
   r.fitness = num(j["fitness"]), r.img_per_s = num(j["img_per_s"]);
@@ -142,14 +144,16 @@ EpochRow row_from_json(const json& j) {
 
 void write_results(const fs::path& dir, const std::vector<EpochRow>& rows, const std::vector<std::string>& names) {
   std::ostringstream csv;
-  csv << "epoch,train/box,train/obj,train/cls,train/seg,lr,P,R,F1,mAP50,mAP50-95,mask_mAP50,mask_mAP50-95,mIoU";
+  csv << "epoch,train/box,train/obj,train/cls,train/seg,lr,P,R,F1,mAP50,mAP50-95,mask_P,mask_R,mask_F1,mask_mAP50,"
+         "mask_mAP50-95,mIoU";
   for (auto& n : names) csv << ",IoU/" << n;
   csv << ",fitness,img_per_s\n";
   json arr = json::array();
   for (const auto& r : rows) {
     char b[512];
-    std::snprintf(b, sizeof b, "%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g", r.epoch, r.box, r.obj,
-                  r.cls, r.seg, r.lr, r.p, r.r, r.f1, r.map50, r.map, r.mask_map50, r.mask_map, r.miou);
+    std::snprintf(b, sizeof b, "%d,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g", r.epoch,
+                  r.box, r.obj, r.cls, r.seg, r.lr, r.p, r.r, r.f1, r.map50, r.map, r.mask_p, r.mask_r, r.mask_f1,
+                  r.mask_map50, r.mask_map, r.miou);
     csv << b;
     for (size_t c = 0; c < names.size(); ++c) csv << "," << (c < r.class_iou.size() ? r.class_iou[c] : 0.0);
     csv << "," << r.fitness << "," << r.img_per_s << "\n";
@@ -384,7 +388,7 @@ TrainSummary train(const TrainOptions& opt_in) {
                     std::string(width - fill, ' ').c_str(), st.sums[0] / st.seen, st.sums[1] / st.seen,
                     st.sums[2] / st.seen, st.sums[3] / st.seen, ips, hms((nb - done) * h.batch / std::max(ips, 1e-9)).c_str());
       bar.update(line, static_cast<double>(done) / nb, done == nb);
-      if (opt.stop_flag && opt.stop_flag->load()) {
+      if ((opt.stop_flag && opt.stop_flag->load()) || (opt.should_stop && opt.should_stop(st.epoch, st.batch))) {
         ++st.batch;
         bar.end_line();
         save_checkpoint(/*with_grads=*/true);
@@ -422,6 +426,7 @@ TrainSummary train(const TrainOptions& opt_in) {
       vbar.end_line();
       row.p = v.box.mp, row.r = v.box.mr, row.f1 = v.box.mf1, row.map50 = v.box.map50, row.map = v.box.map;
       row.mask_map50 = v.mask.map50, row.mask_map = v.mask.map, row.miou = v.miou, row.class_iou = v.class_iou;
+      row.mask_p = v.mask.mp, row.mask_r = v.mask.mr, row.mask_f1 = v.mask.mf1;
       row.fitness = v.fitness();
       plot_pr_curves((out / "PR_curve.png").string(), v.box, mcfg.names);
       plot_confusion((out / "confusion_matrix.png").string(), v.confusion, mcfg.names);
@@ -433,6 +438,7 @@ TrainSummary train(const TrainOptions& opt_in) {
                    row.mask_map50, row.miou, row.img_per_s, v.seconds);
     } else {
       row.p = row.r = row.f1 = row.map50 = row.map = row.mask_map50 = row.mask_map = row.miou = NAN;
+      row.mask_p = row.mask_r = row.mask_f1 = NAN;
       row.fitness = NAN;
       std::fprintf(stderr, "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | %.1f img/s\n", row.epoch, h.epochs, row.box,
                    row.obj, row.cls, row.seg, row.img_per_s);

@@ -25,6 +25,8 @@ class InferModel {
   // x (B,3,H,W) float32 in [0,1], H and W multiples of 32. Outputs in graph order
   // (det.0, det.1, det.2[, seg]); names in graph().output_names.
   std::vector<nn::Tensor> run(nn::Context& ctx, const nn::Tensor& x) const;
+  // The outputs of the given nodes (graph().nodes indices); stops after the last one needed.
+  std::vector<nn::Tensor> run_nodes(nn::Context& ctx, const nn::Tensor& x, const std::vector<int>& nodes) const;
 
   const Graph& graph() const { return graph_; }
   // Peak bytes of live activations in the last run (for memory reports).

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <atomic>
+#include <functional>
 #include <string>
 
 #include "aerolite/train/train_config.h"
@@ -30,6 +31,8 @@ struct TrainOptions {
   // Set asynchronously (SIGINT/SIGTERM): the trainer stops after the current batch and saves a
   // resumable checkpoint. Owned by the caller.
   std::atomic<bool>* stop_flag = nullptr;
+  // Asked after every batch (epoch and batch are 0-based); true stops as the flag does (tests).
+  std::function<bool(int epoch, int batch)> should_stop;
 };
 
 enum class TrainStatus { Finished = 0, Interrupted = 130, NonFinite = 3 };

@@ -1,0 +1,164 @@
+// The training loop end to end: learning (a small model overfits a handful of images), exact
+// resume after an interruption, and the stop on a non-finite loss.
+#include <nlohmann/json.hpp>
+
+#include <catch2/catch.hpp>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "aerolite/train/trainer.h"
+#include "aerolite/weights.h"
+#include "nn/safetensors.h"
+#include "toy_dataset.h"
+
+using namespace aerolite;
+namespace fs = std::filesystem;
+using Catch::Matchers::Contains;
+
+namespace {
+
+fs::path temp_dir(const std::string& name) {
+  fs::path p = fs::temp_directory_path() / ("aerolite_" + name);
+  fs::remove_all(p);
+  fs::create_directories(p);
+  return p;
+}
+
+// A tiny AeroLite-MDNet: width 1/16 (8..64 channels), every module of the paper present.
+fs::path tiny_model(const fs::path& dir) {
+  ModelConfig c;
+  c.width_multiple = 0.0625;
+  c.imgsz = 128;
+  std::ofstream(dir / "tiny.json") << c.to_json_text();
+  return dir / "tiny.json";
+}
+
+TrainConfig overfit_hyp(int epochs) {
+  TrainConfig h;
+  h.epochs = epochs;
+  h.batch = 4;
+  h.nbs = 4;
+  h.imgsz = 128;
+  h.workers = 2;
+  h.threads = 2;
+  h.lr0 = 0.01;
+  h.lrf = 0.1;
+  h.warmup_epochs = 0;
+  h.hsv_h = h.hsv_s = h.hsv_v = 0;
+  h.translate = h.scale = 0;
+  h.fliplr = 0;
+  h.mosaic = 0;
+  h.val_every = epochs;
+  h.plot_images = 4;
+  return h;
+}
+
+nlohmann::json last_row(const fs::path& run) {
+  std::ifstream f(run / "results.json");
+  REQUIRE(f);
+  return nlohmann::json::parse(f)["epochs"].back();
+}
+
+}  // namespace
+
+TEST_CASE("a small model overfits a handful of synthetic images (box mAP50 >= 0.9)", "[train][learning]") {
+  const fs::path dir = temp_dir("overfit");
+  make_toy_dataset(dir / "data", 8, 128, 7);
+  TrainOptions o;
+  o.data = (dir / "data").string();
+  o.model_cfg = tiny_model(dir).string();
+  o.out_dir = (dir / "run").string();
+  o.hyp = overfit_hyp(40);
+  o.progress = false;
+  TrainSummary s = train(o);
+  REQUIRE(s.status == TrainStatus::Finished);
+  const auto r = last_row(dir / "run");
+  INFO("last epoch: " << r.dump());
+  CHECK(r["mAP50"].get<double>() >= 0.9);
+  // The loss went down and every artefact a person looks at is there.
+  std::ifstream f(dir / "run" / "results.json");
+  auto rows = nlohmann::json::parse(f)["epochs"];
+  CHECK(rows.back()["train/box"].get<double>() < rows.front()["train/box"].get<double>());
+  for (const char* file : {"results.csv", "results.png", "PR_curve.png", "confusion_matrix.png", "val_predictions.png",
+                           "weights/last.safetensors", "weights/best.safetensors", "weights/last.state.safetensors",
+                           "hyp.json", "model.json"})
+    CHECK(fs::exists(dir / "run" / file));
+}
+
+TEST_CASE("resume after an interruption continues bit for bit", "[train][resume]") {
+  const fs::path dir = temp_dir("resume");
+  make_toy_dataset(dir / "data", 6, 64, 3);
+  TrainOptions o;
+  o.data = (dir / "data").string();
+  o.model_cfg = tiny_model(dir).string();
+  o.hyp = overfit_hyp(3);
+  o.hyp.imgsz = 64;
+  o.hyp.batch = 2;
+  o.hyp.nbs = 4;  // accumulation over 2 batches: the interruption falls between optimiser steps
+  o.hyp.mosaic = 1.0;
+  o.hyp.fliplr = 0.5;
+  o.hyp.val_every = 1;
+  o.progress = false;
+  // Uninterrupted run.
+  o.out_dir = (dir / "a").string();
+  REQUIRE(train(o).status == TrainStatus::Finished);
+  // Interrupted in the middle of epoch 2 (after its first batch, with a pending accumulated gradient).
+  o.out_dir = (dir / "b").string();
+  o.should_stop = [](int epoch, int batch) { return epoch == 1 && batch == 0; };
+  TrainSummary s = train(o);
+  REQUIRE(s.status == TrainStatus::Interrupted);
+  CHECK_THAT(s.message, Contains("--resume"));
+  TrainOptions r;
+  r.resume = (dir / "b").string();
+  r.progress = false;
+  REQUIRE(train(r).status == TrainStatus::Finished);
+  // Same EMA weights, same optimiser state, same per-epoch losses and metrics.
+  nn::TensorFile wa = nn::load_safetensors((dir / "a" / "weights" / "last.state.safetensors").string());
+  nn::TensorFile wb = nn::load_safetensors((dir / "b" / "weights" / "last.state.safetensors").string());
+  REQUIRE(wa.tensors.size() == wb.tensors.size());
+  for (auto& [name, t] : wa.tensors) {
+    INFO(name);
+    REQUIRE(wb.has(name));
+    CHECK(t.to_vector() == wb.get(name).to_vector());
+  }
+  std::ifstream fa(dir / "a" / "results.json"), fb(dir / "b" / "results.json");
+  auto ra = nlohmann::json::parse(fa)["epochs"], rb = nlohmann::json::parse(fb)["epochs"];
+  REQUIRE(ra.size() == 3);
+  REQUIRE(rb.size() == 3);
+  for (size_t e = 0; e < 3; ++e)
+    for (const char* k : {"train/box", "train/obj", "train/cls", "train/seg", "mAP50", "mAP50-95", "mIoU"}) {
+      INFO("epoch " << e << " " << k);
+      CHECK(ra[e][k] == rb[e][k]);
+    }
+}
+
+TEST_CASE("a non-finite loss stops training with a clear message and keeps the last good checkpoint",
+          "[train][nan]") {
+  const fs::path dir = temp_dir("nan");
+  make_toy_dataset(dir / "data", 4, 64, 5);
+  TrainOptions o;
+  o.data = (dir / "data").string();
+  o.model_cfg = tiny_model(dir).string();
+  o.out_dir = (dir / "run").string();
+  o.hyp = overfit_hyp(1);
+  o.hyp.imgsz = 64;
+  o.hyp.batch = 2;
+  o.progress = false;
+  REQUIRE(train(o).status == TrainStatus::Finished);
+  const fs::path last = dir / "run" / "weights" / "last.safetensors";
+  const auto before = fs::last_write_time(last);
+  const auto bytes = fs::file_size(last);
+  // Poison one weight: the first forward pass produces NaN.
+  Graph g = build_graph(ModelConfig::load(o.model_cfg));
+  Weights w = load_weights(g, last.string());
+  w["detect.0.bias"].data<float>()[4] = NAN;
+  save_weights((dir / "nan.safetensors").string(), g, w);
+  o.init_weights = (dir / "nan.safetensors").string();
+  TrainSummary s = train(o);
+  CHECK(s.status == TrainStatus::NonFinite);
+  CHECK_THAT(s.message, Contains("non-finite loss") && Contains("epoch 1 batch 0") && Contains("kept"));
+  CHECK(fs::last_write_time(last) == before);
+  CHECK(fs::file_size(last) == bytes);
+  CHECK_NOTHROW(load_weights(g, last.string()));
+}

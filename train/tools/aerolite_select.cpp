@@ -1,0 +1,197 @@
+// aerolite-select: active data labelling (paper Algorithm 2). Picks the k unlabeled images that are
+// most different from what is labeled already: greedily, the pool image with the largest mean L2
+// distance to the labeled set (which then joins the labeled set), in pixel space or in the model's
+// feature space (global average of the backbone's SPPF output).
+//   aerolite-select --labeled A --pool B -k N [--space pixels|features --weights W --imgsz N] [--out LIST]
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include <opencv2/imgproc.hpp>
+
+#include "aerolite/data/coco.h"
+#include "aerolite/infer_model.h"
+#include "nn/safetensors.h"
+
+using namespace aerolite;
+namespace fs = std::filesystem;
+
+namespace {
+void usage(std::FILE* f) {
+  std::fprintf(f,
+               "usage: aerolite-select --labeled A --pool B -k N [options]\n"
+               "  --labeled A      labeled images: a folder, or a COCO annotation file (images from --labeled-images DIR)\n"
+               "  --pool B         unlabeled images: a folder\n"
+               "  -k N             how many to pick\n"
+               "  --space S        pixels (default: 32x32 RGB of the center crop) or features (needs --weights)\n"
+               "  --weights W      model weights for --space features   --imgsz N  model input (default 320)\n"
+               "  --out LIST       also write the picked paths, one per line (default: stdout only)\n");
+}
+
+std::vector<std::string> list_images(const std::string& dir) {
+  std::vector<std::string> v;
+  if (!fs::is_directory(dir)) throw nn::Error(dir + ": not a folder");
+  for (const auto& e : fs::recursive_directory_iterator(dir)) {
+    std::string ext = e.path().extension().string();
+    for (auto& ch : ext) ch = static_cast<char>(std::tolower(ch));
+    if (e.is_regular_file() && (ext == ".jpg" || ext == ".jpeg" || ext == ".png")) v.push_back(e.path().string());
+  }
+  std::sort(v.begin(), v.end());
+  return v;
+}
+
+cv::Mat center_square(const cv::Mat& rgb) {
+  const int s = std::min(rgb.cols, rgb.rows);
+  return rgb(cv::Rect((rgb.cols - s) / 2, (rgb.rows - s) / 2, s, s));
+}
+
+class Describer {
+ public:
+  Describer(const std::string& space, const std::string& weights, int imgsz) : space_(space), imgsz_(imgsz) {
+    if (space_ == "features") {
+      if (weights.empty()) throw nn::Error("--space features needs --weights");
+      nn::TensorFile wf = nn::load_safetensors(weights);
+      if (!wf.metadata.count("config")) throw nn::Error(weights + ": no model config in the metadata");
+      Graph g = build_graph(ModelConfig::from_json_text(wf.metadata.at("config"), weights));
+      for (size_t i = 0; i < g.nodes.size(); ++i)
+        if (g.nodes[i].module == "backbone.sppf") node_ = static_cast<int>(i);
+      model_ = std::make_unique<InferModel>(g, load_weights(g, weights));
+    } else if (space_ != "pixels") {
+      throw nn::Error("--space must be pixels or features, got " + space_);
+    }
+  }
+  std::vector<float> operator()(const std::string& path) {
+    cv::Mat rgb = data::decode_image_rgb(path);
+    const int side = space_ == "pixels" ? 32 : imgsz_;
+    cv::Mat small;
+    cv::resize(center_square(rgb), small, cv::Size(side, side), 0, 0, cv::INTER_AREA);
+    if (space_ == "pixels") {
+      std::vector<float> v;
+      small.reshape(1, 1).convertTo(small, CV_32F, 1.0 / 255);
+      v.assign(small.ptr<float>(), small.ptr<float>() + small.total());
+      return v;
+    }
+    nn::Tensor x = nn::Tensor::empty({1, 3, side, side});
+    for (int y = 0; y < side; ++y)
+      for (int xx = 0; xx < side; ++xx)
+        for (int c = 0; c < 3; ++c) x.data<float>()[(c * side + y) * side + xx] = small.at<cv::Vec3b>(y, xx)[c] / 255.f;
+    nn::Tensor f = model_->run_nodes(ctx_, x, {node_})[0];  // (1, C, h, w)
+    const int64_t C = f.size(1), hw = f.size(2) * f.size(3);
+    std::vector<float> v(C, 0.f);
+    for (int64_t c = 0; c < C; ++c)
+      for (int64_t i = 0; i < hw; ++i) v[c] += f.data<float>()[c * hw + i] / hw;
+    return v;
+  }
+
+ private:
+  std::string space_;
+  int imgsz_;
+  int node_ = -1;
+  std::unique_ptr<InferModel> model_;
+  nn::Context ctx_{2};
+};
+
+double l2(const std::vector<float>& a, const std::vector<float>& b) {
+  double s = 0;
+  for (size_t i = 0; i < a.size(); ++i) s += (a[i] - b[i]) * static_cast<double>(a[i] - b[i]);
+  return std::sqrt(s);
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string labeled, labeled_images, pool, space = "pixels", weights, out;
+  int k = 0, imgsz = 320;
+  for (int i = 1; i < argc; ++i) {
+    std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "aerolite-select: %s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--labeled") labeled = next();
+    else if (a == "--labeled-images") labeled_images = next();
+    else if (a == "--pool") pool = next();
+    else if (a == "-k" || a == "--k") k = std::atoi(next().c_str());
+    else if (a == "--space") space = next();
+    else if (a == "--weights") weights = next();
+    else if (a == "--imgsz") imgsz = std::atoi(next().c_str());
+    else if (a == "--out") out = next();
+    else if (a == "-h" || a == "--help") {
+      usage(stdout);
+      return 0;
+    } else {
+      std::fprintf(stderr, "aerolite-select: unknown argument '%s'\n", a.c_str());
+      usage(stderr);
+      return 2;
+    }
+  }
+  if (labeled.empty() || pool.empty() || k <= 0) {
+    usage(stderr);
+    return 2;
+  }
+  try {
+    std::vector<std::string> lab;
+    if (fs::is_directory(labeled)) {
+      lab = list_images(labeled);
+    } else {
+      if (labeled_images.empty()) throw nn::Error("--labeled " + labeled + " is a COCO file: pass --labeled-images DIR");
+      data::CocoOptions co;
+      co.unknown_categories_fatal = false;
+      for (const auto& im : data::load_coco(labeled, labeled_images, co).images) lab.push_back(im.path);
+    }
+    const std::vector<std::string> cand = list_images(pool);
+    if (cand.empty()) throw nn::Error(pool + ": no images");
+    Describer describe(space, weights, imgsz);
+    std::vector<std::vector<float>> lf, pf;
+    for (size_t i = 0; i < lab.size(); ++i) {
+      lf.push_back(describe(lab[i]));
+      std::fprintf(stderr, "\rdescribing labeled %zu/%zu", i + 1, lab.size());
+    }
+    std::fprintf(stderr, "\n");
+    for (size_t i = 0; i < cand.size(); ++i) {
+      pf.push_back(describe(cand[i]));
+      std::fprintf(stderr, "\rdescribing pool %zu/%zu", i + 1, cand.size());
+    }
+    std::fprintf(stderr, "\n");
+    // mean distance of each pool image to the labeled set, updated as picks join it
+    std::vector<double> sum(cand.size(), 0.0);
+    size_t n = lf.size();
+    for (size_t j = 0; j < cand.size(); ++j)
+      for (const auto& f : lf) sum[j] += l2(pf[j], f);
+    std::vector<bool> taken(cand.size(), false);
+    std::vector<std::string> picked;
+    for (int r = 0; r < k && picked.size() < cand.size(); ++r) {
+      size_t best = cand.size();
+      double bv = -1;
+      for (size_t j = 0; j < cand.size(); ++j) {
+        if (taken[j]) continue;
+        // With nothing labeled yet, start from the image farthest from the pool's mean.
+        const double v = n ? sum[j] / n : l2(pf[j], std::vector<float>(pf[j].size(), 0.f));
+        if (v > bv) bv = v, best = j;
+      }
+      taken[best] = true;
+      picked.push_back(cand[best]);
+      std::printf("%s\t%.6f\n", cand[best].c_str(), bv);
+      for (size_t j = 0; j < cand.size(); ++j) sum[j] += l2(pf[j], pf[best]);
+      ++n;
+    }
+    if (!out.empty()) {
+      const std::string tmp = out + ".tmp";
+      {
+        std::ofstream o(tmp);
+        for (auto& p : picked) o << p << "\n";
+        if (!o) throw nn::Error("cannot write " + tmp);
+      }
+      fs::rename(tmp, out);
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "aerolite-select: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

@@ -1,0 +1,130 @@
+// aerolite-val: the validation metrics of aerolite-train on any COCO dataset.
+//   aerolite-val --weights W.safetensors (--data DATA | --coco ANN.json --images DIR) [options]
+#include <nlohmann/json.hpp>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include "aerolite/train/plots.h"
+#include "aerolite/train/trainer.h"
+#include "aerolite/train/validator.h"
+#include "nn/safetensors.h"
+
+using namespace aerolite;
+namespace fs = std::filesystem;
+
+namespace {
+void usage(std::FILE* f) {
+  std::fprintf(f,
+               "usage: aerolite-val --weights W.safetensors (--data DATA | --coco ANN.json --images DIR) [options]\n"
+               "  --data DATA     dataset folder or JSON (as aerolite-train; its val split is used)\n"
+               "  --coco/--images a COCO annotation file and its image folder\n"
+               "  --imgsz N       input size (default 640)   --batch N (default 8)   --threads T (default 2)\n"
+               "  --conf C        confidence threshold (default 0.001)   --iou I  NMS IoU (default 0.6)\n"
+               "  --out DIR       writes metrics.json, predictions.json (COCO results) and plots (default runs/val)\n");
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string weights, data, coco, images, out = "runs/val";
+  int imgsz = 640, batch = 8, threads = 2;
+  float conf = 0.001f, iou = 0.6f;
+  for (int i = 1; i < argc; ++i) {
+    std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "aerolite-val: %s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--weights") weights = next();
+    else if (a == "--data") data = next();
+    else if (a == "--coco") coco = next();
+    else if (a == "--images") images = next();
+    else if (a == "--imgsz") imgsz = std::atoi(next().c_str());
+    else if (a == "--batch") batch = std::atoi(next().c_str());
+    else if (a == "--threads") threads = std::atoi(next().c_str());
+    else if (a == "--conf") conf = std::stof(next());
+    else if (a == "--iou") iou = std::stof(next());
+    else if (a == "--out") out = next();
+    else if (a == "-h" || a == "--help") {
+      usage(stdout);
+      return 0;
+    } else {
+      std::fprintf(stderr, "aerolite-val: unknown argument '%s'\n", a.c_str());
+      usage(stderr);
+      return 2;
+    }
+  }
+  if (weights.empty() || (data.empty() && (coco.empty() || images.empty()))) {
+    usage(stderr);
+    return 2;
+  }
+  try {
+    if (imgsz <= 0 || imgsz % 32) throw nn::Error("--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
+    nn::TensorFile wf = nn::load_safetensors(weights);
+    if (!wf.metadata.count("config")) throw nn::Error(weights + ": no model config in the metadata");
+    const ModelConfig cfg = ModelConfig::from_json_text(wf.metadata.at("config"), weights);
+    const Graph g = build_graph(cfg);
+    const Weights w = load_weights(g, weights);
+    if (!data.empty()) {
+      const DatasetPaths p = DatasetPaths::resolve(data);
+      coco = p.val_annotations, images = p.val_images;
+    }
+    data::CocoOptions co;
+    co.class_names = cfg.names;
+    auto ds = std::make_shared<const data::CocoDataset>(data::load_coco(coco, images, co));
+    for (const auto& m : ds->warnings) std::fprintf(stderr, "warning: %s\n", m.c_str());
+    data::PipelineConfig pc;
+    pc.imgsz = imgsz;
+    pc.augment = false;
+    const data::Pipeline pipe(ds, pc);
+    nn::Context ctx(threads);
+    const InferModel model(g, w);
+    ValOptions vo;
+    vo.batch = batch, vo.conf = conf, vo.iou = iou, vo.collect_predictions = true, vo.keep_images = 8;
+    ValResult v = validate(ctx, model, pipe, vo, [](int d, int t) {
+      std::fprintf(stderr, "\rvalidating %d/%d", d, t);
+      if (d == t) std::fprintf(stderr, "\n");
+    });
+    fs::create_directories(out);
+    std::printf("%-10s %7s %7s %7s %7s %7s %9s %9s %7s\n", "class", "labels", "P", "R", "F1", "mAP50", "mAP50-95",
+                "maskmAP", "IoU");
+    for (size_t c = 0; c < v.box.classes.size(); ++c) {
+      const int k = v.box.classes[c];
+      const double mm = v.has_mask && c < v.mask.ap.size() ? [&] {
+        double s = 0;
+        for (double x : v.mask.ap[c]) s += x;
+        return s / kIouThresholds;
+      }() : 0.0;
+      std::printf("%-10s %7s %7.3f %7.3f %7.3f %7.3f %9.3f %9.3f %7.3f\n", cfg.names[k].c_str(), "", v.box.p[c], v.box.r[c],
+                  v.box.f1[c], v.box.ap[c][0], [&] {
+                    double s = 0;
+                    for (double x : v.box.ap[c]) s += x;
+                    return s / kIouThresholds;
+                  }(), mm, k < static_cast<int>(v.class_iou.size()) ? v.class_iou[k] : 0.0);
+    }
+    std::printf("%-10s %7d %7.3f %7.3f %7.3f %7.3f %9.3f %9.3f %7.3f   (%d images, %.1f s)\n", "all", v.labels, v.box.mp,
+                v.box.mr, v.box.mf1, v.box.map50, v.box.map, v.mask.map, v.miou, v.images, v.seconds);
+    nlohmann::json m = {{"images", v.images}, {"labels", v.labels}, {"P", v.box.mp}, {"R", v.box.mr}, {"F1", v.box.mf1},
+                        {"mAP50", v.box.map50}, {"mAP50-95", v.box.map}, {"mask_mAP50", v.mask.map50},
+                        {"mask_mAP50-95", v.mask.map}, {"IoU", v.class_iou}, {"mIoU", v.miou}, {"classes", cfg.names}};
+    std::ofstream(fs::path(out) / "metrics.json") << m.dump(1);
+    std::ofstream pj(fs::path(out) / "predictions.json");
+    pj << "[";
+    for (size_t i = 0; i < v.predictions_json.size(); ++i) pj << (i ? ",\n" : "\n") << v.predictions_json[i];
+    pj << "\n]\n";
+    plot_pr_curves((fs::path(out) / "PR_curve.png").string(), v.box, cfg.names);
+    plot_confusion((fs::path(out) / "confusion_matrix.png").string(), v.confusion, cfg.names);
+    plot_val_images((fs::path(out) / "val_predictions.png").string(), v.kept, cfg.names);
+    std::fprintf(stderr, "aerolite-val: wrote %s/metrics.json, predictions.json (%zu detections) and plots\n", out.c_str(),
+                 v.predictions_json.size());
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "aerolite-val: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
