@@ -3,6 +3,8 @@
 #include <nlohmann/json.hpp>
 
 #include <catch2/catch.hpp>
+
+#include "test_util.h"
 #include <cmath>
 
 #include "aerolite/train/loss.h"
@@ -13,16 +15,7 @@ using namespace aerolite;
 namespace {
 const std::string kFixtures = AEROLITE_FIXTURE_DIR;
 
-double rel_error(const nn::Tensor& ours, const nn::Tensor& ref) {
-  REQUIRE(ours.numel() == ref.numel());
-  const auto a = ours.to_vector(), b = ref.to_vector();
-  double num = 0, den = 0;
-  for (size_t i = 0; i < a.size(); ++i) {
-    num = std::max(num, std::abs(a[i] - b[i]));
-    den = std::max(den, std::abs(b[i]));
-  }
-  return den == 0 ? num : num / den;
-}
+using testutil::rel_error;
 
 struct DetFixture {
   nn::TensorFile f;

@@ -3,6 +3,8 @@
 #include <nlohmann/json.hpp>
 
 #include <catch2/catch.hpp>
+
+#include "test_util.h"
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
@@ -22,16 +24,7 @@ namespace {
 const std::string kFixtures = AEROLITE_FIXTURE_DIR;
 const std::string kDefaultConfig = std::string(AEROLITE_SOURCE_DIR) + "/models/aerolite-mdnet.json";
 
-double rel_error(const nn::Tensor& ours, const nn::Tensor& ref) {
-  REQUIRE(ours.shape() == ref.shape());
-  const auto a = ours.to_vector(), b = ref.to_vector();
-  double num = 0, den = 0;
-  for (size_t i = 0; i < a.size(); ++i) {
-    num = std::max(num, std::abs(a[i] - b[i]));
-    den = std::max(den, std::abs(b[i]));
-  }
-  return num / std::max(den, 1e-30);
-}
+using testutil::rel_error;
 
 // Random weights that keep activations alive: non-trivial BN statistics and offsets.
 Weights lively_weights(const Graph& g, nn::Context& ctx) {

@@ -6,6 +6,8 @@
 #include <nlohmann/json.hpp>
 
 #include <catch2/catch.hpp>
+
+#include "test_util.h"
 #include <cmath>
 
 #include "nn/ops.h"
@@ -24,16 +26,7 @@ TensorFile fixture(const std::string& name) {
 }
 nlohmann::json params_of(const TensorFile& f) { return nlohmann::json::parse(f.metadata.at("params")); }
 
-double rel_error(const Tensor& ours, const Tensor& ref) {
-  REQUIRE(ours.numel() == ref.numel());
-  const auto a = ours.to_vector(), b = ref.to_vector();
-  double num = 0, den = 0;
-  for (size_t i = 0; i < a.size(); ++i) {
-    num = std::max(num, std::abs(a[i] - b[i]));
-    den = std::max(den, std::abs(b[i]));
-  }
-  return num / std::max(den, 1e-30);
-}
+using testutil::rel_error;
 
 #define CHECK_CLOSE(ours, ref, tol)                                   \
   do {                                                                \

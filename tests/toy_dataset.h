@@ -1,6 +1,6 @@
 // A small synthetic COCO dataset drawn with OpenCV for training tests: big, clear shapes so a tiny
 // model can overfit it in seconds. Nest: a white 1:2 box; QR code: a dark square with white
-// modules on the nest; houses: grey quadrilaterals. Written as the aerolite-synth layout
+// modules on the left part of the nest; houses: grey quadrilaterals. Written as the aerolite-synth layout
 // (annotations/instances_{train,val}.json, images/{train,val}/), with train == val.
 #pragma once
 
@@ -46,14 +46,15 @@ inline void make_toy_dataset(const std::filesystem::path& root, int n, int size,
       cv::fillConvexPoly(img, ip, cv::Scalar(150, 150, 160), cv::LINE_8);
       add(id, 3, hp);
     }
-    // The nest, 1:2, somewhere in the lower right, with a QR code on it.
-    const float nw = static_cast<float>(U(0.22, 0.32) * size), nh = nw / 2;
+    // The nest, 1:2, somewhere in the lower right, with a QR code on its left part (off the nest's
+    // center, so the two objects do not share the anchor cells of a 128-pixel image).
+    const float nw = static_cast<float>(U(0.3, 0.4) * size), nh = nw / 2;
     const float nx = static_cast<float>(U(0.45, 0.95) * size - nw), ny = static_cast<float>(U(0.5, 0.95) * size - nh);
     std::vector<cv::Point2f> np = {{nx, ny}, {nx + nw, ny}, {nx + nw, ny + nh}, {nx, ny + nh}};
     std::vector<cv::Point> inp(np.begin(), np.end());
     cv::fillConvexPoly(img, inp, cv::Scalar(245, 245, 245), cv::LINE_8);
     add(id, 1, np);
-    const float q = nh * 0.7f, qx = nx + nw * 0.5f - q / 2, qy = ny + (nh - q) / 2;
+    const float q = nh * 0.7f, qx = nx + nw * 0.08f, qy = ny + (nh - q) / 2;
     std::vector<cv::Point2f> qp = {{qx, qy}, {qx + q, qy}, {qx + q, qy + q}, {qx, qy + q}};
     std::vector<cv::Point> iqp(qp.begin(), qp.end());
     cv::fillConvexPoly(img, iqp, cv::Scalar(20, 20, 20), cv::LINE_8);

@@ -152,15 +152,18 @@ void plot_val_images(const std::string& path, const std::vector<ValImage>& image
       cv::addWeighted(bgr, 0.6, tint, 0.4, 0, blended);
       blended.copyTo(bgr, v.pred_masks[c]);
     }
-    for (const auto& b : v.labels)
-      cv::rectangle(bgr, cv::Point(b.x1, b.y1), cv::Point(b.x2, b.y2), {255, 255, 255}, 1, cv::LINE_AA);
-    for (const auto& d : v.dets) {
-      cv::rectangle(bgr, cv::Point(d.x1, d.y1), cv::Point(d.x2, d.y2), color(d.cls), 2, cv::LINE_AA);
-      const std::string s = (d.cls < static_cast<int>(names.size()) ? names[d.cls] : std::to_string(d.cls)) + " " + fmt(d.score);
-      text(bgr, s, {static_cast<int>(d.x1) + 2, std::max(12, static_cast<int>(d.y1) - 4)}, 0.5, color(d.cls), 1);
-    }
+    // Draw at the tile's resolution so text stays legible whatever the input size.
     cv::Mat small;
     cv::resize(bgr, small, cv::Size(tile, tile), 0, 0, cv::INTER_AREA);
+    const double k = static_cast<double>(tile) / bgr.cols;
+    auto P = [k](float x, float y) { return cv::Point(static_cast<int>(x * k), static_cast<int>(y * k)); };
+    for (const auto& b : v.labels) cv::rectangle(small, P(b.x1, b.y1), P(b.x2, b.y2), {255, 255, 255}, 1, cv::LINE_AA);
+    for (const auto& d : v.dets) {
+      cv::rectangle(small, P(d.x1, d.y1), P(d.x2, d.y2), color(d.cls), 2, cv::LINE_AA);
+      const std::string s = (d.cls < static_cast<int>(names.size()) ? names[d.cls] : std::to_string(d.cls)) + " " + fmt(d.score);
+      const cv::Point at = P(d.x1, d.y1);
+      text(small, s, {at.x + 2, std::max(12, at.y - 4)}, 0.42, color(d.cls), 1);
+    }
     small.copyTo(grid(cv::Rect(static_cast<int>(i % cols) * tile, static_cast<int>(i / cols) * tile, tile, tile)));
   }
   text(grid, "white: labels; colour: predictions (score >= 0.25) and predicted masks", {6, grid.rows - 8}, 0.45,
