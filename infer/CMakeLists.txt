@@ -5,3 +5,9 @@ target_link_libraries(aerolite_infer PUBLIC aerolite_model nn_core)
 
 add_executable(aerolite-infer tools/aerolite_infer.cpp)
 target_link_libraries(aerolite-infer PRIVATE aerolite_infer)
+
+# Landing deviation decision, alert confirmation and warning metrics (SPEC section 4; docs/WARNING.md).
+# Decision code is standard-library only; nlohmann-json is used privately by the JSON writer.
+find_package(nlohmann_json 3 REQUIRED)
+target_sources(aerolite_infer PRIVATE src/deviation.cpp src/warning_metrics.cpp)
+target_link_libraries(aerolite_infer PRIVATE nlohmann_json::nlohmann_json)

@@ -25,20 +25,23 @@ fs::path temp_dir(const std::string& name) {
   return p;
 }
 
-// A tiny AeroLite-MDNet: width 1/16 (8..64 channels), every module of the paper present.
-fs::path tiny_model(const fs::path& dir) {
+// A small AeroLite-MDNet (every module of the paper present): width 1/16 (8..64 channels) for the
+// loop tests, 1/8 (8..128) for learning.
+fs::path tiny_model(const fs::path& dir, double width = 0.0625) {
   ModelConfig c;
-  c.width_multiple = 0.0625;
+  c.width_multiple = width;
   c.imgsz = 128;
   std::ofstream(dir / "tiny.json") << c.to_json_text();
   return dir / "tiny.json";
 }
 
+// Overfitting settings: no augmentation, no warm-up, lr 0.01 cosine to 0.001, and a larger
+// objectness gain (YOLOv5 scales it by (imgsz/640)^2, which is 0.04 at 128 px).
 TrainConfig overfit_hyp(int epochs) {
   TrainConfig h;
   h.epochs = epochs;
-  h.batch = 4;
-  h.nbs = 4;
+  h.batch = 8;
+  h.nbs = 8;
   h.imgsz = 128;
   h.workers = 2;
   h.threads = 2;
@@ -49,6 +52,7 @@ TrainConfig overfit_hyp(int epochs) {
   h.translate = h.scale = 0;
   h.fliplr = 0;
   h.mosaic = 0;
+  h.obj = 5;
   h.val_every = epochs;
   h.plot_images = 4;
   return h;
@@ -67,9 +71,9 @@ TEST_CASE("a small model overfits a handful of synthetic images (box mAP50 >= 0.
   make_toy_dataset(dir / "data", 8, 128, 7);
   TrainOptions o;
   o.data = (dir / "data").string();
-  o.model_cfg = tiny_model(dir).string();
+  o.model_cfg = tiny_model(dir, 0.125).string();
   o.out_dir = (dir / "run").string();
-  o.hyp = overfit_hyp(40);
+  o.hyp = overfit_hyp(300);
   o.progress = false;
   TrainSummary s = train(o);
   REQUIRE(s.status == TrainStatus::Finished);
