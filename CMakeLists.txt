@@ -34,6 +34,7 @@ add_subdirectory(libnn)
 add_subdirectory(models)
 add_subdirectory(infer)
 if(NOT AEROLITE_INFERENCE_ONLY)
+  add_subdirectory(data)
   add_subdirectory(train)
 endif()
 

@@ -219,7 +219,7 @@ TEST_CASE("houses only, polygon variant: inside a house mask vs inside its box o
   CHECK(notch.deviating);
 }
 
-TEST_CASE("houses only, box variant; any house containing the center counts", "[deviation]") {
+TEST_CASE("houses only, box variant: any house containing the center counts", "[deviation]") {
   DeviationConfig cfg;
   Decision in = decide(frame({obj(kClassHouse, 300, 300, 400, 400)}), cfg);
   CHECK(in.rule == Case::HousesOnly);
@@ -352,7 +352,7 @@ TEST_CASE("nothing recognised: deviating", "[deviation]") {
   CHECK(u.deviating);
 }
 
-TEST_CASE("low-score objects are ignored; the best-scoring nest is used", "[deviation]") {
+TEST_CASE("low-score objects are ignored, the best-scoring nest is used", "[deviation]") {
   DeviationConfig cfg;  // min_score 0.25
   // A far-off nest below the threshold does not trigger rule 1: the house rule decides.
   Decision h = decide(frame({centered(kClassNest, 600, 600, 50, 50, 0.2f), obj(kClassHouse, 200, 200, 440, 440, 0.9f)}), cfg);
@@ -598,7 +598,7 @@ TEST_CASE("AWD, ACC and FPR on three hand-made landings, overall and per stage",
   CHECK(j["per_landing"][1]["outcome"] == "false alarm");
 }
 
-TEST_CASE("missed and quiet landings; no AWD without an alerted onset; bad input", "[deviation][metrics]") {
+TEST_CASE("missed and quiet landings, no AWD without an alerted onset, bad input", "[deviation][metrics]") {
   LandingRecord M{"missed", 1.0, {rec(0, 1, false, N), rec(1, 1, true, N), rec(2, 2, true, N)}};
   LandingRecord Q{"quiet", std::nullopt, {rec(0, 1, false, N), rec(1, 1, false, N)}};
   const WarningMetrics m = compute_warning_metrics({M, Q});

@@ -181,7 +181,7 @@ TEST_CASE("float32 parameters match PyTorch float32 (SGD nesterov, Adam)", "[opt
   SECTION("Adam") { check_against_torch("optim_adam_f32.safetensors", kRtol32, kAtol32); }
 }
 
-TEST_CASE("two param groups with different lr / wd; params without grad are skipped", "[optim]") {
+TEST_CASE("two param groups with different lr and wd, params without grad are skipped", "[optim]") {
   // Fixture: group 0 = params {0, 2}, group 1 = param {1}; param 2 has no grad at steps 1 and 2,
   // so it must not move and (Adam) its step count lags behind param 0's.
   SECTION("SGD") { check_against_torch("optim_groups_sgd.safetensors", kRtol64, kAtol64); }

@@ -252,6 +252,7 @@ TrainSummary train(const TrainOptions& opt_in) {
   lc.workers = h.workers;
   lc.seed = h.seed;
   lc.start_epoch = st.epoch;
+  lc.start_batch = st.batch;  // a resumed epoch starts at the batch after the checkpoint
   data::BatchLoader loader(train_pipe, lc);
   int64_t nb = loader.batches_per_epoch();
   if (opt.max_batches > 0) nb = std::min<int64_t>(nb, opt.max_batches);
@@ -330,10 +331,6 @@ TrainSummary train(const TrainOptions& opt_in) {
     save_weights((out / "weights" / "last.safetensors").string(), graph, ema.tensor_map());
   };
 
-  // Skip the batches of a resumed epoch that were already trained (data only; cheap).
-  for (int k = 0; k < st.batch; ++k)
-    if (!loader.next()) throw nn::Error("resume: the epoch has fewer batches than the checkpoint says");
-
   Progress bar(opt.progress);
   TrainSummary summary;
   std::fprintf(stderr, "training %s (%s, %lld params) on %zu images, %lld batches/epoch of %d, %d epochs, out %s\n",
@@ -379,6 +376,7 @@ TrainSummary train(const TrainOptions& opt_in) {
       for (int k = 0; k < 4; ++k) st.sums[k] += parts[k];
       ++st.seen;
       images += b->images.size(0);
+      loader.recycle(std::move(*b));  // its buffers serve a later batch (no fresh page faults)
       const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
       const double ips = images / std::max(el, 1e-9);
       char line[256];
@@ -400,9 +398,10 @@ TrainSummary train(const TrainOptions& opt_in) {
         return summary;
       }
     }
-    // Drain the rest of the loader's epoch when max_batches cut it short.
-    while (static_cast<int64_t>(st.batch) < loader.batches_per_epoch() && loader.next()) ++st.batch;
-    if (st.batch >= loader.batches_per_epoch()) loader.next();  // consume the end-of-epoch marker
+    // End the loader's epoch (max_batches may have cut it short) without building skipped batches,
+    // and consume its end-of-epoch marker.
+    if (st.batch < loader.batches_per_epoch()) loader.skip_rest_of_epoch();
+    if (loader.next()) throw nn::Error("internal: the loader has more batches in the epoch than expected");
     bar.end_line();
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
     EpochRow row{};
