@@ -93,7 +93,7 @@ constexpr FramePrediction N = FramePrediction::NotDeviating, D = FramePrediction
 // ---------------------------------------------------------------------------------------------
 // Geometry
 
-TEST_CASE("convex hull: monotone chain drops interior, duplicate and collinear points", "[deviation][geometry]") {
+TEST_CASE("convex hull: monotone chain drops interior - duplicate and collinear points", "[deviation][geometry]") {
   const std::vector<Point2> pts{{0, 0}, {2, 0}, {4, 0}, {4, 4}, {0, 4}, {1, 1}, {2, 2}, {4, 4}, {0, 2}};
   const auto h = convex_hull(pts);
   REQUIRE(h.size() == 4);
@@ -152,7 +152,7 @@ TEST_CASE("rotating calipers equal the brute-force minimum on random point sets"
   CHECK(seg.h == 0);
 }
 
-TEST_CASE("point in polygon: non-convex polygons, boundary counts as inside", "[deviation][geometry]") {
+TEST_CASE("point in polygon: non-convex polygons - boundary counts as inside", "[deviation][geometry]") {
   const std::vector<Point2> L{{200, 200}, {440, 200}, {440, 260}, {260, 260}, {260, 440}, {200, 440}};
   CHECK(point_in_polygon(L, 220, 400));
   CHECK(point_in_polygon(L, 400, 220));
@@ -201,7 +201,7 @@ TEST_CASE("rasterised rotated nest mask: min-area rect recovers its size within 
 // ---------------------------------------------------------------------------------------------
 // Decision: houses only
 
-TEST_CASE("houses only, polygon variant: inside a house mask vs inside its box only", "[deviation]") {
+TEST_CASE("houses only - polygon variant: inside a house mask vs inside its box only", "[deviation]") {
   DeviationConfig cfg;
   // Triangle with x + y <= 700 contains (320, 320).
   Decision in = decide(frame({with_poly(kClassHouse, {{200, 200}, {500, 200}, {200, 500}})}), cfg);
@@ -219,7 +219,7 @@ TEST_CASE("houses only, polygon variant: inside a house mask vs inside its box o
   CHECK(notch.deviating);
 }
 
-TEST_CASE("houses only, box variant: any house containing the center counts", "[deviation]") {
+TEST_CASE("houses only - box variant: any house containing the center counts", "[deviation]") {
   DeviationConfig cfg;
   Decision in = decide(frame({obj(kClassHouse, 300, 300, 400, 400)}), cfg);
   CHECK(in.rule == Case::HousesOnly);
@@ -240,7 +240,7 @@ TEST_CASE("houses only, box variant: any house containing the center counts", "[
 // ---------------------------------------------------------------------------------------------
 // Decision: nest and QR code
 
-TEST_CASE("nest only: centered, offset by 0.4 l, 0.5 l (boundary) and 0.6 l", "[deviation]") {
+TEST_CASE("nest only: centered - offset by 0.4 l - 0.5 l (boundary) and 0.6 l", "[deviation]") {
   DeviationConfig cfg;  // delta 0.5
   Decision c = decide(frame({centered(kClassNest, 320, 320, 100, 50)}), cfg);
   CHECK(c.rule == Case::NestOrQr);
@@ -265,7 +265,7 @@ TEST_CASE("nest only: centered, offset by 0.4 l, 0.5 l (boundary) and 0.6 l", "[
   CHECK(o.target[1] == 320);
 }
 
-TEST_CASE("nest length comes from the mask's min-area rectangle, not the box", "[deviation]") {
+TEST_CASE("nest length comes from the mask's min-area rectangle - not the box", "[deviation]") {
   DeviationConfig cfg;
   // Rotated nest, length 100 (box 110 wide), centered at (375, 320): d = 55.
   ObservedObject nest = with_poly(kClassNest, rect345(375, 320, 50, 25));
@@ -352,7 +352,7 @@ TEST_CASE("nothing recognised: deviating", "[deviation]") {
   CHECK(u.deviating);
 }
 
-TEST_CASE("low-score objects are ignored, the best-scoring nest is used", "[deviation]") {
+TEST_CASE("low-score objects are ignored - the best-scoring nest is used", "[deviation]") {
   DeviationConfig cfg;  // min_score 0.25
   // A far-off nest below the threshold does not trigger rule 1: the house rule decides.
   Decision h = decide(frame({centered(kClassNest, 600, 600, 50, 50, 0.2f), obj(kClassHouse, 200, 200, 440, 440, 0.9f)}), cfg);
@@ -436,7 +436,7 @@ TEST_CASE("observations from ground truth: polygons (with crop offset) and boxes
 // ---------------------------------------------------------------------------------------------
 // Alert confirmation
 
-TEST_CASE("alert confirmer: fires after N consecutive deviating decisions, re-arms after N clean ones", "[deviation]") {
+TEST_CASE("alert confirmer: fires after N consecutive deviating decisions - re-arms after N clean ones", "[deviation]") {
   AlertConfirmer c(3);
   const std::vector<int> in{1, 1, 0, 1, 1, 1, 1, 1, 0, 0, 1, 0, 0, 0, 1, 1, 1, 1};
   const std::vector<int> fire{0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 0};
@@ -460,7 +460,7 @@ TEST_CASE("alert confirmer: fires after N consecutive deviating decisions, re-ar
 // ---------------------------------------------------------------------------------------------
 // Real-time protocol
 
-TEST_CASE("real-time protocol: 10 fps, 250 ms latency", "[deviation][realtime]") {
+TEST_CASE("real-time protocol: 10 fps - 250 ms latency", "[deviation][realtime]") {
   // Inference 0 on frame 0 at 0.00 s -> free at 0.25 (frames 1, 2 arrived meanwhile); inference 1
   // starts at 0.25 on the latest one, frame 2 -> 0.50; frame 5 (t = 0.5) -> 0.75; frame 7 -> 1.00;
   // frame 10 -> 1.25; frame 12 -> 1.50; frame 14 -> 1.75.
@@ -520,7 +520,7 @@ TEST_CASE("real-time protocol drives the confirmer and the per-frame predictions
 // ---------------------------------------------------------------------------------------------
 // Metrics
 
-TEST_CASE("AWD, ACC and FPR on three hand-made landings, overall and per stage", "[deviation][metrics]") {
+TEST_CASE("AWD - ACC and FPR on three hand-made landings - overall and per stage", "[deviation][metrics]") {
   // A: 1 fps, stages P1 P1 P2 P2 P3 P3 P4 P4 P5 P5, onset 4 s; predicted deviating from 5 s, alert
   //    at 6 s (delay 2 s, onset stage P3).
   // B: no deviation; false positives at 1 s and 8 s, each inherited by the next (skipped) frame;
@@ -598,7 +598,7 @@ TEST_CASE("AWD, ACC and FPR on three hand-made landings, overall and per stage",
   CHECK(j["per_landing"][1]["outcome"] == "false alarm");
 }
 
-TEST_CASE("missed and quiet landings, no AWD without an alerted onset, bad input", "[deviation][metrics]") {
+TEST_CASE("missed and quiet landings - no AWD without an alerted onset - bad input", "[deviation][metrics]") {
   LandingRecord M{"missed", 1.0, {rec(0, 1, false, N), rec(1, 1, true, N), rec(2, 2, true, N)}};
   LandingRecord Q{"quiet", std::nullopt, {rec(0, 1, false, N), rec(1, 1, false, N)}};
   const WarningMetrics m = compute_warning_metrics({M, Q});

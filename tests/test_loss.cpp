@@ -34,7 +34,7 @@ DetFixture det_fixture(const std::string& name) {
 }
 }  // namespace
 
-TEST_CASE("detection loss: YOLOv5 target assignment, loss parts and gradients", "[loss][torch]") {
+TEST_CASE("detection loss: YOLOv5 target assignment - loss parts and gradients", "[loss][torch]") {
   for (const char* name : {"loss_det_basic", "loss_det_empty", "loss_det_nc1"})
     for (nn::DType dt : {nn::DType::F64, nn::DType::F32}) {
       DYNAMIC_SECTION(name << " " << nn::dtype_name(dt)) {

@@ -26,7 +26,7 @@ TEST_CASE("compute_ap equals YOLOv5's 101-point interpolation", "[metrics]") {
   }
 }
 
-TEST_CASE("matching, AP, P/R/F1 and confusion matrix equal YOLOv5's on every case", "[metrics]") {
+TEST_CASE("matching - AP - P/R/F1 and confusion matrix equal YOLOv5's on every case", "[metrics]") {
   const nlohmann::json fx = fixture();
   for (auto& cs : fx["cases"]) {
     DYNAMIC_SECTION(cs["name"].get<std::string>()) {

@@ -55,7 +55,7 @@ ModelConfig small_config() {
 
 }  // namespace
 
-TEST_CASE("default model: tensor names and shapes equal the tensors file, 7,881,847 parameters", "[model]") {
+TEST_CASE("default model: tensor names and shapes equal the tensors file - 7881847 parameters", "[model]") {
   Graph g = build_graph(ModelConfig::load(kDefaultConfig));
   std::ifstream f(kFixtures + "/../aerolite-mdnet-tensors.txt");
   REQUIRE(f);
@@ -176,7 +176,7 @@ TEST_CASE("fused-BN inference equals unfused inference and the training executor
   }
 }
 
-TEST_CASE("save and load weights round trip, F16 storage included", "[model][weights]") {
+TEST_CASE("save and load weights round trip - F16 storage included", "[model][weights]") {
   nn::Context ctx(1, 3);
   Graph g = build_graph(small_config());
   Weights w = lively_weights(g, ctx);
@@ -301,7 +301,7 @@ void check_against_reference(const std::string& tag, nn::DType dt, Tolerances to
 }
 }  // namespace
 
-TEST_CASE("C++ model matches the PyTorch reference in float64: all 17 variants, outputs and gradients",
+TEST_CASE("C++ model matches the PyTorch reference in float64: all 17 variants - outputs and gradients",
           "[model][torch]") {
   const nn::Tensor x = fixture_input();
   const nn::TensorFile R = nn::load_safetensors(kFixtures + "/model_R.safetensors");

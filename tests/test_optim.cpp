@@ -163,25 +163,25 @@ void check_against_torch(const std::string& file, double rtol, double atol) {
 // ---------------------------------------------------------------------------------------------
 // Optimisers against PyTorch
 
-TEST_CASE("SGD matches torch.optim.SGD (momentum 0.9, wd 1e-2, float64)", "[optim]") {
+TEST_CASE("SGD matches torch.optim.SGD (momentum 0.9 - wd 1e-2 - float64)", "[optim]") {
   SECTION("nesterov off") { check_against_torch("optim_sgd.safetensors", kRtol64, kAtol64); }
   SECTION("nesterov on") { check_against_torch("optim_sgd_nesterov.safetensors", kRtol64, kAtol64); }
 }
 
-TEST_CASE("Adam matches torch.optim.Adam (betas 0.937/0.999, L2 wd 5e-4, float64)", "[optim]") {
+TEST_CASE("Adam matches torch.optim.Adam (betas 0.937/0.999 - L2 wd 5e-4 - float64)", "[optim]") {
   check_against_torch("optim_adam.safetensors", kRtol64, kAtol64);
 }
 
-TEST_CASE("AdamW matches torch.optim.AdamW (decoupled wd 0.05, float64)", "[optim]") {
+TEST_CASE("AdamW matches torch.optim.AdamW (decoupled wd 0.05 - float64)", "[optim]") {
   check_against_torch("optim_adamw.safetensors", kRtol64, kAtol64);
 }
 
-TEST_CASE("float32 parameters match PyTorch float32 (SGD nesterov, Adam)", "[optim]") {
+TEST_CASE("float32 parameters match PyTorch float32 (SGD nesterov - Adam)", "[optim]") {
   SECTION("SGD") { check_against_torch("optim_sgd_f32.safetensors", kRtol32, kAtol32); }
   SECTION("Adam") { check_against_torch("optim_adam_f32.safetensors", kRtol32, kAtol32); }
 }
 
-TEST_CASE("two param groups with different lr and wd, params without grad are skipped", "[optim]") {
+TEST_CASE("two param groups with different lr and wd - params without grad are skipped", "[optim]") {
   // Fixture: group 0 = params {0, 2}, group 1 = param {1}; param 2 has no grad at steps 1 and 2,
   // so it must not move and (Adam) its step count lags behind param 0's.
   SECTION("SGD") { check_against_torch("optim_groups_sgd.safetensors", kRtol64, kAtol64); }
@@ -198,7 +198,7 @@ TEST_CASE("two param groups with different lr and wd, params without grad are sk
   }
 }
 
-TEST_CASE("optimizer basics: zero_grad, skipping, initial_lr, validation", "[optim]") {
+TEST_CASE("optimizer basics: zero_grad - skipping - initial_lr - validation", "[optim]") {
   nn::Var a(nn::Tensor::from_data({3}, std::vector<double>{1, 2, 3}), true);
   nn::Var b(nn::Tensor::from_data({2}, std::vector<double>{4, 5}), true);
   nn::SGD opt({a, b}, 0.5, 0.9, 0.0, true);
@@ -315,7 +315,7 @@ TEST_CASE("optimizer state_dict round trip: resuming equals an uninterrupted run
   SECTION("AdamW through a safetensors file") { resume_case("optim_adamw.safetensors", true); }
 }
 
-TEST_CASE("optimizer load_state_dict: clear errors, nothing changed on failure", "[optim]") {
+TEST_CASE("optimizer load_state_dict: clear errors - nothing changed on failure", "[optim]") {
   OptCase c("optim_groups_adam.safetensors");
   auto opt = c.make();
   c.run(*opt, 0, 2, kRtol64, kAtol64);
@@ -383,7 +383,7 @@ TEST_CASE("LR lambdas: YOLOv5 one_cycle (cosine) and linear", "[optim]") {
   CHECK_THROWS_AS(nn::lr::cosine(0, 0.1), nn::Error);
 }
 
-TEST_CASE("np_interp, warm-up iterations and accumulate follow numpy / Python rounding", "[optim]") {
+TEST_CASE("np_interp - warm-up iterations and accumulate follow numpy / Python rounding", "[optim]") {
   CHECK(nn::np_interp(0, 0, 100, 0.1, 0.01) == 0.1);
   CHECK(nn::np_interp(100, 0, 100, 0.1, 0.01) == 0.01);
   CHECK(nn::np_interp(150, 0, 100, 0.1, 0.01) == 0.01);
@@ -406,7 +406,7 @@ TEST_CASE("np_interp, warm-up iterations and accumulate follow numpy / Python ro
   }
 }
 
-TEST_CASE("YOLOv5 warm-up: lr, momentum, accumulate and optimizer-step pattern per iteration", "[optim]") {
+TEST_CASE("YOLOv5 warm-up: lr - momentum - accumulate and optimizer-step pattern per iteration", "[optim]") {
   const auto f = nn::load_safetensors(fixture("optim_warmup.safetensors"));
   const int epochs = int(meta_num(f, "epochs")), nb = int(meta_num(f, "nb")), bs = int(meta_num(f, "batch_size"));
   const int nbs = int(meta_num(f, "nbs")), run_epochs = int(meta_num(f, "run_epochs"));
@@ -527,7 +527,7 @@ TEST_CASE("GradAccumulator stepping pattern", "[optim]") {
 // ---------------------------------------------------------------------------------------------
 // EMA
 
-TEST_CASE("ModelEMA matches YOLOv5 ModelEMA.update (float64 weight, float32 buffer)", "[optim]") {
+TEST_CASE("ModelEMA matches YOLOv5 ModelEMA.update (float64 weight - float32 buffer)", "[optim]") {
   const auto f = nn::load_safetensors(fixture("optim_ema.safetensors"));
   const int n = int(meta_num(f, "n_updates"));
   const char* names[2] = {"w", "bn.running_mean"};

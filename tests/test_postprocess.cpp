@@ -25,7 +25,7 @@ void set(std::vector<nn::Tensor>& m, int i, int a, int y, int x, std::array<floa
 }
 }  // namespace
 
-TEST_CASE("decoding follows YOLOv5: xy = (2s - 0.5 + cell) * stride, wh = (2s)^2 * anchor", "[postprocess]") {
+TEST_CASE("decoding follows YOLOv5: xy = (2s - 0.5 + cell) * stride - wh = (2s)^2 * anchor", "[postprocess]") {
   ModelConfig cfg;
   auto m = empty_maps(3);
   // Level 0 (stride 8), anchor 1 (16x30), cell (y=2, x=3); sigmoid(xy) = 0.5 -> offset 0.5; sigmoid(wh) = 0.5 -> 1x anchor.
@@ -43,7 +43,7 @@ TEST_CASE("decoding follows YOLOv5: xy = (2s - 0.5 + cell) * stride, wh = (2s)^2
   CHECK(k.y2 == Approx(cy + h / 2));
 }
 
-TEST_CASE("class-aware NMS, confidence threshold, multi-label and max_det", "[postprocess]") {
+TEST_CASE("class-aware NMS - confidence threshold - multi-label and max_det", "[postprocess]") {
   ModelConfig cfg;
   auto m = empty_maps(3);
   set(m, 0, 0, 4, 4, {0.5f, 0.5f, 0.5f, 0.5f, 0.95f}, {0.9f, 0.05f, 0.05f});  // class 0, score .855

@@ -209,7 +209,7 @@ const std::string kEntryW = R"({"dtype":"F32","shape":[2],"data_offsets":[0,8]})
 
 // ---------------------------------------------------------------------------------------------
 
-TEST_CASE("safetensors: F32 and F64 tensors round trip exactly, any layout", "[safetensors]") {
+TEST_CASE("safetensors: F32 and F64 tensors round trip exactly - any layout", "[safetensors]") {
   TempDir td;
   const std::string path = td.file("model.safetensors");
   std::mt19937_64 rng(7);

@@ -127,7 +127,7 @@ TEST_CASE("elementwise forward values match the formulas", "[ops][forward]") {
   CHECK(kernels::binary(c, b, a, BinaryOp::Div).to_vector() == std::vector<double>{10, 20, 30, 5, 10, 15});
 }
 
-TEST_CASE("reductions, softmax and concat forward values", "[ops][forward]") {
+TEST_CASE("reductions - softmax and concat forward values", "[ops][forward]") {
   Context c;
   Tensor x = Tensor::from_data({2, 3}, std::vector<double>{1, 5, 3, -2, 0, 4});
   CHECK(kernels::sum(x, {}, false).item() == 11);

@@ -515,7 +515,7 @@ TEST_CASE("COCO reader: every annotation form", "[data][coco]") {
   CHECK(cv::countNonZero(rasterize_instance(g, 40, 30)) == 0);
 }
 
-TEST_CASE("COCO reader accepts what a plain writer produces, and the class list is configurable", "[data][coco]") {
+TEST_CASE("COCO reader accepts what a plain writer produces - and the class list is configurable", "[data][coco]") {
   TempDir d;
   blank_png(d / "f0.jpg.png", 64, 48);
   cv::imwrite(d / "f1.jpg", cv::Mat(48, 64, CV_8UC3, cv::Scalar(1, 2, 3)));
@@ -716,7 +716,7 @@ TEST_CASE("COCO reader: skips with a warning naming the file and the ids", "[dat
 // Transforms: boxes and masks stay on the pixels
 // =================================================================================================
 
-TEST_CASE("center crop and letterbox: images larger than the crop are cropped, not resized", "[data][pipeline]") {
+TEST_CASE("center crop and letterbox: images larger than the crop are cropped - not resized", "[data][pipeline]") {
   Painted p = make_painted(200, 160, 1, 0);
   Work w = make_work(p.rec, p.rgb);
   check_geometry(w.instances, w.image, p.colour, true);
@@ -804,7 +804,7 @@ TEST_CASE("flips move masks and boxes with the pixels", "[data][pipeline]") {
   check_geometry(back.instances, back.image, p.colour, true);
 }
 
-TEST_CASE("HSV jitter changes colours, never geometry", "[data][pipeline]") {
+TEST_CASE("HSV jitter changes colours - never geometry", "[data][pipeline]") {
   cv::Mat px(1, 3, CV_8UC3);
   px.at<cv::Vec3b>(0, 0) = {255, 0, 0};
   px.at<cv::Vec3b>(0, 1) = {0, 255, 0};
@@ -897,7 +897,7 @@ TEST_CASE("random scale / translate / rotate: masks follow the warped pixels", "
   for (const auto& si : t.instances) CHECK_FALSE(si.is_target);
 }
 
-TEST_CASE("mosaic places four tiles with their masks, and mosaic + affine stays consistent", "[data][pipeline]") {
+TEST_CASE("mosaic places four tiles with their masks - and mosaic + affine stays consistent", "[data][pipeline]") {
   std::array<Painted, 4> ps = {make_painted(140, 100, 1, 0), make_painted(90, 120, 2, 4), make_painted(128, 128, 3, 2),
                                make_painted(150, 150, 4, 6)};
   std::map<int64_t, cv::Vec3b> colour;
@@ -1015,7 +1015,7 @@ TEST_CASE("full training pipeline: every sample keeps boxes and masks on the pai
   for (size_t k = 0; k < a.instances.size(); ++k) CHECK(same(full_mask(a.instances[k], a.image.size()), full_mask(b.instances[k], b.image.size())));
 }
 
-TEST_CASE("samples are a function of (seed, epoch, index)", "[data][pipeline][determinism]") {
+TEST_CASE("samples are a function of (seed - epoch - index)", "[data][pipeline][determinism]") {
   PaintedSet set(5, 120, 100);
   PipelineConfig cfg;
   cfg.imgsz = 96;
@@ -1071,7 +1071,7 @@ bool tensors_equal(const nn::Tensor& a, const nn::Tensor& b) {
 }
 }  // namespace
 
-TEST_CASE("batch loader: shapes, targets, masks and epochs", "[data][loader]") {
+TEST_CASE("batch loader: shapes - targets - masks and epochs", "[data][loader]") {
   PaintedSet set(10, 110, 90);
   PipelineConfig cfg;
   cfg.imgsz = 64;
@@ -1251,7 +1251,7 @@ TEST_CASE("batch loader: identical batches across runs and worker counts", "[dat
   CHECK_FALSE(tensors_equal(other[0].images, ref[0].images));
 }
 
-TEST_CASE("batch loader: worker errors name the image, and shutdown is clean", "[data][loader][errors]") {
+TEST_CASE("batch loader: worker errors name the image - and shutdown is clean", "[data][loader][errors]") {
   PaintedSet set(6, 80, 80);
   PipelineConfig cfg = no_aug_config(64);
   auto pipe = std::make_shared<Pipeline>(set.ds, cfg);

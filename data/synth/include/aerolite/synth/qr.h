@@ -1,0 +1,25 @@
+// A QR-like module grid: the real function patterns of a QR symbol of the given version (three
+// finder patterns with separators, timing patterns, the alignment pattern, the dark module) and
+// random data/format modules. Not decodable, but it looks and measures like a printed QR code.
+#pragma once
+
+#include "aerolite/synth/rng.h"
+
+#include <cstdint>
+#include <vector>
+
+namespace aerolite::synth {
+
+struct QrGrid {
+  int n = 0;                   // modules per side (17 + 4 * version)
+  std::vector<uint8_t> dark;   // n*n, row-major, 1 = dark module
+  bool at(int r, int c) const { return dark[static_cast<size_t>(r) * n + c] != 0; }
+  // Dark modules merged into horizontal runs: (row, col_begin, col_end_exclusive).
+  struct Run { int row, c0, c1; };
+  std::vector<Run> runs() const;
+};
+
+// version 1..6.
+QrGrid make_qr(int version, Rng& rng);
+
+}  // namespace aerolite::synth

@@ -1,0 +1,41 @@
+// Output helpers: atomic file writes, progress lines, JSON number rounding.
+#pragma once
+
+#include <nlohmann/json.hpp>
+
+#include <chrono>
+#include <cmath>
+#include <mutex>
+#include <string>
+
+namespace aerolite::synth {
+
+// Writes `text` to `path` through `path.tmp` + rename (readers never see a partial file).
+void write_file_atomic(const std::string& path, const std::string& text);
+
+// Rounds to `digits` decimals (stable JSON output).
+inline double rnd(double v, int digits) {
+  const double s = std::pow(10.0, digits);
+  const double r = std::round(v * s) / s;
+  return r == 0 ? 0.0 : r;  // no "-0"
+}
+
+// Thread-safe progress reporting to stderr: "label: done/total, rate unit/s, ETA".
+class Progress {
+ public:
+  Progress(std::string label, long total, std::string unit, bool quiet);
+  void add(long n = 1, long frames = 0);
+  void finish();
+  double seconds() const;
+
+ private:
+  std::string label_, unit_;
+  long total_, done_ = 0, frames_ = 0;
+  bool quiet_;
+  std::chrono::steady_clock::time_point start_, last_;
+  std::mutex mu_;
+};
+
+std::string format_duration(double seconds);
+
+}  // namespace aerolite::synth

@@ -1,0 +1,70 @@
+#include "aerolite/synth/qr.h"
+
+#include <stdexcept>
+
+namespace aerolite::synth {
+
+std::vector<QrGrid::Run> QrGrid::runs() const {
+  std::vector<Run> out;
+  for (int r = 0; r < n; ++r) {
+    int c = 0;
+    while (c < n) {
+      if (!at(r, c)) { ++c; continue; }
+      int e = c;
+      while (e < n && at(r, e)) ++e;
+      out.push_back({r, c, e});
+      c = e;
+    }
+  }
+  return out;
+}
+
+QrGrid make_qr(int version, Rng& rng) {
+  if (version < 1 || version > 6) throw std::invalid_argument("make_qr: version must be 1..6");
+  QrGrid g;
+  g.n = 17 + 4 * version;
+  const int n = g.n;
+  g.dark.assign(static_cast<size_t>(n) * n, 0);
+  std::vector<uint8_t> fixed(static_cast<size_t>(n) * n, 0);
+  auto set = [&](int r, int c, bool d) {
+    if (r < 0 || c < 0 || r >= n || c >= n) return;
+    g.dark[static_cast<size_t>(r) * n + c] = d ? 1 : 0;
+    fixed[static_cast<size_t>(r) * n + c] = 1;
+  };
+  auto finder = [&](int r0, int c0) {
+    for (int r = -1; r <= 7; ++r)
+      for (int c = -1; c <= 7; ++c) {
+        const bool in = r >= 0 && r <= 6 && c >= 0 && c <= 6;
+        bool d = false;
+        if (in) {
+          const bool ring = r == 0 || r == 6 || c == 0 || c == 6;
+          const bool core = r >= 2 && r <= 4 && c >= 2 && c <= 4;
+          d = ring || core;
+        }
+        set(r0 + r, c0 + c, d);  // r/c = -1 or 7 is the light separator
+      }
+  };
+  finder(0, 0);
+  finder(0, n - 7);
+  finder(n - 7, 0);
+  for (int i = 8; i < n - 8; ++i) {
+    set(6, i, i % 2 == 0);
+    set(i, 6, i % 2 == 0);
+  }
+  if (version >= 2) {
+    const int a = n - 7;  // single alignment pattern centre for versions 2..6
+    for (int r = -2; r <= 2; ++r)
+      for (int c = -2; c <= 2; ++c) {
+        const bool ring = r == -2 || r == 2 || c == -2 || c == 2;
+        set(a + r, a + c, ring || (r == 0 && c == 0));
+      }
+  }
+  set(4 * version + 9, 8, true);  // the dark module
+  // Random format information and data modules.
+  for (int r = 0; r < n; ++r)
+    for (int c = 0; c < n; ++c)
+      if (!fixed[static_cast<size_t>(r) * n + c]) g.dark[static_cast<size_t>(r) * n + c] = rng.chance(0.5) ? 1 : 0;
+  return g;
+}
+
+}  // namespace aerolite::synth

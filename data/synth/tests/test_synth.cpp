@@ -1,0 +1,768 @@
+// Tests of the landing simulator: geometry, determinism, COCO output, landing ground truth.
+// The landing checks recompute everything from the JSON with their own arithmetic (not the
+// library's projection code).
+#include <catch2/catch.hpp>
+
+#include "aerolite/synth/cli.h"
+#include "aerolite/synth/landing.h"
+#include "aerolite/synth/qr.h"
+#include "aerolite/synth/still.h"
+#include "aerolite/synth/util.h"
+
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/videoio.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <set>
+#include <sstream>
+
+#include <unistd.h>
+
+#if AEROLITE_SYNTH_HAVE_COCO
+#include "aerolite/data/coco.h"
+#endif
+
+using namespace aerolite::synth;
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+namespace {
+
+fs::path temp_root() { return fs::temp_directory_path() / ("aerolite_test_synth_" + std::to_string(::getpid())); }
+
+// Removes this run's temporary files when the test program exits.
+struct TempCleanup {
+  ~TempCleanup() {
+    std::error_code ec;
+    fs::remove_all(temp_root(), ec);
+  }
+} temp_cleanup;
+
+fs::path temp_dir(const std::string& name) {
+  const fs::path p = temp_root() / name;
+  fs::remove_all(p);
+  fs::create_directories(p);
+  return p;
+}
+
+std::string read_text(const fs::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+json read_json(const fs::path& p) { return json::parse(read_text(p)); }
+
+// --- independent small geometry for the checks -------------------------------------------------
+struct V3 {
+  double x, y, z;
+};
+V3 sub(V3 a, V3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+V3 v3(const json& j) { return {j[0].get<double>(), j[1].get<double>(), j[2].get<double>()}; }
+
+struct Cam {
+  double fx, fy, cx, cy, W, H;
+  double R[9];  // camera -> world, row-major
+  V3 C;
+  V3 to_cam(V3 p) const {  // R^T (p - C)
+    const V3 d = sub(p, C);
+    return {R[0] * d.x + R[3] * d.y + R[6] * d.z, R[1] * d.x + R[4] * d.y + R[7] * d.z, R[2] * d.x + R[5] * d.y + R[8] * d.z};
+  }
+  bool project(V3 p, double& u, double& v) const {
+    const V3 c = to_cam(p);
+    if (c.z <= 1e-9) return false;
+    u = fx * c.x / c.z + cx;
+    v = fy * c.y / c.z + cy;
+    return true;
+  }
+  V3 ray(double u, double v) const {  // R * K^-1 [u v 1]
+    const double a = (u - cx) / fx, b = (v - cy) / fy;
+    return {R[0] * a + R[1] * b + R[2], R[3] * a + R[4] * b + R[5], R[6] * a + R[7] * b + R[8]};
+  }
+  V3 hit_z(double u, double v, double z) const {
+    const V3 d = ray(u, v);
+    const double t = (z - C.z) / d.z;
+    return {C.x + t * d.x, C.y + t * d.y, z};
+  }
+};
+
+Cam cam_from(const json& video, const json& frame) {
+  Cam c;
+  const json& k = video["camera"];
+  c.fx = k["fx"];
+  c.fy = k["fy"];
+  c.cx = k["cx"];
+  c.cy = k["cy"];
+  c.W = video["width"];
+  c.H = video["height"];
+  for (int i = 0; i < 9; ++i) c.R[i] = frame["camera"]["rotation"][i];
+  c.C = v3(frame["camera"]["position"]);
+  return c;
+}
+
+using P2 = std::pair<double, double>;
+
+std::vector<P2> hull(std::vector<P2> p) {
+  std::sort(p.begin(), p.end());
+  p.erase(std::unique(p.begin(), p.end()), p.end());
+  if (p.size() < 3) return p;
+  auto cr = [](P2 o, P2 a, P2 b) { return (a.first - o.first) * (b.second - o.second) - (a.second - o.second) * (b.first - o.first); };
+  std::vector<P2> h(2 * p.size());
+  size_t k = 0;
+  for (size_t i = 0; i < p.size(); ++i) {
+    while (k >= 2 && cr(h[k - 2], h[k - 1], p[i]) <= 0) --k;
+    h[k++] = p[i];
+  }
+  for (size_t i = p.size() - 1, t = k + 1; i > 0; --i) {
+    while (k >= t && cr(h[k - 2], h[k - 1], p[i - 1]) <= 0) --k;
+    h[k++] = p[i - 1];
+  }
+  h.resize(k - 1);
+  return h;
+}
+
+std::vector<P2> clip_to(const std::vector<P2>& poly, double W, double H) {
+  std::vector<P2> r = poly;
+  for (int e = 0; e < 4; ++e) {
+    std::vector<P2> out;
+    auto val = [&](P2 q) { return e == 0 ? q.first : e == 1 ? W - q.first : e == 2 ? q.second : H - q.second; };
+    for (size_t i = 0; i < r.size(); ++i) {
+      const P2 a = r[(i + r.size() - 1) % r.size()], b = r[i];
+      const double va = val(a), vb = val(b);
+      if (vb >= 0) {
+        if (va < 0) out.push_back({a.first + (b.first - a.first) * va / (va - vb), a.second + (b.second - a.second) * va / (va - vb)});
+        out.push_back(b);
+      } else if (va >= 0) {
+        out.push_back({a.first + (b.first - a.first) * va / (va - vb), a.second + (b.second - a.second) * va / (va - vb)});
+      }
+    }
+    r = out;
+  }
+  return r;
+}
+
+double area_of(const std::vector<P2>& p) {
+  double a = 0;
+  for (size_t i = 0; i < p.size(); ++i) {
+    const P2 u = p[i], v = p[(i + 1) % p.size()];
+    a += u.first * v.second - v.first * u.second;
+  }
+  return std::abs(a) / 2;
+}
+
+std::vector<P2> pairs(const json& flat) {
+  std::vector<P2> p;
+  for (size_t i = 0; i + 1 < flat.size(); i += 2) p.push_back({flat[i].get<double>(), flat[i + 1].get<double>()});
+  return p;
+}
+
+// Projected outline of 3D points (all in front), clipped to the image; empty if some point is behind.
+std::vector<P2> expected_outline(const Cam& c, const std::vector<V3>& pts, double* scale = nullptr) {
+  std::vector<P2> q;
+  double s = 0;
+  for (const V3& p : pts) {
+    double u, v;
+    if (!c.project(p, u, v)) return {};
+    q.push_back({u, v});
+    s = std::max(s, std::max(std::abs(u), std::abs(v)));
+  }
+  if (scale) *scale = s;
+  return clip_to(hull(q), c.W, c.H);
+}
+
+// `scale`: largest |coordinate| of the unclipped outline; intersections of very long edges with the
+// image border are ill-conditioned, so the vertex tolerance grows with it.
+void check_polygon_matches(const json& inst, const std::vector<P2>& expected, double scale) {
+  const auto got = pairs(inst["polygon"]);
+  const double tol = 0.05 + 2e-5 * scale;
+  REQUIRE(expected.size() >= 3);
+  double x0 = 1e9, y0 = 1e9, x1 = -1e9, y1 = -1e9;
+  for (const P2& q : expected) {
+    x0 = std::min(x0, q.first); x1 = std::max(x1, q.first);
+    y0 = std::min(y0, q.second); y1 = std::max(y1, q.second);
+  }
+  const json& b = inst["bbox"];
+  CHECK(b[0].get<double>() == Approx(x0).margin(0.02 + tol));
+  CHECK(b[1].get<double>() == Approx(y0).margin(0.02 + tol));
+  CHECK(b[2].get<double>() == Approx(x1 - x0).margin(0.03 + 2 * tol));
+  CHECK(b[3].get<double>() == Approx(y1 - y0).margin(0.03 + 2 * tol));
+  const double ea = area_of(expected);
+  CHECK(area_of(got) == Approx(ea).epsilon(2e-3).margin(0.5 + 700 * tol));
+  // every stored vertex lies on the expected outline (within rounding; distance to its boundary,
+  // since where an edge nearly parallel to the image border crosses it is ill-conditioned)
+  for (const P2& g : got) {
+    double best = 1e9;
+    for (size_t k = 0; k < expected.size(); ++k) {
+      const P2 a = expected[k], b = expected[(k + 1) % expected.size()];
+      const double dx = b.first - a.first, dy = b.second - a.second, L2 = dx * dx + dy * dy;
+      double t = L2 > 0 ? ((g.first - a.first) * dx + (g.second - a.second) * dy) / L2 : 0;
+      t = std::max(0.0, std::min(1.0, t));
+      best = std::min(best, std::hypot(g.first - a.first - t * dx, g.second - a.second - t * dy));
+    }
+    CHECK(best < tol);
+    if (best >= tol) {
+      std::string m = "got:";
+      for (const P2& q : got) m += " (" + std::to_string(q.first) + "," + std::to_string(q.second) + ")";
+      m += " expected:";
+      for (const P2& q : expected) m += " (" + std::to_string(q.first) + "," + std::to_string(q.second) + ")";
+      WARN(m << " class " << inst["class"] << " scale " << scale);
+    }
+  }
+}
+
+}  // namespace
+
+// ------------------------------------------------------------------------------------------------
+
+TEST_CASE("camera: projection rays and plane intersections agree", "[synth][camera]") {
+  Camera cam;
+  cam.K = Intrinsics::from_hfov(1280, 720, 75);
+  CHECK(cam.K.cx == 640);
+  CHECK(cam.K.cy == 360);
+  CHECK(cam.K.hfov_deg() == Approx(75));
+  cam.pose = Pose::from_ypr(Vec3(3, -2, 25), 0.7, deg2rad(4), deg2rad(-3));
+  // R is a rotation
+  const cv::Matx33d I = cam.pose.R.t() * cam.pose.R;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) CHECK(I(i, j) == Approx(i == j ? 1.0 : 0.0).margin(1e-12));
+  CHECK(cv::determinant(cam.pose.R) == Approx(1.0));
+  for (double u : {0.0, 100.5, 640.0, 1279.0})
+    for (double v : {0.0, 360.0, 719.0}) {
+      Vec3 P;
+      REQUIRE(cam.hit_plane_z(u, v, 1.5, P));
+      CHECK(P[2] == Approx(1.5));
+      Pt uv;
+      REQUIRE(cam.project(P, uv));
+      CHECK(uv.x == Approx(u).margin(1e-6));
+      CHECK(uv.y == Approx(v).margin(1e-6));
+    }
+  // The homography of a plane maps plane coordinates like the projection does.
+  const Vec3 O(1, 2, 0.5), du(0.01, 0.002, 0), dv(-0.002, 0.01, 0);
+  const cv::Matx33d Hm = cam.plane_homography(O, du, dv);
+  for (double s : {0.0, 35.0, 400.0})
+    for (double t : {0.0, 120.0}) {
+      const cv::Vec3d h = Hm * cv::Vec3d(s, t, 1);
+      Pt uv;
+      REQUIRE(cam.project(O + s * du + t * dv, uv));
+      CHECK(h[0] / h[2] == Approx(uv.x).margin(1e-6));
+      CHECK(h[1] / h[2] == Approx(uv.y).margin(1e-6));
+    }
+}
+
+TEST_CASE("camera: attitude conventions", "[synth][camera]") {
+  Camera cam;
+  cam.K = Intrinsics::from_hfov(640, 640, 90);
+  cam.pose = Pose::from_ypr(Vec3(0, 0, 10), 0, 0, 0);
+  Pt n, e;
+  REQUIRE(cam.project(Vec3(0, 5, 0), n));  // north
+  REQUIRE(cam.project(Vec3(5, 0, 0), e));  // east
+  CHECK(n.y < 320);                        // north is up
+  CHECK(n.x == Approx(320));
+  CHECK(e.x > 320);                        // east is right
+  CHECK(cam.axis()[2] == Approx(-1));
+  // positive pitch tilts the axis towards the image top (north at yaw 0)
+  cam.pose = Pose::from_ypr(Vec3(0, 0, 10), 0, deg2rad(10), 0);
+  CHECK(cam.axis()[1] > 0);
+  // positive roll tilts it towards the image right (east at yaw 0)
+  cam.pose = Pose::from_ypr(Vec3(0, 0, 10), 0, 0, deg2rad(10));
+  CHECK(cam.axis()[0] > 0);
+  // positive yaw turns the camera counter-clockwise: north moves to the image left
+  cam.pose = Pose::from_ypr(Vec3(0, 0, 10), deg2rad(90), 0, 0);
+  REQUIRE(cam.project(Vec3(0, 5, 0), n));
+  CHECK(n.x > 320);
+  CHECK(n.y == Approx(320).margin(1e-9));
+}
+
+TEST_CASE("geometry: clipping hull and areas", "[synth][geometry]") {
+  const Poly sq = {{-5, -5}, {15, -5}, {15, 15}, {-5, 15}};
+  const Poly c = clip_rect(sq, 0, 0, 10, 10);
+  CHECK(polygon_area(c) == Approx(100));
+  const Poly h = convex_hull({{0, 0}, {2, 0}, {1, 1}, {2, 2}, {0, 2}, {1, 0}});
+  CHECK(h.size() == 4);
+  CHECK(polygon_area(h) == Approx(4));
+  CHECK(convex_overlap_area(rect_corners({0, 0}, 2, 2, 0), rect_corners({1, 1}, 2, 2, 0)) == Approx(1));
+  CHECK(convex_overlap_area(rect_corners({0, 0}, 2, 2, 0), rect_corners({5, 5}, 2, 2, 0)) == 0);
+  const auto near = clip_near({Vec3(0, 0, -1), Vec3(1, 0, 1), Vec3(0, 1, 1)}, 0.5);
+  for (const Vec3& p : near) CHECK(p[2] >= 0.5 - 1e-12);
+  CHECK(near.size() == 4);
+  Instance in;
+  REQUIRE(finalize_polygon({{-3, 1.234567}, {20, 1.234567}, {20, 9}}, 10, 10, in));
+  CHECK(in.bbox.x == 0);
+  CHECK(in.bbox.width == 10);
+  CHECK(in.polygon[0].y == Approx(1.23));
+}
+
+TEST_CASE("qr: module grid has the QR function patterns", "[synth][qr]") {
+  for (int version = 1; version <= 4; ++version) {
+    Rng r(version);
+    const QrGrid g = make_qr(version, r);
+    REQUIRE(g.n == 17 + 4 * version);
+    auto finder_ok = [&](int r0, int c0) {
+      for (int y = 0; y < 7; ++y)
+        for (int x = 0; x < 7; ++x) {
+          const bool ring = y == 0 || y == 6 || x == 0 || x == 6, core = y >= 2 && y <= 4 && x >= 2 && x <= 4;
+          if (g.at(r0 + y, c0 + x) != (ring || core)) return false;
+        }
+      return true;
+    };
+    CHECK(finder_ok(0, 0));
+    CHECK(finder_ok(0, g.n - 7));
+    CHECK(finder_ok(g.n - 7, 0));
+    CHECK_FALSE(g.at(7, 7));  // separator
+    for (int i = 8; i < g.n - 8; ++i) {
+      CHECK(g.at(6, i) == (i % 2 == 0));  // timing patterns
+      CHECK(g.at(i, 6) == (i % 2 == 0));
+    }
+    int dark = 0;
+    for (auto d : g.dark) dark += d;
+    CHECK(dark > g.n * g.n / 4);
+    CHECK(dark < g.n * g.n * 3 / 4);
+    // runs cover exactly the dark modules
+    int run_modules = 0;
+    for (const auto& run : g.runs()) run_modules += run.c1 - run.c0;
+    CHECK(run_modules == dark);
+  }
+  Rng a(7), b(7);
+  CHECK(make_qr(2, a).dark == make_qr(2, b).dark);
+}
+
+TEST_CASE("plan: class totals follow SPEC section 5", "[synth][plan]") {
+  const ClassTargets t = spec_targets("train", 7506);
+  CHECK(t.nest == 4872);
+  CHECK(t.qr == 2143);
+  CHECK(t.house == 4943);
+  const ClassTargets v = spec_targets("val", 1636);
+  CHECK(v.nest == 1087);
+  CHECK(v.qr == 435);
+  CHECK(v.house == 1132);
+  for (auto [n, tt] : {std::pair<int, ClassTargets>{7506, t}, {1636, v}, {40, spec_targets("train", 40)}}) {
+    const auto plan = make_plan(n, tt, 99);
+    REQUIRE(static_cast<int>(plan.size()) == n);
+    int nest = 0, qr = 0, house = 0, without_nest = 0;
+    for (const auto& p : plan) {
+      nest += p.nests;
+      qr += (p.nests > 0 && p.qr[0]) + (p.nests > 1 && p.qr[1]);
+      house += p.houses;
+      without_nest += p.nests == 0;
+      if (p.on_roof) CHECK(p.houses >= 1);
+      CHECK(p.nests <= 2);
+    }
+    CHECK(nest == tt.nest);
+    CHECK(qr == tt.qr);
+    CHECK(house == tt.house);
+    CHECK(without_nest > 0);
+  }
+  CHECK(make_plan(500, spec_targets("train", 500), 3).size() == 500);
+}
+
+TEST_CASE("still: COCO output is valid and matches the plan", "[synth][still]") {
+  const fs::path out = temp_dir("still");
+  StillOptions o;
+  o.out = out.string();
+  o.train = 16;
+  o.val = 6;
+  o.cfg.width = 480;
+  o.cfg.height = 360;
+  o.workers = 2;
+  o.quiet = true;
+  o.seed = 5;
+  const auto summary = run_still(o);
+  for (const std::string split : {"train", "val"}) {
+    const json j = read_json(out / "annotations" / ("instances_" + split + ".json"));
+    REQUIRE(j["categories"] == json::parse(R"([{"id":1,"name":"Nest"},{"id":2,"name":"QRcode"},{"id":3,"name":"House"}])"));
+    const int n = split == "train" ? o.train : o.val;
+    REQUIRE(j["images"].size() == static_cast<size_t>(n));
+    std::map<int64_t, json> images;
+    for (const json& im : j["images"]) {
+      REQUIRE(images.count(im["id"]) == 0);
+      images[im["id"]] = im;
+      CHECK(im["width"] == 480);
+      CHECK(im["height"] == 360);
+      const fs::path file = out / "images" / split / im["file_name"].get<std::string>();
+      REQUIRE(fs::exists(file));
+      const cv::Mat img = cv::imread(file.string());
+      REQUIRE(img.cols == 480);
+      REQUIRE(img.rows == 360);
+    }
+    std::set<int64_t> ann_ids;
+    int counts[3] = {0, 0, 0};
+    for (const json& a : j["annotations"]) {
+      REQUIRE(ann_ids.insert(a["id"].get<int64_t>()).second);
+      REQUIRE(images.count(a["image_id"]) == 1);
+      const int cat = a["category_id"];
+      REQUIRE(cat >= 1);
+      REQUIRE(cat <= 3);
+      ++counts[cat - 1];
+      CHECK(a["iscrowd"] == 0);
+      REQUIRE(a["segmentation"].size() == 1);
+      const auto poly = pairs(a["segmentation"][0]);
+      REQUIRE(poly.size() >= 3);
+      double x0 = 1e9, y0 = 1e9, x1 = -1e9, y1 = -1e9;
+      for (const P2& q : poly) {
+        CHECK(q.first >= 0);
+        CHECK(q.first <= 480);
+        CHECK(q.second >= 0);
+        CHECK(q.second <= 360);
+        x0 = std::min(x0, q.first); x1 = std::max(x1, q.first);
+        y0 = std::min(y0, q.second); y1 = std::max(y1, q.second);
+      }
+      const json& b = a["bbox"];
+      CHECK(b[0].get<double>() == Approx(x0).margin(1e-9));
+      CHECK(b[1].get<double>() == Approx(y0).margin(1e-9));
+      CHECK(b[2].get<double>() == Approx(x1 - x0).margin(0.011));
+      CHECK(b[3].get<double>() == Approx(y1 - y0).margin(0.011));
+      CHECK(a["area"].get<double>() > 0);
+      CHECK(a["area"].get<double>() == Approx(area_of(poly)).margin(0.011));
+      CHECK(a["area"].get<double>() <= b[2].get<double>() * b[3].get<double>() + 0.02);
+    }
+    const json& s = summary[split];
+    const ClassTargets t = spec_targets(split, n);
+    if (s["images_not_matching_plan"] == 0) {
+      CHECK(counts[0] == t.nest);
+      CHECK(counts[1] == t.qr);
+      CHECK(counts[2] == t.house);
+    } else {
+      CHECK(std::abs(counts[0] - t.nest) <= 2);
+      CHECK(std::abs(counts[1] - t.qr) <= 2);
+      CHECK(std::abs(counts[2] - t.house) <= 3);
+    }
+    CHECK(s["instances"]["Nest"] == counts[0]);
+  }
+}
+
+TEST_CASE("still: same seed gives identical files for any number of workers", "[synth][still][determinism]") {
+  auto gen = [](const std::string& name, int workers) {
+    const fs::path out = temp_dir(name);
+    StillOptions o;
+    o.out = out.string();
+    o.train = 5;
+    o.val = 2;
+    o.cfg.width = 320;
+    o.cfg.height = 240;
+    o.workers = workers;
+    o.quiet = true;
+    o.seed = 77;
+    run_still(o);
+    return out;
+  };
+  const fs::path a = gen("det_a", 1), b = gen("det_b", 2);
+  for (const std::string split : {"train", "val"}) {
+    const std::string ja = read_text(a / "annotations" / ("instances_" + split + ".json"));
+    CHECK(ja == read_text(b / "annotations" / ("instances_" + split + ".json")));
+    for (const auto& e : fs::directory_iterator(a / "images" / split))
+      CHECK(read_text(e.path()) == read_text(b / "images" / split / e.path().filename()));
+  }
+}
+
+TEST_CASE("landing: ground truth agrees with the geometry", "[synth][landing]") {
+  LandingOptions o;
+  o.width = 640;
+  o.height = 480;
+  o.fps = 15;
+  o.seed = 21;
+  o.delta = 0.5;
+  int checked_dev = 0, checked_normal = 0;
+  for (int index = 0; index < 6; ++index) {
+    o.deviate_share = index % 2 ? 1.0 : 0.0;
+    const LandingSim sim = simulate_landing(o, index, false);
+    const json v = json::parse(landing_json(sim, o, "x.mp4").dump());  // through text, as a user reads it
+    const double L = v["nest"]["length"], top = v["nest"]["top_z"], delta = v["delta"];
+    const V3 T = v3(v["target"]);
+    const V3 qc = v3(v["nest"]["qr"]["center"]);
+    CHECK(T.x == qc.x);  // the target is the QR centre (the QR code is on the nest by construction)
+    std::vector<V3> nest_corners, qr_corners;
+    for (const json& c : v["nest"]["corners"]) nest_corners.push_back(v3(c));
+    for (const json& c : v["nest"]["qr"]["corners"]) qr_corners.push_back(v3(c));
+    const double fps = v["fps"];
+    const double duration = v["duration"];
+    CHECK(duration >= 20);
+    CHECK(duration <= 60);
+    const json& frames = v["frames"];
+    REQUIRE(frames.size() == v["num_frames"].get<size_t>());
+    int last_stage = 0;
+    bool seen[5] = {false, false, false, false, false};
+    int deviating_frames = 0;
+    for (size_t i = 0; i < frames.size(); ++i) {
+      const json& f = frames[i];
+      CHECK(f["t"].get<double>() == Approx(i / fps).margin(1e-6));
+      const int stage = f["stage"].get<std::string>()[1] - '1';
+      CHECK(stage >= last_stage);
+      last_stage = stage;
+      seen[stage] = true;
+      const Cam c = cam_from(v, f);
+      CHECK(c.C.z - top == Approx(f["altitude"].get<double>()).margin(1e-5));
+      // offset from the camera pose and the nest pose
+      const V3 A = c.hit_z(c.cx, c.cy, top);
+      CHECK(A.x == Approx(f["axis_hit"][0].get<double>()).margin(1e-4));
+      CHECK(A.y == Approx(f["axis_hit"][1].get<double>()).margin(1e-4));
+      const double off = std::hypot(A.x - T.x, A.y - T.y);
+      CHECK(off == Approx(f["offset_m"].get<double>()).margin(1e-4));
+      CHECK(off / L == Approx(f["offset_nest_lengths"].get<double>()).margin(1e-4));
+      if (std::abs(off / L - delta) > 1e-3) CHECK(f["deviating"].get<bool>() == (off / L > delta));
+      deviating_frames += f["deviating"].get<bool>();
+      // offset from the projected target pixel and the intrinsics
+      double u, w;
+      REQUIRE(c.project(T, u, w));
+      REQUIRE(!f["target_px"].is_null());
+      CHECK(u == Approx(f["target_px"][0].get<double>()).margin(2e-3));
+      CHECK(w == Approx(f["target_px"][1].get<double>()).margin(2e-3));
+      const V3 Tb = c.hit_z(u, w, top);  // back-projection of the target pixel lands on the target
+      CHECK(Tb.x == Approx(T.x).margin(1e-6));
+      CHECK(Tb.y == Approx(T.y).margin(1e-6));
+      const double depth = c.to_cam(T).z;  // small-angle: metres per pixel at the target depth
+      const double d_px = std::hypot(u - c.cx, w - c.cy);
+      CHECK(d_px * depth / c.fx == Approx(off).epsilon(0.06).margin(0.01));
+      // instance polygons where the projection of the 3D corners says
+      int nests = 0, qrs = 0;
+      for (const json& in : f["instances"]) {
+        const std::string cls = in["class"];
+        if (cls == "nest") {
+          ++nests;
+          double sc = 0;
+          const auto e = expected_outline(c, nest_corners, &sc);
+          if (!e.empty()) check_polygon_matches(in, e, sc);
+        } else if (cls == "qrcode") {
+          ++qrs;
+          double sc = 0;
+          const auto e = expected_outline(c, qr_corners, &sc);
+          if (!e.empty()) check_polygon_matches(in, e, sc);
+        } else {
+          REQUIRE(cls == "house");
+          std::vector<V3> pts;
+          for (const json& face : v["houses"][in["ref"].get<int>()]["roof_faces"])
+            for (const json& p : face) pts.push_back(v3(p));
+          double sc = 0;
+          const auto e = expected_outline(c, pts, &sc);
+          if (!e.empty()) check_polygon_matches(in, e, sc);
+        }
+      }
+      // the nest is labelled iff enough of it is in view (area >= 16 px^2, box sides >= 2 px)
+      const auto en = expected_outline(c, nest_corners);
+      if (!en.empty()) {
+        double x0 = 1e9, y0 = 1e9, x1 = -1e9, y1 = -1e9;
+        for (const P2& q : en) {
+          x0 = std::min(x0, q.first); x1 = std::max(x1, q.first);
+          y0 = std::min(y0, q.second); y1 = std::max(y1, q.second);
+        }
+        const double a = en.size() >= 3 ? area_of(en) : 0, side = std::min(x1 - x0, y1 - y0);
+        if (a > 16.5 && side > 2.05) CHECK(nests == 1);
+        if (a < 15.5 || side < 1.95) CHECK(nests == 0);
+      }
+      // the QR code is labelled iff resolvable (>= 8 px side) and at least half of it is in view
+      std::vector<P2> q;
+      bool front = true;
+      for (const V3& p : qr_corners) {
+        double a = 0, b = 0;
+        front = front && c.project(p, a, b);
+        q.push_back({a, b});
+      }
+      if (front) {
+        double side = 1e9;
+        for (int k = 0; k < 4; ++k)
+          side = std::min(side, std::hypot(q[k].first - q[(k + 1) % 4].first, q[k].second - q[(k + 1) % 4].second));
+        const double vis = area_of(clip_to(q, c.W, c.H)) / area_of(q);
+        if (std::abs(side - 8) > 0.05 && std::abs(vis - 0.5) > 0.01) CHECK(qrs == ((side >= 8 && vis >= 0.5) ? 1 : 0));
+      }
+    }
+    for (bool s : seen) CHECK(s);
+    CHECK(frames.back()["altitude"].get<double>() < 0.35);
+    if (v["deviating"].get<bool>()) {
+      ++checked_dev;
+      REQUIRE(!v["onset_time"].is_null());
+      REQUIRE(!v["deviation_time"].is_null());
+      const double onset = v["onset_time"], first = v["deviation_time"];
+      CHECK(first >= onset - 1e-9);
+      CHECK(first - onset < 4.0);
+      CHECK(v["cause"].get<std::string>().size() > 0);
+      for (const json& f : frames)
+        if (f["t"].get<double>() < onset - 1e-9) CHECK_FALSE(f["deviating"].get<bool>());
+      CHECK(frames[v["deviation_frame"].get<size_t>()]["deviating"].get<bool>());
+      CHECK(deviating_frames > 0);
+    } else {
+      ++checked_normal;
+      CHECK(v["onset_time"].is_null());
+      CHECK(v["cause"].is_null());
+      CHECK(deviating_frames == 0);
+    }
+  }
+  CHECK(checked_dev == 3);
+  CHECK(checked_normal == 3);
+}
+
+TEST_CASE("landing: videos frames and index files are deterministic across workers", "[synth][landing][files]") {
+  auto gen = [](const std::string& name, int workers) {
+    const fs::path out = temp_dir(name);
+    LandingOptions o;
+    o.out = out.string();
+    o.videos = 2;
+    o.width = 320;
+    o.height = 240;
+    o.max_frames = 12;
+    o.frames = true;
+    o.workers = workers;
+    o.quiet = true;
+    o.seed = 3;
+    run_landing(o);
+    return out;
+  };
+  const fs::path a = gen("land_a", 2), b = gen("land_b", 1);
+  const json idx = read_json(a / "landings.json");
+  REQUIRE(idx["landings"].size() == 2);
+  for (const json& e : idx["landings"]) {
+    const std::string video = e["video"];
+    REQUIRE(fs::exists(a / video));
+    cv::VideoCapture cap((a / video).string());
+    REQUIRE(cap.isOpened());
+    int n = 0;
+    cv::Mat f;
+    while (cap.read(f)) {
+      CHECK(f.cols == 320);
+      CHECK(f.rows == 240);
+      ++n;
+    }
+    CHECK(n == 12);
+    const json v = read_json(a / e["annotation"].get<std::string>());
+    CHECK(v["frames"].size() == 12);
+    CHECK(v["video"] == video);
+    const std::string stem = fs::path(video).stem().string();
+    CHECK(fs::exists(a / (stem + "_frames") / "000011.png"));
+    // identical ground truth and frames with 1 or 2 workers
+    CHECK(read_text(a / e["annotation"].get<std::string>()) == read_text(b / e["annotation"].get<std::string>()));
+    const cv::Mat fa = cv::imread((a / (stem + "_frames") / "000005.png").string());
+    const cv::Mat fb = cv::imread((b / (stem + "_frames") / "000005.png").string());
+    REQUIRE(!fa.empty());
+    CHECK(cv::norm(fa, fb, cv::NORM_INF) == 0);
+  }
+  CHECK(read_text(a / "landings.json") == read_text(b / "landings.json"));
+}
+
+TEST_CASE("render: conditions change the image as expected", "[synth][render]") {
+  StillPlanItem plan;
+  plan.nests = 1;
+  plan.qr = {true, false};
+  plan.houses = 0;
+  StillConfig cfg;
+  cfg.width = 320;
+  cfg.height = 240;
+  cfg.rain = cfg.fog = cfg.blur = 0;
+  cfg.altitude_min = 8;
+  cfg.altitude_max = 9;
+  auto mean_of = [&](const std::string& light) {
+    cfg.lighting = light;
+    StillSample s = make_still(42, plan, cfg);
+    Renderer r;
+    cv::Mat img;
+    FrameEffects fx;
+    fx.seed = 1;
+    r.render(*s.world, s.cam, fx, img);
+    cv::Mat img2;
+    r.render(*s.world, s.cam, fx, img2);
+    CHECK(cv::norm(img, img2, cv::NORM_INF) == 0);  // deterministic
+    return cv::mean(img);
+  };
+  const cv::Scalar day = mean_of("day"), low = mean_of("low"), night = mean_of("night");
+  const double d = day[0] + day[1] + day[2], l = low[0] + low[1] + low[2], n = night[0] + night[1] + night[2];
+  CHECK(d > l);
+  CHECK(l > n * 0.8);
+  CHECK(d > 150);
+}
+
+TEST_CASE("cli: bad options are reported with their name", "[synth][cli]") {
+  auto run = [](std::vector<std::string> args, std::string& err) {
+    std::stringstream es, os;
+    auto* eold = std::cerr.rdbuf(es.rdbuf());
+    auto* oold = std::cout.rdbuf(os.rdbuf());
+    args.insert(args.begin(), "aerolite-synth");
+    const int rc = cli_main(args);
+    std::cerr.rdbuf(eold);
+    std::cout.rdbuf(oold);
+    err = es.str();
+    return rc;
+  };
+  std::string err;
+  CHECK(run({"still", "--out", "/tmp/x", "--train", "abc"}, err) == 2);
+  CHECK(err.find("--train") != std::string::npos);
+  CHECK(run({"landing", "--out", "/tmp/x", "--delta", "-1"}, err) == 2);
+  CHECK(err.find("--delta") != std::string::npos);
+  CHECK(run({"landing", "--out", "/tmp/x", "--bogus"}, err) == 2);
+  CHECK(err.find("--bogus") != std::string::npos);
+  CHECK(run({"still", "--train", "3"}, err) == 2);
+  CHECK(err.find("--out") != std::string::npos);
+  CHECK(run({"still", "--out", "/tmp/x", "--width"}, err) == 2);
+  CHECK(err.find("--width: missing value") != std::string::npos);
+  CHECK(run({"landing", "--out", "/tmp/x", "--hfov", "90:40"}, err) == 2);
+  CHECK(err.find("--hfov") != std::string::npos);
+  CHECK(run({"still", "--out", "/tmp/x", "--lighting", "dusk"}, err) == 2);
+  CHECK(err.find("--lighting") != std::string::npos);
+  CHECK(run({"fly"}, err) == 2);
+  CHECK(run({"--help"}, err) == 0);
+}
+
+#if AEROLITE_SYNTH_HAVE_COCO
+TEST_CASE("still: dataset reads back through aerolite::load_coco with identical boxes and masks", "[synth][coco]") {
+  const fs::path out = temp_dir("coco");
+  StillOptions o;
+  o.out = out.string();
+  o.train = 10;
+  o.val = 3;
+  o.cfg.width = 400;
+  o.cfg.height = 300;
+  o.quiet = true;
+  o.seed = 9;
+  run_still(o);
+  for (const std::string split : {"train", "val"}) {
+    const json j = read_json(out / "annotations" / ("instances_" + split + ".json"));
+    const aerolite::data::CocoDataset ds =
+        aerolite::data::load_coco((out / "annotations" / ("instances_" + split + ".json")).string(), (out / "images" / split).string());
+    CHECK(ds.warnings.empty());
+    for (const auto& w : ds.warnings) WARN(w);
+    REQUIRE(ds.images.size() == j["images"].size());
+    REQUIRE(ds.num_instances() == j["annotations"].size());
+    std::map<int64_t, json> anns;
+    for (const json& a : j["annotations"]) anns[a["id"]] = a;
+    for (const auto& im : ds.images) {
+      CHECK(im.width == 400);
+      CHECK(im.height == 300);
+      for (const auto& in : im.instances) {
+        REQUIRE(anns.count(in.ann_id) == 1);
+        const json& a = anns[in.ann_id];
+        CHECK(in.class_id == a["category_id"].get<int>() - 1);  // Nest/QRcode/House -> nest/qrcode/house
+        CHECK(in.category_id == a["category_id"].get<int>());
+        const json& b = a["bbox"];
+        CHECK(in.box[0] == Approx(b[0].get<double>()).margin(1e-3));
+        CHECK(in.box[1] == Approx(b[1].get<double>()).margin(1e-3));
+        CHECK(in.box[2] == Approx(b[0].get<double>() + b[2].get<double>()).margin(1e-3));
+        CHECK(in.box[3] == Approx(b[1].get<double>() + b[3].get<double>()).margin(1e-3));
+        REQUIRE(in.polygons.size() == 1);
+        const json& seg = a["segmentation"][0];
+        REQUIRE(in.polygons[0].size() == seg.size());
+        for (size_t k = 0; k < seg.size(); ++k) CHECK(in.polygons[0][k] == Approx(seg[k].get<double>()).margin(1e-3));
+        CHECK(in.area == Approx(a["area"].get<double>()).margin(1e-2));
+        // the mask the reader rasterises covers the polygon: same area up to the boundary pixels,
+        // inside the box
+        const cv::Mat m = aerolite::data::rasterize_instance(in, im.width, im.height);
+        const double area = cv::countNonZero(m);
+        const auto poly = pairs(seg);
+        double perim = 0;
+        for (size_t k = 0; k < poly.size(); ++k)
+          perim += std::hypot(poly[k].first - poly[(k + 1) % poly.size()].first, poly[k].second - poly[(k + 1) % poly.size()].second);
+        CHECK(std::abs(area - a["area"].get<double>()) <= 0.75 * perim + 4);
+        const cv::Rect r = aerolite::data::mask_bbox(m);
+        if (r.area() > 0) {
+          CHECK(r.x >= std::floor(b[0].get<double>()) - 1);
+          CHECK(r.y >= std::floor(b[1].get<double>()) - 1);
+          CHECK(r.x + r.width <= std::ceil(b[0].get<double>() + b[2].get<double>()) + 1);
+          CHECK(r.y + r.height <= std::ceil(b[1].get<double>() + b[3].get<double>()) + 1);
+        }
+      }
+    }
+  }
+}
+#endif
