@@ -1,0 +1,116 @@
+// aerolite-bench: times this project's forward pass (inference path, BN fused) or full training
+// step (forward, losses, backward, Adam) on random input after warm-up, and ends with one JSON line:
+//   {"task":"infer","imgsz":640,"batch":1,"threads":2,"ms_per_iter":...,"img_per_s":...,"peak_rss_mb":...}
+//   aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG]
+#include <sys/resource.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "aerolite/infer_model.h"
+#include "aerolite/train/loss.h"
+#include "aerolite/train_model.h"
+#include "nn/optim.h"
+
+using namespace aerolite;
+
+namespace {
+void usage(std::FILE* f) {
+  std::fprintf(f, "usage: aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG]\n");
+}
+double peak_rss_mb() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return u.ru_maxrss / 1024.0;  // kilobytes on Linux
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 2) {
+    usage(stderr);
+    return 2;
+  }
+  const std::string task = argv[1];
+  if (task == "-h" || task == "--help") {
+    usage(stdout);
+    return 0;
+  }
+  if (task != "infer" && task != "train") {
+    std::fprintf(stderr, "aerolite-bench: unknown task '%s'\n", task.c_str());
+    usage(stderr);
+    return 2;
+  }
+  int imgsz = task == "infer" ? 640 : 320, batch = task == "infer" ? 1 : 8, threads = 2, iters = 5;
+  std::string cfg_path = std::string(AEROLITE_SOURCE_DIR) + "/models/aerolite-mdnet.json";
+  for (int i = 2; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (i + 1 >= argc) {
+      usage(stderr);
+      return 2;
+    }
+    const std::string v = argv[++i];
+    if (a == "--imgsz") imgsz = std::stoi(v);
+    else if (a == "--batch") batch = std::stoi(v);
+    else if (a == "--threads") threads = std::stoi(v);
+    else if (a == "--iters") iters = std::stoi(v);
+    else if (a == "--cfg") cfg_path = v;
+    else {
+      std::fprintf(stderr, "aerolite-bench: unknown option '%s'\n", a.c_str());
+      usage(stderr);
+      return 2;
+    }
+  }
+  try {
+    if (imgsz % 32 || imgsz <= 0) throw nn::Error("--imgsz must be a positive multiple of 32");
+    const ModelConfig cfg = ModelConfig::load(cfg_path);
+    const Graph g = build_graph(cfg);
+    nn::GradContext ctx(threads, 1);
+    const Weights w = init_weights(g, ctx);
+    const nn::Tensor x = ctx.uniform({batch, 3, imgsz, imgsz}, 0, 1);
+    std::vector<double> times;
+    if (task == "infer") {
+      InferModel m(g, w);
+      for (int it = 0; it < iters + 1; ++it) {
+        const auto t0 = std::chrono::steady_clock::now();
+        m.run(ctx, x);
+        const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+        if (it) times.push_back(ms);  // the first run is warm-up
+        std::fprintf(stderr, "iter %d: %.1f ms\n", it, ms);
+      }
+    } else {
+      TrainModel m(g, w);
+      std::vector<nn::Var> ps;
+      for (auto& [n, v] : m.parameters()) ps.push_back(v);
+      nn::Adam opt(ps, 1e-3, 0.937, 0.999);
+      // A few boxes per image and random masks: the losses do their full work.
+      std::vector<double> t;
+      for (int b = 0; b < batch; ++b)
+        for (int k = 0; k < 4; ++k) t.insert(t.end(), {double(b), double(k % cfg.nc), 0.2 + 0.2 * k, 0.5, 0.1 + 0.05 * k, 0.08 + 0.04 * k});
+      const nn::Tensor targets = nn::Tensor::from_data({batch * 4, 6}, t).to(nn::DType::F32);
+      nn::Tensor masks = ctx.uniform({batch, cfg.nc, imgsz, imgsz}, 0, 1);
+      for (int64_t i = 0; i < masks.numel(); ++i) masks.data<float>()[i] = masks.data<float>()[i] > 0.8f;
+      for (int it = 0; it < iters + 1; ++it) {
+        const auto t0 = std::chrono::steady_clock::now();
+        auto outs = m.forward(ctx, nn::Var(x), true);
+        TotalLoss L = total_loss(ctx, outs, targets, masks, cfg, imgsz);
+        ctx.backward(L.total);
+        opt.step();
+        opt.zero_grad();
+        const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+        if (it) times.push_back(ms);
+        std::fprintf(stderr, "iter %d: %.1f ms (loss %.4f)\n", it, ms, L.total.item());
+      }
+    }
+    std::sort(times.begin(), times.end());
+    const double med = times[times.size() / 2];
+    std::printf("{\"task\":\"%s\",\"imgsz\":%d,\"batch\":%d,\"threads\":%d,\"ms_per_iter\":%.2f,\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f}\n",
+                task.c_str(), imgsz, batch, threads, med, batch * 1000.0 / med, peak_rss_mb());
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "aerolite-bench: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
