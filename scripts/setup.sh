@@ -12,6 +12,7 @@ PKGS=(
   libstb-dev             # image I/O for the lean inference build
   catch2                 # unit tests (Catch2 v2)
   libopencv-dev          # video / camera I/O and drawing
+  python3                # small test and report scripts (standard library only)
 )
 if [[ "${AEROLITE_WITH_TORCH:-0}" == "1" ]]; then
   PKGS+=(python3-torch python3-torchvision python3-numpy)
