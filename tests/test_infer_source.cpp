@@ -1,0 +1,100 @@
+// aerolite-infer --source: frames from a folder of images and from a video file go through the
+// warning pipeline and come out as one JSON line per frame, plus an annotated video.
+#include <nlohmann/json.hpp>
+
+#include <catch2/catch.hpp>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+
+#include "aerolite/frame_pipeline.h"
+#include "aerolite/weights.h"
+
+using namespace aerolite;
+namespace fs = std::filesystem;
+
+namespace {
+std::vector<nlohmann::json> read_lines(const fs::path& p) {
+  std::vector<nlohmann::json> v;
+  std::ifstream f(p);
+  for (std::string line; std::getline(f, line);) v.push_back(nlohmann::json::parse(line));
+  return v;
+}
+}  // namespace
+
+TEST_CASE("aerolite-infer --source writes one JSON line per frame and an annotated video", "[infer][cli]") {
+  const fs::path dir = fs::temp_directory_path() / "aerolite_infer_source";
+  fs::remove_all(dir);
+  fs::create_directories(dir / "frames");
+  ModelConfig cfg;
+  cfg.width_multiple = 0.0625;
+  cfg.imgsz = 128;
+  Graph g = build_graph(cfg);
+  nn::Context ctx(1, 9);
+  save_weights((dir / "w.safetensors").string(), g, init_weights(g, ctx));
+  // 5 frames of 200x150 (larger than the 128 crop: center-cropped) as PNGs and as a video.
+  cv::VideoWriter vw((dir / "in.avi").string(), cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 10, cv::Size(200, 150));
+  REQUIRE(vw.isOpened());
+  for (int i = 0; i < 5; ++i) {
+    cv::Mat f(150, 200, CV_8UC3, cv::Scalar(60, 120, 60));
+    cv::rectangle(f, cv::Rect(70 + 5 * i, 60, 40, 20), cv::Scalar(245, 245, 245), cv::FILLED);
+    char name[32];
+    std::snprintf(name, sizeof name, "%03d.png", i);
+    cv::imwrite((dir / "frames" / name).string(), f);
+    vw.write(f);
+  }
+  vw.release();
+  const std::string bin = AEROLITE_INFER_BIN;
+  for (const char* src : {"frames", "in.avi"}) {
+    INFO("source " << src);
+    const fs::path jl = dir / (std::string(src) + ".jsonl"), av = dir / (std::string(src) + ".annotated.mp4");
+    const std::string cmd = bin + " --weights " + (dir / "w.safetensors").string() + " --source " + (dir / src).string() +
+                            " --imgsz 128 --json-lines " + jl.string() + " --save-video " + av.string() +
+                            " --confirm 2 --threads 1 2>/dev/null";
+    REQUIRE(std::system(cmd.c_str()) == 0);
+    auto lines = read_lines(jl);
+    REQUIRE(lines.size() == 5);
+    int alerts = 0;
+    for (size_t i = 0; i < lines.size(); ++i) {
+      const auto& l = lines[i];
+      CHECK(l["frame"] == static_cast<int>(i));
+      for (const char* k : {"detections", "deviating", "rule", "target", "alert", "alert_active", "latency_ms", "time"})
+        CHECK(l.contains(k));
+      alerts += l["alert"].get<bool>();
+      // Untrained weights find nothing above 0.25: Algorithm 1 says deviating, and the confirmed
+      // alert fires once, on the second frame (confirm 2).
+      CHECK(l["rule"] == "nothing");
+      CHECK(l["deviating"] == true);
+      CHECK(l["alert"] == (i == 1));
+    }
+    CHECK(alerts == 1);
+    cv::VideoCapture cap(av.string());
+    REQUIRE(cap.isOpened());
+    CHECK(static_cast<int>(cap.get(cv::CAP_PROP_FRAME_COUNT)) == 5);
+    CHECK(static_cast<int>(cap.get(cv::CAP_PROP_FRAME_WIDTH)) == 128);
+  }
+  // A source that does not exist is refused by name.
+  const std::string bad = bin + " --weights " + (dir / "w.safetensors").string() + " --source " + (dir / "nope.mp4").string() +
+                          " > " + (dir / "err.txt").string() + " 2>&1";
+  CHECK(std::system(bad.c_str()) != 0);
+  std::ifstream e(dir / "err.txt");
+  std::string msg((std::istreambuf_iterator<char>(e)), std::istreambuf_iterator<char>());
+  CHECK(msg.find("nope.mp4") != std::string::npos);
+  fs::remove_all(dir);
+}
+
+TEST_CASE("center crop for frames larger and smaller than the model input", "[infer]") {
+  cv::Mat big(720, 1280, CV_8UC3, cv::Scalar(0, 0, 0));
+  big.at<cv::Vec3b>(360, 640) = cv::Vec3b(255, 255, 255);  // the frame's center pixel
+  cv::Mat c = center_crop_or_pad(big, 640);
+  CHECK(c.size() == cv::Size(640, 640));
+  CHECK(c.at<cv::Vec3b>(320, 320) == cv::Vec3b(255, 255, 255));
+  cv::Mat small(100, 200, CV_8UC3, cv::Scalar(10, 20, 30));
+  cv::Mat p = center_crop_or_pad(small, 128);
+  CHECK(p.at<cv::Vec3b>(0, 64) == cv::Vec3b(114, 114, 114));  // padded rows
+  CHECK(p.at<cv::Vec3b>(64, 64) == cv::Vec3b(10, 20, 30));
+}
