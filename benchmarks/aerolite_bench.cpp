@@ -13,6 +13,7 @@
 #include "aerolite/infer_model.h"
 #include "aerolite/train/loss.h"
 #include "aerolite/train_model.h"
+#include "nn/alloc_tuning.h"
 #include "nn/optim.h"
 
 using namespace aerolite;
@@ -29,6 +30,7 @@ double peak_rss_mb() {
 }  // namespace
 
 int main(int argc, char** argv) {
+  nn::keep_freed_memory_for_reuse();
   if (argc < 2) {
     usage(stderr);
     return 2;

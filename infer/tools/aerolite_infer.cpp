@@ -13,6 +13,7 @@
 #include <string>
 
 #include "aerolite/infer_model.h"
+#include "nn/alloc_tuning.h"
 #include "nn/safetensors.h"
 #ifdef AEROLITE_WITH_OPENCV
 #include <filesystem>
@@ -140,6 +141,7 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const std::strin
 }  // namespace
 
 int main(int argc, char** argv) {
+  nn::keep_freed_memory_for_reuse();
   std::string weights, input, dump, config, source, json_out = "-", video_out;
   int threads = 2, imgsz = 640, confirm = 3;
   double delta = 0.5, conf = 0.25, iou = 0.45;

@@ -3,9 +3,8 @@
 #include <nlohmann/json.hpp>
 
 #include <cstdio>
-#ifdef __GLIBC__
-#include <malloc.h>
-#endif
+
+#include "nn/alloc_tuning.h"
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -31,13 +30,7 @@ void usage(std::FILE* f) {
 }  // namespace
 
 int main(int argc, char** argv) {
-#ifdef __GLIBC__
-  // Activations of hundreds of MB are allocated and freed every step. By default glibc serves each
-  // with mmap and unmaps it on free, so every step pays a page fault per 4 KiB again (slow on VMs:
-  // measured 1.3 -> 1.8 img/s for a 320-px training step). Keep freed memory for reuse instead.
-  mallopt(M_MMAP_MAX, 0);
-  mallopt(M_TRIM_THRESHOLD, 1 << 30);
-#endif
+  nn::keep_freed_memory_for_reuse();
   std::string weights, data, coco, images, out = "runs/val";
   int imgsz = 640, batch = 8, threads = 2;
   float conf = 0.001f, iou = 0.6f;

@@ -1,0 +1,21 @@
+// Process-wide allocator setting for the command-line tools (not used by the library itself).
+#pragma once
+
+#ifdef __GLIBC__
+#include <malloc.h>
+#endif
+
+namespace nn {
+
+// Activations of hundreds of MB are allocated and freed for every frame / step. By default glibc
+// serves each with mmap and unmaps it on free, so every pass pays a page fault per 4 KiB again
+// (slow on VMs). Keeping freed memory in the process for reuse measured: inference at 640
+// 532 -> 405 ms per frame, a 320-px training step 1.3 -> 1.7 img/s (portable build).
+inline void keep_freed_memory_for_reuse() {
+#ifdef __GLIBC__
+  mallopt(M_MMAP_MAX, 0);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+#endif
+}
+
+}  // namespace nn
