@@ -9,11 +9,12 @@ trap 'rm -rf "$dir"' EXIT
 cat > "$dir/tiny.json" <<'JSON'
 {"width_multiple": 0.0625, "imgsz": 64}
 JSON
-args=(--data "$dir/data" --cfg "$dir/tiny.json" --out "$dir/run" --epochs 8 --batch 2 --imgsz 64 --workers 1
-      --set warmup_epochs=0 --set val_every=8 --no-progress)
+args=(--data "$dir/data" --cfg "$dir/tiny.json" --out "$dir/run" --epochs 20 --batch 2 --imgsz 64 --workers 1
+      --set warmup_epochs=0 --set val_every=20 --no-progress)
 "$train" "${args[@]}" > "$dir/log" 2>&1 &
 pid=$!
-# Wait until the first epoch has finished (its checkpoint exists), then interrupt mid-run.
+# Wait until the first epoch has finished (its checkpoint exists), then interrupt mid-run (19 epochs
+# remain, seconds of work, so the signal always lands while training runs).
 for _ in $(seq 1 600); do
   [[ -f "$dir/run/weights/last.state.safetensors" ]] && break
   kill -0 "$pid" 2>/dev/null || { cat "$dir/log"; echo "aerolite-train ended early"; exit 1; }
@@ -30,5 +31,5 @@ grep -q "resumable checkpoint saved: --resume" "$dir/log" || { echo "no resume h
 "$train" --resume "$dir/run" --no-progress > "$dir/log2" 2>&1 || { cat "$dir/log2"; echo "resume failed"; exit 1; }
 grep -q "resuming" "$dir/log2" || { cat "$dir/log2"; echo "did not resume"; exit 1; }
 epochs=$(python3 -c "import json; print(len(json.load(open('$dir/run/results.json'))['epochs']))")
-[[ "$epochs" == 8 ]] || { echo "expected 8 epochs in results.json after resume, got $epochs"; exit 1; }
-echo "SIGINT saved a checkpoint (exit 130) and --resume completed all 8 epochs"
+[[ "$epochs" == 20 ]] || { echo "expected 20 epochs in results.json after resume, got $epochs"; exit 1; }
+echo "SIGINT saved a checkpoint (exit 130) and --resume completed all 20 epochs"

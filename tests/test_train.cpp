@@ -126,6 +126,20 @@ TEST_CASE("resume after an interruption continues bit for bit", "[train][resume]
     REQUIRE(wb.has(name));
     CHECK(t.to_vector() == wb.get(name).to_vector());
   }
+  // Interrupted on the last batch of epoch 1: the epoch is finished (validated, saved) first.
+  o.out_dir = (dir / "c").string();
+  o.should_stop = [](int epoch, int batch) { return epoch == 0 && batch == 2; };
+  TrainSummary sc = train(o);
+  REQUIRE(sc.status == TrainStatus::Interrupted);
+  CHECK_THAT(sc.message, Contains("after epoch 1"));
+  r.resume = (dir / "c").string();
+  REQUIRE(train(r).status == TrainStatus::Finished);
+  nn::TensorFile wc = nn::load_safetensors((dir / "c" / "weights" / "last.state.safetensors").string());
+  for (auto& [name, t] : wa.tensors) {
+    INFO("c: " << name);
+    REQUIRE(wc.has(name));
+    CHECK(t.to_vector() == wc.get(name).to_vector());
+  }
   std::ifstream fa(dir / "a" / "results.json"), fb(dir / "b" / "results.json");
   auto ra = nlohmann::json::parse(fa)["epochs"], rb = nlohmann::json::parse(fb)["epochs"];
   REQUIRE(ra.size() == 3);

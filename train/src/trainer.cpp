@@ -336,6 +336,7 @@ TrainSummary train(const TrainOptions& opt_in) {
   std::fprintf(stderr, "training %s (%s, %lld params) on %zu images, %lld batches/epoch of %d, %d epochs, out %s\n",
                mcfg.name.c_str(), mcfg.variant_tag().c_str(), static_cast<long long>(graph.trainable_parameters()),
                train_ds->images.size(), static_cast<long long>(nb), h.batch, h.epochs, out.string().c_str());
+  bool stop_after_epoch = false;
   for (; st.epoch < h.epochs; ++st.epoch) {
     const auto t_epoch = std::chrono::steady_clock::now();
     int64_t images = 0;
@@ -386,7 +387,11 @@ TrainSummary train(const TrainOptions& opt_in) {
                     std::string(width - fill, ' ').c_str(), st.sums[0] / st.seen, st.sums[1] / st.seen,
                     st.sums[2] / st.seen, st.sums[3] / st.seen, ips, hms((nb - done) * h.batch / std::max(ips, 1e-9)).c_str());
       bar.update(line, static_cast<double>(done) / nb, done == nb);
-      if ((opt.stop_flag && opt.stop_flag->load()) || (opt.should_stop && opt.should_stop(st.epoch, st.batch))) {
+      const bool stop = (opt.stop_flag && opt.stop_flag->load()) || (opt.should_stop && opt.should_stop(st.epoch, st.batch));
+      if (stop && st.batch + 1 >= nb) {
+        // The epoch's last batch: finish the epoch (validation, history, checkpoint) and stop after it.
+        stop_after_epoch = true;
+      } else if (stop) {
         ++st.batch;
         bar.end_line();
         save_checkpoint(/*with_grads=*/true);
@@ -458,6 +463,14 @@ TrainSummary train(const TrainOptions& opt_in) {
     }
     write_results(out, st.history, mcfg.names);
     --st.epoch;
+    if (stop_after_epoch && st.epoch + 1 < h.epochs) {
+      summary.status = TrainStatus::Interrupted;
+      summary.message = "interrupted after epoch " + std::to_string(st.epoch + 1) +
+                        "; resumable checkpoint saved: --resume " + out.string();
+      summary.epochs_done = st.epoch + 1;
+      summary.best_fitness = st.best_fitness;
+      return summary;
+    }
   }
   summary.epochs_done = h.epochs;
   summary.best_fitness = st.best_fitness;
