@@ -53,7 +53,7 @@ TEST_CASE("aerolite-infer --source writes one JSON line per frame and an annotat
     INFO("source " << src);
     const fs::path jl = dir / (std::string(src) + ".jsonl"), av = dir / (std::string(src) + ".annotated.mp4");
     const std::string cmd = bin + " --weights " + (dir / "w.safetensors").string() + " --source " + (dir / src).string() +
-                            " --imgsz 128 --json-lines " + jl.string() + " --save-video " + av.string() +
+                            " --crop 128 --imgsz 128 --json-lines " + jl.string() + " --save-video " + av.string() +
                             " --confirm 2 --threads 1 2>/dev/null";
     REQUIRE(std::system(cmd.c_str()) == 0);
     auto lines = read_lines(jl);
@@ -62,7 +62,8 @@ TEST_CASE("aerolite-infer --source writes one JSON line per frame and an annotat
     for (size_t i = 0; i < lines.size(); ++i) {
       const auto& l = lines[i];
       CHECK(l["frame"] == static_cast<int>(i));
-      for (const char* k : {"detections", "deviating", "rule", "target", "alert", "alert_active", "latency_ms", "time"})
+      CHECK(l["type"] == "frame");
+      for (const char* k : {"dropped", "crop", "detections", "deviating", "rule", "target", "alert", "alert_active", "latency_ms", "time"})
         CHECK(l.contains(k));
       alerts += l["alert"].get<bool>();
       // Untrained weights find nothing above 0.25: Algorithm 1 says deviating, and the confirmed

@@ -18,15 +18,18 @@ cv::Mat center_crop_or_pad(const cv::Mat& bgr, int size) {
   return out;
 }
 
-FramePipeline::FramePipeline(const InferModel& model, NmsConfig nms, DeviationConfig dc, int imgsz, int threads)
-    : model_(model), nms_(nms), dc_(dc), imgsz_(imgsz), ctx_(threads), confirm_(dc.confirm_frames) {}
+FramePipeline::FramePipeline(const InferModel& model, NmsConfig nms, DeviationConfig dc, int imgsz, int threads, int crop)
+    : model_(model), nms_(nms), dc_(dc), imgsz_(imgsz), crop_(crop > 0 ? crop : imgsz), ctx_(threads),
+      confirm_(dc.confirm_frames) {}
 
 FrameResult FramePipeline::process(const cv::Mat& frame_bgr, int64_t index, double time_s) {
   const auto t0 = std::chrono::steady_clock::now();
   FrameResult r;
   r.index = index;
   r.time_s = time_s;
-  cv::Mat crop = center_crop_or_pad(frame_bgr, imgsz_);
+  cv::Mat crop = center_crop_or_pad(frame_bgr, crop_);
+  if (crop_ != imgsz_) cv::resize(crop, crop, cv::Size(imgsz_, imgsz_), 0, 0, cv::INTER_AREA);
+  r.scale = static_cast<double>(crop_) / imgsz_;
   cv::cvtColor(crop, r.crop, cv::COLOR_BGR2RGB);
   const int S = imgsz_;
   nn::Tensor x = nn::Tensor::empty({1, 3, S, S});
@@ -59,28 +62,33 @@ FrameResult FramePipeline::process(const cv::Mat& frame_bgr, int64_t index, doub
 }
 
 std::string frame_json(const FrameResult& r, const std::vector<std::string>& names, const std::string& source) {
+  const double s = r.scale;
+  auto px = [s](double v) { return std::round(v * s * 100) / 100; };
   nlohmann::json dets = nlohmann::json::array();
   for (size_t i = 0; i < r.dets.size(); ++i) {
     const Detection& d = r.dets[i];
     nlohmann::json o = {{"class", d.cls < static_cast<int>(names.size()) ? names[d.cls] : std::to_string(d.cls)},
                         {"score", std::round(d.score * 1e4) / 1e4},
-                        {"box", {d.x1, d.y1, d.x2, d.y2}}};
+                        {"box", {px(d.x1), px(d.y1), px(d.x2), px(d.y2)}}};
     nlohmann::json poly = nlohmann::json::array();
     if (i < r.obs.objects.size())
-      for (const auto& p : r.obs.objects[i].mask_polygon) poly.push_back({p[0], p[1]});
+      for (const auto& p : r.obs.objects[i].mask_polygon) poly.push_back({px(p[0]), px(p[1])});
     o["mask_polygon"] = poly;
     dets.push_back(o);
   }
   const Decision& d = r.decision;
   const char* rule = d.rule == Decision::Case::NestOrQr ? "nest_or_qr" : d.rule == Decision::Case::HousesOnly ? "houses_only" : "nothing";
-  nlohmann::json j = {{"source", source},
+  nlohmann::json j = {{"type", "frame"},
+                      {"source", source},
                       {"frame", r.index},
                       {"time", r.time_s},
                       {"detections", dets},
                       {"deviating", d.deviating},
                       {"rule", rule},
                       {"d_over_l", d.rule == Decision::Case::NestOrQr ? nlohmann::json(d.ratio) : nlohmann::json(nullptr)},
-                      {"target", {d.target[0], d.target[1]}},
+                      {"target", {px(d.target[0]), px(d.target[1])}},
+                      {"crop", static_cast<int>(std::lround(s * r.crop.cols))},
+                      {"dropped", r.dropped},
                       {"reason", d.reason},
                       {"alert", r.alert},
                       {"alert_active", r.alert_active},

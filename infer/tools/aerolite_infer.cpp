@@ -2,8 +2,9 @@
 //   aerolite-infer --weights W.safetensors --input-tensor X.safetensors --dump-raw OUT.safetensors
 //                  [--config CFG.json] [--threads T] [--no-fuse-bn]
 //   aerolite-infer --weights W.safetensors --source IMAGE|FOLDER|VIDEO|CAMERA_INDEX|URL
-//                  [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--delta D] [--confirm N] [--conf C] [--iou I]
-//                  (the landing deviation warning on every frame; needs the OpenCV build)
+//                  [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--crop 640] [--imgsz N] [--delta D]
+//                  [--confirm N] [--conf C] [--iou I] [--realtime] [--webhook URL] [--mqtt URL] ...
+//                  (the landing deviation warning on every frame; needs the OpenCV build; see usage())
 // Reads the tensor named "input" (B,3,H,W) and writes the raw head outputs "det.0", "det.1",
 // "det.2" and (with the segmentation head) "seg". The model config comes from the weights file's
 // metadata ("config"), or from --config.
@@ -16,13 +17,22 @@
 #include "nn/alloc_tuning.h"
 #include "nn/safetensors.h"
 #ifdef AEROLITE_WITH_OPENCV
-#include <filesystem>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <csignal>
+#include <ctime>
 #include <fstream>
+#include <memory>
 
-#include <opencv2/imgcodecs.hpp>
+#include <nlohmann/json.hpp>
 #include <opencv2/videoio.hpp>
 
 #include "aerolite/frame_pipeline.h"
+#include "aerolite/frame_source.h"
+#endif
+#ifdef AEROLITE_WITH_ALERTS
+#include "aerolite/alerts.h"
 #endif
 
 using namespace aerolite;
@@ -35,105 +45,169 @@ void usage(std::FILE* f) {
                "  Runs the model on the tensor \"input\" (B,3,H,W; H, W multiples of 32) and writes the raw\n"
                "  outputs det.0, det.1, det.2 and seg (when the model has a segmentation head).\n"
                "       aerolite-infer --weights W.safetensors --source IMAGE|FOLDER|VIDEO|CAMERA_INDEX|URL\n"
-               "                      [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--imgsz 640]\n"
+               "                      [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--crop 640] [--imgsz N]\n"
                "                      [--delta 0.5] [--confirm 3] [--conf 0.25] [--iou 0.45] [--threads T]\n"
-               "  Center-crops every frame, detects and segments nest / QR code / houses, decides whether the\n"
-               "  landing deviates (paper Algorithm 1) and writes one JSON line per frame (default: stdout).\n");
+               "                      [--realtime] [--stall-timeout 5] [--give-up 60]\n"
+               "                      [--webhook URL] [--mqtt mqtt://[user:pass@]host[:port]/topic]\n"
+               "                      [--alert-spool aerolite-undelivered-alerts.jsonl] [--alert-drain 5]\n"
+               "  Center-crops every frame (--crop, the paper's 640; resized to the model's --imgsz when it\n"
+               "  differs; default: the size the weights were trained at), detects and segments nest / QR code / houses, decides whether the landing deviates\n"
+               "  (paper Algorithm 1) and writes one JSON line per frame (default: stdout). Cameras and streams\n"
+               "  (and video files with --realtime) run in real time: the newest frame is processed, stale ones\n"
+               "  are dropped and counted; a stalled stream is reopened until --give-up seconds pass without a\n"
+               "  frame. Alerts go to stderr, to stdout as JSON (when frames go to a file), and to the webhook\n"
+               "  and MQTT broker without blocking inference; undelivered ones are retried, then spooled.\n"
+               "  SIGINT/SIGTERM stop cleanly (the video is finalised, pending alerts are flushed).\n");
 }
 #ifdef AEROLITE_WITH_OPENCV
-// Frames from an image, a folder of images, a video file, a camera index or a stream URL.
-class FrameSource {
- public:
-  explicit FrameSource(const std::string& src) : src_(src) {
-    namespace fs = std::filesystem;
-    auto is_image = [](const fs::path& p) {
-      std::string e = p.extension().string();
-      for (auto& c : e) c = static_cast<char>(std::tolower(c));
-      return e == ".jpg" || e == ".jpeg" || e == ".png" || e == ".bmp";
-    };
-    if (fs::is_directory(src)) {
-      for (const auto& e : fs::directory_iterator(src))
-        if (e.is_regular_file() && is_image(e.path())) images_.push_back(e.path().string());
-      std::sort(images_.begin(), images_.end());
-      if (images_.empty()) throw nn::Error("--source " + src + ": no images in the folder");
-    } else if (fs::is_regular_file(src) && is_image(src)) {
-      images_.push_back(src);
-    } else {
-      const bool index = !src.empty() && std::all_of(src.begin(), src.end(), ::isdigit);
-      if (index ? !cap_.open(std::stoi(src)) : !cap_.open(src))
-        throw nn::Error("--source " + src + ": cannot open (not an image, folder, video, camera index or stream)");
-      fps_ = cap_.get(cv::CAP_PROP_FPS);
-      if (!(fps_ > 0)) fps_ = 25;
-    }
-  }
-  // False at the end of the source.
-  bool next(cv::Mat& frame, double& t) {
-    if (!images_.empty() || !cap_.isOpened()) {
-      if (k_ >= images_.size()) return false;
-      frame = cv::imread(images_[k_], cv::IMREAD_COLOR);
-      if (frame.empty()) throw nn::Error(images_[k_] + ": cannot decode");
-      t = static_cast<double>(k_++);
-      return true;
-    }
-    if (!cap_.read(frame) || frame.empty()) return false;
-    t = static_cast<double>(k_++) / fps_;
-    return true;
-  }
-  double fps() const { return fps_; }
+std::atomic<bool> g_stop{false};  // set by SIGINT/SIGTERM; the only state a signal handler may touch
+extern "C" void on_signal(int) { g_stop = true; }
 
- private:
-  std::string src_;
-  std::vector<std::string> images_;
-  size_t k_ = 0;
-  cv::VideoCapture cap_;
-  double fps_ = 1;
-};
+std::string utc_now_iso() {
+  const auto now = std::chrono::system_clock::now();
+  const std::time_t t = std::chrono::system_clock::to_time_t(now);
+  const int ms = static_cast<int>(std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", tm.tm_year + 1900, tm.tm_mon + 1, tm.tm_mday,
+                tm.tm_hour, tm.tm_min, tm.tm_sec, ms);
+  return buf;
+}
+
+// The alert event sent to stdout, the webhook and MQTT (docs/ALERTS.md).
+std::string alert_json(const char* type, const FrameResult& r, const std::string& source) {
+  const Decision& d = r.decision;
+  const char* rule = d.rule == Decision::Case::NestOrQr ? "nest_or_qr" : d.rule == Decision::Case::HousesOnly ? "houses_only" : "nothing";
+  nlohmann::json j = {{"type", type},         {"source", source},   {"frame", r.index},
+                      {"time", r.time_s},     {"wall_time", utc_now_iso()}, {"rule", rule},
+                      {"d_over_l", d.rule == Decision::Case::NestOrQr && std::isfinite(d.ratio) ? nlohmann::json(d.ratio) : nlohmann::json(nullptr)},
+                      {"reason", d.reason},   {"latency_ms", std::round(r.latency_ms * 10) / 10}};
+  return j.dump();
+}
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[static_cast<size_t>(std::min<double>(v.size() - 1, std::floor(q * (v.size() - 1) + 0.5)))];
+}
 #endif
 
-int run_source(const InferModel& model, const ModelConfig& cfg, const std::string& source, const std::string& json_out,
-               const std::string& video_out, int imgsz, double delta, int confirm, double conf, double iou, int threads) {
+struct SourceArgs {
+  std::string source, json_out = "-", video_out;
+  int imgsz = 0, crop = 640;  // imgsz 0: the model config's (the training size)
+  double delta = 0.5, conf = 0.25, iou = 0.45;
+  int confirm = 3, threads = 2;
+  bool realtime = false;
+  double stall_timeout_s = 5, give_up_s = 60;
+  std::string webhook, mqtt;  // "" = off
+  std::string spool = "aerolite-undelivered-alerts.jsonl";
+  double alert_drain_s = 5;
+};
+
+int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs& a) {
 #ifdef AEROLITE_WITH_OPENCV
-  if (imgsz <= 0 || imgsz % 32) throw nn::Error("--imgsz must be a positive multiple of 32");
+  const int imgsz = a.imgsz > 0 ? a.imgsz : cfg.imgsz;  // default: the size the weights were trained at
+  if (imgsz % 32) throw nn::Error("--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
+  if (a.crop <= 0) throw nn::Error("--crop must be positive");
   NmsConfig nms;
-  nms.conf = static_cast<float>(conf);
-  nms.iou = static_cast<float>(iou);
+  nms.conf = static_cast<float>(a.conf);
+  nms.iou = static_cast<float>(a.iou);
   DeviationConfig dc;
-  dc.delta = delta;
-  dc.confirm_frames = confirm;
-  FramePipeline pipe(model, nms, dc, imgsz, threads);
-  FrameSource src(source);
-  std::ofstream file;
-  if (json_out != "-") {
-    file.open(json_out);
-    if (!file) throw nn::Error("--json-lines " + json_out + ": cannot write");
-  }
-  std::ostream& out = json_out == "-" ? std::cout : file;
-  cv::VideoWriter writer;
-  cv::Mat frame;
-  double t = 0;
-  int64_t n = 0, alerts = 0;
-  double total_ms = 0;
-  while (src.next(frame, t)) {
-    FrameResult r = pipe.process(frame, n, t);
-    out << frame_json(r, cfg.names, source) << "\n" << std::flush;
-    if (r.alert) {
-      ++alerts;
-      std::fprintf(stderr, "ALERT frame %lld t=%.2fs: %s\n", static_cast<long long>(n), t, r.decision.reason.c_str());
+  dc.delta = a.delta;
+  dc.confirm_frames = a.confirm;
+  FramePipeline pipe(model, nms, dc, imgsz, a.threads, a.crop);
+#ifdef AEROLITE_WITH_ALERTS
+  std::unique_ptr<AlertDispatcher> alerts;
+  if (!a.webhook.empty() || !a.mqtt.empty()) {
+    alerts = std::make_unique<AlertDispatcher>(RetryPolicy{}, a.spool);
+    if (!a.webhook.empty()) {
+      WebhookConfig wc;
+      wc.url = a.webhook;
+      alerts->add_sink(make_webhook_sink(wc));
     }
-    if (!video_out.empty()) {
+    if (!a.mqtt.empty()) alerts->add_sink(make_mqtt_sink(parse_mqtt_url(a.mqtt)));
+  }
+#else
+  if (!a.webhook.empty() || !a.mqtt.empty())
+    throw nn::Error("--webhook/--mqtt need the build with libcurl and libmosquitto (scripts/setup.sh installs them)");
+#endif
+  SourceOptions so;
+  so.realtime = a.realtime;
+  so.stall_timeout_s = a.stall_timeout_s;
+  so.give_up_s = a.give_up_s;
+  FrameSource src(a.source, so);
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGTERM, on_signal);
+  std::ofstream file;
+  if (a.json_out != "-") {
+    file.open(a.json_out);
+    if (!file) throw nn::Error("--json-lines " + a.json_out + ": cannot write");
+  }
+  std::ostream& out = a.json_out == "-" ? std::cout : file;
+  cv::VideoWriter writer;
+  CapturedFrame cf;
+  int64_t n = 0, alerts_fired = 0;
+  std::vector<double> lat;
+  bool was_active = false;
+  std::fprintf(stderr, "aerolite-infer: %s %s (%s), crop %d -> model %d, delta %.2f, confirm %d frames%s\n",
+               source_kind_name(src.kind()), a.source.c_str(), src.realtime() ? "real time: newest frame, stale ones dropped" : "every frame",
+               a.crop, imgsz, a.delta, a.confirm, !a.webhook.empty() || !a.mqtt.empty() ? ", alerts to webhook/MQTT" : "");
+  while (src.next(cf, g_stop)) {
+    FrameResult r = pipe.process(cf.bgr, cf.index, cf.time_s);
+    r.dropped = cf.dropped;
+    out << frame_json(r, cfg.names, a.source) << "\n" << std::flush;
+    auto send = [&](const char* type) {
+      const std::string j = alert_json(type, r, a.source);
+      if (a.json_out != "-") std::cout << j << "\n" << std::flush;  // frames go to the file: alerts still reach stdout
+#ifdef AEROLITE_WITH_ALERTS
+      if (alerts) alerts->post(j);
+#endif
+    };
+    if (r.alert) {
+      ++alerts_fired;
+      std::fprintf(stderr, "ALERT frame %lld t=%.2fs: %s\n", static_cast<long long>(r.index), r.time_s, r.decision.reason.c_str());
+      send("deviation_alert");
+    } else if (was_active && !r.alert_active) {
+      std::fprintf(stderr, "alert cleared at frame %lld t=%.2fs\n", static_cast<long long>(r.index), r.time_s);
+      send("alert_cleared");
+    }
+    was_active = r.alert_active;
+    if (!a.video_out.empty()) {
       if (!writer.isOpened() &&
-          !writer.open(video_out, cv::VideoWriter::fourcc('m', 'p', '4', 'v'), src.fps(), cv::Size(imgsz, imgsz)))
-        throw nn::Error("--save-video " + video_out + ": cannot open a video writer");
+          !writer.open(a.video_out, cv::VideoWriter::fourcc('m', 'p', '4', 'v'), src.fps(), cv::Size(imgsz, imgsz)))
+        throw nn::Error("--save-video " + a.video_out + ": cannot open a video writer");
       writer.write(annotate(r, cfg.names));
     }
-    total_ms += r.latency_ms;
+    lat.push_back(r.latency_ms);
     ++n;
   }
-  if (n == 0) throw nn::Error("--source " + source + ": no frames");
-  std::fprintf(stderr, "aerolite-infer: %lld frames, %lld alerts, %.1f ms per frame\n", static_cast<long long>(n),
-               static_cast<long long>(alerts), total_ms / n);
+  writer.release();  // finalises the container even after a signal
+  const bool stopped = g_stop;
+#ifdef AEROLITE_WITH_ALERTS
+  if (alerts) {
+    alerts->shutdown(a.alert_drain_s);
+    for (const char* s : {"webhook", "mqtt"}) {
+      const auto st = alerts->stats(s);
+      if (st.posted) std::fprintf(stderr, "aerolite-infer: alerts via %s: %lld posted, %lld delivered, %lld failed attempts, %lld spooled to %s\n", s,
+                                  static_cast<long long>(st.posted), static_cast<long long>(st.delivered),
+                                  static_cast<long long>(st.failed_attempts), static_cast<long long>(st.spooled), a.spool.c_str());
+    }
+  }
+#endif
+  if (n == 0 && !stopped) throw nn::Error("--source " + a.source + ": no frames");
+  double mean = 0;
+  for (double v : lat) mean += v;
+  mean = n ? mean / n : 0;
+  std::fprintf(stderr,
+               "aerolite-infer: %s%lld frames processed of %lld captured (%lld dropped), %lld alerts; latency mean %.1f ms, "
+               "p50 %.1f, p95 %.1f, max %.1f; %d reconnects\n",
+               stopped ? "stopped by signal; " : "", static_cast<long long>(n), static_cast<long long>(src.captured()),
+               static_cast<long long>(src.dropped()), static_cast<long long>(alerts_fired), mean, percentile(lat, 0.5),
+               percentile(lat, 0.95), lat.empty() ? 0.0 : *std::max_element(lat.begin(), lat.end()), src.reconnects());
   return 0;
 #else
+  (void)model, (void)cfg, (void)a;
   throw nn::Error("--source needs the OpenCV build (this binary is the minimal one)");
 #endif
 }
@@ -142,9 +216,9 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const std::strin
 
 int main(int argc, char** argv) {
   nn::keep_freed_memory_for_reuse();
-  std::string weights, input, dump, config, source, json_out = "-", video_out;
-  int threads = 2, imgsz = 640, confirm = 3;
-  double delta = 0.5, conf = 0.25, iou = 0.45;
+  std::string weights, input, dump, config;
+  SourceArgs sa;
+  int threads = 2;
   bool fuse = true;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
@@ -159,16 +233,24 @@ int main(int argc, char** argv) {
     else if (a == "--input-tensor") input = next();
     else if (a == "--dump-raw") dump = next();
     else if (a == "--config") config = next();
-    else if (a == "--threads") threads = std::atoi(next().c_str());
+    else if (a == "--threads") threads = sa.threads = std::atoi(next().c_str());
     else if (a == "--no-fuse-bn") fuse = false;
-    else if (a == "--source") source = next();
-    else if (a == "--json-lines") json_out = next();
-    else if (a == "--save-video") video_out = next();
-    else if (a == "--imgsz") imgsz = std::atoi(next().c_str());
-    else if (a == "--delta") delta = std::stod(next());
-    else if (a == "--confirm") confirm = std::atoi(next().c_str());
-    else if (a == "--conf") conf = std::stod(next());
-    else if (a == "--iou") iou = std::stod(next());
+    else if (a == "--source") sa.source = next();
+    else if (a == "--json-lines") sa.json_out = next();
+    else if (a == "--save-video") sa.video_out = next();
+    else if (a == "--imgsz") sa.imgsz = std::atoi(next().c_str());
+    else if (a == "--crop") sa.crop = std::atoi(next().c_str());
+    else if (a == "--delta") sa.delta = std::stod(next());
+    else if (a == "--confirm") sa.confirm = std::atoi(next().c_str());
+    else if (a == "--conf") sa.conf = std::stod(next());
+    else if (a == "--iou") sa.iou = std::stod(next());
+    else if (a == "--realtime") sa.realtime = true;
+    else if (a == "--stall-timeout") sa.stall_timeout_s = std::stod(next());
+    else if (a == "--give-up") sa.give_up_s = std::stod(next());
+    else if (a == "--webhook") sa.webhook = next();
+    else if (a == "--mqtt") sa.mqtt = next();
+    else if (a == "--alert-spool") sa.spool = next();
+    else if (a == "--alert-drain") sa.alert_drain_s = std::stod(next());
     else if (a == "-h" || a == "--help") {
       usage(stdout);
       return 0;
@@ -178,7 +260,7 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  if (weights.empty() || (source.empty() && (input.empty() || dump.empty()))) {
+  if (weights.empty() || (sa.source.empty() && (input.empty() || dump.empty()))) {
     usage(stderr);
     return 2;
   }
@@ -197,7 +279,7 @@ int main(int argc, char** argv) {
     for (auto& [name, t] : wf.tensors) w[name] = t;
     check_weights(g, w, weights);
     InferModel model(g, w, InferOptions{fuse});
-    if (!source.empty()) return run_source(model, cfg, source, json_out, video_out, imgsz, delta, confirm, conf, iou, threads);
+    if (!sa.source.empty()) return run_source(model, cfg, sa);
     nn::TensorFile in = nn::load_safetensors(input);
     const nn::Tensor& x = in.get("input");
     NN_CHECK(x.dim() == 4 && x.size(1) == 3, input + ": tensor \"input\" must be (B,3,H,W), got " + x.str());

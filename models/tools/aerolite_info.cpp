@@ -1,11 +1,16 @@
 // aerolite-info: layer table, parameter count and GFLOPs of a model config.
 //   aerolite-info --config models/aerolite-mdnet.json [--imgsz N] [--variants]
+//   aerolite-info --config CFG.json --save-init OUT.safetensors [--seed N]      (freshly initialised weights)
+//   aerolite-info --weights IN.safetensors --save OUT.safetensors [--fp16] [--imgsz N]   (re-store weights)
 #include <cstdio>
 #include <iostream>
 #include <map>
 #include <string>
 
 #include "aerolite/graph.h"
+#include "aerolite/weights.h"
+#include "nn/context.h"
+#include "nn/safetensors.h"
 
 using namespace aerolite;
 
@@ -16,7 +21,12 @@ void usage(std::FILE* f) {
                "usage: aerolite-info --config CFG.json [--imgsz N] [--variants]\n"
                "  Prints the layer table (module, type, output shape, parameters, GFLOPs), the total\n"
                "  parameter count and GFLOPs at N x N (default: the config's imgsz).\n"
-               "  --variants  also prints the parameter count of all 16 sca/ca/seg/dcn combinations.\n");
+               "  --variants  also prints the parameter count of all 16 sca/ca/seg/dcn combinations.\n"
+               "       aerolite-info --config CFG.json --save-init OUT.safetensors [--seed 0] [--imgsz N]\n"
+               "  Writes freshly initialised weights (YOLOv5 init; an untrained model, to try the tools).\n"
+               "       aerolite-info --weights IN.safetensors --save OUT.safetensors [--fp16] [--imgsz N]\n"
+               "  Re-stores weights: float16 storage with --fp16 (half the size; loaded back as float32), and\n"
+               "  --imgsz records the input size aerolite-infer uses by default. Prints the table of the model.\n");
 }
 
 std::string with_commas(int64_t v) {
@@ -28,14 +38,20 @@ std::string with_commas(int64_t v) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string cfg_path;
+  std::string cfg_path, save_init, weights_in, save_out;
   int imgsz = 0;
-  bool variants = false;
+  uint64_t seed = 0;
+  bool variants = false, fp16 = false;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
     if (a == "--config" && i + 1 < argc) cfg_path = argv[++i];
     else if (a == "--imgsz" && i + 1 < argc) imgsz = std::atoi(argv[++i]);
     else if (a == "--variants") variants = true;
+    else if (a == "--save-init" && i + 1 < argc) save_init = argv[++i];
+    else if (a == "--seed" && i + 1 < argc) seed = std::stoull(argv[++i]);
+    else if (a == "--weights" && i + 1 < argc) weights_in = argv[++i];
+    else if (a == "--save" && i + 1 < argc) save_out = argv[++i];
+    else if (a == "--fp16") fp16 = true;
     else if (a == "-h" || a == "--help") {
       usage(stdout);
       return 0;
@@ -45,12 +61,38 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  if (cfg_path.empty()) {
+  if (cfg_path.empty() == weights_in.empty() || weights_in.empty() != save_out.empty() || (!save_init.empty() && cfg_path.empty())) {
     usage(stderr);
     return 2;
   }
   try {
-    ModelConfig cfg = ModelConfig::load(cfg_path);
+    ModelConfig cfg;
+    Weights loaded;
+    if (!weights_in.empty()) {
+      nn::TensorFile wf = nn::load_safetensors(weights_in);
+      if (!wf.metadata.count("config")) throw nn::Error(weights_in + ": no model config in the file's metadata");
+      cfg = ModelConfig::from_json_text(wf.metadata.at("config"), weights_in + " (metadata \"config\")");
+      for (auto& [name, t] : wf.tensors) loaded[name] = t;
+    } else {
+      cfg = ModelConfig::load(cfg_path);
+    }
+    if (imgsz != 0 && (imgsz < 0 || imgsz % 32 != 0)) {
+      std::fprintf(stderr, "aerolite-info: --imgsz %d is not a positive multiple of 32\n", imgsz);
+      return 2;
+    }
+    if (imgsz != 0 && (!save_init.empty() || !save_out.empty())) cfg.imgsz = imgsz;
+    if (!save_init.empty()) {
+      const Graph g = build_graph(cfg);
+      nn::Context ctx(1, seed);
+      save_weights(save_init, g, init_weights(g, ctx));
+      std::fprintf(stderr, "aerolite-info: wrote freshly initialised weights (seed %llu) to %s\n",
+                   static_cast<unsigned long long>(seed), save_init.c_str());
+    }
+    if (!save_out.empty()) {
+      const Graph g = build_graph(cfg);
+      save_weights(save_out, g, loaded, fp16 ? nn::StoreType::F16 : nn::StoreType::F32);
+      std::fprintf(stderr, "aerolite-info: wrote %s (%s, imgsz %d)\n", save_out.c_str(), fp16 ? "float16" : "float32", cfg.imgsz);
+    }
     if (imgsz == 0) imgsz = cfg.imgsz;
     if (imgsz <= 0 || imgsz % 32 != 0) {
       std::fprintf(stderr, "aerolite-info: --imgsz %d is not a positive multiple of 32\n", imgsz);

@@ -221,6 +221,8 @@ TrainSummary train(const TrainOptions& opt_in) {
     }
   } else {
     mcfg = ModelConfig::load(opt.model_cfg);
+    // The weights remember the size they were trained at: aerolite-infer runs them at it by default.
+    mcfg.imgsz = opt.hyp.imgsz;
   }
   const TrainConfig& h = opt.hyp;
   const fs::path out = opt.out_dir;

@@ -1,0 +1,316 @@
+// aerolite-warn-eval: the warning system over simulated landing videos with ground truth
+// (aerolite-synth landing), scored as in the paper: AWD, ACC and FPR overall and per stage P1-P5.
+//   aerolite-warn-eval --landings DIR (--weights W.safetensors | --oracle) [--out DIR] [--realtime [--latency-ms X]]
+//                      [--crop 640] [--imgsz N] [--delta 0.5] [--confirm 3] [--conf 0.25] [--iou 0.45]
+//                      [--threads 2] [--save-videos] [--max-landings N]
+// Writes OUT/warning.md, OUT/warning.json, OUT/stage_compare.png, OUT/timelines.png (and with
+// --save-videos OUT/<landing>.annotated.mp4); prints each alert as it fires and the table.
+#include <nlohmann/json.hpp>
+
+#include <atomic>
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <memory>
+
+#include <opencv2/videoio.hpp>
+
+#include "aerolite/deviation.h"
+#include "aerolite/frame_pipeline.h"
+#include "aerolite/infer_model.h"
+#include "aerolite/warning_metrics.h"
+#include "aerolite/warning_plots.h"
+#include "aerolite/weights.h"
+#include "nn/alloc_tuning.h"
+#include "nn/safetensors.h"
+
+using namespace aerolite;
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+namespace {
+std::atomic<bool> g_stop{false};
+extern "C" void on_signal(int) { g_stop = true; }
+
+void usage(std::FILE* f) {
+  std::fprintf(f,
+               "usage: aerolite-warn-eval --landings DIR (--weights W.safetensors | --oracle) [--out runs/warn]\n"
+               "                          [--realtime [--latency-ms X]] [--crop 640] [--imgsz N] [--delta 0.5]\n"
+               "                          [--confirm 3] [--conf 0.25] [--iou 0.45] [--threads 2] [--save-videos]\n"
+               "                          [--max-landings N] [--quiet]\n"
+               "  Runs the warning system on every frame of the landing videos of DIR (aerolite-synth landing:\n"
+               "  landings.json, landing_NNN.mp4, landing_NNN.json) and scores it against their ground truth:\n"
+               "  AWD, ACC, FPR overall and per stage P1-P5 (warning.md, warning.json, stage_compare.png,\n"
+               "  timelines.png in --out). --realtime also scores the real-time protocol: a frame is processed only\n"
+               "  when the model is free, with the measured per-frame latency (or --latency-ms, e.g. a slower board).\n"
+               "  --oracle decides on the ground-truth instances instead of the model (Algorithm 1 with perfect\n"
+               "  perception: the ceiling the model is measured against).\n");
+}
+
+struct Args {
+  std::string landings, weights, out = "runs/warn";
+  bool oracle = false, realtime = false, save_videos = false, quiet = false;
+  double latency_ms = -1;
+  int crop = 640, imgsz = 0, confirm = 3, threads = 2, max_landings = 0;
+  double delta = 0.5, conf = 0.25, iou = 0.45;
+};
+
+int stage_index(const std::string& s, const std::string& where) {
+  if (s.size() == 2 && s[0] == 'P' && s[1] >= '1' && s[1] <= '5') return s[1] - '0';
+  throw nn::Error(where + ": stage \"" + s + "\" is not P1..P5");
+}
+
+int class_index(const std::string& c, const std::vector<std::string>& names, const std::string& where) {
+  for (size_t k = 0; k < names.size(); ++k)
+    if (names[k] == c) return static_cast<int>(k);
+  throw nn::Error(where + ": unknown class \"" + c + "\"");
+}
+
+std::vector<GtInstance> gt_instances(const json& frame, const std::vector<std::string>& names, const std::string& where) {
+  std::vector<GtInstance> gt;
+  for (const auto& in : frame.at("instances")) {
+    GtInstance g;
+    g.cls = class_index(in.at("class").get<std::string>(), names, where);
+    const auto& b = in.at("bbox");
+    g.box[0] = b[0], g.box[1] = b[1], g.box[2] = b[0].get<float>() + b[2].get<float>(), g.box[3] = b[1].get<float>() + b[3].get<float>();
+    std::vector<float> poly;
+    for (const auto& p : in.value("polygon", json::array())) {
+      if (p.is_array()) poly.insert(poly.end(), {p[0].get<float>(), p[1].get<float>()});
+      else poly.push_back(p.get<float>());
+    }
+    if (!poly.empty()) g.polygons.push_back(poly);
+    gt.push_back(g);
+  }
+  return gt;
+}
+
+json read_json(const fs::path& p) {
+  std::ifstream f(p);
+  if (!f) throw nn::Error(p.string() + ": cannot open");
+  try {
+    return json::parse(f);
+  } catch (const std::exception& e) {
+    throw nn::Error(p.string() + ": " + e.what());
+  }
+}
+
+struct Evaluated {
+  LandingRecord record;
+  std::vector<bool> deviating;  // per frame, the decision on that frame
+  std::vector<double> latency_ms;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  nn::keep_freed_memory_for_reuse();
+  Args a;
+  for (int i = 1; i < argc; ++i) {
+    std::string s = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "aerolite-warn-eval: %s needs a value\n", s.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (s == "--landings") a.landings = next();
+    else if (s == "--weights") a.weights = next();
+    else if (s == "--oracle") a.oracle = true;
+    else if (s == "--out") a.out = next();
+    else if (s == "--realtime") a.realtime = true;
+    else if (s == "--latency-ms") a.latency_ms = std::stod(next());
+    else if (s == "--crop") a.crop = std::atoi(next().c_str());
+    else if (s == "--imgsz") a.imgsz = std::atoi(next().c_str());
+    else if (s == "--delta") a.delta = std::stod(next());
+    else if (s == "--confirm") a.confirm = std::atoi(next().c_str());
+    else if (s == "--conf") a.conf = std::stod(next());
+    else if (s == "--iou") a.iou = std::stod(next());
+    else if (s == "--threads") a.threads = std::atoi(next().c_str());
+    else if (s == "--save-videos") a.save_videos = true;
+    else if (s == "--max-landings") a.max_landings = std::atoi(next().c_str());
+    else if (s == "--quiet") a.quiet = true;
+    else if (s == "-h" || s == "--help") {
+      usage(stdout);
+      return 0;
+    } else {
+      std::fprintf(stderr, "aerolite-warn-eval: unknown argument '%s'\n", s.c_str());
+      usage(stderr);
+      return 2;
+    }
+  }
+  if (a.landings.empty() || (a.weights.empty() != a.oracle)) {
+    usage(stderr);
+    return 2;
+  }
+  try {
+    const fs::path dir = a.landings;
+    const json index = read_json(dir / "landings.json");
+    if (index.value("format", "") != "aerolite-synth/landings")
+      throw nn::Error((dir / "landings.json").string() + ": not an aerolite-synth landings index (\"format\")");
+    if (index.contains("delta") && std::abs(index["delta"].get<double>() - a.delta) > 1e-9)
+      std::fprintf(stderr, "aerolite-warn-eval: note: the ground truth was labelled with delta %.3f, the decision uses %.3f\n",
+                   index["delta"].get<double>(), a.delta);
+
+    std::unique_ptr<InferModel> model;
+    std::unique_ptr<FramePipeline> pipe;
+    ModelConfig cfg;
+    DeviationConfig dc;
+    dc.delta = a.delta;
+    dc.confirm_frames = a.confirm;
+    if (!a.oracle) {
+      nn::TensorFile wf = nn::load_safetensors(a.weights);
+      if (!wf.metadata.count("config")) throw nn::Error(a.weights + ": no model config in the file's metadata");
+      cfg = ModelConfig::from_json_text(wf.metadata.at("config"), a.weights + " (metadata \"config\")");
+      Graph g = build_graph(cfg);
+      Weights w;
+      for (auto& [name, t] : wf.tensors) w[name] = t;
+      check_weights(g, w, a.weights);
+      model = std::make_unique<InferModel>(g, w, InferOptions{});
+      NmsConfig nms;
+      nms.conf = static_cast<float>(a.conf);
+      nms.iou = static_cast<float>(a.iou);
+      pipe = std::make_unique<FramePipeline>(*model, nms, dc, a.imgsz > 0 ? a.imgsz : cfg.imgsz, a.threads, a.crop);
+    }
+    fs::create_directories(a.out);
+    std::signal(SIGINT, on_signal);
+    std::signal(SIGTERM, on_signal);
+
+    std::vector<Evaluated> evals;
+    const auto& list = index.at("landings");
+    const size_t n_land = a.max_landings > 0 ? std::min<size_t>(list.size(), a.max_landings) : list.size();
+    for (size_t li = 0; li < n_land && !g_stop; ++li) {
+      const json& entry = list[li];
+      const fs::path ann_path = dir / entry.at("annotation").get<std::string>();
+      const json ann = read_json(ann_path);
+      const std::string name = fs::path(entry.at("video").get<std::string>()).stem().string();
+      Evaluated ev;
+      ev.record.name = name;
+      if (ann.value("deviating", false)) ev.record.onset_s = ann.at("deviation_time").get<double>();
+      const int W = ann.at("width"), H = ann.at("height");
+      const auto& frames = ann.at("frames");
+      cv::VideoCapture cap;
+      if (!a.oracle) {
+        const fs::path vp = dir / entry.at("video").get<std::string>();
+        if (!cap.open(vp.string())) throw nn::Error(vp.string() + ": cannot open the video");
+        pipe->reset_alerts();
+      }
+      cv::VideoWriter writer;
+      AlertConfirmer oracle_confirm(a.confirm);
+      std::fprintf(stderr, "[%zu/%zu] %s: %zu frames, %s%s\n", li + 1, n_land, name.c_str(), frames.size(),
+                   ev.record.onset_s ? "deviates at " : "does not deviate",
+                   ev.record.onset_s ? (std::to_string(*ev.record.onset_s).substr(0, 5) + " s").c_str() : "");
+      for (size_t fi = 0; fi < frames.size() && !g_stop; ++fi) {
+        const json& f = frames[fi];
+        const std::string where = ann_path.string() + " frame " + std::to_string(fi);
+        FrameRecord rec;
+        rec.time_s = f.at("t");
+        rec.stage = stage_index(f.at("stage"), where);
+        rec.gt_deviating = f.at("deviating");
+        bool dev, fired;
+        double lat = 0;
+        std::string reason;
+        if (a.oracle) {
+          const Decision d = decide(observe_ground_truth(gt_instances(f, {"nest", "qrcode", "house"}, where), a.crop, a.crop,
+                                                         (W - a.crop) / 2.0f, (H - a.crop) / 2.0f),
+                                    dc);
+          dev = d.deviating;
+          fired = oracle_confirm.update(dev);
+          reason = d.reason;
+        } else {
+          cv::Mat bgr;
+          if (!cap.read(bgr) || bgr.empty())
+            throw nn::Error(where + ": the video has fewer frames than its annotation (" + std::to_string(fi) + ")");
+          FrameResult r = pipe->process(bgr, static_cast<int64_t>(fi), rec.time_s);
+          dev = r.decision.deviating;
+          fired = r.alert;
+          lat = r.latency_ms;
+          reason = r.decision.reason;
+          if (a.save_videos) {
+            const fs::path vo = fs::path(a.out) / (name + ".annotated.mp4");
+            if (!writer.isOpened() && !writer.open(vo.string(), cv::VideoWriter::fourcc('m', 'p', '4', 'v'),
+                                                   ann.value("fps", 20.0), cv::Size(r.crop.cols, r.crop.rows)))
+              throw nn::Error(vo.string() + ": cannot open a video writer");
+            writer.write(annotate(r, cfg.names));
+          }
+        }
+        rec.predicted = dev ? FramePrediction::Deviating : FramePrediction::NotDeviating;
+        rec.alert_fired = fired;
+        if (fired)
+          std::printf("ALERT %s t=%.2fs (%s; true onset %s): %s\n", name.c_str(), rec.time_s, f.at("stage").get<std::string>().c_str(),
+                      ev.record.onset_s ? (std::to_string(*ev.record.onset_s).substr(0, 5) + " s").c_str() : "none", reason.c_str());
+        std::fflush(stdout);
+        ev.record.frames.push_back(rec);
+        ev.deviating.push_back(dev);
+        ev.latency_ms.push_back(lat);
+        if (!a.quiet && !a.oracle && (fi + 1) % 100 == 0)
+          std::fprintf(stderr, "  %s %zu/%zu frames, %.0f ms/frame\n", name.c_str(), fi + 1, frames.size(), lat);
+      }
+      evals.push_back(std::move(ev));
+    }
+    if (g_stop) std::fprintf(stderr, "aerolite-warn-eval: interrupted; scoring the landings finished so far\n");
+    if (evals.empty()) throw nn::Error("no landing evaluated");
+    if (g_stop && evals.back().record.frames.size() < read_json(dir / list[evals.size() - 1].at("annotation").get<std::string>())["frames"].size())
+      evals.pop_back();  // a half landing would bias the per-stage figures
+
+    std::vector<LandingRecord> offline;
+    double lat_sum = 0;
+    int64_t lat_n = 0;
+    for (const auto& e : evals) {
+      offline.push_back(e.record);
+      for (double v : e.latency_ms) lat_sum += v, ++lat_n;
+    }
+    const WarningMetrics m = compute_warning_metrics(offline);
+    const std::string mode = a.oracle ? "oracle (ground-truth instances)" : "model " + a.weights;
+    std::string md = "# Warning metrics: " + mode + "\n\nEvery frame processed (offline).\n\n" + warning_metrics_markdown(m);
+    json js = {{"mode", a.oracle ? "oracle" : "model"}, {"weights", a.weights}, {"landings_dir", a.landings},
+               {"delta", a.delta}, {"confirm_frames", a.confirm}, {"crop", a.crop},
+               {"mean_latency_ms", lat_n ? lat_sum / lat_n : 0.0}, {"offline", json::parse(warning_metrics_json(m))}};
+    plot_stage_compare((fs::path(a.out) / "stage_compare.png").string(), m, "Warning metrics per stage, " + std::string(a.oracle ? "oracle" : "model") + ", every frame");
+    plot_timelines((fs::path(a.out) / "timelines.png").string(), offline);
+    if (a.realtime) {
+      std::vector<LandingRecord> rt;
+      for (const auto& e : evals) {
+        std::vector<double> times;
+        for (const auto& f : e.record.frames) times.push_back(f.time_s);
+        const RealtimeSchedule s = realtime_schedule(times, [&](int, int frame) {
+          return a.latency_ms >= 0 ? a.latency_ms : e.latency_ms[frame];
+        });
+        LandingRecord r = e.record;
+        apply_realtime(s, [&](int frame) { return static_cast<bool>(e.deviating[frame]); }, a.confirm, r.frames);
+        rt.push_back(std::move(r));
+      }
+      const WarningMetrics mr = compute_warning_metrics(rt);
+      char lat[96];
+      if (a.latency_ms >= 0) std::snprintf(lat, sizeof lat, "a fixed latency of %.1f ms", a.latency_ms);
+      else std::snprintf(lat, sizeof lat, "the measured latency (mean %.1f ms)", lat_n ? lat_sum / lat_n : 0.0);
+      md += "\n\n## Real-time protocol\n\nFrames arriving while the model is busy are skipped, with " + std::string(lat) + ".\n\n" +
+            warning_metrics_markdown(mr);
+      js["realtime"] = json::parse(warning_metrics_json(mr));
+      js["realtime_latency_ms"] = a.latency_ms >= 0 ? a.latency_ms : (lat_n ? lat_sum / lat_n : 0.0);
+      plot_stage_compare((fs::path(a.out) / "stage_compare_realtime.png").string(), mr,
+                         "Warning metrics per stage, real-time protocol (" + std::string(lat) + ")");
+      plot_timelines((fs::path(a.out) / "timelines_realtime.png").string(), rt);
+    }
+    auto write_atomic = [](const fs::path& p, const std::string& text) {
+      const fs::path tmp = p.string() + ".tmp";
+      {
+        std::ofstream f(tmp);
+        if (!(f << text)) throw nn::Error(tmp.string() + ": cannot write");
+      }
+      fs::rename(tmp, p);
+    };
+    write_atomic(fs::path(a.out) / "warning.md", md);
+    write_atomic(fs::path(a.out) / "warning.json", js.dump(2));
+    std::printf("\n%s\n", md.c_str());
+    std::fprintf(stderr, "aerolite-warn-eval: %zu landings; wrote %s/{warning.md,warning.json,stage_compare.png,timelines.png}%s%s\n",
+                 evals.size(), a.out.c_str(), a.realtime ? " and the *_realtime.png plots" : "",
+                 a.save_videos ? " and the annotated videos" : "");
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "aerolite-warn-eval: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
