@@ -13,6 +13,11 @@ PKGS=(
   catch2                 # unit tests (Catch2 v2)
   libopencv-dev          # video / camera I/O and drawing
   python3                # small test and report scripts (standard library only)
+  libcurl4-openssl-dev   # webhook alerts
+  libmosquitto-dev       # MQTT alerts
+  mosquitto mosquitto-clients   # broker and mosquitto_sub for the alerts integration test
+  python3-gi gir1.2-gstreamer-1.0 gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-base gstreamer1.0-plugins-good
+                         # the local RTSP server of the stream test (tests/stream/rtsp_server.py)
 )
 if [[ "${AEROLITE_WITH_TORCH:-0}" == "1" ]]; then
   PKGS+=(python3-torch python3-torchvision python3-numpy)

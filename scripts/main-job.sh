@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# The main job in one command, from a fresh Debian 12 machine: installs what is needed, builds the
+# three tools it uses, simulates a few UAV landings (some of them deviating), runs the warning
+# system on them with the shipped weights (alerts printed as they fire), and prints the AWD / ACC /
+# FPR table. Annotated videos, plots and the tables are written to $OUT (default runs/main-job).
+#
+# Environment: OUT, LANDINGS (default 3), SEED (default 13: one clean landing, two deviating), FPS (default 10), WEIGHTS, BUILD_DIR,
+# JOBS. About 7 minutes on 2 cores (most of it the build and the 1280x720 rendering).
+set -euo pipefail
+ROOT=$(cd "$(dirname "$0")/.." && pwd)
+OUT=${OUT:-$ROOT/runs/main-job}
+LANDINGS=${LANDINGS:-3}
+SEED=${SEED:-13}
+FPS=${FPS:-10}
+WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-synth320.fp16.safetensors}
+BUILD_DIR=${BUILD_DIR:-$ROOT/build-main}
+JOBS=${JOBS:-$(nproc)}
+start=$(date +%s)
+step() { echo; echo "== [$(( $(date +%s) - start )) s] $*"; }
+
+[[ -f "$WEIGHTS" ]] || { echo "main-job: weights $WEIGHTS not found" >&2; exit 1; }
+
+step "set-up (Debian packages; a no-op when present)"
+bash "$ROOT/scripts/setup.sh"
+
+step "build (Release, this machine's ISA): aerolite-synth, aerolite-infer, aerolite-warn-eval -> $BUILD_DIR"
+cmake -S "$ROOT" -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release -DAEROLITE_NATIVE=ON \
+  -DAEROLITE_BUILD_TESTS=OFF -DAEROLITE_BUILD_BENCHMARKS=OFF > "$BUILD_DIR.configure.log" 2>&1 ||
+  { cat "$BUILD_DIR.configure.log"; exit 1; }
+cmake --build "$BUILD_DIR" -j "$JOBS" --target aerolite-synth aerolite-infer aerolite-warn-eval 2>&1 |
+  grep -E "error|Built target aerolite-(synth|infer|warn-eval)$" || true
+for t in data/synth/aerolite-synth infer/aerolite-infer infer/aerolite-warn-eval; do
+  [[ -x "$BUILD_DIR/$t" ]] || { echo "main-job: build failed ($t missing); rerun: cmake --build $BUILD_DIR" >&2; exit 1; }
+done
+
+step "simulate $LANDINGS landings at $FPS fps, 1280x720 (seed $SEED; about two thirds deviate) -> $OUT/landings"
+rm -rf "$OUT/landings"
+"$BUILD_DIR/data/synth/aerolite-synth" landing --out "$OUT/landings" --videos "$LANDINGS" --fps "$FPS" \
+  --deviate-share 0.67 --seed "$SEED" --quiet
+/usr/bin/python3 - "$OUT/landings/landings.json" <<'EOF'
+import json, sys
+for l in json.load(open(sys.argv[1]))["landings"]:
+    what = f"deviates from {l['deviation_time']:.2f} s ({l['cause']})" if l["deviating"] else "lands on target"
+    print(f"  {l['video']}: {l['num_frames']} frames, {l['duration']:.1f} s, {l['scene']['type']} scene, {l['lighting']}: {what}")
+EOF
+
+step "warning system on every frame (640x640 center crop -> model), alerts as they fire"
+"$BUILD_DIR/infer/aerolite-warn-eval" --landings "$OUT/landings" --weights "$WEIGHTS" --out "$OUT" \
+  --realtime --save-videos --threads "$JOBS" --quiet
+
+step "done in $(( $(date +%s) - start )) s. Results in $OUT:"
+echo "  warning.md, warning.json          the AWD / ACC / FPR tables (every frame, and the real-time protocol)"
+echo "  stage_compare.png, timelines.png  per-stage bars and per-landing timelines (and *_realtime.png)"
+echo "  landing_NNN.annotated.mp4         annotated videos: masks, boxes, vision center, target, state"
+echo "  landings/                         the simulated videos and their per-frame ground truth"
