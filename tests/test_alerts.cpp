@@ -1,20 +1,29 @@
-// Alert delivery (docs/ALERTS.md): the dispatcher's non-blocking post, backoff, per-sink order, spool and stats with
-// a scripted fake sink; parse_mqtt_url; the webhook and MQTT sinks against local sockets only (127.0.0.1). The real
-// receiver and broker are exercised by tests/alerts/check_alerts_integration.sh.
+// Alert delivery (docs/ALERTS.md): the dispatcher's non-blocking post, backoff, per-sink order, write-ahead journal
+// (including real crashes: a forked child killed with SIGKILL) and stats with a scripted fake sink; parse_mqtt_url;
+// the webhook and MQTT sinks against local sockets only (127.0.0.1). The real receiver and broker are exercised by
+// tests/alerts/check_alerts_integration.sh.
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <poll.h>
 #include <sys/socket.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <catch2/catch.hpp>
+#include <cerrno>
 #include <chrono>
+#include <csignal>
+#include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <mutex>
 #include <nlohmann/json.hpp>
+#include <regex>
 #include <thread>
 
 #include "aerolite/alerts.h"
@@ -44,6 +53,7 @@ int alert_id(const std::string& json) { return nlohmann::json::parse(json).at("i
 // What a FakeSink did, shared with the test because the dispatcher owns the sink.
 struct FakeScript {
   int fail_first = 0;      // the first K attempts fail (across all alerts)
+  int succeed_first = -1;  // >= 0: only the first K attempts can succeed, every later one fails
   double block_s = 0;      // every attempt takes this long
   struct Attempt {
     Clock::time_point at;
@@ -76,7 +86,8 @@ class FakeSink : public AlertSink {
     ++script_->started;
     if (script_->block_s > 0) std::this_thread::sleep_for(std::chrono::duration<double>(script_->block_s));
     std::lock_guard<std::mutex> lock(script_->m);
-    const bool ok = static_cast<int>(script_->attempts.size()) >= script_->fail_first;
+    const int n = static_cast<int>(script_->attempts.size());
+    const bool ok = n >= script_->fail_first && (script_->succeed_first < 0 || n < script_->succeed_first);
     script_->attempts.push_back({at, json, ok});
     if (!ok) error = "scripted failure";
     return ok;
@@ -141,15 +152,76 @@ std::vector<std::string> read_lines(const fs::path& p) {
   return lines;
 }
 
-// (sink, id) of every spool line.
+// (sink, id) of every alert the journal still holds for delivery, in file order: its alert records without a
+// "delivered" record of the same sink and alert_id. Every line must be valid JSON.
 std::vector<std::pair<std::string, int>> spool_contents(const fs::path& p) {
-  std::vector<std::pair<std::string, int>> out;
+  struct Record {
+    std::string sink, alert_id;
+    int id;
+    bool delivered;
+  };
+  std::vector<Record> records;
   for (const auto& l : read_lines(p)) {
     const auto j = nlohmann::json::parse(l);
-    out.emplace_back(j.at("sink").get<std::string>(), j.at("alert").at("id").get<int>());
+    const std::string sink = j.at("sink").get<std::string>();
+    if (j.contains("delivered")) {
+      for (auto& r : records)
+        if (r.sink == sink && r.alert_id == j.at("delivered").get<std::string>()) r.delivered = true;
+      continue;
+    }
+    records.push_back({sink, j.at("alert_id").get<std::string>(), j.at("alert").at("id").get<int>(), false});
   }
+  std::vector<std::pair<std::string, int>> out;
+  for (const auto& r : records)
+    if (!r.delivered) out.emplace_back(r.sink, r.id);
   return out;
 }
+
+// The alert ids the journal still holds for one sink, in order.
+std::vector<int> spooled_ids(const fs::path& p, const std::string& sink) {
+  std::vector<int> ids;
+  for (const auto& [s, id] : spool_contents(p))
+    if (s == sink) ids.push_back(id);
+  return ids;
+}
+
+std::vector<int> range(int from, int to) {  // from .. to-1
+  std::vector<int> v;
+  for (int i = from; i < to; ++i) v.push_back(i);
+  return v;
+}
+
+// A crash: SIGKILL cannot be caught, so no destructor, no shutdown() and no atexit handler runs.
+[[noreturn]] void crash() {
+  ::raise(SIGKILL);
+  ::_exit(98);
+}
+
+// Runs body in a forked child, which must end by calling crash(); body returns a non-zero code to report a problem
+// before that. Returns "" when the child died of SIGKILL, else what went wrong. Call it while no dispatcher (no
+// thread) exists in this process, so the child starts from a clean state.
+std::string in_crashing_child(const std::function<int()>& body) {
+  std::fflush(nullptr);
+  const pid_t pid = ::fork();
+  if (pid < 0) return std::string("fork: ") + std::strerror(errno);
+  if (pid == 0) {
+    int rc;
+    try {
+      rc = body();
+    } catch (...) {
+      rc = 99;
+    }
+    ::_exit(rc == 0 ? 97 : rc);  // 97: body returned without crashing
+  }
+  int status = 0;
+  while (::waitpid(pid, &status, 0) < 0)
+    if (errno != EINTR) return std::string("waitpid: ") + std::strerror(errno);
+  if (WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL) return "";
+  if (WIFEXITED(status)) return "the child exited with code " + std::to_string(WEXITSTATUS(status));
+  return "the child ended with wait status " + std::to_string(status);
+}
+
+constexpr int kNever = 1 << 30;  // fail_first for a sink that never succeeds
 
 // A listening TCP socket on 127.0.0.1 with a kernel-chosen port. Connections complete (the kernel accepts them into
 // the backlog) but nobody answers unless the test does.
@@ -344,8 +416,8 @@ TEST_CASE("alerts: undelivered alerts are spooled and re-delivered by the next d
   LogCapture log;
   {
     AlertDispatcher d(fast_retry(), spool.string(), log.fn());
-    d.add_sink(fake("a", script(1000)));
-    d.add_sink(fake("b", script(1000)));
+    d.add_sink(fake("a", script(kNever)));
+    d.add_sink(fake("b", script(kNever)));
     for (int i = 0; i < 3; ++i) d.post(alert(i));
     d.shutdown(0.05);
     for (const char* name : {"a", "b"}) {
@@ -357,16 +429,32 @@ TEST_CASE("alerts: undelivered alerts are spooled and re-delivered by the next d
     }
   }
   using Entries = std::vector<std::pair<std::string, int>>;
+  // Compacted by the shutdown: per sink, in order.
   REQUIRE(spool_contents(spool) == Entries{{"a", 0}, {"a", 1}, {"a", 2}, {"b", 0}, {"b", 1}, {"b", 2}});
-  CHECK(read_lines(spool)[0] == R"({"sink":"a","alert":{"id":0}})");
+  const std::regex first(R"(\{"sink":"a","alert_id":"[0-9a-f]{16}-1","alert":\{"id":0\}\})");
+  CHECK(std::regex_match(read_lines(spool)[0], first));
   CHECK(log.contains("a: spooled 3 undelivered alerts to " + spool.string()));
 
-  // A dispatcher with only sink "a": a's alerts leave the spool as soon as they are queued, b's stay.
+  // A dispatcher with only sink "a", which still fails: a's alerts are re-queued but stay in the journal until they
+  // are delivered, and b's stay too.
+  {
+    AlertDispatcher d(fast_retry(), spool.string(), log.fn());
+    d.add_sink(fake("a", script(kNever)));
+    REQUIRE(wait_for([&] { return d.stats("a").failed_attempts >= 1; }, 5));
+    CHECK(spooled_ids(spool, "a") == std::vector<int>{0, 1, 2});
+    CHECK(spooled_ids(spool, "b") == std::vector<int>{0, 1, 2});
+    d.shutdown(0);
+    const auto st = d.stats("a");
+    CHECK(st.restored == 3);
+    CHECK(st.spooled == 3);
+  }
+  CHECK(spooled_ids(spool, "a") == std::vector<int>{0, 1, 2});
+
+  // Sink "a" works now: its alerts are delivered and leave the journal, b's stay.
   auto a = script();
   {
     AlertDispatcher d(fast_retry(), spool.string(), log.fn());
     d.add_sink(fake("a", a));
-    CHECK(spool_contents(spool) == Entries{{"b", 0}, {"b", 1}, {"b", 2}});
     d.shutdown(5);
     const auto st = d.stats("a");
     CHECK(st.restored == 3);
@@ -378,7 +466,7 @@ TEST_CASE("alerts: undelivered alerts are spooled and re-delivered by the next d
   CHECK(log.contains("a: re-queued 3 alerts from spool " + spool.string()));
   CHECK(spool_contents(spool) == Entries{{"b", 0}, {"b", 1}, {"b", 2}});
 
-  // Restored alerts go before newly posted ones, and an empty spool is removed.
+  // Restored alerts go before newly posted ones, and an empty journal is removed.
   auto b = script();
   {
     AlertDispatcher d(fast_retry(), spool.string(), log.fn());
@@ -395,12 +483,18 @@ TEST_CASE("alerts: malformed spool lines are logged with file and line and skipp
   const fs::path spool = dir.path / "spool.jsonl";
   {
     std::ofstream out(spool);
-    out << R"({"sink":"a","alert":{"id":1}})" << "\n"
+    out << R"({"sink":"a","alert":{"id":1}})" << "\n"  // the format before the journal (no alert_id): still read
         << "not json\n"
         << R"({"alert":{"id":2}})" << "\n"
         << R"({"sink":"a","alert":{"id":3}})" << "\n"
         << R"({"sink":"a","alert":[4]})" << "\n"
-        << "\n";
+        << "\n"
+        << R"({"sink":"a","delivered":5})" << "\n"
+        << R"({"sink":"a","alert_id":7,"alert":{"id":6}})" << "\n"
+        << R"({"sink":"a","alert_id":"x-1","alert":{"id":10}})" << "\n"
+        << R"({"sink":"a","delivered":"x-1"})" << "\n"           // 10 was delivered
+        << R"({"sink":"a","alert_id":"x-2","alert":{"id":11}})" << "\n"
+        << R"({"sink":"b","delivered":"x-2"})" << "\n";          // delivered to b, not to a
   }
   LogCapture log;
   auto a = script();
@@ -409,13 +503,260 @@ TEST_CASE("alerts: malformed spool lines are logged with file and line and skipp
   CHECK(log.contains(spool.string() + ":2: malformed spool line skipped (not JSON)"));
   CHECK(log.contains(spool.string() + ":3: malformed spool line skipped (no \"sink\" name)"));
   CHECK(log.contains(spool.string() + ":5: malformed spool line skipped (no \"alert\" object)"));
-  CHECK_FALSE(log.contains(spool.string() + ":1:"));
-  CHECK_FALSE(log.contains(spool.string() + ":4:"));
-  CHECK_FALSE(log.contains(spool.string() + ":6:"));  // a blank line is not an error
+  CHECK(log.contains(spool.string() + ":7: malformed spool line skipped (bad \"delivered\" alert_id)"));
+  CHECK(log.contains(spool.string() + ":8: malformed spool line skipped (bad \"alert_id\")"));
+  for (int ok : {1, 4, 6, 9, 10, 11, 12}) CHECK_FALSE(log.contains(spool.string() + ":" + std::to_string(ok) + ":"));
+  // Loading compacted the journal: only the 3 pending alerts are left, the old-format ones now with an alert_id.
+  CHECK(spool_contents(spool) == std::vector<std::pair<std::string, int>>{{"a", 1}, {"a", 3}, {"a", 11}});
+  d.add_sink(fake("a", a));
+  d.shutdown(5);
+  CHECK(a->delivered_ids() == std::vector<int>{1, 3, 11});
+  CHECK(d.stats("a").restored == 3);
+}
+
+// ----------------------------------------------------------------------------------------- write-ahead journal
+
+TEST_CASE("alerts: post records the alert in the journal before it returns and a delivery appends a record",
+          "[alerts][journal]") {
+  TempDir dir;
+  const fs::path journal = dir.path / "journal.jsonl";
+  auto b = script(0, 0.2);  // b delivers but only after post() has returned and the test has looked
+  AlertDispatcher d(fast_retry(), journal.string(), [](const std::string&) {});
+  d.add_sink(fake("a", script(kNever)));
+  d.add_sink(fake("b", b));
+  d.post("{ \"id\": 0 }");
+  auto lines = read_lines(journal);  // no waiting: post() has written it
+  REQUIRE(lines.size() == 2);
+  std::smatch m;
+  const std::regex record(R"re(\{"sink":"a","alert_id":"([0-9a-f]{16}-1)","alert":\{"id":0\}\})re");
+  REQUIRE(std::regex_match(lines[0], m, record));
+  const std::string id = m[1];
+  CHECK(lines[1] == R"({"sink":"b","alert_id":")" + id + R"(","alert":{"id":0}})");  // one id for every sink
+  REQUIRE(wait_for([&] { return d.stats("b").delivered == 1; }, 5));
+  lines = read_lines(journal);  // the delivered record is on disk before the alert counts as delivered
+  REQUIRE(lines.size() == 3);
+  CHECK(lines[2] == R"({"sink":"b","delivered":")" + id + R"("})");
+  d.post(alert(1));
+  d.shutdown(0.5);
+  CHECK(d.stats("a").spooled == 2);
+  // Compacted: only a's two alerts are left, keeping their alert_id.
+  lines = read_lines(journal);
+  REQUIRE(lines.size() == 2);
+  CHECK(lines[0] == R"({"sink":"a","alert_id":")" + id + R"(","alert":{"id":0}})");
+  CHECK(spool_contents(journal) == std::vector<std::pair<std::string, int>>{{"a", 0}, {"a", 1}});
+}
+
+TEST_CASE("alerts: the journal is compacted as soon as nothing is pending", "[alerts][journal]") {
+  TempDir dir;
+  const fs::path journal = dir.path / "journal.jsonl";
+  const std::string other = R"({"sink":"z","alert_id":"old-1","alert":{"id":9}})";  // a sink not added this run
+  {
+    std::ofstream out(journal);
+    out << other << "\n";
+  }
+  auto a = script(2);
+  AlertDispatcher d(fast_retry(), journal.string(), [](const std::string&) {});
+  d.add_sink(fake("a", a));
+  for (int i = 0; i < 3; ++i) d.post(alert(i));
+  REQUIRE(wait_for([&] { return d.stats("a").delivered == 3; }, 5));
+  // No shutdown: the worker compacts once a's queue is empty, keeping only z's line.
+  CHECK(wait_for([&] { return read_lines(journal) == std::vector<std::string>{other}; }, 2));
+  d.shutdown(0);
+  CHECK(read_lines(journal) == std::vector<std::string>{other});
+
+  // Without the line of z the journal is removed altogether.
+  fs::remove(journal);
+  AlertDispatcher d2(fast_retry(), journal.string(), [](const std::string&) {});
+  d2.add_sink(fake("a", script()));
+  d2.post(alert(5));
+  REQUIRE(wait_for([&] { return d2.stats("a").delivered == 1; }, 5));
+  CHECK(wait_for([&] { return !fs::exists(journal); }, 2));
+}
+
+TEST_CASE("alerts: every alert posted before a crash is re-delivered in order by the next dispatcher",
+          "[alerts][journal]") {
+  TempDir dir;
+  const std::string journal = (dir.path / "journal.jsonl").string();
+  constexpr int n = 40;
+  const std::string how = in_crashing_child([&] {
+    AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+    d.add_sink(fake("a", script(kNever)));
+    d.add_sink(fake("b", script(kNever, 0.01)));
+    for (int i = 0; i < n; ++i) d.post(alert(i));
+    crash();  // right after the last post() returned, with the workers busy retrying
+    return 0;
+  });
+  INFO(how);
+  REQUIRE(how.empty());
+  LogCapture log;
+  auto a = script(), b = script();
+  AlertDispatcher d(fast_retry(), journal, log.fn());
+  d.add_sink(fake("a", a));
+  d.add_sink(fake("b", b));
+  d.shutdown(5);
+  INFO(log.all());
+  CHECK(a->delivered_ids() == range(0, n));
+  CHECK(b->delivered_ids() == range(0, n));
+  CHECK(d.stats("a").restored == n);
+  CHECK(d.stats("b").restored == n);
+  CHECK(log.contains("a: re-queued 40 alerts from spool " + journal));
+  CHECK_FALSE(fs::exists(journal));
+}
+
+TEST_CASE("alerts: alerts delivered before a crash are not delivered again", "[alerts][journal]") {
+  TempDir dir;
+  const std::string journal = (dir.path / "journal.jsonl").string();
+  constexpr int n = 10, k = 4;
+  const std::string how = in_crashing_child([&] {
+    auto s = script();
+    s->succeed_first = k;  // delivers 0..k-1, then fails for good
+    AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+    d.add_sink(fake("a", s));
+    for (int i = 0; i < n; ++i) d.post(alert(i));
+    if (!wait_for([&] { return d.stats("a").delivered == k && d.stats("a").failed_attempts >= 1; }, 5)) return 2;
+    crash();
+    return 0;
+  });
+  INFO(how);
+  REQUIRE(how.empty());
+  auto a = script();
+  AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+  d.add_sink(fake("a", a));
+  d.shutdown(5);
+  CHECK(a->delivered_ids() == range(k, n));
+  CHECK(d.stats("a").restored == n - k);
+}
+
+TEST_CASE("alerts: restored alerts that were not delivered survive a second crash", "[alerts][journal]") {
+  TempDir dir;
+  const std::string journal = (dir.path / "journal.jsonl").string();
+  {
+    // A clean shutdown with a dead sink leaves 0..4 in the journal.
+    AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+    d.add_sink(fake("a", script(kNever)));
+    for (int i = 0; i < 5; ++i) d.post(alert(i));
+    d.shutdown(0);
+    REQUIRE(d.stats("a").spooled == 5);
+  }
+  // Twice: re-queue what the journal holds, try it (in vain), post more, crash.
+  for (int round = 0; round < 2; ++round) {
+    const int restored = round == 0 ? 5 : 7, more = round == 0 ? 2 : 1;
+    const std::string how = in_crashing_child([&] {
+      AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+      d.add_sink(fake("a", script(kNever)));
+      if (d.stats("a").restored != restored) return 2;
+      if (!wait_for([&] { return d.stats("a").failed_attempts >= 2; }, 5)) return 3;
+      for (int i = 0; i < more; ++i) d.post(alert(restored + i));
+      crash();
+      return 0;
+    });
+    INFO("round " << round << ": " << how);
+    REQUIRE(how.empty());
+  }
+  auto a = script();
+  AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+  d.add_sink(fake("a", a));
+  d.shutdown(5);
+  CHECK(a->delivered_ids() == range(0, 8));
+  CHECK(d.stats("a").restored == 8);
+  CHECK_FALSE(fs::exists(journal));
+}
+
+TEST_CASE("alerts: delivered alerts are not delivered again after a clean shutdown", "[alerts][journal]") {
+  TempDir dir;
+  const std::string journal = (dir.path / "journal.jsonl").string();
+  auto a1 = script();
+  {
+    AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+    d.add_sink(fake("a", a1));
+    d.add_sink(fake("b", script(kNever)));
+    for (int i = 0; i < 5; ++i) d.post(alert(i));
+    REQUIRE(wait_for([&] { return d.stats("a").delivered == 5; }, 5));
+    d.shutdown(0);
+    CHECK(d.stats("b").spooled == 5);
+  }
+  CHECK(a1->delivered_ids() == range(0, 5));
+  CHECK(spooled_ids(journal, "a").empty());
+  CHECK(spooled_ids(journal, "b") == range(0, 5));
+  auto a2 = script(), b2 = script();
+  {
+    AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+    d.add_sink(fake("a", a2));
+    d.add_sink(fake("b", b2));
+    d.shutdown(5);
+    CHECK(d.stats("a").restored == 0);
+    CHECK(d.stats("b").restored == 5);
+  }
+  CHECK(a2->count() == 0);
+  CHECK(b2->delivered_ids() == range(0, 5));
+  CHECK_FALSE(fs::exists(journal));
+  auto a3 = script(), b3 = script();
+  {
+    AlertDispatcher d(fast_retry(), journal, [](const std::string&) {});
+    d.add_sink(fake("a", a3));
+    d.add_sink(fake("b", b3));
+    d.shutdown(5);
+  }
+  CHECK(a3->count() == 0);
+  CHECK(b3->count() == 0);
+}
+
+TEST_CASE("alerts: a torn last line left by a crash is reported and the next record starts on its own line",
+          "[alerts][journal]") {
+  TempDir dir;
+  const fs::path journal = dir.path / "journal.jsonl";
+  {
+    std::ofstream out(journal);
+    out << R"({"sink":"a","alert_id":"t-1","alert":{"id":1}})" << "\n" << R"({"sink":"a","alert_id":"t-2","al)";
+  }
+  LogCapture log;
+  {
+    AlertDispatcher d(fast_retry(), journal.string(), log.fn());
+    CHECK(log.contains(journal.string() + ":2: malformed spool line skipped (not JSON)"));
+    d.add_sink(fake("a", script(kNever)));
+    d.post(alert(3));
+    CHECK(spool_contents(journal) == std::vector<std::pair<std::string, int>>{{"a", 1}, {"a", 3}});  // all valid JSON
+    d.shutdown(0);
+  }
+  auto a = script();
+  AlertDispatcher d(fast_retry(), journal.string(), log.fn());
   d.add_sink(fake("a", a));
   d.shutdown(5);
   CHECK(a->delivered_ids() == std::vector<int>{1, 3});
-  CHECK(d.stats("a").restored == 2);
+}
+
+TEST_CASE("alerts: alerts the journal could not take stay in memory and are written by the shutdown",
+          "[alerts][journal]") {
+  TempDir dir;
+  const fs::path sub = dir.path / "later";
+  const fs::path journal = sub / "journal.jsonl";  // its directory does not exist yet
+  LogCapture log;
+  {
+    AlertDispatcher d(fast_retry(), journal.string(), log.fn());
+    d.add_sink(fake("a", script(kNever)));
+    d.post(alert(1));
+    CHECK(log.contains("cannot record alert "));
+    CHECK(log.contains("it is queued in memory only"));
+    CHECK(d.stats("a").pending == 1);
+    fs::create_directory(sub);
+    d.post(alert(2));  // journaled, while 1 is not yet
+    CHECK(spooled_ids(journal, "a") == std::vector<int>{2});
+    d.shutdown(0);  // the compaction writes both, in order
+    CHECK(d.stats("a").spooled == 2);
+  }
+  CHECK(spooled_ids(journal, "a") == std::vector<int>{1, 2});
+  fs::remove_all(sub);
+  {
+    // And when it cannot be written at shutdown either, they are dropped and counted as pending.
+    AlertDispatcher d(fast_retry(), journal.string(), log.fn());
+    d.add_sink(fake("a", script(kNever)));
+    d.post(alert(3));
+    d.shutdown(0);
+    const auto st = d.stats("a");
+    CHECK(st.pending == 1);
+    CHECK(st.spooled == 0);
+    CHECK(log.contains("a: dropped 1 undelivered alerts (cannot create a temporary file next to " + journal.string()));
+  }
 }
 
 TEST_CASE("alerts: stats add up for every sink", "[alerts]") {

@@ -1,5 +1,18 @@
-// AlertDispatcher: per-sink queues and workers, retry with backoff, and the spool file. The sinks are in
-// alert_sinks.cpp.
+// AlertDispatcher: per-sink queues and workers, retry with backoff, and the write-ahead journal (the "spool" file).
+// The sinks are in alert_sinks.cpp. The journal format and the crash guarantees are described in docs/ALERTS.md.
+//
+// Journal design, in short:
+//  - post() appends one line {"sink":S,"alert_id":ID,"alert":{...}} per sink, in a single write(2) followed by
+//    fsync(2), before it returns. The file is opened with O_APPEND and written with write(2) directly, so there is no
+//    user-space buffer to flush (this is the fflush + fsync of a FILE*, without the FILE*).
+//  - A delivery appends {"sink":S,"delivered":ID} (+ fsync) before the alert leaves its queue. An append was chosen
+//    over rewriting the file per delivery: it is O(1) per alert, needs no temporary file, and a crash in the middle
+//    can only leave a torn last line, which the next start reports and skips. If that torn line was a "delivered"
+//    record, the alert is delivered once more (at-least-once); if it was an alert record, post() had not returned.
+//  - The journal is compacted (rewritten with only the undelivered alerts: temp file, fsync, rename, fsync of the
+//    directory; or removed when nothing is left) when no queue has anything pending, when it holds more than
+//    kCompactAfter settled lines, when it is loaded with anything but pending alerts in it, and at shutdown.
+//  - On start every alert record without a matching "delivered" record is re-queued, in file order, for its sink.
 #include "aerolite/alerts.h"
 
 #include <fcntl.h>
@@ -16,9 +29,12 @@
 #include <deque>
 #include <fstream>
 #include <iostream>
+#include <iterator>
 #include <mutex>
+#include <random>
 #include <stdexcept>
 #include <thread>
+#include <unordered_map>
 #include <utility>
 
 #include <nlohmann/json.hpp>
@@ -29,9 +45,23 @@ namespace {
 
 using json = nlohmann::json;
 
+// A journal that holds more settled lines than this (delivered alerts and their "delivered" records) is compacted
+// even while some sink still has alerts pending, so a sink that is down for long does not make the file grow
+// without bound.
+constexpr int64_t kCompactAfter = 1000;
+
+// One alert for one sink, as it is in the journal.
 struct SpoolEntry {
   std::string sink;
+  std::string id;     // alert_id: the same for every sink of one post() and across restarts
   std::string alert;  // compact JSON object
+};
+
+// One queued alert of a channel.
+struct Queued {
+  std::string id;
+  std::string alert;
+  bool journaled;  // its journal record is on disk (false: no journal, or writing it failed)
 };
 
 std::string format_seconds(double s) {
@@ -52,21 +82,60 @@ void validate(const RetryPolicy& r) {
   if (!(r.max_s >= r.initial_s)) throw std::invalid_argument("RetryPolicy: max_s must be >= initial_s");
 }
 
-std::string spool_line(const SpoolEntry& e) {
-  // The alert is already compact JSON, so it is spliced in rather than parsed again.
-  return "{\"sink\":" + json(e.sink).dump() + ",\"alert\":" + e.alert + "}";
+// 64 random bits in hex, drawn once per dispatcher: alert ids are "<token>-<n>", so they stay unique across
+// restarts although n starts again at 1.
+std::string make_run_token() {
+  uint64_t r = 0;
+  try {
+    std::random_device rd;
+    r = (static_cast<uint64_t>(rd()) << 32) ^ rd();
+  } catch (...) {
+  }
+  r ^= static_cast<uint64_t>(std::chrono::system_clock::now().time_since_epoch().count()) * 0x9E3779B97F4A7C15ull;
+  r ^= static_cast<uint64_t>(::getpid()) << 20;
+  char buf[17];
+  std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(r));
+  return buf;
 }
 
+std::string alert_line(const std::string& sink, const std::string& id, const std::string& alert) {
+  // The alert is already compact JSON, so it is spliced in rather than parsed again.
+  return "{\"sink\":" + json(sink).dump() + ",\"alert_id\":" + json(id).dump() + ",\"alert\":" + alert + "}\n";
+}
+
+std::string delivered_line(const std::string& sink, const std::string& id) {
+  return "{\"sink\":" + json(sink).dump() + ",\"delivered\":" + json(id).dump() + "}\n";
+}
+
+struct Record {
+  bool delivered = false;  // a "delivered" record, else an alert record
+  SpoolEntry entry;        // entry.id is empty for an alert record of the old format (no alert_id)
+};
+
 // Empty string on success, else the reason.
-std::string parse_spool_line(const std::string& line, SpoolEntry& out) {
+std::string parse_journal_line(const std::string& line, Record& out) {
   json j = json::parse(line, nullptr, /*allow_exceptions=*/false);
   if (j.is_discarded()) return "not JSON";
   if (!j.is_object()) return "not a JSON object";
   auto sink = j.find("sink");
-  auto alert = j.find("alert");
   if (sink == j.end() || !sink->is_string() || sink->get<std::string>().empty()) return "no \"sink\" name";
+  auto done = j.find("delivered");
+  if (done != j.end()) {
+    if (!done->is_string() || done->get<std::string>().empty()) return "bad \"delivered\" alert_id";
+    out.delivered = true;
+    out.entry = {sink->get<std::string>(), done->get<std::string>(), ""};
+    return "";
+  }
+  auto alert = j.find("alert");
   if (alert == j.end() || !alert->is_object()) return "no \"alert\" object";
-  out = {sink->get<std::string>(), alert->dump()};
+  std::string id;
+  auto id_it = j.find("alert_id");
+  if (id_it != j.end()) {
+    if (!id_it->is_string() || id_it->get<std::string>().empty()) return "bad \"alert_id\"";
+    id = id_it->get<std::string>();
+  }
+  out.delivered = false;
+  out.entry = {sink->get<std::string>(), std::move(id), alert->dump()};
   return "";
 }
 
@@ -80,9 +149,9 @@ std::string parent_dir(const std::string& path) {
   return slash == 0 ? "/" : path.substr(0, slash);
 }
 
-// A rename is only durable once the directory entry itself is on disk.
+// A created, renamed or removed file is only durable once the directory entry itself is on disk.
 void fsync_dir(const std::string& path) {
-  const int fd = ::open(parent_dir(path).c_str(), O_RDONLY | O_DIRECTORY);
+  const int fd = ::open(parent_dir(path).c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
   if (fd < 0) return;
   ::fsync(fd);
   ::close(fd);
@@ -93,26 +162,36 @@ bool write_all(int fd, const std::string& data) {
   while (done < data.size()) {
     const ssize_t n = ::write(fd, data.data() + done, data.size() - done);
     if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) return false;
+    if (n <= 0) {
+      if (n == 0) errno = EIO;
+      return false;
+    }
     done += static_cast<size_t>(n);
   }
   return true;
 }
 
-// Replaces the spool with exactly these entries (removing it when there are none), so a crash leaves either the old
-// or the new file, never a torn one. Empty string on success, else the reason.
-std::string write_spool(const std::string& path, const std::vector<SpoolEntry>& entries) {
+int fsync_retry(int fd) {
+  int rc;
+  do rc = ::fsync(fd);
+  while (rc != 0 && errno == EINTR);
+  return rc;
+}
+
+// Replaces the journal with exactly these entries (removing it when there are none), so a crash leaves either the
+// old or the new file, never a torn one. Empty string on success, else the reason.
+std::string rewrite_journal(const std::string& path, const std::vector<SpoolEntry>& entries) {
   if (entries.empty()) {
     if (::unlink(path.c_str()) != 0 && errno != ENOENT) return errno_text("cannot remove", path);
     fsync_dir(path);
     return "";
   }
   std::string data;
-  for (const auto& e : entries) data += spool_line(e) + "\n";
+  for (const auto& e : entries) data += alert_line(e.sink, e.id, e.alert);
   std::string tmp = path + ".XXXXXX";
   const int fd = ::mkstemp(tmp.data());
   if (fd < 0) return errno_text("cannot create a temporary file next to", path);
-  const bool ok = write_all(fd, data) && ::fsync(fd) == 0;
+  const bool ok = write_all(fd, data) && fsync_retry(fd) == 0;
   const std::string err = ok ? "" : errno_text("cannot write", tmp);
   ::close(fd);
   if (ok && ::rename(tmp.c_str(), path.c_str()) == 0) {
@@ -130,7 +209,7 @@ struct Channel {
   mutable std::mutex m;
   std::condition_variable wake;     // an alert was queued, or stop was set
   std::condition_variable drained;  // the queue became empty
-  std::deque<std::string> queue;    // the front is the alert being attempted; it leaves only once delivered
+  std::deque<Queued> queue;         // the front is the alert being attempted; it leaves only once delivered
   bool stop = false;
   AlertDispatcher::Stats stats;
   std::thread worker;
@@ -140,20 +219,35 @@ struct Channel {
 
 struct AlertDispatcher::Impl {
   RetryPolicy retry;
-  std::string spool_path;
+  std::string spool_path;  // the journal; empty: alerts live in memory only
   std::function<void(const std::string&)> log_fn;
   std::mutex log_m;
 
-  // Lock order: spool_m before m. spool_m serialises rewrites of the spool file so that post(), which takes only m,
-  // never waits for the disk.
-  std::mutex spool_m;
+  // Lock order: shutdown_m, journal_m, m, Channel::m. The log callback is never called with any of them held except
+  // shutdown_m, so it may call stats().
+  std::mutex shutdown_m;  // serialises shutdown() calls
+  std::mutex journal_m;   // guards the journal file and the fields below; a queue is popped only with it held
+  int journal_fd = -1;    // open for appending; -1: not open (opened on the next append)
+  int64_t settled = 0;    // lines of the journal that compaction would drop
+  bool append_only = false;  // the journal could not be read at start: never rewrite it, its alerts would be lost
+  std::string run_token;
+  uint64_t next_seq = 1;
+
   mutable std::mutex m;  // guards closed, channels (the vector) and spooled
   bool closed = false;
   std::vector<std::unique_ptr<Channel>> channels;
-  std::vector<SpoolEntry> spooled;  // entries from the spool file whose sink has not been added yet
+  std::vector<SpoolEntry> spooled;  // journal entries whose sink has not been added yet
 
   void log(const std::string& line);
-  void load_spool();
+  void log_all(const std::vector<std::string>& lines);
+  std::string new_id();
+  void load_journal();
+  bool open_journal(std::string& error);
+  void close_journal();
+  bool append(const std::string& lines, std::string& error);
+  std::vector<SpoolEntry> snapshot();
+  std::string compact();
+  void maybe_compact(std::vector<std::string>& logs);
   size_t restore_spooled(Channel& ch);
   void run(Channel& ch);
   bool attempt(Channel& ch, const std::string& alert, std::string& error);
@@ -161,7 +255,7 @@ struct AlertDispatcher::Impl {
   void failed(Channel& ch, int failures, const std::string& error);
   void drain(double drain_s);
   void stop_workers();
-  void spool_undelivered();
+  void finish_journal();
   Channel* find(const std::string& name) const;
 };
 
@@ -174,33 +268,163 @@ void AlertDispatcher::Impl::log(const std::string& line) {
   }
 }
 
-void AlertDispatcher::Impl::load_spool() {
+void AlertDispatcher::Impl::log_all(const std::vector<std::string>& lines) {
+  for (const auto& l : lines) log(l);
+}
+
+std::string AlertDispatcher::Impl::new_id() { return run_token + "-" + std::to_string(next_seq++); }
+
+// Called from the constructor, before any other thread exists.
+void AlertDispatcher::Impl::load_journal() {
   struct stat st;
   if (::stat(spool_path.c_str(), &st) != 0 && errno == ENOENT) return;
-  std::ifstream in(spool_path);
-  if (!in) {
-    log("cannot read spool " + spool_path + " (its alerts will not be re-delivered)");
+  std::ifstream in(spool_path, std::ios::binary);
+  if (!in.is_open()) {
+    log("cannot read spool " + spool_path + " (its alerts will not be re-delivered; new ones are appended to it)");
+    append_only = true;
     return;
   }
-  std::string line;
-  for (int lineno = 1; std::getline(in, line); ++lineno) {
+  const std::string data((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  std::vector<SpoolEntry> entries;
+  std::vector<bool> pending;
+  std::unordered_map<std::string, size_t> index;  // sink '\0' alert_id -> entries
+  bool dirty = false;                            // the file holds more than the pending alerts
+  int64_t lines = 0;
+  size_t pos = 0;
+  for (int lineno = 1; pos < data.size(); ++lineno) {
+    size_t nl = data.find('\n', pos);
+    if (nl == std::string::npos) {
+      nl = data.size();
+      dirty = true;  // no final newline (a torn append): rewrite, so the next append starts on a line of its own
+    }
+    const std::string line = data.substr(pos, nl - pos);
+    pos = nl + 1;
     if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
-    SpoolEntry e;
-    const std::string why = parse_spool_line(line, e);
-    if (why.empty())
-      spooled.push_back(std::move(e));
-    else
+    ++lines;
+    Record r;
+    const std::string why = parse_journal_line(line, r);
+    if (!why.empty()) {
       log(spool_path + ":" + std::to_string(lineno) + ": malformed spool line skipped (" + why + ")");
+      dirty = true;
+      continue;
+    }
+    if (r.delivered) {
+      dirty = true;
+      auto it = index.find(r.entry.sink + '\0' + r.entry.id);
+      if (it != index.end()) pending[it->second] = false;
+      continue;
+    }
+    if (r.entry.id.empty()) {  // a spool file of the old format: give its alerts an id (kept by the rewrite below)
+      r.entry.id = new_id();
+      dirty = true;
+    }
+    if (!index.emplace(r.entry.sink + '\0' + r.entry.id, entries.size()).second) {
+      dirty = true;  // the same alert for the same sink twice: queue it once
+      continue;
+    }
+    entries.push_back(std::move(r.entry));
+    pending.push_back(true);
+  }
+  for (size_t i = 0; i < entries.size(); ++i)
+    if (pending[i]) spooled.push_back(std::move(entries[i]));
+  if (!dirty && !spooled.empty()) return;
+  const std::string err = rewrite_journal(spool_path, spooled);
+  if (!err.empty()) {
+    settled = lines - static_cast<int64_t>(spooled.size());
+    log("cannot compact spool: " + err + " (it is used as it is; some alerts may be delivered again after a restart)");
   }
 }
 
-// Called with m held, before the worker starts. Returns how many alerts moved from the spool to the channel.
+// With journal_m held.
+bool AlertDispatcher::Impl::open_journal(std::string& error) {
+  if (journal_fd >= 0) return true;
+  const int fd = ::open(spool_path.c_str(), O_RDWR | O_APPEND | O_CREAT | O_CLOEXEC, 0600);  // read: the tail check
+  if (fd < 0) {
+    error = errno_text("cannot open", spool_path);
+    return false;
+  }
+  // A file that does not end with a newline (a torn append) would glue our first record onto its last line.
+  struct stat st;
+  char last = '\n';
+  if (::fstat(fd, &st) == 0 && st.st_size > 0 && ::pread(fd, &last, 1, st.st_size - 1) != 1) last = '\n';
+  if (last != '\n' && !write_all(fd, "\n")) {
+    error = errno_text("cannot write", spool_path);
+    ::close(fd);
+    return false;
+  }
+  fsync_dir(spool_path);  // the file may just have been created
+  journal_fd = fd;
+  return true;
+}
+
+void AlertDispatcher::Impl::close_journal() {
+  if (journal_fd >= 0) ::close(journal_fd);
+  journal_fd = -1;
+}
+
+// With journal_m held. Appends whole lines and makes them durable. On failure the file is cut back to where it was
+// (a partial record would otherwise precede the next one) and closed, so the next append reopens it.
+bool AlertDispatcher::Impl::append(const std::string& lines, std::string& error) {
+  if (!open_journal(error)) return false;
+  struct stat st;
+  const off_t before = ::fstat(journal_fd, &st) == 0 ? st.st_size : -1;
+  if (write_all(journal_fd, lines) && fsync_retry(journal_fd) == 0) return true;
+  error = errno_text("cannot write", spool_path);
+  if (before >= 0 && ::ftruncate(journal_fd, before) == 0) fsync_retry(journal_fd);
+  close_journal();
+  return false;
+}
+
+// With journal_m held. Every alert not yet delivered, per sink in queue order: the content of a compacted journal.
+std::vector<SpoolEntry> AlertDispatcher::Impl::snapshot() {
+  std::lock_guard<std::mutex> lock(m);
+  std::vector<SpoolEntry> entries = spooled;
+  for (auto& ch : channels) {
+    std::lock_guard<std::mutex> ch_lock(ch->m);
+    for (const auto& q : ch->queue) entries.push_back({ch->name, q.id, q.alert});
+  }
+  return entries;
+}
+
+// With journal_m held. Rewrites the journal with the alerts not yet delivered. Nothing can be queued or popped
+// meanwhile (both need journal_m), so on success every queued alert is in the journal.
+std::string AlertDispatcher::Impl::compact() {
+  const std::vector<SpoolEntry> entries = snapshot();
+  close_journal();  // the rename replaces the file: appends must go to the new one
+  const std::string err = rewrite_journal(spool_path, entries);
+  if (!err.empty()) return err;
+  settled = 0;
+  std::lock_guard<std::mutex> lock(m);
+  for (auto& ch : channels) {
+    std::lock_guard<std::mutex> ch_lock(ch->m);
+    for (auto& q : ch->queue) q.journaled = true;
+  }
+  return "";
+}
+
+// With journal_m held: compacts when nothing is pending (the journal then shrinks to the entries of sinks not added
+// this run, usually to nothing: it is removed) or when it has grown past kCompactAfter settled lines.
+void AlertDispatcher::Impl::maybe_compact(std::vector<std::string>& logs) {
+  if (spool_path.empty() || append_only || settled == 0) return;
+  if (settled < kCompactAfter) {
+    std::lock_guard<std::mutex> lock(m);
+    for (auto& ch : channels) {
+      std::lock_guard<std::mutex> ch_lock(ch->m);
+      if (!ch->queue.empty()) return;
+    }
+  }
+  const std::string err = compact();
+  if (!err.empty()) logs.push_back("cannot compact spool: " + err + " (it keeps growing until a compaction works)");
+}
+
+// Called with m held, before the worker starts. Returns how many alerts moved from the spool to the channel. They
+// stay in the journal until delivered.
 size_t AlertDispatcher::Impl::restore_spooled(Channel& ch) {
   std::vector<SpoolEntry> keep;
   size_t restored = 0;
   for (auto& e : spooled) {
     if (e.sink == ch.name) {
-      ch.queue.push_back(std::move(e.alert));
+      ch.queue.push_back({std::move(e.id), std::move(e.alert), true});
       ++restored;
     } else {
       keep.push_back(std::move(e));
@@ -224,12 +448,36 @@ bool AlertDispatcher::Impl::attempt(Channel& ch, const std::string& alert, std::
 }
 
 void AlertDispatcher::Impl::delivered(Channel& ch, int failures) {
+  std::vector<std::string> logs;
   {
+    std::lock_guard<std::mutex> journal_lock(journal_m);
+    std::string id;
+    bool journaled;
+    {
+      // Only this worker pops, so the front is still the alert just delivered.
+      std::lock_guard<std::mutex> lock(ch.m);
+      id = ch.queue.front().id;
+      journaled = ch.queue.front().journaled;
+    }
+    // Recorded before the alert leaves the queue: a crash before this point re-delivers it (at-least-once).
+    if (journaled) {
+      std::string error;
+      if (append(delivered_line(ch.name, id), error))
+        settled += 2;  // the alert record and this one
+      else
+        logs.push_back(ch.name + ": cannot record the delivery of alert " + id + " in the spool (" + error +
+                       "); it will be delivered again after a crash");
+    }
+    {
+      std::lock_guard<std::mutex> lock(ch.m);
+      ch.queue.pop_front();
+      ++ch.stats.delivered;
+    }
+    maybe_compact(logs);
     std::lock_guard<std::mutex> lock(ch.m);
-    ch.queue.pop_front();
-    ++ch.stats.delivered;
     if (ch.queue.empty()) ch.drained.notify_all();
   }
+  log_all(logs);
   if (failures > 0) log(ch.name + ": delivered after " + std::to_string(failures + 1) + " attempts");
 }
 
@@ -259,7 +507,7 @@ void AlertDispatcher::Impl::run(Channel& ch) {
       std::unique_lock<std::mutex> lock(ch.m);
       ch.wake.wait(lock, [&] { return ch.stop || !ch.queue.empty(); });
       if (ch.stop) return;
-      alert = ch.queue.front();
+      alert = ch.queue.front().alert;
     }
     std::string error;
     if (attempt(ch, alert, error)) {
@@ -293,28 +541,55 @@ void AlertDispatcher::Impl::stop_workers() {
     if (ch->worker.joinable()) ch->worker.join();
 }
 
-// Runs after the workers have stopped, so the queues are no longer touched by anyone else.
-void AlertDispatcher::Impl::spool_undelivered() {
-  std::vector<SpoolEntry> entries = spooled;
-  size_t undelivered = 0;
-  for (auto& ch : channels) {
-    for (const auto& a : ch->queue) entries.push_back({ch->name, a});
-    undelivered += ch->queue.size();
-  }
-  if (undelivered == 0) return;
-  std::string err = spool_path.empty() ? "no spool file configured" : write_spool(spool_path, entries);
-  for (auto& ch : channels) {
-    if (ch->queue.empty()) continue;
-    const std::string n = std::to_string(ch->queue.size());
-    if (!err.empty()) {
-      log(ch->name + ": dropped " + n + " undelivered alerts (" + err + ")");
-      continue;
+// Runs after the workers have stopped, so the queues are no longer touched by anyone else. The undelivered alerts
+// are already in the journal (unless appending them failed); a final compaction drops the delivered ones and retries
+// writing the others, in order.
+void AlertDispatcher::Impl::finish_journal() {
+  std::vector<std::string> logs;
+  {
+    std::lock_guard<std::mutex> journal_lock(journal_m);
+    size_t undelivered = 0;
+    for (auto& ch : channels) undelivered += ch->queue.size();
+    std::string err;
+    if (spool_path.empty())
+      err = "no spool file configured";
+    else if (append_only)
+      err = "it could not be read at start, so it is never rewritten";
+    else if (undelivered > 0 || settled > 0)
+      err = compact();
+    close_journal();
+    for (auto& ch : channels) {
+      std::lock_guard<std::mutex> lock(ch->m);
+      if (ch->queue.empty()) continue;
+      if (err.empty()) {
+        logs.push_back(ch->name + ": spooled " + std::to_string(ch->queue.size()) + " undelivered alerts to " +
+                       spool_path);
+        ch->stats.spooled += static_cast<int64_t>(ch->queue.size());
+        ch->queue.clear();
+        continue;
+      }
+      // The compaction failed: what post() journaled is still in the old file, the rest is lost.
+      std::deque<Queued> lost;
+      int64_t kept = 0;
+      for (auto& q : ch->queue) {
+        if (q.journaled)
+          ++kept;
+        else
+          lost.push_back(std::move(q));
+      }
+      ch->queue = std::move(lost);
+      ch->stats.spooled += kept;
+      if (kept > 0)
+        logs.push_back(ch->name + ": spooled " + std::to_string(kept) + " undelivered alerts to " + spool_path +
+                       " (not compacted: " + err + ")");
+      if (!ch->queue.empty())
+        logs.push_back(ch->name + ": dropped " + std::to_string(ch->queue.size()) + " undelivered alerts (" + err +
+                       ")");
     }
-    log(ch->name + ": spooled " + n + " undelivered alerts to " + spool_path);
-    std::lock_guard<std::mutex> lock(ch->m);
-    ch->stats.spooled += static_cast<int64_t>(ch->queue.size());
-    ch->queue.clear();
+    if (!err.empty() && !spool_path.empty() && !append_only && undelivered == 0)
+      logs.push_back("cannot compact spool: " + err);
   }
+  log_all(logs);
 }
 
 Channel* AlertDispatcher::Impl::find(const std::string& name) const {
@@ -329,18 +604,20 @@ AlertDispatcher::AlertDispatcher(RetryPolicy retry, std::string spool_path, std:
   impl_->retry = retry;
   impl_->spool_path = std::move(spool_path);
   impl_->log_fn = log ? std::move(log) : [](const std::string& line) { std::cerr << "aerolite-alerts: " << line << '\n'; };
-  if (!impl_->spool_path.empty()) impl_->load_spool();
+  impl_->run_token = make_run_token();
+  if (!impl_->spool_path.empty()) impl_->load_journal();
 }
 
-AlertDispatcher::~AlertDispatcher() { shutdown(0); }
+AlertDispatcher::~AlertDispatcher() {
+  shutdown(0);
+  impl_->close_journal();
+}
 
 void AlertDispatcher::add_sink(std::unique_ptr<AlertSink> sink) {
   if (!sink) throw std::invalid_argument("AlertDispatcher::add_sink: null sink");
   std::string name = sink->name();
   if (name.empty()) throw std::invalid_argument("AlertDispatcher::add_sink: sink has an empty name");
-  std::lock_guard<std::mutex> spool_lock(impl_->spool_m);
   size_t restored;
-  std::vector<SpoolEntry> remaining;
   {
     std::lock_guard<std::mutex> lock(impl_->m);
     if (impl_->closed) throw std::logic_error("AlertDispatcher::add_sink after shutdown");
@@ -349,16 +626,13 @@ void AlertDispatcher::add_sink(std::unique_ptr<AlertSink> sink) {
     ch->sink = std::move(sink);
     ch->name = name;
     restored = impl_->restore_spooled(*ch);
-    if (restored > 0) remaining = impl_->spooled;
     Channel* ref = ch.get();
     Impl* impl = impl_.get();
     impl_->channels.push_back(std::move(ch));
     ref->worker = std::thread([impl, ref] { impl->run(*ref); });
   }
-  if (restored == 0) return;
-  impl_->log(name + ": re-queued " + std::to_string(restored) + " alerts from spool " + impl_->spool_path);
-  const std::string err = write_spool(impl_->spool_path, remaining);
-  if (!err.empty()) impl_->log(name + ": " + err + " (the re-queued alerts stay in the spool and may be delivered twice)");
+  if (restored > 0)
+    impl_->log(name + ": re-queued " + std::to_string(restored) + " alerts from spool " + impl_->spool_path);
 }
 
 void AlertDispatcher::post(const std::string& alert) {
@@ -366,28 +640,45 @@ void AlertDispatcher::post(const std::string& alert) {
   if (j.is_discarded()) throw std::invalid_argument("AlertDispatcher::post: not valid JSON");
   if (!j.is_object()) throw std::invalid_argument("AlertDispatcher::post: the alert must be a JSON object");
   const std::string compact = j.dump();
-  std::lock_guard<std::mutex> lock(impl_->m);
-  if (impl_->closed) throw std::logic_error("AlertDispatcher::post after shutdown");
-  for (auto& ch : impl_->channels) {
-    {
-      std::lock_guard<std::mutex> ch_lock(ch->m);
-      ch->queue.push_back(compact);
-      ++ch->stats.posted;
+  std::string journal_error;
+  std::string id;
+  {
+    // journal_m is held from the append to the push, so the journal and the queues see posts in the same order.
+    std::lock_guard<std::mutex> journal_lock(impl_->journal_m);
+    std::lock_guard<std::mutex> lock(impl_->m);
+    if (impl_->closed) throw std::logic_error("AlertDispatcher::post after shutdown");
+    if (impl_->channels.empty()) return;
+    id = impl_->new_id();
+    bool journaled = false;
+    if (!impl_->spool_path.empty()) {
+      std::string lines;
+      for (auto& ch : impl_->channels) lines += alert_line(ch->name, id, compact);
+      journaled = impl_->append(lines, journal_error);
     }
-    ch->wake.notify_one();
+    for (auto& ch : impl_->channels) {
+      {
+        std::lock_guard<std::mutex> ch_lock(ch->m);
+        ch->queue.push_back({id, compact, journaled});
+        ++ch->stats.posted;
+      }
+      ch->wake.notify_one();
+    }
   }
+  if (!journal_error.empty())
+    impl_->log("cannot record alert " + id + " in the spool (" + journal_error +
+               "); it is queued in memory only and lost if the process dies");
 }
 
 void AlertDispatcher::shutdown(double drain_s) {
-  std::lock_guard<std::mutex> spool_lock(impl_->spool_m);
+  std::lock_guard<std::mutex> shutdown_lock(impl_->shutdown_m);
   {
     std::lock_guard<std::mutex> lock(impl_->m);
     if (impl_->closed) return;
-    impl_->closed = true;  // from here on channels and spooled are only touched by this thread
+    impl_->closed = true;  // from here on channels and spooled only change in this thread
   }
   impl_->drain(drain_s);
   impl_->stop_workers();
-  impl_->spool_undelivered();
+  impl_->finish_journal();
 }
 
 AlertDispatcher::Stats AlertDispatcher::stats(const std::string& sink_name) const {

@@ -5,6 +5,9 @@
 #            still arrive at both, in order, and the driver must have logged the failures and retries.
 #   phase 2: the broker is down and the driver drains for 1 s only: the MQTT alerts go to the spool.
 #   phase 3: the broker is back; a driver posting nothing re-delivers the spooled alerts and empties the spool.
+#   phase 4: a crash: with the broker down, the driver is killed with SIGKILL (no shutdown) once the journal shows
+#            the webhook alerts delivered and the MQTT ones pending. With the broker back, a driver posting nothing
+#            must deliver all N MQTT alerts in order, must not send the webhook ones again, and removes the journal.
 # The subscriber of each phase uses its own persistent session, registered while the broker is up and kept in the
 # broker's persistence file across restarts; it collects after the driver has finished, from the queue the broker
 # kept for it, so there is no race between subscribing and publishing. (One session per phase because
@@ -196,3 +199,61 @@ collect aerolite-it-phase3 "$WORK/mqtt3.txt" "phase 3"
 [[ ! -e $SPOOL ]] || fail "phase 3: the spool still exists: $(cat "$SPOOL")"
 [[ $(wc -l <"$WORK/webhook2.jsonl") == "$N" ]] || fail "phase 3: the webhook received alerts again"
 echo "check_alerts_integration: phase 3 ok: the $N spooled alerts were delivered and the spool removed"
+
+# Phase 4: kill -9 while MQTT alerts are pending. Nothing was written at shutdown (there was none): what the next
+# driver re-delivers comes from the write-ahead journal alone.
+# The receiver of phase 2 keeps running: its first N lines are phase 2's, the webhook alerts of this phase follow.
+register aerolite-it-phase4
+stop_broker
+JOURNAL="$WORK/journal4.jsonl"
+"$DRIVER" --webhook "$WEBHOOK_URL" --mqtt "$MQTT_URL" --count "$N" --spool "$JOURNAL" --drain 60 \
+  >"$WORK/driver4.out" 2>"$WORK/driver4.err" &
+DRIVER_PID=$!
+BACKGROUND+=("$DRIVER_PID")
+python3 - "$JOURNAL" "$N" <<'EOF' ||
+  fail "phase 4: the journal never showed $N webhook alerts delivered and $N MQTT alerts pending"
+import json, sys, time
+path, n = sys.argv[1], int(sys.argv[2])
+def pending():
+    alerts, done = [], set()
+    try:
+        lines = open(path).read().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        try:
+            r = json.loads(line)
+        except ValueError:
+            continue  # a line being appended right now
+        if "delivered" in r:
+            done.add((r["sink"], r["delivered"]))
+        else:
+            alerts.append((r["sink"], r["alert_id"], r["alert"]["id"]))
+    return [(s, i) for s, a, i in alerts if (s, a) not in done]
+deadline = time.time() + 20
+while time.time() < deadline:
+    if pending() == [("mqtt", i) for i in range(n)]:
+        sys.exit(0)
+    time.sleep(0.05)
+sys.exit(f"journal pending: {pending()}")
+EOF
+kill -KILL "$DRIVER_PID"
+rc=0
+wait "$DRIVER_PID" || rc=$?
+[[ $rc == 137 ]] || fail "phase 4: the driver ended with $rc before it was killed"
+tail -n +"$((N + 1))" "$WORK/webhook2.jsonl" >"$WORK/webhook4.jsonl"
+check_ids "$WORK/webhook4.jsonl" "phase 4: webhook receiver"
+start_broker
+rc=0
+"$DRIVER" --webhook "$WEBHOOK_URL" --mqtt "$MQTT_URL" --count 0 --spool "$JOURNAL" --drain 20 \
+  >"$WORK/driver5.out" 2>"$WORK/driver5.err" || rc=$?
+[[ $rc == 0 ]] || fail "phase 4: the driver after the crash exited with $rc: not every journaled alert was delivered"
+expect_log "$WORK/driver5.err" "mqtt: re-queued $N alerts from spool $JOURNAL"
+expect_log "$WORK/driver5.out" "mqtt: posted=0 restored=$N delivered=$N"
+expect_log "$WORK/driver5.out" "webhook: posted=0 restored=0 delivered=0"
+collect aerolite-it-phase4 "$WORK/mqtt4.txt" "phase 4"
+[[ $(wc -l <"$WORK/webhook2.jsonl") == "$((2 * N))" ]] ||
+  fail "phase 4: the webhook received alerts again after the crash"
+[[ ! -e $JOURNAL ]] || fail "phase 4: the journal still exists: $(cat "$JOURNAL")"
+echo "check_alerts_integration: phase 4 ok: after kill -9 the $N journaled MQTT alerts were delivered," \
+  "the webhook ones not again"

@@ -1,8 +1,8 @@
 #pragma once
-// Alert delivery: webhook (HTTP POST) and MQTT sinks behind a dispatcher that never blocks the caller, keeps the
-// order per sink, retries with exponential backoff and spools what it could not deliver to a file. See
-// docs/ALERTS.md. Standard library only in this header, so the warning code can include it without curl or
-// mosquitto headers.
+// Alert delivery: webhook (HTTP POST) and MQTT sinks behind a dispatcher that never blocks the caller on the network,
+// keeps the order per sink, retries with exponential backoff and records every alert in a write-ahead journal (the
+// spool file) until it is delivered, so a crash loses nothing (at-least-once delivery). See docs/ALERTS.md.
+// Standard library only in this header, so the warning code can include it without curl or mosquitto headers.
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -44,7 +44,7 @@ MqttConfig parse_mqtt_url(const std::string& url);
 class AlertSink {
  public:
   virtual ~AlertSink() = default;
-  virtual std::string name() const = 0;  // unique per dispatcher: it keys the stats and the spool
+  virtual std::string name() const = 0;  // unique per dispatcher: it keys the stats and the journal
   virtual bool deliver(const std::string& json, std::string& error) = 0;  // false: error says why
 };
 
@@ -55,10 +55,13 @@ std::unique_ptr<AlertSink> make_mqtt_sink(const MqttConfig& config);
 
 class AlertDispatcher {
  public:
+  // spool_path is the write-ahead journal (JSON lines, docs/ALERTS.md); empty: alerts are kept in memory only.
   // log receives one line per event worth logging (failed attempt with its error and the retry delay, delivery after
-  // retries, alerts re-queued from or written to the spool, malformed spool lines). It is called from the worker
-  // threads but never concurrently. Default: stderr with the prefix "aerolite-alerts: ".
-  // An existing spool file is read here; its alerts are re-queued when a sink of the same name is added.
+  // retries, alerts re-queued from or left in the journal, malformed journal lines, journal write errors). It is
+  // called from the worker threads and from the callers of the methods below, but never concurrently, and never with
+  // a lock held that stats() needs. Default: stderr with the prefix "aerolite-alerts: ".
+  // An existing journal is read here: every alert without a "delivered" record is re-queued, in order, when a sink
+  // of the same name is added; malformed lines are logged as FILE:LINE and skipped; the file is then compacted.
   // Throws std::invalid_argument for a retry policy with initial_s <= 0, factor < 1 or max_s < initial_s.
   explicit AlertDispatcher(RetryPolicy retry = {}, std::string spool_path = "",
                            std::function<void(const std::string&)> log = {});
@@ -66,24 +69,27 @@ class AlertDispatcher {
   AlertDispatcher(const AlertDispatcher&) = delete;
   AlertDispatcher& operator=(const AlertDispatcher&) = delete;
 
-  // Starts the sink's worker thread, first handing it the spooled alerts of the same name (the spool file is then
-  // rewritten without them). Throws std::invalid_argument for a null sink or a duplicate name, std::logic_error after
+  // Starts the sink's worker thread, first handing it the journaled alerts of the same name (they stay in the journal
+  // until delivered). Throws std::invalid_argument for a null sink or a duplicate name, std::logic_error after
   // shutdown.
   void add_sink(std::unique_ptr<AlertSink> sink);
 
-  // Queues the alert on every sink and returns without touching the network. json must be a JSON object
-  // (std::invalid_argument otherwise); sinks receive it re-serialised on one line. std::logic_error after shutdown.
+  // Appends the alert to the journal for every sink (one line each, one write + fsync: it is on disk when post()
+  // returns), queues it on every sink and returns without touching the network. json must be a JSON object
+  // (std::invalid_argument otherwise); sinks receive it re-serialised on one line, unchanged. If the journal cannot be
+  // written the alert is still queued, in memory only, and that is logged. std::logic_error after shutdown.
   void post(const std::string& json);
 
   // Waits up to drain_s seconds for every queue to empty, then stops the workers (a backoff sleep ends at once; an
-  // attempt in progress finishes, which takes at most the sink's timeout) and writes the alerts still undelivered to
-  // the spool file as JSON lines {"sink": name, "alert": {...}}, atomically. Without a spool path they are dropped
-  // (and logged). Idempotent.
+  // attempt in progress finishes, which takes at most the sink's timeout) and compacts the journal atomically to the
+  // alerts still undelivered (removing it when there are none). Without a spool path they are dropped (and logged).
+  // Idempotent.
   void shutdown(double drain_s);
 
-  // posted: alerts queued by post(); restored: alerts re-queued from the spool; pending: queued and not delivered
-  // (after shutdown: the ones lost because there was no spool or it could not be written). Once shut down,
-  // posted + restored == delivered + pending + spooled. Throws std::invalid_argument for an unknown sink.
+  // posted: alerts queued by post(); restored: alerts re-queued from the journal; pending: queued and not delivered
+  // (after shutdown: the ones lost because there was no journal or they could never be written to it); spooled:
+  // undelivered alerts left in the journal at shutdown. Once shut down, posted + restored == delivered + pending +
+  // spooled. Throws std::invalid_argument for an unknown sink.
   struct Stats {
     int64_t posted = 0, delivered = 0, failed_attempts = 0, pending = 0, spooled = 0, restored = 0;
   };
