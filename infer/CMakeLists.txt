@@ -1,21 +1,37 @@
 # The lean inference runtime: nn_core kernels + the model definition. No autograd, no training code.
 find_package(nlohmann_json 3 REQUIRED)
-add_library(aerolite_infer STATIC src/infer_model.cpp src/postprocess.cpp)
+# frame_core: the per-frame warning pipeline on plain RGB buffers (no OpenCV; docs/EMBEDDED.md). No FMA
+# contraction there, so its resize gives the same pixels on x86-64 and aarch64 (and as OpenCV).
+add_library(aerolite_infer STATIC src/infer_model.cpp src/postprocess.cpp src/frame_core.cpp)
+set_source_files_properties(src/frame_core.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 target_include_directories(aerolite_infer PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(aerolite_infer PUBLIC aerolite_model nn_core)
 
 add_executable(aerolite-infer tools/aerolite_infer.cpp)
-target_link_libraries(aerolite-infer PRIVATE aerolite_infer)
+target_link_libraries(aerolite-infer PRIVATE aerolite_infer nlohmann_json::nlohmann_json)
+# Without OpenCV, --source reads images with stb_image (header only, Debian libstb-dev; the
+# implementation is compiled into aerolite_infer.cpp). Unused by the OpenCV build.
+find_path(AEROLITE_STB_INCLUDE_DIR stb_image.h PATH_SUFFIXES stb)
+if(AEROLITE_STB_INCLUDE_DIR)
+  target_include_directories(aerolite-infer PRIVATE ${AEROLITE_STB_INCLUDE_DIR})
+  target_compile_definitions(aerolite-infer PRIVATE AEROLITE_WITH_STB)
+else()
+  message(STATUS "stb_image.h not found (libstb-dev): without OpenCV, aerolite-infer has the tensor mode only")
+endif()
 
 # Frames from images, videos, cameras and streams, and the per-frame warning pipeline (OpenCV).
-# Without OpenCV (the embedded build) aerolite-infer keeps the tensor mode only.
+# Without OpenCV (the embedded build) aerolite-infer takes images and folders only (stb_image, above).
 find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs videoio)
 if(OpenCV_FOUND)
-  add_library(aerolite_stream STATIC src/frame_pipeline.cpp)
+  add_library(aerolite_stream STATIC src/frame_pipeline.cpp src/frame_source.cpp src/warning_plots.cpp)
   target_include_directories(aerolite_stream PUBLIC ${OpenCV_INCLUDE_DIRS})
   target_link_libraries(aerolite_stream PUBLIC aerolite_infer ${OpenCV_LIBS} PRIVATE nlohmann_json::nlohmann_json)
   target_link_libraries(aerolite-infer PRIVATE aerolite_stream)
   target_compile_definitions(aerolite-infer PRIVATE AEROLITE_WITH_OPENCV)
+  find_package(Threads REQUIRED)
+  target_link_libraries(aerolite_stream PUBLIC Threads::Threads)
+  add_executable(aerolite-warn-eval tools/aerolite_warn_eval.cpp)
+  target_link_libraries(aerolite-warn-eval PRIVATE aerolite_stream nlohmann_json::nlohmann_json)
 endif()
 
 # Landing deviation decision, alert confirmation and warning metrics (SPEC section 4; docs/WARNING.md).
@@ -23,3 +39,25 @@ endif()
 find_package(nlohmann_json 3 REQUIRED)
 target_sources(aerolite_infer PRIVATE src/deviation.cpp src/warning_metrics.cpp)
 target_link_libraries(aerolite_infer PRIVATE nlohmann_json::nlohmann_json)
+
+# Alert delivery: webhook (libcurl) and MQTT (libmosquitto) sinks behind a non-blocking dispatcher (docs/ALERTS.md).
+# Self-contained (no other project library); skipped when either client library is missing.
+find_package(CURL QUIET)
+find_package(PkgConfig QUIET)
+if(PKG_CONFIG_FOUND)
+  pkg_check_modules(MOSQUITTO QUIET IMPORTED_TARGET libmosquitto)
+endif()
+find_package(Threads REQUIRED)
+if(CURL_FOUND AND MOSQUITTO_FOUND)
+  add_library(aerolite_alerts STATIC src/alerts.cpp src/alert_sinks.cpp)
+  target_include_directories(aerolite_alerts PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+  target_link_libraries(aerolite_alerts PRIVATE CURL::libcurl PkgConfig::MOSQUITTO nlohmann_json::nlohmann_json
+                                                Threads::Threads)
+else()
+  message(STATUS "aerolite_alerts skipped: needs libcurl (${CURL_FOUND}) and libmosquitto (${MOSQUITTO_FOUND})")
+endif()
+# aerolite-infer --webhook/--mqtt: the OpenCV (streaming) build with the alert sinks.
+if(TARGET aerolite_alerts AND TARGET aerolite_stream)
+  target_link_libraries(aerolite-infer PRIVATE aerolite_alerts)
+  target_compile_definitions(aerolite-infer PRIVATE AEROLITE_WITH_ALERTS)
+endif()

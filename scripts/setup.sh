@@ -18,6 +18,8 @@ PKGS=(
   mosquitto mosquitto-clients   # broker and mosquitto_sub for the alerts integration test
   python3-gi gir1.2-gstreamer-1.0 gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-base gstreamer1.0-plugins-good
                          # the local RTSP server of the stream test (tests/stream/rtsp_server.py)
+  g++-aarch64-linux-gnu  # embedded build: aarch64 cross compiler (tests/embedded)
+  qemu-user              # qemu-aarch64 runs the aarch64 binary (tests/embedded)
 )
 if [[ "${AEROLITE_WITH_TORCH:-0}" == "1" ]]; then
   PKGS+=(python3-torch python3-torchvision python3-numpy)

@@ -54,3 +54,21 @@ if(TARGET aerolite_stream)
   target_compile_definitions(test_infer_source PRIVATE AEROLITE_INFER_BIN="$<TARGET_FILE:aerolite-infer>")
   add_dependencies(test_infer_source aerolite-infer)
 endif()
+if(TARGET aerolite_alerts)
+  aerolite_test(test_alerts test_alerts.cpp)
+  target_link_libraries(test_alerts PRIVATE aerolite_alerts nlohmann_json::nlohmann_json)
+  add_executable(alerts_driver alerts/alerts_driver.cpp)
+  target_link_libraries(alerts_driver PRIVATE aerolite_alerts nlohmann_json::nlohmann_json)
+  add_test(NAME alerts_integration
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/alerts/check_alerts_integration.sh $<TARGET_FILE:alerts_driver>)
+  set_tests_properties(alerts_integration PROPERTIES TIMEOUT 120)
+endif()
+# The warning system on a real RTSP stream (GStreamer RTSP server) with a stall, a reconnect, a clean SIGINT stop
+# and the alert at a real webhook receiver and a real mosquitto broker (tests/stream/check_stream_alerts.sh).
+if(TARGET aerolite_alerts AND TARGET aerolite_stream AND TARGET aerolite-synth)
+  add_test(NAME stream_rtsp_alerts
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/stream/check_stream_alerts.sh $<TARGET_FILE:aerolite-infer>
+                   $<TARGET_FILE:aerolite-synth> $<TARGET_FILE:aerolite-info> ${PROJECT_SOURCE_DIR})
+  set_tests_properties(stream_rtsp_alerts PROPERTIES TIMEOUT 180)
+endif()
+add_subdirectory(embedded)

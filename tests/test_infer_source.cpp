@@ -6,12 +6,14 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <thread>
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
 #include "aerolite/frame_pipeline.h"
+#include "aerolite/frame_source.h"
 #include "aerolite/weights.h"
 
 using namespace aerolite;
@@ -98,4 +100,68 @@ TEST_CASE("center crop for frames larger and smaller than the model input", "[in
   cv::Mat p = center_crop_or_pad(small, 128);
   CHECK(p.at<cv::Vec3b>(0, 64) == cv::Vec3b(114, 114, 114));  // padded rows
   CHECK(p.at<cv::Vec3b>(64, 64) == cv::Vec3b(10, 20, 30));
+}
+
+TEST_CASE("real-time source hands out the newest frame and counts the dropped ones", "[infer][stream]") {
+  // A 30 fps video file played with realtime=true behaves like a camera; a consumer that needs
+  // 100 ms per frame can take only every third or fourth frame, the rest are dropped.
+  const fs::path dir = fs::temp_directory_path() / "aerolite_realtime_source";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  const std::string video = (dir / "v.avi").string();
+  {
+    cv::VideoWriter vw(video, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, cv::Size(64, 48));
+    REQUIRE(vw.isOpened());
+    for (int i = 0; i < 30; ++i) vw.write(cv::Mat(48, 64, CV_8UC3, cv::Scalar(i * 8, 0, 0)));
+  }
+  SourceOptions so;
+  so.realtime = true;
+  so.log = [](const std::string&) {};
+  FrameSource src(video, so);
+  REQUIRE(src.realtime());
+  std::atomic<bool> stop{false};
+  CapturedFrame f;
+  std::vector<int64_t> idx;
+  int64_t dropped_sum = 0;
+  while (src.next(f, stop)) {
+    idx.push_back(f.index);
+    dropped_sum += f.dropped;
+    // The pixel identifies the frame: the handed-out image is the one the index says.
+    CHECK(static_cast<int>(f.bgr.at<cv::Vec3b>(24, 32)[0]) == Approx(f.index * 8).margin(6));
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  REQUIRE(idx.size() >= 5);
+  CHECK(idx.size() <= 15);  // 1 s of video at 100 ms per frame: about 10 processed
+  for (size_t i = 1; i < idx.size(); ++i) CHECK(idx[i] > idx[i - 1]);
+  CHECK(src.captured() == 30);
+  CHECK(dropped_sum == src.dropped());
+  CHECK(static_cast<int64_t>(idx.size()) + src.dropped() == src.captured());
+  CHECK(src.dropped() >= 10);
+  fs::remove_all(dir);
+}
+
+TEST_CASE("offline video source hands out every frame in order", "[infer][stream]") {
+  const fs::path dir = fs::temp_directory_path() / "aerolite_offline_source";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  const std::string video = (dir / "v.avi").string();
+  {
+    cv::VideoWriter vw(video, cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 30, cv::Size(64, 48));
+    REQUIRE(vw.isOpened());
+    for (int i = 0; i < 12; ++i) vw.write(cv::Mat(48, 64, CV_8UC3, cv::Scalar(i * 20, 0, 0)));
+  }
+  FrameSource src(video);
+  CHECK_FALSE(src.realtime());
+  std::atomic<bool> stop{false};
+  CapturedFrame f;
+  int64_t n = 0;
+  while (src.next(f, stop)) {
+    CHECK(f.index == n);
+    CHECK(f.dropped == 0);
+    CHECK(f.time_s == Approx(n / 30.0));
+    ++n;
+  }
+  CHECK(n == 12);
+  CHECK_THROWS_WITH(FrameSource((dir / "missing.mp4").string()), Catch::Contains("missing.mp4"));
+  fs::remove_all(dir);
 }

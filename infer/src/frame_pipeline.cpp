@@ -1,9 +1,8 @@
 #include "aerolite/frame_pipeline.h"
 
-#include <nlohmann/json.hpp>
-
 #include <chrono>
 #include <cmath>
+#include <cstring>
 
 #include <opencv2/imgproc.hpp>
 
@@ -19,81 +18,35 @@ cv::Mat center_crop_or_pad(const cv::Mat& bgr, int size) {
 }
 
 FramePipeline::FramePipeline(const InferModel& model, NmsConfig nms, DeviationConfig dc, int imgsz, int threads, int crop)
-    : model_(model), nms_(nms), dc_(dc), imgsz_(imgsz), crop_(crop > 0 ? crop : imgsz), ctx_(threads),
-      confirm_(dc.confirm_frames) {}
+    : core_(model, nms, dc, imgsz, threads, crop) {
+  core_.set_keep_class_masks(true);
+}
 
 FrameResult FramePipeline::process(const cv::Mat& frame_bgr, int64_t index, double time_s) {
   const auto t0 = std::chrono::steady_clock::now();
+  const int S = core_.imgsz(), C = core_.crop();
   FrameResult r;
-  r.index = index;
-  r.time_s = time_s;
-  cv::Mat crop = center_crop_or_pad(frame_bgr, crop_);
-  if (crop_ != imgsz_) cv::resize(crop, crop, cv::Size(imgsz_, imgsz_), 0, 0, cv::INTER_AREA);
-  r.scale = static_cast<double>(crop_) / imgsz_;
-  cv::cvtColor(crop, r.crop, cv::COLOR_BGR2RGB);
-  const int S = imgsz_;
-  nn::Tensor x = nn::Tensor::empty({1, 3, S, S});
-  float* px = x.data<float>();
-  for (int y = 0; y < S; ++y) {
-    const uint8_t* row = r.crop.ptr<uint8_t>(y);
-    for (int xx = 0; xx < S; ++xx)
-      for (int c = 0; c < 3; ++c) px[(static_cast<int64_t>(c) * S + y) * S + xx] = row[3 * xx + c] / 255.f;
+  cv::Mat crop = center_crop_or_pad(frame_bgr, C);
+  if (C != S) cv::resize(crop, crop, cv::Size(S, S), 0, 0, cv::INTER_AREA);
+  cv::cvtColor(crop, r.crop, cv::COLOR_BGR2RGB);  // a new, continuous S x S x 3 image
+  static_cast<FrameOutput&>(r) = core_.process(r.crop.data, index, time_s);
+  const size_t plane = static_cast<size_t>(S) * S;
+  for (size_t c = 0; c < r.class_mask_planes.size() / plane; ++c) {
+    cv::Mat m(S, S, CV_8UC1);
+    std::memcpy(m.data, r.class_mask_planes.data() + c * plane, plane);
+    r.class_masks.push_back(m);
   }
-  auto outs = model_.run(ctx_, x);
-  r.dets = postprocess({outs[0], outs[1], outs[2]}, model_.graph().config, nms_)[0];
-  const int nc = model_.graph().config.nc;
-  std::vector<float> prob;
-  if (outs.size() > 3) {
-    const float* lp = outs[3].data<float>();
-    prob.resize(static_cast<size_t>(nc) * S * S);
-    for (size_t k = 0; k < prob.size(); ++k) prob[k] = 1.f / (1.f + std::exp(-lp[k]));
-    for (int c = 0; c < nc; ++c) {
-      cv::Mat m(S, S, CV_8UC1);
-      for (int64_t k = 0; k < static_cast<int64_t>(S) * S; ++k) m.data[k] = prob[c * S * S + k] > 0.5f;
-      r.class_masks.push_back(m);
-    }
-  }
-  r.obs = observe_predictions(r.dets, S, S, prob.empty() ? nullptr : prob.data(), nc);
-  r.decision = decide(r.obs, dc_);
-  r.alert = confirm_.update(r.decision.deviating);
-  r.alert_active = confirm_.alert_active();
+  r.class_mask_planes = {};
   r.latency_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   return r;
 }
 
 std::string frame_json(const FrameResult& r, const std::vector<std::string>& names, const std::string& source) {
-  const double s = r.scale;
-  auto px = [s](double v) { return std::round(v * s * 100) / 100; };
-  nlohmann::json dets = nlohmann::json::array();
-  for (size_t i = 0; i < r.dets.size(); ++i) {
-    const Detection& d = r.dets[i];
-    nlohmann::json o = {{"class", d.cls < static_cast<int>(names.size()) ? names[d.cls] : std::to_string(d.cls)},
-                        {"score", std::round(d.score * 1e4) / 1e4},
-                        {"box", {px(d.x1), px(d.y1), px(d.x2), px(d.y2)}}};
-    nlohmann::json poly = nlohmann::json::array();
-    if (i < r.obs.objects.size())
-      for (const auto& p : r.obs.objects[i].mask_polygon) poly.push_back({px(p[0]), px(p[1])});
-    o["mask_polygon"] = poly;
-    dets.push_back(o);
-  }
-  const Decision& d = r.decision;
-  const char* rule = d.rule == Decision::Case::NestOrQr ? "nest_or_qr" : d.rule == Decision::Case::HousesOnly ? "houses_only" : "nothing";
-  nlohmann::json j = {{"type", "frame"},
-                      {"source", source},
-                      {"frame", r.index},
-                      {"time", r.time_s},
-                      {"detections", dets},
-                      {"deviating", d.deviating},
-                      {"rule", rule},
-                      {"d_over_l", d.rule == Decision::Case::NestOrQr ? nlohmann::json(d.ratio) : nlohmann::json(nullptr)},
-                      {"target", {px(d.target[0]), px(d.target[1])}},
-                      {"crop", static_cast<int>(std::lround(s * r.crop.cols))},
-                      {"dropped", r.dropped},
-                      {"reason", d.reason},
-                      {"alert", r.alert},
-                      {"alert_active", r.alert_active},
-                      {"latency_ms", std::round(r.latency_ms * 10) / 10}};
-  return j.dump();
+  // "crop" is derived from the crop image, as before (it equals input_size for pipeline results).
+  if (r.crop.cols == r.input_size) return frame_json(static_cast<const FrameOutput&>(r), names, source);
+  FrameOutput o = r;
+  o.input_size = r.crop.cols;
+  return frame_json(o, names, source);
 }
 
 cv::Mat annotate(const FrameResult& r, const std::vector<std::string>& names) {

@@ -4,7 +4,9 @@
 //   aerolite-infer --weights W.safetensors --source IMAGE|FOLDER|VIDEO|CAMERA_INDEX|URL
 //                  [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--crop 640] [--imgsz N] [--delta D]
 //                  [--confirm N] [--conf C] [--iou I] [--realtime] [--webhook URL] [--mqtt URL] ...
-//                  (the landing deviation warning on every frame; needs the OpenCV build; see usage())
+//                  (the landing deviation warning on every frame; see usage()). The minimal build
+//                  (no OpenCV, e.g. the embedded preset; docs/EMBEDDED.md) takes images and folders
+//                  of images only, decoded with stb_image, with the same crop, model, decision and JSON.
 // Reads the tensor named "input" (B,3,H,W) and writes the raw head outputs "det.0", "det.1",
 // "det.2" and (with the segmentation head) "seg". The model config comes from the weights file's
 // metadata ("config"), or from --config.
@@ -13,10 +15,6 @@
 #include <iostream>
 #include <string>
 
-#include "aerolite/infer_model.h"
-#include "nn/alloc_tuning.h"
-#include "nn/safetensors.h"
-#ifdef AEROLITE_WITH_OPENCV
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -26,6 +24,12 @@
 #include <memory>
 
 #include <nlohmann/json.hpp>
+
+#include "aerolite/frame_core.h"
+#include "aerolite/infer_model.h"
+#include "nn/alloc_tuning.h"
+#include "nn/safetensors.h"
+#ifdef AEROLITE_WITH_OPENCV
 #include <opencv2/videoio.hpp>
 
 #include "aerolite/frame_pipeline.h"
@@ -33,6 +37,24 @@
 #endif
 #ifdef AEROLITE_WITH_ALERTS
 #include "aerolite/alerts.h"
+#endif
+#if !defined(AEROLITE_WITH_OPENCV) && defined(AEROLITE_WITH_STB)
+#include <filesystem>
+
+// The one translation unit with the stb_image implementation (JPEG, PNG, BMP only).
+#define STB_IMAGE_IMPLEMENTATION
+#define STBI_ONLY_JPEG
+#define STBI_ONLY_PNG
+#define STBI_ONLY_BMP
+#define STBI_FAILURE_USERMSG
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-function"
+#pragma GCC diagnostic ignored "-Wmissing-field-initializers"
+#pragma GCC diagnostic ignored "-Wsign-compare"
+#pragma GCC diagnostic ignored "-Wimplicit-fallthrough"
+#pragma GCC diagnostic ignored "-Wunused-but-set-variable"
+#include <stb_image.h>
+#pragma GCC diagnostic pop
 #endif
 
 using namespace aerolite;
@@ -56,10 +78,20 @@ void usage(std::FILE* f) {
                "  (and video files with --realtime) run in real time: the newest frame is processed, stale ones\n"
                "  are dropped and counted; a stalled stream is reopened until --give-up seconds pass without a\n"
                "  frame. Alerts go to stderr, to stdout as JSON (when frames go to a file), and to the webhook\n"
-               "  and MQTT broker without blocking inference; undelivered ones are retried, then spooled.\n"
+               "  and MQTT broker without blocking inference; each is journaled to --alert-spool until delivered.\n"
                "  SIGINT/SIGTERM stop cleanly (the video is finalised, pending alerts are flushed).\n");
+#ifndef AEROLITE_WITH_OPENCV
+#ifdef AEROLITE_WITH_STB
+  std::fprintf(f,
+               "  This is the minimal build (no OpenCV): --source takes an image (.jpg .jpeg .png .bmp, decoded\n"
+               "  with stb_image) or a folder of them; videos, cameras, streams, --save-video and --webhook/--mqtt\n"
+               "  need the OpenCV build.\n");
+#else
+  std::fprintf(f, "  This is the minimal build without an image decoder: tensor mode only (no --source).\n");
+#endif
+#endif
 }
-#ifdef AEROLITE_WITH_OPENCV
+#if defined(AEROLITE_WITH_OPENCV) || defined(AEROLITE_WITH_STB)
 std::atomic<bool> g_stop{false};  // set by SIGINT/SIGTERM; the only state a signal handler may touch
 extern "C" void on_signal(int) { g_stop = true; }
 
@@ -76,7 +108,7 @@ std::string utc_now_iso() {
 }
 
 // The alert event sent to stdout, the webhook and MQTT (docs/ALERTS.md).
-std::string alert_json(const char* type, const FrameResult& r, const std::string& source) {
+std::string alert_json(const char* type, const FrameOutput& r, const std::string& source) {
   const Decision& d = r.decision;
   const char* rule = d.rule == Decision::Case::NestOrQr ? "nest_or_qr" : d.rule == Decision::Case::HousesOnly ? "houses_only" : "nothing";
   nlohmann::json j = {{"type", type},         {"source", source},   {"frame", r.index},
@@ -105,18 +137,131 @@ struct SourceArgs {
   double alert_drain_s = 5;
 };
 
+#if defined(AEROLITE_WITH_OPENCV) || defined(AEROLITE_WITH_STB)
+// What both --source paths (OpenCV and stb_image) set up the same way.
+struct SourceSetup {
+  int imgsz = 0;
+  NmsConfig nms;
+  DeviationConfig dc;
+};
+SourceSetup source_setup(const ModelConfig& cfg, const SourceArgs& a) {
+  SourceSetup s;
+  s.imgsz = a.imgsz > 0 ? a.imgsz : cfg.imgsz;  // default: the size the weights were trained at
+  if (s.imgsz <= 0 || s.imgsz % 32) throw nn::Error("--imgsz " + std::to_string(s.imgsz) + " is not a positive multiple of 32");
+  if (a.crop <= 0) throw nn::Error("--crop must be positive");
+  s.nms.conf = static_cast<float>(a.conf);
+  s.nms.iou = static_cast<float>(a.iou);
+  s.dc.delta = a.delta;
+  s.dc.confirm_frames = a.confirm;
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGTERM, on_signal);
+  return s;
+}
+
+// The frame JSON lines: to a file, or to stdout with "-".
+class JsonLinesOut {
+ public:
+  explicit JsonLinesOut(const std::string& path) : to_stdout_(path == "-") {
+    if (to_stdout_) return;
+    file_.open(path);
+    if (!file_) throw nn::Error("--json-lines " + path + ": cannot write");
+  }
+  std::ostream& stream() { return to_stdout_ ? std::cout : file_; }
+  bool to_stdout() const { return to_stdout_; }
+
+ private:
+  bool to_stdout_;
+  std::ofstream file_;
+};
+#endif
+
+#if !defined(AEROLITE_WITH_OPENCV) && defined(AEROLITE_WITH_STB)
+// The minimal build's --source: an image or a folder of images (the same files, order, frame
+// index and time as FrameSource), decoded to RGB with stb_image, then FrameCore::process_frame
+// (center crop, area resize, model, NMS, masks, Algorithm 1, alert confirmation) and the same
+// JSON lines. Everything that needs OpenCV (or the alert clients) is refused by name.
+bool is_image_file(const std::filesystem::path& p) {
+  std::string e = p.extension().string();
+  for (auto& c : e) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return e == ".jpg" || e == ".jpeg" || e == ".png" || e == ".bmp";
+}
+
+std::vector<std::string> list_image_source(const std::string& src) {
+  namespace fs = std::filesystem;
+  const char* need = " needs the OpenCV build (this binary is the minimal one: images .jpg .jpeg .png .bmp and folders of them)";
+  if (src.find("://") != std::string::npos) throw nn::Error("--source " + src + ": a stream" + need);
+  if (!src.empty() && std::all_of(src.begin(), src.end(), [](char c) { return c >= '0' && c <= '9'; }))
+    throw nn::Error("--source " + src + ": a camera" + need);
+  std::vector<std::string> images;
+  if (fs::is_directory(src)) {
+    for (const auto& e : fs::directory_iterator(src))
+      if (e.is_regular_file() && is_image_file(e.path())) images.push_back(e.path().string());
+    std::sort(images.begin(), images.end());
+    if (images.empty()) throw nn::Error("--source " + src + ": no images (.jpg .jpeg .png .bmp) in the folder");
+  } else if (fs::is_regular_file(src)) {
+    if (!is_image_file(src)) throw nn::Error("--source " + src + ": a video file" + need);
+    images.push_back(src);
+  } else {
+    throw nn::Error("--source " + src + ": no such file or folder (and not a camera index or stream URL)");
+  }
+  return images;
+}
+
+int run_source_images(const InferModel& model, const ModelConfig& cfg, const SourceArgs& a) {
+  if (!a.video_out.empty())
+    throw nn::Error("--save-video " + a.video_out + ": needs the OpenCV build (this binary is the minimal one: JSON lines only)");
+  if (!a.webhook.empty() || !a.mqtt.empty())
+    throw nn::Error("--webhook/--mqtt need the OpenCV build with libcurl and libmosquitto (this binary is the minimal one)");
+  const std::vector<std::string> images = list_image_source(a.source);
+  const SourceSetup setup = source_setup(cfg, a);
+  const int imgsz = setup.imgsz;
+  FrameCore core(model, setup.nms, setup.dc, imgsz, a.threads, a.crop);
+  JsonLinesOut lines(a.json_out);
+  std::ostream& out = lines.stream();
+  std::fprintf(stderr, "aerolite-infer: %s %s (every frame; minimal build, stb_image), crop %d -> model %d, delta %.2f, confirm %d frames\n",
+               images.size() == 1 && !std::filesystem::is_directory(a.source) ? "image" : "folder", a.source.c_str(), a.crop,
+               imgsz, a.delta, a.confirm);
+  int64_t n = 0, alerts_fired = 0;
+  std::vector<double> lat;
+  bool was_active = false;
+  for (size_t i = 0; i < images.size() && !g_stop; ++i) {
+    int w = 0, h = 0, comp = 0;
+    std::unique_ptr<stbi_uc, void (*)(void*)> px(stbi_load(images[i].c_str(), &w, &h, &comp, 3), stbi_image_free);
+    if (!px) throw nn::Error(images[i] + ": cannot decode the image (" + stbi_failure_reason() + ")");
+    const int64_t index = static_cast<int64_t>(i);
+    FrameOutput r = core.process_frame(px.get(), w, h, index, static_cast<double>(index));
+    out << frame_json(r, cfg.names, a.source) << "\n" << std::flush;
+    if (r.alert) {
+      ++alerts_fired;
+      std::fprintf(stderr, "ALERT frame %lld t=%.2fs: %s\n", static_cast<long long>(r.index), r.time_s, r.decision.reason.c_str());
+      if (a.json_out != "-") std::cout << alert_json("deviation_alert", r, a.source) << "\n" << std::flush;
+    } else if (was_active && !r.alert_active) {
+      std::fprintf(stderr, "alert cleared at frame %lld t=%.2fs\n", static_cast<long long>(r.index), r.time_s);
+      if (a.json_out != "-") std::cout << alert_json("alert_cleared", r, a.source) << "\n" << std::flush;
+    }
+    was_active = r.alert_active;
+    lat.push_back(r.latency_ms);
+    ++n;
+  }
+  const bool stopped = g_stop;
+  double mean = 0;
+  for (double v : lat) mean += v;
+  mean = n ? mean / n : 0;
+  std::fprintf(stderr,
+               "aerolite-infer: %s%lld frames processed of %lld captured (0 dropped), %lld alerts; latency mean %.1f ms, "
+               "p50 %.1f, p95 %.1f, max %.1f; 0 reconnects\n",
+               stopped ? "stopped by signal; " : "", static_cast<long long>(n), static_cast<long long>(n),
+               static_cast<long long>(alerts_fired), mean, percentile(lat, 0.5), percentile(lat, 0.95),
+               lat.empty() ? 0.0 : *std::max_element(lat.begin(), lat.end()));
+  return 0;
+}
+#endif
+
 int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs& a) {
 #ifdef AEROLITE_WITH_OPENCV
-  const int imgsz = a.imgsz > 0 ? a.imgsz : cfg.imgsz;  // default: the size the weights were trained at
-  if (imgsz % 32) throw nn::Error("--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
-  if (a.crop <= 0) throw nn::Error("--crop must be positive");
-  NmsConfig nms;
-  nms.conf = static_cast<float>(a.conf);
-  nms.iou = static_cast<float>(a.iou);
-  DeviationConfig dc;
-  dc.delta = a.delta;
-  dc.confirm_frames = a.confirm;
-  FramePipeline pipe(model, nms, dc, imgsz, a.threads, a.crop);
+  const SourceSetup setup = source_setup(cfg, a);
+  const int imgsz = setup.imgsz;
+  FramePipeline pipe(model, setup.nms, setup.dc, imgsz, a.threads, a.crop);
 #ifdef AEROLITE_WITH_ALERTS
   std::unique_ptr<AlertDispatcher> alerts;
   if (!a.webhook.empty() || !a.mqtt.empty()) {
@@ -137,14 +282,8 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
   so.stall_timeout_s = a.stall_timeout_s;
   so.give_up_s = a.give_up_s;
   FrameSource src(a.source, so);
-  std::signal(SIGINT, on_signal);
-  std::signal(SIGTERM, on_signal);
-  std::ofstream file;
-  if (a.json_out != "-") {
-    file.open(a.json_out);
-    if (!file) throw nn::Error("--json-lines " + a.json_out + ": cannot write");
-  }
-  std::ostream& out = a.json_out == "-" ? std::cout : file;
+  JsonLinesOut lines(a.json_out);
+  std::ostream& out = lines.stream();
   cv::VideoWriter writer;
   CapturedFrame cf;
   int64_t n = 0, alerts_fired = 0;
@@ -206,6 +345,8 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
                static_cast<long long>(src.dropped()), static_cast<long long>(alerts_fired), mean, percentile(lat, 0.5),
                percentile(lat, 0.95), lat.empty() ? 0.0 : *std::max_element(lat.begin(), lat.end()), src.reconnects());
   return 0;
+#elif defined(AEROLITE_WITH_STB)
+  return run_source_images(model, cfg, a);
 #else
   (void)model, (void)cfg, (void)a;
   throw nn::Error("--source needs the OpenCV build (this binary is the minimal one)");

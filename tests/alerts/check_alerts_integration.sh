@@ -47,23 +47,7 @@ fail() {
   exit 1
 }
 
-free_port() {
-  python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
-}
-
-wait_port() {  # PORT: until something accepts TCP connections there (10 s)
-  python3 - "$1" <<'EOF' || fail "nothing listens on 127.0.0.1:$1 after 10 s"
-import socket, sys, time
-deadline = time.time() + 10
-while time.time() < deadline:
-    try:
-        socket.create_connection(("127.0.0.1", int(sys.argv[1])), 0.2).close()
-        sys.exit(0)
-    except OSError:
-        time.sleep(0.05)
-sys.exit(1)
-EOF
-}
+source "$HERE/../lib/net_helpers.sh"  # free_port, wait_port
 
 # ids FILE WHAT: the "id" of each JSON line of FILE must be 0..N-1 in order.
 check_ids() {
@@ -100,7 +84,7 @@ start_broker() {
   mosquitto -c "$WORK/mosquitto.conf" >>"$WORK/mosquitto.log" 2>&1 &
   BROKER=$!
   BACKGROUND+=("$BROKER")
-  wait_port "$MQTT_PORT"
+  wait_port "$MQTT_PORT" || fail "nothing listens on 127.0.0.1:$MQTT_PORT after 10 s"
 }
 
 stop_broker() {  # SIGTERM makes mosquitto save the subscriber's session and its queued messages

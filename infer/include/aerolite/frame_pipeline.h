@@ -1,30 +1,21 @@
 // One frame through the warning system: center crop to the model size (letterbox when smaller),
 // inference, decoding + NMS, instance masks, Algorithm 1 and alert confirmation; plus the JSON line
-// and the annotated frame. OpenCV-based (video/camera/stream I/O); the embedded build will use the
-// decision code without this file.
+// and the annotated frame. OpenCV-based (video/camera/stream I/O): the crop, the resize and the
+// drawing use OpenCV; everything from the model input on is FrameCore (frame_core.h), which the
+// embedded build (no OpenCV) runs as is.
 #pragma once
 
 #include <string>
 
 #include <opencv2/core.hpp>
 
-#include "aerolite/deviation.h"
-#include "aerolite/infer_model.h"
-#include "aerolite/postprocess.h"
+#include "aerolite/frame_core.h"
 
 namespace aerolite {
 
-struct FrameResult {
-  int64_t index = 0;
-  double time_s = 0;
-  std::vector<Detection> dets;
-  FrameObservation obs;
-  Decision decision;
-  bool alert = false;         // an alert fires on this frame
-  bool alert_active = false;
-  double latency_ms = 0;
-  int64_t dropped = 0;        // frames the capture skipped before this one (real-time sources)
-  double scale = 1;           // crop pixels per model-input pixel (crop size / imgsz)
+// FrameOutput (index, time_s, dets, obs, decision, alert, alert_active, latency_ms, dropped, scale,
+// input_size) plus the OpenCV images. class_mask_planes is left empty: the masks are in class_masks.
+struct FrameResult : FrameOutput {
   cv::Mat crop;               // RGB, model input (the center crop, resized to imgsz when they differ)
   std::vector<cv::Mat> class_masks;  // 8UC1 0/1 per class (seg head)
 };
@@ -37,17 +28,12 @@ class FramePipeline {
   FramePipeline(const InferModel& model, NmsConfig nms, DeviationConfig dc, int imgsz, int threads, int crop = 0);
   // frame_bgr: any size (OpenCV BGR). Center crop of crop x crop (padding 114 where smaller).
   FrameResult process(const cv::Mat& frame_bgr, int64_t index, double time_s);
-  void reset_alerts() { confirm_.reset(); }
-  int imgsz() const { return imgsz_; }
-  int crop() const { return crop_; }
+  void reset_alerts() { core_.reset_alerts(); }
+  int imgsz() const { return core_.imgsz(); }
+  int crop() const { return core_.crop(); }
 
  private:
-  const InferModel& model_;
-  NmsConfig nms_;
-  DeviationConfig dc_;
-  int imgsz_, crop_;
-  nn::Context ctx_;
-  AlertConfirmer confirm_;
+  FrameCore core_;
 };
 
 cv::Mat center_crop_or_pad(const cv::Mat& bgr, int size);
