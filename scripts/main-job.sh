@@ -5,7 +5,8 @@
 # FPR table. Annotated videos, plots and the tables are written to $OUT (default runs/main-job).
 #
 # Environment: OUT, LANDINGS (default 3), SEED (default 13: one clean landing, two deviating), FPS (default 10), WEIGHTS, BUILD_DIR,
-# JOBS. About 7 minutes on 2 cores (most of it the build and the 1280x720 rendering).
+# JOBS. On 2 cores: about 3 minutes once built (40 s rendering, 2 min warning system at ~107 ms per frame), plus
+# the package installation and the build (several minutes) on a fresh machine.
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 OUT=${OUT:-$ROOT/runs/main-job}
@@ -24,9 +25,10 @@ step "set-up (Debian packages; a no-op when present)"
 bash "$ROOT/scripts/setup.sh"
 
 step "build (Release, this machine's ISA): aerolite-synth, aerolite-infer, aerolite-warn-eval -> $BUILD_DIR"
+mkdir -p "$BUILD_DIR"
 cmake -S "$ROOT" -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release -DAEROLITE_NATIVE=ON \
-  -DAEROLITE_BUILD_TESTS=OFF -DAEROLITE_BUILD_BENCHMARKS=OFF > "$BUILD_DIR.configure.log" 2>&1 ||
-  { cat "$BUILD_DIR.configure.log"; exit 1; }
+  -DAEROLITE_BUILD_TESTS=OFF -DAEROLITE_BUILD_BENCHMARKS=OFF > "$BUILD_DIR/aerolite-configure.log" 2>&1 ||
+  { cat "$BUILD_DIR/aerolite-configure.log"; exit 1; }
 cmake --build "$BUILD_DIR" -j "$JOBS" --target aerolite-synth aerolite-infer aerolite-warn-eval 2>&1 |
   grep -E "error|Built target aerolite-(synth|infer|warn-eval)$" || true
 for t in data/synth/aerolite-synth infer/aerolite-infer infer/aerolite-warn-eval; do
