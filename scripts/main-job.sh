@@ -5,8 +5,8 @@
 # FPR table. Annotated videos, plots and the tables are written to $OUT (default runs/main-job).
 #
 # Environment: OUT, LANDINGS (default 3), SEED (default 13: one clean landing, two deviating), FPS (default 10), WEIGHTS, BUILD_DIR,
-# JOBS. On 2 cores: about 3 minutes once built (40 s rendering, 2 min warning system at ~107 ms per frame), plus
-# the package installation and the build (several minutes) on a fresh machine.
+# JOBS. Measured from a fresh clone on 2 idle cores, packages already installed: 252 s (build 109 s, rendering
+# 34 s, warning system 108 s at ~107 ms per frame); a fresh machine adds the package installation.
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 OUT=${OUT:-$ROOT/runs/main-job}
