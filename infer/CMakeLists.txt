@@ -2,7 +2,7 @@
 find_package(nlohmann_json 3 REQUIRED)
 # frame_core: the per-frame warning pipeline on plain RGB buffers (no OpenCV; docs/EMBEDDED.md). No FMA
 # contraction there, so its resize gives the same pixels on x86-64 and aarch64 (and as OpenCV).
-add_library(aerolite_infer STATIC src/infer_model.cpp src/postprocess.cpp src/frame_core.cpp)
+add_library(aerolite_infer STATIC src/infer_model.cpp src/postprocess.cpp src/frame_core.cpp src/source_kind.cpp)
 set_source_files_properties(src/frame_core.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 target_include_directories(aerolite_infer PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(aerolite_infer PUBLIC aerolite_model nn_core)

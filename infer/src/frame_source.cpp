@@ -15,45 +15,14 @@ namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 
 namespace {
-bool is_image_path(const fs::path& p) {
-  std::string e = p.extension().string();
-  for (auto& c : e) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return e == ".jpg" || e == ".jpeg" || e == ".png" || e == ".bmp";
-}
 double seconds_since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 }  // namespace
-
-SourceKind classify_source(const std::string& src) {
-  if (src.find("://") != std::string::npos) return SourceKind::Stream;
-  if (!src.empty() && std::all_of(src.begin(), src.end(), [](char c) { return c >= '0' && c <= '9'; }))
-    return SourceKind::Camera;
-  if (fs::is_directory(src)) return SourceKind::Folder;
-  if (fs::is_regular_file(src)) return is_image_path(src) ? SourceKind::Image : SourceKind::VideoFile;
-  throw nn::Error("--source " + src + ": no such file or folder (and not a camera index or stream URL)");
-}
-
-const char* source_kind_name(SourceKind k) {
-  switch (k) {
-    case SourceKind::Image: return "image";
-    case SourceKind::Folder: return "folder";
-    case SourceKind::VideoFile: return "video file";
-    case SourceKind::Camera: return "camera";
-    case SourceKind::Stream: return "stream";
-  }
-  return "?";
-}
 
 FrameSource::FrameSource(const std::string& src, SourceOptions opt) : src_(src), opt_(std::move(opt)), kind_(classify_source(src)) {
   switch (kind_) {
     case SourceKind::Folder:
-      for (const auto& e : fs::directory_iterator(src))
-        if (e.is_regular_file() && is_image_path(e.path())) images_.push_back(e.path().string());
-      std::sort(images_.begin(), images_.end());
-      if (images_.empty()) throw nn::Error("--source " + src + ": no images (.jpg .jpeg .png .bmp) in the folder");
-      fps_ = 1;
-      return;
     case SourceKind::Image:
-      images_.push_back(src);
+      images_ = list_source_images(src);
       fps_ = 1;
       return;
     case SourceKind::VideoFile:

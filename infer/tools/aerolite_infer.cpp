@@ -27,6 +27,7 @@
 
 #include "aerolite/frame_core.h"
 #include "aerolite/infer_model.h"
+#include "aerolite/source_kind.h"
 #include "nn/alloc_tuning.h"
 #include "nn/safetensors.h"
 #ifdef AEROLITE_WITH_OPENCV
@@ -180,31 +181,12 @@ class JsonLinesOut {
 // index and time as FrameSource), decoded to RGB with stb_image, then FrameCore::process_frame
 // (center crop, area resize, model, NMS, masks, Algorithm 1, alert confirmation) and the same
 // JSON lines. Everything that needs OpenCV (or the alert clients) is refused by name.
-bool is_image_file(const std::filesystem::path& p) {
-  std::string e = p.extension().string();
-  for (auto& c : e) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return e == ".jpg" || e == ".jpeg" || e == ".png" || e == ".bmp";
-}
-
 std::vector<std::string> list_image_source(const std::string& src) {
-  namespace fs = std::filesystem;
-  const char* need = " needs the OpenCV build (this binary is the minimal one: images .jpg .jpeg .png .bmp and folders of them)";
-  if (src.find("://") != std::string::npos) throw nn::Error("--source " + src + ": a stream" + need);
-  if (!src.empty() && std::all_of(src.begin(), src.end(), [](char c) { return c >= '0' && c <= '9'; }))
-    throw nn::Error("--source " + src + ": a camera" + need);
-  std::vector<std::string> images;
-  if (fs::is_directory(src)) {
-    for (const auto& e : fs::directory_iterator(src))
-      if (e.is_regular_file() && is_image_file(e.path())) images.push_back(e.path().string());
-    std::sort(images.begin(), images.end());
-    if (images.empty()) throw nn::Error("--source " + src + ": no images (.jpg .jpeg .png .bmp) in the folder");
-  } else if (fs::is_regular_file(src)) {
-    if (!is_image_file(src)) throw nn::Error("--source " + src + ": a video file" + need);
-    images.push_back(src);
-  } else {
-    throw nn::Error("--source " + src + ": no such file or folder (and not a camera index or stream URL)");
-  }
-  return images;
+  const SourceKind kind = classify_source(src);
+  if (kind != SourceKind::Image && kind != SourceKind::Folder)
+    throw nn::Error("--source " + src + ": a " + source_kind_name(kind) +
+                    " needs the OpenCV build (this binary is the minimal one: images .jpg .jpeg .png .bmp and folders of them)");
+  return list_source_images(src);
 }
 
 int run_source_images(const InferModel& model, const ModelConfig& cfg, const SourceArgs& a) {

@@ -22,6 +22,8 @@
 #include <opencv2/core.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "aerolite/source_kind.h"
+
 namespace aerolite {
 
 struct SourceOptions {
@@ -38,9 +40,6 @@ struct CapturedFrame {
   int64_t dropped = 0;    // frames captured since the previous handoff that inference never saw
 };
 
-enum class SourceKind { Image, Folder, VideoFile, Camera, Stream };
-SourceKind classify_source(const std::string& src);
-const char* source_kind_name(SourceKind k);
 
 class FrameSource {
  public:
