@@ -103,7 +103,9 @@ StillSample make_still(uint64_t seed, const StillPlanItem& plan, const StillConf
   StillSample best;
   int best_err = 1 << 30;
   const int want_qr = (plan.qr[0] && plan.nests > 0) + (plan.qr[1] && plan.nests > 1);
-  for (int world_try = 0; world_try < 8; ++world_try) {
+  // 8 worlds normally; when none of them could place the plan at all (small frames make the
+  // minimum house size hard to meet), keep drawing worlds rather than return an empty sample.
+  for (int world_try = 0; world_try < 8 || (!best.world && world_try < 64); ++world_try) {
     const uint64_t wseed = top.next();
     Rng r(wseed);
     const SceneType type = cfg.scene >= 0 ? static_cast<SceneType>(cfg.scene) : pick_scene(r, plan);
@@ -189,6 +191,10 @@ StillSample make_still(uint64_t seed, const StillPlanItem& plan, const StillConf
       if (err == 0) return best;
     }
   }
+  if (!best.world)
+    throw std::runtime_error("aerolite-synth: no scene could be built for the plan (" + std::to_string(plan.nests) +
+                             " nests, " + std::to_string(plan.houses) + " houses) at " + std::to_string(cfg.width) + "x" +
+                             std::to_string(cfg.height) + " in 64 tries; try a larger --imgsz or other --hfov");
   return best;
 }
 

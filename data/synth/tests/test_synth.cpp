@@ -643,6 +643,27 @@ TEST_CASE("landing: videos frames and index files are deterministic across worke
   CHECK(read_text(a / "landings.json") == read_text(b / "landings.json"));
 }
 
+// At small frames the minimum house size (64 px) is hard to meet; make_still used to return a sample
+// without a world when none of its first 8 worlds could place the plan, and rendering crashed
+// (aerolite-synth still --imgsz 192 --hfov 35:49 --train 1000 --seed 7: image 203, 2 nests and 3 houses).
+TEST_CASE("still: every plan item of a small-frame split gets a scene", "[synth][still]") {
+  StillConfig cfg;
+  cfg.width = cfg.height = 192;
+  cfg.hfov_min = 35;
+  cfg.hfov_max = 49;
+  const int n = 1000;
+  const uint64_t split_seed = mix_seed(7, 0x7124);  // run_still's train split
+  const auto plan = make_plan(n, spec_targets("train", n), split_seed);
+  int checked = 0;
+  for (int i = 150; i < 230; ++i) {
+    const StillSample s = make_still(mix_seed(split_seed, static_cast<uint64_t>(i) + 1), plan[i], cfg);
+    INFO("image " << i + 1 << ": " << plan[i].nests << " nests, " << plan[i].houses << " houses");
+    REQUIRE(s.world != nullptr);
+    ++checked;
+  }
+  CHECK(checked == 80);
+}
+
 TEST_CASE("render: conditions change the image as expected", "[synth][render]") {
   StillPlanItem plan;
   plan.nests = 1;
