@@ -4,6 +4,6 @@ target_link_libraries(bench_ops PRIVATE nn_autograd nlohmann_json::nlohmann_json
 target_compile_definitions(bench_ops PRIVATE AEROLITE_BENCH_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
 
 # Whole-model benchmark (inference and training step), one JSON line per run.
-add_executable(aerolite-bench aerolite_bench.cpp)
+add_executable(aerolite-bench aerolite_bench.cpp fma_peak.cpp)
 target_link_libraries(aerolite-bench PRIVATE aerolite_train aerolite_infer)
 target_compile_definitions(aerolite-bench PRIVATE AEROLITE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

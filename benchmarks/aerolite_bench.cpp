@@ -1,7 +1,10 @@
 // aerolite-bench: times this project's forward pass (inference path, BN fused) or full training
 // step (forward, losses, backward, Adam) on random input after warm-up, and ends with one JSON line:
 //   {"task":"infer","imgsz":640,"batch":1,"threads":2,"ms_per_iter":...,"img_per_s":...,"peak_rss_mb":...}
-//   aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG]
+//   aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG] [--weights W]
+//   aerolite-bench peak [--threads T]      measured FP32 FMA peak: {"task":"peak","gflops":...}
+// The infer/train line also carries the model's floating-point work per iteration (gflop_per_iter,
+// conv_gflop_per_iter: the convolutions alone, deformable included) and the rate achieved on it.
 #include <sys/resource.h>
 
 #include <algorithm>
@@ -11,6 +14,8 @@
 #include <vector>
 
 #include "aerolite/infer_model.h"
+#include "aerolite/weights.h"
+#include "fma_peak.h"
 #include "aerolite/train/loss.h"
 #include "aerolite/train_model.h"
 #include "nn/alloc_tuning.h"
@@ -20,7 +25,10 @@ using namespace aerolite;
 
 namespace {
 void usage(std::FILE* f) {
-  std::fprintf(f, "usage: aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG]\n");
+  std::fprintf(f,
+               "usage: aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG] [--weights W]\n"
+               "       aerolite-bench peak [--threads T]\n"
+               "  --weights W  safetensors weights of the --cfg model (default: seeded random init)\n");
 }
 double peak_rss_mb() {
   rusage u{};
@@ -40,13 +48,13 @@ int main(int argc, char** argv) {
     usage(stdout);
     return 0;
   }
-  if (task != "infer" && task != "train") {
+  if (task != "infer" && task != "train" && task != "peak") {
     std::fprintf(stderr, "aerolite-bench: unknown task '%s'\n", task.c_str());
     usage(stderr);
     return 2;
   }
   int imgsz = task == "infer" ? 640 : 320, batch = task == "infer" ? 1 : 8, threads = 2, iters = 5;
-  std::string cfg_path = std::string(AEROLITE_SOURCE_DIR) + "/models/aerolite-mdnet.json";
+  std::string cfg_path = std::string(AEROLITE_SOURCE_DIR) + "/models/aerolite-mdnet.json", weights_path;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
     if (i + 1 >= argc) {
@@ -59,6 +67,7 @@ int main(int argc, char** argv) {
     else if (a == "--threads") threads = std::stoi(v);
     else if (a == "--iters") iters = std::stoi(v);
     else if (a == "--cfg") cfg_path = v;
+    else if (a == "--weights") weights_path = v;
     else {
       std::fprintf(stderr, "aerolite-bench: unknown option '%s'\n", a.c_str());
       usage(stderr);
@@ -66,11 +75,31 @@ int main(int argc, char** argv) {
     }
   }
   try {
+    if (threads < 1) throw nn::Error("--threads must be >= 1");
+    if (task == "peak") {
+      const bench::FmaPeak p = bench::measure_fma_peak(threads);
+      std::printf("{\"task\":\"peak\",\"threads\":%d,\"isa\":\"%s\",\"lanes\":%d,\"gflops\":%.1f}\n", threads, p.isa,
+                  p.lanes, p.gflops);
+      return 0;
+    }
     if (imgsz % 32 || imgsz <= 0) throw nn::Error("--imgsz must be a positive multiple of 32");
     const ModelConfig cfg = ModelConfig::load(cfg_path);
     const Graph g = build_graph(cfg);
     nn::GradContext ctx(threads, 1);
-    const Weights w = init_weights(g, ctx);
+    const Weights w = weights_path.empty() ? init_weights(g, ctx) : load_weights(g, weights_path);
+    // Work per iteration from the graph's own count (forward); a training step is counted as 3x the
+    // forward (input and weight gradients each cost about one forward), as is usual.
+    double gflop = 0, conv_gflop = 0;
+    {
+      const auto shapes = g.infer_shapes(batch, imgsz, imgsz);
+      const auto fl = g.node_flops(shapes);
+      for (size_t i = 0; i < g.nodes.size(); ++i) {
+        gflop += fl[i] * 1e-9;
+        const NodeKind k = g.nodes[i].kind;
+        if (k == NodeKind::ConvBnAct || k == NodeKind::ConvBias || k == NodeKind::DeformBnAct) conv_gflop += fl[i] * 1e-9;
+      }
+      if (task == "train") gflop *= 3, conv_gflop *= 3;
+    }
     const nn::Tensor x = ctx.uniform({batch, 3, imgsz, imgsz}, 0, 1);
     std::vector<double> times;
     if (task == "infer") {
@@ -108,8 +137,10 @@ int main(int argc, char** argv) {
     }
     std::sort(times.begin(), times.end());
     const double med = times[times.size() / 2];
-    std::printf("{\"task\":\"%s\",\"imgsz\":%d,\"batch\":%d,\"threads\":%d,\"ms_per_iter\":%.2f,\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f}\n",
-                task.c_str(), imgsz, batch, threads, med, batch * 1000.0 / med, peak_rss_mb());
+    std::printf("{\"task\":\"%s\",\"impl\":\"aerolite\",\"imgsz\":%d,\"batch\":%d,\"threads\":%d,\"ms_per_iter\":%.2f,"
+                "\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f,\"gflop_per_iter\":%.3f,\"conv_gflop_per_iter\":%.3f,\"gflops\":%.1f}\n",
+                task.c_str(), imgsz, batch, threads, med, batch * 1000.0 / med, peak_rss_mb(), gflop, conv_gflop,
+                gflop / (med * 1e-3));
   } catch (const std::exception& e) {
     std::fprintf(stderr, "aerolite-bench: %s\n", e.what());
     return 1;

@@ -127,6 +127,35 @@ TEST_CASE("elementwise forward values match the formulas", "[ops][forward]") {
   CHECK(kernels::binary(c, b, a, BinaryOp::Div).to_vector() == std::vector<double>{10, 20, 30, 5, 10, 15});
 }
 
+// The float32 sigmoid / SiLU (forward and SiLU backward) use their own vectorisable exp
+// (libnn/src/kernels/math_inl.h); float64 keeps std::exp. Dense sweep against float64.
+TEST_CASE("float32 sigmoid and SiLU match float64 within 1e-6 over the whole range", "[ops][forward]") {
+  Context c;
+  std::vector<float> v;
+  for (double t = -120; t <= 120; t += 0.00731) v.push_back(static_cast<float>(t));
+  for (float e : {-88.75f, -88.7f, -87.3f, -1e-8f, 0.f, 1e-8f, 87.3f, 88.7f, 89.f, 1e4f, -1e4f}) v.push_back(e);
+  const int64_t n = static_cast<int64_t>(v.size());
+  const Tensor x = Tensor::from_data({n}, v);
+  const Tensor sg = kernels::unary(c, x, UnaryOp::Sigmoid), si = kernels::unary(c, x, UnaryOp::SiLU);
+  const Tensor gy = Tensor::from_data({n}, std::vector<float>(v.size(), 1.0f));
+  const Tensor dsi = kernels::unary_backward(c, x, si, gy, UnaryOp::SiLU);
+  double worst_sg = 0, worst_si = 0, worst_dsi = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    const double xd = v[i], s = 1 / (1 + std::exp(-xd));
+    const double ref_sg = s, ref_si = xd * s, ref_dsi = s * (1 + xd * (1 - s));
+    // relative error; below 1e-30 (x < -67: activations no network produces) absolute
+    auto rel = [](double got, double want) { return std::abs(got - want) / std::max(std::abs(want), 1e-30); };
+    worst_sg = std::max(worst_sg, rel(sg.data<float>()[i], ref_sg));
+    worst_si = std::max(worst_si, rel(si.data<float>()[i], ref_si));
+    // SiLU' crosses zero at x = -1.28 where 1 + x(1-s) cancels in float: absolute there (|SiLU'| < 1)
+    worst_dsi = std::max(worst_dsi, std::abs(dsi.data<float>()[i] - ref_dsi) / std::max(std::abs(ref_dsi), 1.0));
+  }
+  INFO("worst relative error: sigmoid " << worst_sg << ", SiLU " << worst_si << ", SiLU' " << worst_dsi);
+  CHECK(worst_sg < 1e-6);
+  CHECK(worst_si < 1e-6);
+  CHECK(worst_dsi < 1e-6);
+}
+
 TEST_CASE("reductions - softmax and concat forward values", "[ops][forward]") {
   Context c;
   Tensor x = Tensor::from_data({2, 3}, std::vector<double>{1, 5, 3, -2, 0, 4});
@@ -149,6 +178,54 @@ TEST_CASE("reductions - softmax and concat forward values", "[ops][forward]") {
   Tensor lin = kernels::linear(c, x, Tensor::from_data({1, 3}, std::vector<double>{1, 1, 1}),
                                Tensor::from_data({1}, std::vector<double>{0.5}));
   CHECK(lin.to_vector() == std::vector<double>{9.5, 2.5});
+}
+
+// mean / sum / max have a fast path for contiguous inputs whose reduced axes are adjacent
+// ((B,C,H,W) over {1} or {2,3}); every path must give the naive result bit for bit, argmax included.
+TEST_CASE("reductions over adjacent axes equal a naive loop exactly on both paths", "[ops][forward]") {
+  Context c;
+  const Tensor x = c.uniform({2, 5, 3, 4}, -2, 2);
+  const float* px = x.data<float>();
+  auto at = [&](int64_t b, int64_t ch, int64_t h, int64_t w) { return ((b * 5 + ch) * 3 + h) * 4 + w; };
+  // over channels (spatial attention)
+  std::vector<float> mean1, max1;
+  std::vector<int64_t> arg1;
+  for (int64_t b = 0; b < 2; ++b)
+    for (int64_t h = 0; h < 3; ++h)
+      for (int64_t w = 0; w < 4; ++w) {
+        double acc = 0;
+        float best = -INFINITY;
+        int64_t bi = -1;
+        for (int64_t ch = 0; ch < 5; ++ch) {
+          const float v = px[at(b, ch, h, w)];
+          acc += v;
+          if (bi < 0 || v > best) best = v, bi = at(b, ch, h, w);
+        }
+        mean1.push_back(static_cast<float>(acc / 5));
+        max1.push_back(best);
+        arg1.push_back(bi);
+      }
+  // over H,W (channel attention)
+  std::vector<float> mean23;
+  for (int64_t bc = 0; bc < 10; ++bc) {
+    double acc = 0;
+    for (int64_t i = 0; i < 12; ++i) acc += px[bc * 12 + i];
+    mean23.push_back(static_cast<float>(acc / 12));
+  }
+  auto floats = [](const Tensor& t) { return std::vector<float>(t.data<float>(), t.data<float>() + t.numel()); };
+  // contiguous (fast path) and the same values through a non-contiguous view (generic path)
+  const Tensor xv = x.permute({0, 1, 3, 2}).contiguous().permute({0, 1, 3, 2});
+  REQUIRE(!xv.is_contiguous());
+  for (const Tensor* in : {&x, &xv}) {
+    std::vector<int64_t> am;
+    CHECK(floats(kernels::mean(*in, {1}, true)) == mean1);
+    CHECK(floats(kernels::max(*in, {1}, true, &am)) == max1);
+    if (in == &x) CHECK(am == arg1);
+    CHECK(floats(kernels::mean(*in, {2, 3}, false)) == mean23);
+  }
+  CHECK(kernels::mean(x, {1}, true).shape() == Shape{2, 1, 3, 4});
+  CHECK(kernels::sum(x, {3}, false).shape() == Shape{2, 5, 3});
+  CHECK(kernels::sum(x, {}, false).item() == Approx(kernels::sum(xv, {}, false).item()).epsilon(0));
 }
 
 TEST_CASE("tape frees intermediate gradients and keeps leaf gradients", "[autograd]") {

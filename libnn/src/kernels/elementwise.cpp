@@ -44,8 +44,8 @@ Tensor unary(Context& ctx, const Tensor& x_in, UnaryOp op, UnaryArgs args) {
     T* py = y.data<T>();
     // Switch outside the loop so each op gets its own vectorisable loop.
     switch (op) {
-      case UnaryOp::SiLU: map_unary(ctx, px, py, x.numel(), [](T v) { return v * sigmoid_t(v); }); break;
-      case UnaryOp::Sigmoid: map_unary(ctx, px, py, x.numel(), [](T v) { return sigmoid_t(v); }); break;
+      case UnaryOp::SiLU: map_unary(ctx, px, py, x.numel(), [](T v) { return v * sigmoid_fast(v); }); break;
+      case UnaryOp::Sigmoid: map_unary(ctx, px, py, x.numel(), [](T v) { return sigmoid_fast(v); }); break;
       case UnaryOp::ReLU: map_unary(ctx, px, py, x.numel(), [](T v) { return v > 0 ? v : T(0); }); break;
       case UnaryOp::Affine: map_unary(ctx, px, py, x.numel(), [a, b](T v) { return a * v + b; }); break;
       default: map_unary(ctx, px, py, x.numel(), [op, a, b](T v) { return apply_unary(v, op, a, b); }); break;

@@ -2,6 +2,7 @@
 //   im (C,H,W) -> col (C*KH*KW, OH*OW), row r = (c*KH + kh)*KW + kw; zero padding.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 
 #include "nn/kernels.h"
@@ -25,18 +26,17 @@ void im2col(Context& ctx, const T* im, int64_t C, int64_t H, int64_t W, int64_t 
         continue;
       }
       const T* irow = plane + ih * W;
-      const int64_t off = kw * p.dilation[1] - p.padding[1];
-      if (p.stride[1] == 1) {
-        for (int64_t ow = 0; ow < OW; ++ow) {
-          const int64_t iw = ow + off;
-          orow[ow] = (iw >= 0 && iw < W) ? irow[iw] : T(0);
-        }
+      const int64_t off = kw * p.dilation[1] - p.padding[1], st = p.stride[1];
+      // ow with 0 <= ow*st + off < W form one run [lo, hi): zeros, a copy (strided or not), zeros.
+      const int64_t lo = std::min<int64_t>(OW, off >= 0 ? 0 : (-off + st - 1) / st);
+      const int64_t hi = std::max<int64_t>(lo, W - 1 - off < 0 ? 0 : std::min<int64_t>(OW, (W - 1 - off) / st + 1));
+      for (int64_t ow = 0; ow < lo; ++ow) orow[ow] = T(0);
+      if (st == 1) {
+        std::copy(irow + lo + off, irow + hi + off, orow + lo);
       } else {
-        for (int64_t ow = 0; ow < OW; ++ow) {
-          const int64_t iw = ow * p.stride[1] + off;
-          orow[ow] = (iw >= 0 && iw < W) ? irow[iw] : T(0);
-        }
+        for (int64_t ow = lo; ow < hi; ++ow) orow[ow] = irow[ow * st + off];
       }
+      for (int64_t ow = hi; ow < OW; ++ow) orow[ow] = T(0);
     }
   }
 }

@@ -2,6 +2,9 @@
 #pragma once
 
 #include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <type_traits>
 
 namespace nn::kernels {
 
@@ -11,6 +14,41 @@ inline T sigmoid_t(T x) {
   if (x >= 0) return T(1) / (T(1) + std::exp(-x));
   const T e = std::exp(x);
   return e / (T(1) + e);
+}
+
+// exp for float without a libm call or a branch, so that loops over it vectorise (std::exp is a
+// scalar call: it was 17% of an inference pass through SiLU and sigmoid). Cephes expf: x = n ln2 + r,
+// |r| <= ln2/2, degree-6 polynomial for e^r, 2^n from the exponent bits. Max relative error
+// about 2 ulp over the clamped range [-87.3, 88.376] (2^n stays a normal float: n in [-126, 127]);
+// outside it the result saturates at the range ends (e^-87.3 = 1.2e-38, e^88.376 = 2.4e38: the
+// last 0.35 below float's overflow at 88.72 are given up), so sigmoid_f32 stays finite.
+inline float exp_f32(float x) {
+  x = x < -87.3f ? -87.3f : (x > 88.376f ? 88.376f : x);
+  const float n = std::nearbyint(x * 1.44269504088896341f);
+  float r = x - n * 0.693359375f;
+  r = r - n * -2.12194440e-4f;
+  float p = 1.9875691500e-4f;
+  p = p * r + 1.3981999507e-3f;
+  p = p * r + 8.3334519073e-3f;
+  p = p * r + 4.1665795894e-2f;
+  p = p * r + 1.6666665459e-1f;
+  p = p * r + 5.0000001201e-1f;
+  p = p * r * r + r + 1.0f;
+  const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
+  float scale;
+  std::memcpy(&scale, &bits, sizeof scale);
+  return p * scale;
+}
+
+// 1 / (1 + e^-x) on exp_f32: relative error below 1e-6 down to x = -87.3 (below, the true value is
+// under 1.2e-38, a float denormal, and the result is within 1.2e-38 of it); exactly 0 for x < -88.7.
+inline float sigmoid_f32(float x) { return x < -88.7f ? 0.0f : 1.0f / (1.0f + exp_f32(-x)); }
+
+// The vectorisable float path, the exact split form otherwise (float64 gradient checks).
+template <class T>
+inline T sigmoid_fast(T x) {
+  if constexpr (std::is_same_v<T, float>) return sigmoid_f32(x);
+  else return sigmoid_t(x);
 }
 
 // log(1 + exp(-|x|)) + max(-x, 0) = -log(sigmoid(x)), stable for any x.

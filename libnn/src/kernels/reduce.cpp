@@ -58,6 +58,67 @@ void visit_planned(const Tensor& x, const ReducePlan& p, Fn&& fn) {
                       });
 }
 
+// The fast path of the reductions the model runs (spatial attention: mean / max over channels of
+// (B,C,H,W); channel attention: mean over H,W): a contiguous input whose reduced axes are one run
+// of adjacent dims, seen as (pre, red, post). fn(out_index, value, flat_input_index) is called in
+// the same per-output order as visit_planned (reduced index ascending), so results are identical
+// to the generic path bit for bit; the inner loop walks memory in order.
+struct MiddleBlock {
+  int64_t pre = 1, red = 1, post = 1;
+};
+bool middle_block(const Tensor& x, const std::vector<int64_t>& axes, MiddleBlock& mb) {
+  if (!x.is_contiguous()) return false;
+  const int64_t nd = x.dim();
+  std::vector<bool> r(nd, axes.empty());
+  for (auto a : axes) r[wrap_axis(a, nd, "reduce")] = true;
+  int64_t first = -1, last = -1;
+  for (int64_t i = 0; i < nd; ++i)
+    if (r[i]) {
+      if (first < 0) first = i;
+      else if (last != i - 1) return false;  // not one run
+      last = i;
+    }
+  if (first < 0) return false;
+  for (int64_t i = 0; i < nd; ++i) (i < first ? mb.pre : i <= last ? mb.red : mb.post) *= x.size(i);
+  return true;
+}
+
+template <class T, class Fn>
+void visit_middle(const Tensor& x, const MiddleBlock& mb, Fn&& fn) {
+  const T* base = x.data<T>();
+  for (int64_t a = 0; a < mb.pre; ++a)
+    for (int64_t r = 0; r < mb.red; ++r) {
+      const int64_t in0 = (a * mb.red + r) * mb.post, out0 = a * mb.post;
+      for (int64_t j = 0; j < mb.post; ++j) fn(out0 + j, base[in0 + j], in0 + j);
+    }
+}
+
+// Runs fn over x in per-output reduced order, by the fast path when it applies.
+template <class T, class Fn>
+void visit_reduce(const Tensor& x, const std::vector<int64_t>& axes, const ReducePlan& p, Fn&& fn) {
+  MiddleBlock mb;
+  if (middle_block(x, axes, mb)) visit_middle<T>(x, mb, fn);
+  else visit_planned<T>(x, p, fn);
+}
+
+// acc[o] += sum over the reduced block, in reduced order (bitwise equal to the generic visit).
+// With post == 1 (mean over H,W) the running sum stays in a register instead of acc[o].
+template <class T>
+void sum_into(const Tensor& x, const std::vector<int64_t>& axes, const ReducePlan& p, std::vector<double>& acc) {
+  MiddleBlock mb;
+  if (middle_block(x, axes, mb) && mb.post == 1) {
+    const T* base = x.data<T>();
+    for (int64_t a = 0; a < mb.pre; ++a) {
+      double s = acc[a];
+      const T* in = base + a * mb.red;
+      for (int64_t r = 0; r < mb.red; ++r) s += in[r];
+      acc[a] = s;
+    }
+    return;
+  }
+  visit_reduce<T>(x, axes, p, [&](int64_t o, T v, int64_t) { acc[o] += v; });
+}
+
 }  // namespace
 
 Tensor sum(const Tensor& x, std::vector<int64_t> axes, bool keepdim) {
@@ -66,7 +127,7 @@ Tensor sum(const Tensor& x, std::vector<int64_t> axes, bool keepdim) {
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     std::vector<double> acc(p.outer, 0.0);
-    visit_planned<T>(x, p, [&](int64_t o, T v, int64_t) { acc[o] += v; });
+    sum_into<T>(x, axes, p, acc);
     T* py = y.data<T>();
     for (int64_t i = 0; i < p.outer; ++i) py[i] = static_cast<T>(acc[i]);
   });
@@ -80,7 +141,7 @@ Tensor mean(const Tensor& x, std::vector<int64_t> axes, bool keepdim) {
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     std::vector<double> acc(p.outer, 0.0);
-    visit_planned<T>(x, p, [&](int64_t o, T v, int64_t) { acc[o] += v; });
+    sum_into<T>(x, axes, p, acc);
     T* py = y.data<T>();
     for (int64_t i = 0; i < p.outer; ++i) py[i] = static_cast<T>(acc[i] / static_cast<double>(p.inner));
   });
@@ -95,7 +156,7 @@ Tensor max(const Tensor& x, std::vector<int64_t> axes, bool keepdim, std::vector
     using T = NN_TYPE(tag_T);
     std::vector<T> best(p.outer, -std::numeric_limits<T>::infinity());
     std::vector<int64_t> idx(p.outer, -1);
-    visit_planned<T>(x, p, [&](int64_t o, T v, int64_t flat) {
+    visit_reduce<T>(x, axes, p, [&](int64_t o, T v, int64_t flat) {
       // NaN propagates, as in PyTorch; otherwise the first maximum wins.
       if (idx[o] < 0 || v > best[o] || (std::isnan(v) && !std::isnan(best[o]))) {
         best[o] = v;

@@ -1,4 +1,5 @@
 // Shape kernels that move data: concat and nearest upsampling.
+#include <algorithm>
 #include <cstring>
 
 #include "nn/dispatch.h"
@@ -57,11 +58,19 @@ Tensor upsample_nearest(const Tensor& x_in, int64_t s) {
     using T = NN_TYPE(tag_T);
     const T* px = x.data<T>();
     T* py = y.data<T>();
+    // One widened output row per input row, then s-1 copies of it (no division per element).
+    const int64_t Wo = W * s;
     for (int64_t p = 0; p < BC; ++p)
-      for (int64_t h = 0; h < H * s; ++h) {
-        const T* row = px + (p * H + h / s) * W;
-        T* out = py + (p * H * s + h) * W * s;
-        for (int64_t w = 0; w < W * s; ++w) out[w] = row[w / s];
+      for (int64_t h = 0; h < H; ++h) {
+        const T* row = px + (p * H + h) * W;
+        T* out = py + (p * H + h) * s * Wo;
+        if (s == 2) {
+          for (int64_t w = 0; w < W; ++w) out[2 * w] = out[2 * w + 1] = row[w];
+        } else {
+          for (int64_t w = 0; w < W; ++w)
+            for (int64_t k = 0; k < s; ++k) out[w * s + k] = row[w];
+        }
+        for (int64_t k = 1; k < s; ++k) std::copy(out, out + Wo, out + k * Wo);
       }
   });
   return y;
