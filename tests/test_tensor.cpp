@@ -101,6 +101,50 @@ TEST_CASE("conv2d is bitwise deterministic for a given thread count", "[conv2d][
   CHECK(maxerr < 1e-4);  // different thread counts: same math, float32 rounding may differ
 }
 
+// conv2d's tiled path (im2col of one tile of output positions + a serial GEMM per tile, tiles
+// split over threads) against a naive float64 convolution: tiles that start mid-row, strides,
+// paddings wider than the kernel reach, dilation, groups, bias, 1 and 2 threads.
+TEST_CASE("conv2d matches a naive convolution on tiled and whole-matrix paths", "[conv2d]") {
+  struct Case { int64_t B, C, H, W, OC, KH, KW, s, pad, dil, groups; };
+  const Case cases[] = {{1, 3, 70, 61, 8, 6, 6, 2, 2, 1, 1},    // the stem's shape (tiles of 2416 cols)
+                        {2, 5, 67, 43, 7, 3, 3, 1, 1, 1, 1},    // N = 2881: two tiles, second mid-row
+                        {1, 4, 50, 50, 6, 3, 3, 2, 3, 2, 2},    // pad > reach, dilation, groups
+                        {1, 64, 9, 9, 16, 3, 3, 1, 1, 1, 1}};   // K = 576: many small tiles of 64+
+  for (const Case& q : cases)
+    for (int threads : {1, 2}) {
+      Context c(threads, 11);
+      const Tensor x = c.randn({q.B, q.C, q.H, q.W}), w = c.randn({q.OC, q.C / q.groups, q.KH, q.KW}),
+                   bias = c.randn({q.OC});
+      Conv2dParams p;
+      p.stride = {q.s, q.s};
+      p.padding = {q.pad, q.pad};
+      p.dilation = {q.dil, q.dil};
+      p.groups = q.groups;
+      const Tensor y = kernels::conv2d(c, x, w, bias, p);
+      const int64_t OH = y.size(2), OW = y.size(3), Cg = q.C / q.groups, OCg = q.OC / q.groups;
+      REQUIRE(OH == (q.H + 2 * q.pad - q.dil * (q.KH - 1) - 1) / q.s + 1);
+      double worst = 0;
+      for (int64_t b = 0; b < q.B; ++b)
+        for (int64_t o = 0; o < q.OC; ++o)
+          for (int64_t oh = 0; oh < OH; ++oh)
+            for (int64_t ow = 0; ow < OW; ++ow) {
+              double acc = bias.data<float>()[o];
+              const int64_t g = o / OCg;
+              for (int64_t ci = 0; ci < Cg; ++ci)
+                for (int64_t kh = 0; kh < q.KH; ++kh)
+                  for (int64_t kw = 0; kw < q.KW; ++kw) {
+                    const int64_t ih = oh * q.s - q.pad + kh * q.dil, iw = ow * q.s - q.pad + kw * q.dil;
+                    if (ih < 0 || ih >= q.H || iw < 0 || iw >= q.W) continue;
+                    acc += double(x.data<float>()[((b * q.C + g * Cg + ci) * q.H + ih) * q.W + iw]) *
+                           w.data<float>()[((o * Cg + ci) * q.KH + kh) * q.KW + kw];
+                  }
+              worst = std::max(worst, std::abs(acc - y.data<float>()[((b * q.OC + o) * OH + oh) * OW + ow]));
+            }
+      INFO("case C " << q.C << " H " << q.H << " W " << q.W << " k " << q.KH << " s " << q.s << ", threads " << threads);
+      CHECK(worst < 1e-4 * std::sqrt(double(Cg * q.KH * q.KW)));
+    }
+}
+
 TEST_CASE("elementwise forward values match the formulas", "[ops][forward]") {
   Context c;
   Tensor x = Tensor::from_data({5}, std::vector<double>{-3.0, -0.5, 0.0, 0.7, 40.0});

@@ -1,5 +1,15 @@
 // conv2d forward: per image and group, y_g (OC/G, OH*OW) = W_g (OC/G, C/G*KH*KW) x col.
 // 1x1 stride-1 unpadded convs skip im2col: the input plane already is the column matrix.
+// Other convs build the column matrix one tile of output positions at a time (about 256 KB, so it
+// is still in cache when the GEMM packs it) and the threads take whole tiles (im2col + GEMM each,
+// no barrier in between); a tile's result does not depend on the thread count. Outputs too small
+// for a tile per thread take the whole-matrix path with the GEMM split across threads.
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+#include <algorithm>
+
 #include "im2col_inl.h"
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
@@ -46,6 +56,35 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     T* py = y.data<T>();
     const Tensor bias_c = bias.defined() ? bias.contiguous() : Tensor();
     const T* pb = bias.defined() ? bias_c.data<T>() : nullptr;
+    const int threads = ctx.threads();
+    const int64_t tile_n = std::min(N, std::max<int64_t>(64, (65536 / std::max<int64_t>(K, 1)) / 16 * 16));
+    const int64_t ntiles = (N + tile_n - 1) / tile_n;
+    if (!direct && ntiles >= threads) {
+      T* bufs = scratch.alloc<T>(threads * K * tile_n);
+      for (int64_t b = 0; b < B; ++b)
+        for (int64_t g = 0; g < G; ++g) {
+          const T* xin = px + (b * C + g * Cg) * H * W;
+          T* yout = py + (b * OC + g * OCg) * N;
+#pragma omp parallel num_threads(threads) if (ntiles > 1 && 2.0 * OCg * N * K > 4e6)
+          {
+            int tid = 0;
+#ifdef _OPENMP
+            tid = omp_get_thread_num();
+#endif
+            T* colt = bufs + tid * K * tile_n;
+#pragma omp for schedule(static)
+            for (int64_t t = 0; t < ntiles; ++t) {
+              const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
+              im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, n0, nt, colt);
+              if (pb)
+                for (int64_t o = 0; o < OCg; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
+              gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, nt, pb ? T(1) : T(0),
+                             yout + n0, N);
+            }
+          }
+        }
+      return;
+    }
     for (int64_t b = 0; b < B; ++b)
       for (int64_t g = 0; g < G; ++g) {
         const T* xin = px + (b * C + g * Cg) * H * W;

@@ -41,6 +41,41 @@ void im2col(Context& ctx, const T* im, int64_t C, int64_t H, int64_t W, int64_t 
   }
 }
 
+// Columns [n0, n0+nt) of im2col (output positions pos = oh*OW + ow) into tile (C*KH*KW, nt), on the
+// calling thread: the conv forward builds and consumes one cache-sized tile at a time.
+template <class T>
+void im2col_tile(const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW, const Conv2dParams& p,
+                 int64_t OH, int64_t OW, int64_t n0, int64_t nt, T* tile) {
+  const int64_t rows = C * KH * KW, st = p.stride[1];
+  for (int64_t r = 0; r < rows; ++r) {
+    const int64_t kw = r % KW, kh = (r / KW) % KH, c = r / (KH * KW);
+    const T* plane = im + c * H * W;
+    T* out = tile + r * nt;
+    const int64_t off = kw * p.dilation[1] - p.padding[1];
+    const int64_t lo = std::min<int64_t>(OW, off >= 0 ? 0 : (-off + st - 1) / st);
+    const int64_t hi = std::max<int64_t>(lo, W - 1 - off < 0 ? 0 : std::min<int64_t>(OW, (W - 1 - off) / st + 1));
+    for (int64_t pos = n0; pos < n0 + nt;) {
+      const int64_t oh = pos / OW, ow0 = pos - oh * OW, ow1 = std::min(OW, ow0 + (n0 + nt - pos));
+      T* orow = out + (pos - n0);  // orow[ow - ow0] for ow in [ow0, ow1)
+      const int64_t ih = oh * p.stride[0] - p.padding[0] + kh * p.dilation[0];
+      if (ih < 0 || ih >= H) {
+        for (int64_t ow = ow0; ow < ow1; ++ow) orow[ow - ow0] = T(0);
+      } else {
+        const T* irow = plane + ih * W;
+        const int64_t a = std::max(ow0, lo), b = std::min(ow1, hi);
+        for (int64_t ow = ow0; ow < std::min(ow1, a); ++ow) orow[ow - ow0] = T(0);
+        if (st == 1) {
+          if (a < b) std::copy(irow + a + off, irow + b + off, orow + (a - ow0));
+        } else {
+          for (int64_t ow = a; ow < b; ++ow) orow[ow - ow0] = irow[ow * st + off];
+        }
+        for (int64_t ow = std::max(ow0, std::max(a, b)); ow < ow1; ++ow) orow[ow - ow0] = T(0);
+      }
+      pos += ow1 - ow0;
+    }
+  }
+}
+
 // im (C,H,W) += col2im(col). Parallel over channels: each channel's plane is written by one thread.
 template <class T>
 void col2im_add(Context& ctx, const T* col, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW,
