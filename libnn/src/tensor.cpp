@@ -3,6 +3,9 @@
 #include <algorithm>
 #include <cstdlib>
 #include <cstring>
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 #include <numeric>
 #include <sstream>
 
@@ -69,7 +72,23 @@ Shape broadcast_shapes(const Shape& a, const Shape& b, const char* what) {
 Storage::Storage(size_t bytes) : bytes_(bytes) {
   size_t alloc = ((bytes + 63) / 64) * 64;
   if (alloc == 0) alloc = 64;
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+  // Big buffers (activations, im2col columns, gradients) on transparent huge pages: with 4 KiB
+  // pages a 320-px training step spent most of its time in page faults and TLB misses on this
+  // VM (steady state 5.0 -> 2.3 s per step of batch 8 on one thread, the first step 18.7 -> 4.7 s).
+  // Only advice: where THP is off ("never") it does nothing. 2 MiB alignment so the whole buffer
+  // can be backed by huge pages.
+  constexpr size_t kHuge = size_t(2) << 20;
+  if (alloc >= 2 * kHuge) {
+    alloc = (alloc + kHuge - 1) / kHuge * kHuge;
+    data_ = std::aligned_alloc(kHuge, alloc);
+    if (data_) madvise(data_, alloc, MADV_HUGEPAGE);
+  } else {
+    data_ = std::aligned_alloc(64, alloc);
+  }
+#else
   data_ = std::aligned_alloc(64, alloc);
+#endif
   if (!data_) throw Error("out of memory allocating " + std::to_string(bytes) + " bytes");
 }
 

@@ -14,7 +14,10 @@ namespace nn {
 inline void keep_freed_memory_for_reuse() {
 #ifdef __GLIBC__
   mallopt(M_MMAP_MAX, 0);
-  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  // Never give the heap top back (-1 disables trimming): a 1 GiB threshold was below the peak of
+  // a training step (1.4 GB at 320 px, batch 8), so every step freed > 1 GiB at the top, glibc
+  // returned it and the next step page-faulted it in again (21% of a step in the kernel).
+  mallopt(M_TRIM_THRESHOLD, -1);
 #endif
 }
 
