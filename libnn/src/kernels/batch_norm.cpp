@@ -2,6 +2,7 @@
 // inp (B,C,H,W), gamma/beta/running_mean/running_var (C).
 #include <cmath>
 
+#include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
 
@@ -48,16 +49,16 @@ Tensor batch_norm2d_train(Context& ctx, const Tensor& x_in, const Tensor& gamma,
       double s = 0;
       for (int64_t b = 0; b < B; ++b) {
         const T* in = px + (b * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) s += in[i];
+        s += lane_sum(HW, [in](int64_t i) { return static_cast<double>(in[i]); });
       }
       const double m = s / M;
       double v = 0;  // two-pass variance: exact enough in float32 for large activations
       for (int64_t b = 0; b < B; ++b) {
         const T* in = px + (b * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) {
+        v += lane_sum(HW, [in, m](int64_t i) {
           const double d = in[i] - m;
-          v += d * d;
-        }
+          return d * d;
+        });
       }
       mean[c] = m;
       var[c] = v / M;

@@ -2,6 +2,7 @@
 //   training: gx = gamma*invstd/M * (M*gy - sum(gy) - xhat*sum(gy*xhat))   (mean/var depend on x)
 //   eval:     gx = gamma*invstd * gy                                         (constant statistics)
 //   ggamma = sum(gy*xhat), gbeta = sum(gy)
+#include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
 
@@ -26,13 +27,12 @@ BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x_in, const Ten
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static)
     for (int64_t c = 0; c < C; ++c) {
       double a = 0, bsum = 0;
+      const double mc = mean[c], ic = inv[c];
       for (int64_t b = 0; b < B; ++b) {
         const T* xi = px + (b * C + c) * HW;
         const T* gi = pg + (b * C + c) * HW;
-        for (int64_t i = 0; i < HW; ++i) {
-          a += gi[i];
-          bsum += gi[i] * ((xi[i] - mean[c]) * inv[c]);
-        }
+        a += lane_sum(HW, [gi](int64_t i) { return static_cast<double>(gi[i]); });
+        bsum += lane_sum(HW, [gi, xi, mc, ic](int64_t i) { return gi[i] * ((xi[i] - mc) * ic); });
       }
       sg[c] = a;
       sgx[c] = bsum;
@@ -42,9 +42,10 @@ BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x_in, const Ten
         const T* gi = pg + (b * C + c) * HW;
         T* oi = po + (b * C + c) * HW;
         if (training) {
+          const double kM = k / M;
           for (int64_t i = 0; i < HW; ++i) {
-            const double xh = (xi[i] - mean[c]) * inv[c];
-            oi[i] = static_cast<T>(k / M * (M * gi[i] - a - xh * bsum));
+            const double xh = (xi[i] - mc) * ic;
+            oi[i] = static_cast<T>(kM * (M * gi[i] - a - xh * bsum));
           }
         } else {
           for (int64_t i = 0; i < HW; ++i) oi[i] = static_cast<T>(k * gi[i]);

@@ -51,6 +51,19 @@ inline T sigmoid_fast(T x) {
   else return sigmoid_t(x);
 }
 
+// sum over i in [0, n) of f(i) in float64 with 8 independent partial sums (lane j takes the i with
+// i % 8 == j; the tail goes to lane 0), combined in a fixed order: deterministic, and the loop
+// vectorises instead of waiting on one add chain (BatchNorm's statistics were latency-bound).
+template <class F>
+inline double lane_sum(int64_t n, F f) {
+  double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  int64_t i = 0;
+  for (; i + 8 <= n; i += 8)
+    for (int j = 0; j < 8; ++j) acc[j] += f(i + j);
+  for (; i < n; ++i) acc[0] += f(i);
+  return ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+}
+
 // log(1 + exp(-|x|)) + max(-x, 0) = -log(sigmoid(x)), stable for any x.
 template <class T>
 inline T neg_log_sigmoid(T x) {

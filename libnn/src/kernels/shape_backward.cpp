@@ -29,7 +29,12 @@ Tensor upsample_nearest_backward(const Tensor& gy_in, int64_t s) {
       for (int64_t h = 0; h < H * s; ++h) {
         T* row = px + (p * H + h / s) * W;
         const T* in = pg + (p * H * s + h) * W * s;
-        for (int64_t w = 0; w < W * s; ++w) row[w / s] += in[w];
+        // the same additions in the same order as row[w / s] += in[w], without a division each
+        for (int64_t w = 0; w < W; ++w) {
+          T v = row[w];
+          for (int64_t k = 0; k < s; ++k) v += in[w * s + k];
+          row[w] = v;
+        }
       }
   });
   return gx;
