@@ -83,6 +83,7 @@ int main(int argc, char** argv) {
       return 0;
     }
     if (imgsz % 32 || imgsz <= 0) throw nn::Error("--imgsz must be a positive multiple of 32");
+    nn::use_huge_pages_for_big_buffers(task == "train");  // as aerolite-train does (and the inference tools do not)
     const ModelConfig cfg = ModelConfig::load(cfg_path);
     const Graph g = build_graph(cfg);
     nn::GradContext ctx(threads, 1);

@@ -1,6 +1,7 @@
 #include "nn/tensor.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cstdlib>
 #include <cstring>
 #if defined(__linux__)
@@ -69,17 +70,19 @@ Shape broadcast_shapes(const Shape& a, const Shape& b, const char* what) {
   return out;
 }
 
+namespace {
+std::atomic<bool> g_huge_pages{false};
+}  // namespace
+
+void use_huge_pages_for_big_buffers(bool on) { g_huge_pages = on; }
+
 Storage::Storage(size_t bytes) : bytes_(bytes) {
   size_t alloc = ((bytes + 63) / 64) * 64;
   if (alloc == 0) alloc = 64;
 #if defined(__linux__) && defined(MADV_HUGEPAGE)
-  // Big buffers (activations, im2col columns, gradients) on transparent huge pages: with 4 KiB
-  // pages a 320-px training step spent most of its time in page faults and TLB misses on this
-  // VM (steady state 5.0 -> 2.3 s per step of batch 8 on one thread, the first step 18.7 -> 4.7 s).
-  // Only advice: where THP is off ("never") it does nothing. 2 MiB alignment so the whole buffer
-  // can be backed by huge pages.
+  // See use_huge_pages_for_big_buffers: 2 MiB aligned so the whole buffer can be huge pages.
   constexpr size_t kHuge = size_t(2) << 20;
-  if (alloc >= 2 * kHuge) {
+  if (alloc >= 2 * kHuge && g_huge_pages.load(std::memory_order_relaxed)) {
     alloc = (alloc + kHuge - 1) / kHuge * kHuge;
     data_ = std::aligned_alloc(kHuge, alloc);
     if (data_) madvise(data_, alloc, MADV_HUGEPAGE);

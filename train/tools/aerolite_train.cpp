@@ -35,6 +35,7 @@ void usage(std::FILE* f) {
 
 int main(int argc, char** argv) {
   nn::keep_freed_memory_for_reuse();
+  nn::use_huge_pages_for_big_buffers(true);  // training steps: see alloc_tuning.h
   TrainOptions opt;
   std::string hyp_path;
   std::vector<std::string> sets;
