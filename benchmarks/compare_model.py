@@ -149,6 +149,15 @@ def main():
               "% FMA peak counts the convolution work only (conv_gflop_per_iter; training = 3x forward).")
     else:
         print("\n(no FMA peak: this aerolite-bench has no `peak` task)")
+    for r in rows:
+        if r.get("impl") == "pytorch" and r.get("section") != "scaling":
+            what = f"- PyTorch {r.get('torch', '')} {r['task']} {r['imgsz']}x{r['imgsz']} batch {r['batch']}: BLAS {r.get('blas', '?')}"
+            if r["task"] == "infer":
+                modes = ", ".join(f"{m} {r[m + '_ms']:.1f} ms" for m in ("eager", "frozen") if m + "_ms" in r)
+                err = f"; frozen not usable: {r['frozen_error']}" if r.get("frozen_error") else ""
+                what += (f"; the {r.get('mode', '?')} model is reported ({modes}{err}; frozen = torch.jit.trace + "
+                         "freeze + optimize_for_inference)")
+            print(what)
     notes = [r["note"] for r in rows if "note" in r]
     for n in notes:
         print(f"- {n}")

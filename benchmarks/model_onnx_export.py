@@ -208,8 +208,8 @@ def perturbed_check(model, keys, threads, imgsz=128):
             m.offset.weight.copy_(w)
             m.offset.bias.copy_(b)
         sens = max(float((out1[k] - out0[k]).abs().max() / out1[k].abs().max()) for k in keys)
-    print(f"  {imgsz}x{imgsz}, randomised offsets and BN statistics: the offsets change the PyTorch outputs "
-          f"by up to {sens:.2f} (relative)")
+    print(f"  {imgsz}x{imgsz}, randomised offsets and BN statistics: setting the offsets to 0 would change the "
+          f"PyTorch outputs by up to {sens:.3g} x max |output| (the check below depends on them)")
     with tempfile.TemporaryDirectory() as d:
         p = os.path.join(d, "perturbed.onnx")
         export(model, keys, imgsz, p)

@@ -70,6 +70,30 @@ def load_model(weights, cfg_path=None):
     return model, cfg
 
 
+def blas_library():
+    """The BLAS shared library this process has mapped (torch's non-oneDNN GEMMs and torchvision's
+    deform_conv2d go through it): Debian's python3-torch links libblas.so.3, which is the slow netlib
+    reference BLAS unless an optimised one (OpenBLAS) is installed or put first on LD_LIBRARY_PATH."""
+    torch.mm(torch.ones(64, 64), torch.ones(64, 64))
+    libs = []
+    try:
+        with open("/proc/self/maps") as f:
+            for line in f:
+                p = line.split()[-1]
+                if ("blas" in p or "mkl" in p) and p.startswith("/") and p not in libs:
+                    libs.append(p)
+    except OSError:
+        return "?"
+    names = [os.path.realpath(p) for p in libs]
+    if any("openblas" in n for n in names):
+        return "openblas (" + next(n for n in names if "openblas" in n) + ")"
+    if any("mkl" in n for n in names):
+        return "mkl"
+    if any("/blas/libblas" in n for n in names):
+        return "reference (netlib " + next(n for n in names if "/blas/libblas" in n) + ")"
+    return ", ".join(names) or "none mapped"
+
+
 def median_ms(fn, iters, warmup):
     for _ in range(warmup):
         fn()
@@ -186,6 +210,7 @@ def main():
             "iters": a.iters, "warmup": a.warmup}
     line.update({k: (round(v, 2) if isinstance(v, float) else v) for k, v in res.items()})
     line["torch"] = torch.__version__
+    line["blas"] = blas_library()
     print(json.dumps(line), flush=True)
 
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Whole-model benchmark, AeroLite vs PyTorch vs ONNX Runtime on the same machine, in one run:
-#   benchmarks/run_model.sh [--threads 2] [--iters 5] [--quick] [--tasks infer,train] [--out FILE]
+#   benchmarks/run_model.sh [--threads 2] [--iters 5] [--quick] [--tasks infer,train] [--no-torch] [--no-ort] [--out FILE]
 #   benchmarks/run_model.sh --scaling [--threads 2] [--iters 5]
 # Builds build-bench/ in Release with -march=native (targets aerolite-bench, aerolite-info), writes
 # untrained default-model weights once (aerolite-info --save-init, seed 0), exports them once to ONNX
@@ -15,11 +15,14 @@
 # --threads threads: time per image and the speed-up. Peers are optional: without Debian's python3-torch
 # (AEROLITE_WITH_TORCH=1 scripts/setup.sh) or without node/npm their columns show "-" and a note says why.
 # All JSON lines go to one file (printed at the end; default build-bench/model-bench/results-DATE.jsonl).
+# PyTorch gets OpenBLAS when the system's libblas.so.3 is the slow reference BLAS (TORCH_BLAS=system: keep it);
+# --no-torch / --no-ort skip a peer; BUILD_DIR (build-bench) moves the build and the work files.
 set -euo pipefail
+SELF="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 cd "$(dirname "$0")/.."
 
-THREADS=2 ITERS=5 QUICK=0 SCALING=0 TASKS=infer,train OUT=""
-usage() { sed -n '2,4p' "$0" | sed 's/^# \{0,1\}//'; }
+THREADS=2 ITERS=5 QUICK=0 SCALING=0 TASKS=infer,train OUT="" NO_TORCH=0 NO_ORT=0
+usage() { sed -n '2,/^set -/p' "$SELF" | grep '^#' | sed 's/^# \{0,1\}//'; }
 while [ $# -gt 0 ]; do
   case "$1" in
     --threads) THREADS=$2; shift 2 ;;
@@ -27,6 +30,8 @@ while [ $# -gt 0 ]; do
     --quick) QUICK=1; shift ;;
     --scaling) SCALING=1; shift ;;
     --tasks) TASKS=$2; shift 2 ;;
+    --no-torch) NO_TORCH=1; shift ;;
+    --no-ort) NO_ORT=1; shift ;;
     --out) OUT=$2; shift 2 ;;
     -h|--help) usage; exit 0 ;;
     *) echo "run_model.sh: unknown option '$1'" >&2; usage >&2; exit 2 ;;
@@ -49,7 +54,7 @@ note() { log "note: $1"; jsonl note "$1"; }
 
 # ---- build --------------------------------------------------------------------------------------
 log "building $BUILD (Release, native ISA): aerolite-bench aerolite-info"
-cmake -S . -B "$BUILD" -DCMAKE_BUILD_TYPE=Release -DAEROLITE_NATIVE=ON -DAEROLITE_BUILD_TESTS=OFF > "$WORK/logs/cmake.log" 2>&1 \
+cmake -S . -B "$BUILD" -DCMAKE_BUILD_TYPE=Release -DAEROLITE_NATIVE=ON -DAEROLITE_BUILD_TESTS=OFF -DAEROLITE_BUILD_BENCHMARKS=ON > "$WORK/logs/cmake.log" 2>&1 \
   || { tail -30 "$WORK/logs/cmake.log" >&2; exit 1; }
 cmake --build "$BUILD" -j "$(nproc)" --target aerolite-bench aerolite-info > "$WORK/logs/build.log" 2>&1 \
   || { tail -40 "$WORK/logs/build.log" >&2; exit 1; }
@@ -125,12 +130,45 @@ fi
 
 # ---- peers: PyTorch (Debian python3-torch), ONNX Runtime (onnxruntime-node from npm) ---------------
 HAVE_TORCH=0 HAVE_ORT=0
-if /usr/bin/python3 -c "import torch, torchvision" 2>/dev/null; then HAVE_TORCH=1
+if [ "$NO_TORCH" = 1 ]; then note "PyTorch: not measured (--no-torch)"
+elif /usr/bin/python3 -c "import torch, torchvision" 2>/dev/null; then HAVE_TORCH=1
 else note "PyTorch: not measured (no torch/torchvision for /usr/bin/python3; AEROLITE_WITH_TORCH=1 scripts/setup.sh installs Debian's python3-torch)"; fi
+# PyTorch's BLAS. Debian's python3-torch links libblas.so.3, which is the netlib reference BLAS unless an
+# optimised one is installed: its non-oneDNN convolutions (1x1 on one thread, small maps at batch 1) and
+# torchvision's deform_conv2d GEMMs then run about 10x slower than with OpenBLAS. A fair peer needs OpenBLAS:
+# TORCH_BLAS=openblas (default) uses Debian's libopenblas0-openmp for the PyTorch processes alone, through
+# LD_LIBRARY_PATH, from /usr/lib/x86_64-linux-gnu/openblas-openmp when installed, else from a private copy
+# unpacked from the package (apt-get download) into $WORK/openblas; TORCH_BLAS=system keeps the system's.
+TORCH_LD=""
+if [ "$HAVE_TORCH" = 1 ] && [ "${TORCH_BLAS:-openblas}" = openblas ]; then
+  CUR_BLAS=$(env -u OPENBLAS_CORETYPE /usr/bin/python3 -c 'import sys; sys.path.insert(0, "benchmarks"); import model_torch; print(model_torch.blas_library())' 2>/dev/null || echo "?")
+  if [[ "$CUR_BLAS" == reference* ]]; then
+    OBSUB=usr/lib/x86_64-linux-gnu/openblas-openmp
+    if [ -e "/$OBSUB/libblas.so.3" ]; then
+      TORCH_LD=/$OBSUB
+    else
+      if [ ! -e "$WORK/openblas/$OBSUB/libblas.so.3" ] && command -v apt-get > /dev/null && command -v dpkg-deb > /dev/null; then
+        log "PyTorch is on the reference BLAS: unpacking Debian's libopenblas0-openmp into $WORK/openblas (not installed system-wide)"
+        rm -rf "$WORK/openblas" && mkdir -p "$WORK/openblas/deb"
+        (cd "$WORK/openblas/deb" && apt-get download libopenblas0-openmp && dpkg-deb -x libopenblas0-openmp_*.deb ..) \
+          > "$WORK/logs/openblas.log" 2>&1 || true
+      fi
+      [ -e "$WORK/openblas/$OBSUB/libblas.so.3" ] && TORCH_LD=$(cd "$WORK/openblas/$OBSUB" && pwd)
+    fi
+    if [ -n "$TORCH_LD" ]; then
+      note "PyTorch: the system's libblas.so.3 is the netlib reference BLAS; the PyTorch runs use OpenBLAS (openmp) from $TORCH_LD instead (LD_LIBRARY_PATH; TORCH_BLAS=system keeps the reference BLAS)"
+    else
+      note "PyTorch runs on the netlib reference BLAS, about 10x slower than with OpenBLAS: NOT a fair peer (apt-get install libopenblas0-openmp)"
+    fi
+  fi
+fi
 # OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE (set on some machines here) slow PyTorch down: unset them for it alone.
-TORCH_ENV=(env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE)
+TORCH_ENV=(env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OPENBLAS_NUM_THREADS="$THREADS")
+[ -n "$TORCH_LD" ] && TORCH_ENV+=(LD_LIBRARY_PATH="$TORCH_LD${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}")
 
-if [[ ",$TASKS," == *",infer,"* ]]; then
+if [ "$NO_ORT" = 1 ]; then
+  note "ONNX Runtime: not measured (--no-ort)"
+elif [[ ",$TASKS," == *",infer,"* ]]; then
   if ! command -v node > /dev/null; then
     note "ONNX Runtime: not measured (no node; apt-get install nodejs npm)"
   else
@@ -158,6 +196,7 @@ if [[ ",$TASKS," == *",infer,"* ]]; then
         else
           ONNX=$WORK/aerolite-mdnet-$INFER_IMGSZ.onnx
           if [ ! -s "$ONNX" ] || [ "$WEIGHTS" -nt "$ONNX" ] || [ benchmarks/model_onnx_export.py -nt "$ONNX" ] \
+             || [ benchmarks/model_torch.py -nt "$ONNX" ] \
              || [ tests/reference/aerolite_mdnet.py -nt "$ONNX" ]; then
             log "exporting the PyTorch reference to ONNX at ${INFER_IMGSZ}x$INFER_IMGSZ: $ONNX"
             if "${TORCH_ENV[@]}" /usr/bin/python3 benchmarks/model_onnx_export.py --weights "$WEIGHTS" --imgsz "$INFER_IMGSZ" \

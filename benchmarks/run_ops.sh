@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ARGS=("$@")
 BUILD=${BUILD_DIR:-build-bench}
-cmake -S . -B "$BUILD" -DCMAKE_BUILD_TYPE=Release -DAEROLITE_NATIVE=ON -DAEROLITE_BUILD_TESTS=OFF >/dev/null
+cmake -S . -B "$BUILD" -DCMAKE_BUILD_TYPE=Release -DAEROLITE_NATIVE=ON -DAEROLITE_BUILD_TESTS=OFF -DAEROLITE_BUILD_BENCHMARKS=ON >/dev/null
 cmake --build "$BUILD" -j "$(nproc)" --target bench_ops >/dev/null
 OUT=$(mktemp -d)
 echo "CPU: $(lscpu | sed -n 's/^Model name:\s*//p' | head -1), $(nproc) cores"
