@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <string>
 #include <vector>
 
@@ -19,6 +20,7 @@
 #include "aerolite/train/loss.h"
 #include "aerolite/train_model.h"
 #include "nn/alloc_tuning.h"
+#include "nn/omp_wait.h"
 #include "nn/optim.h"
 
 using namespace aerolite;
@@ -38,6 +40,7 @@ double peak_rss_mb() {
 }  // namespace
 
 int main(int argc, char** argv) {
+  nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
   if (argc < 2) {
     usage(stderr);
@@ -139,9 +142,10 @@ int main(int argc, char** argv) {
     std::sort(times.begin(), times.end());
     const double med = times[times.size() / 2];
     std::printf("{\"task\":\"%s\",\"impl\":\"aerolite\",\"imgsz\":%d,\"batch\":%d,\"threads\":%d,\"ms_per_iter\":%.2f,"
-                "\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f,\"gflop_per_iter\":%.3f,\"conv_gflop_per_iter\":%.3f,\"gflops\":%.1f}\n",
+                "\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f,\"gflop_per_iter\":%.3f,\"conv_gflop_per_iter\":%.3f,\"gflops\":%.1f,"
+                "\"omp_wait_policy\":\"%s\"}\n",
                 task.c_str(), imgsz, batch, threads, med, batch * 1000.0 / med, peak_rss_mb(), gflop, conv_gflop,
-                gflop / (med * 1e-3));
+                gflop / (med * 1e-3), std::getenv("OMP_WAIT_POLICY") ? std::getenv("OMP_WAIT_POLICY") : "default");
   } catch (const std::exception& e) {
     std::fprintf(stderr, "aerolite-bench: %s\n", e.what());
     return 1;

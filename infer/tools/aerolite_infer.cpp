@@ -29,6 +29,7 @@
 #include "aerolite/infer_model.h"
 #include "aerolite/source_kind.h"
 #include "nn/alloc_tuning.h"
+#include "nn/omp_wait.h"
 #include "nn/safetensors.h"
 #ifdef AEROLITE_WITH_OPENCV
 #include <opencv2/videoio.hpp>
@@ -338,6 +339,7 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
 }  // namespace
 
 int main(int argc, char** argv) {
+  nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
   std::string weights, input, dump, config;
   SourceArgs sa;

@@ -24,6 +24,7 @@
 #include "aerolite/warning_plots.h"
 #include "aerolite/weights.h"
 #include "nn/alloc_tuning.h"
+#include "nn/omp_wait.h"
 #include "nn/safetensors.h"
 
 using namespace aerolite;
@@ -105,6 +106,7 @@ struct Evaluated {
 }  // namespace
 
 int main(int argc, char** argv) {
+  nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
   Args a;
   for (int i = 1; i < argc; ++i) {

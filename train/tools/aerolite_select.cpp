@@ -14,6 +14,7 @@
 
 #include "aerolite/data/coco.h"
 #include "aerolite/infer_model.h"
+#include "nn/omp_wait.h"
 #include "nn/safetensors.h"
 
 using namespace aerolite;
@@ -102,6 +103,7 @@ double l2(const std::vector<float>& a, const std::vector<float>& b) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   std::string labeled, labeled_images, pool, space = "pixels", weights, out;
   int k = 0, imgsz = 320;
   for (int i = 1; i < argc; ++i) {

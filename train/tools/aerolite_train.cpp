@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "aerolite/train/trainer.h"
+#include "nn/omp_wait.h"
 
 using namespace aerolite;
 
@@ -34,6 +35,7 @@ void usage(std::FILE* f) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
   nn::use_huge_pages_for_big_buffers(true);  // training steps: see alloc_tuning.h
   TrainOptions opt;

@@ -12,6 +12,7 @@
 #include "aerolite/train/plots.h"
 #include "aerolite/train/trainer.h"
 #include "aerolite/train/validator.h"
+#include "nn/omp_wait.h"
 #include "nn/safetensors.h"
 
 using namespace aerolite;
@@ -30,6 +31,7 @@ void usage(std::FILE* f) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
   std::string weights, data, coco, images, out = "runs/val";
   int imgsz = 640, batch = 8, threads = 2;
