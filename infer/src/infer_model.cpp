@@ -105,7 +105,9 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
         nn::Conv2dParams p;
         p.stride = {n.s, n.s};
         p.padding = {n.p, n.p};
-        act[i] = finish_bn_act(k::conv2d(ctx, in, L.w, L.b, p));
+        // BN folded: conv + bias + SiLU in one kernel (the epilogue runs on each tile in cache)
+        act[i] = opt_.fuse_bn ? k::conv2d(ctx, in, L.w, L.b, p, k::ConvEpilogue::SiLU)
+                              : finish_bn_act(k::conv2d(ctx, in, L.w, L.b, p));
         break;
       }
       case NodeKind::ConvBias: act[i] = k::conv2d(ctx, in, L.w, L.b, nn::Conv2dParams{}); break;
@@ -120,7 +122,8 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
         nn::DeformConv2dParams dp;
         dp.stride = {n.s, n.s};
         dp.padding = {n.p, n.p};
-        act[i] = finish_bn_act(k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp));
+        act[i] = opt_.fuse_bn ? k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp, k::ConvEpilogue::SiLU)
+                              : finish_bn_act(k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp));
         break;
       }
       case NodeKind::ChannelAttn: {

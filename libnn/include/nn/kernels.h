@@ -92,6 +92,12 @@ Tensor linear(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias
 // ---- convolution ----------------------------------------------------------------------------------
 // inp (B,C,H,W), weight (OC,C/G,KH,KW), bias (OC) or undefined -> (B,OC,OH,OW)
 Tensor conv2d(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dParams& p);
+// Inference epilogue fused into the conv: y = act(conv(x) + bias), applied to each output tile
+// while it is still in cache (no second pass over the output, no extra tensor). No backward:
+// the training path keeps the pre-activation for SiLU's gradient.
+enum class ConvEpilogue { None, SiLU };
+Tensor conv2d(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dParams& p,
+              ConvEpilogue ep);
 struct Conv2dGrads {
   Tensor x, w, bias;
 };
@@ -102,7 +108,7 @@ Conv2dGrads conv2d_backward(Context& ctx, const Tensor& x, const Tensor& w, cons
 // inp (B,C,H,W), offset (B,2*KH*KW,OH,OW) [channel 2i = dy, 2i+1 = dx of kernel tap i = ky*KW+kx],
 // mask (B,KH*KW,OH,OW) or undefined (DCNv1), weight (OC,C,KH,KW), bias (OC) or undefined.
 Tensor deform_conv2d(Context& ctx, const Tensor& x, const Tensor& offset, const Tensor& mask, const Tensor& w,
-                     const Tensor& bias, const DeformConv2dParams& p);
+                     const Tensor& bias, const DeformConv2dParams& p, ConvEpilogue ep = ConvEpilogue::None);
 struct DeformConv2dGrads {
   Tensor x, offset, mask, w, bias;
 };

@@ -11,6 +11,7 @@
 #include <algorithm>
 
 #include "im2col_inl.h"
+#include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
 #include "nn/kernels.h"
@@ -36,6 +37,11 @@ void check_conv_args(const Tensor& x, const Tensor& w, const Tensor& bias, const
 }  // namespace
 
 Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor& bias, const Conv2dParams& p) {
+  return conv2d(ctx, x_in, w_in, bias, p, ConvEpilogue::None);
+}
+
+Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor& bias, const Conv2dParams& p,
+              ConvEpilogue ep) {
   check_conv_args(x_in, w_in, bias, p);
   Tensor x = x_in.contiguous(), w = w_in.contiguous();
   const int64_t B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
@@ -80,6 +86,8 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
                 for (int64_t o = 0; o < OCg; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
               gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, nt, pb ? T(1) : T(0),
                              yout + n0, N);
+              if (ep == ConvEpilogue::SiLU)
+                for (int64_t o = 0; o < OCg; ++o) silu_inplace(yout + o * N + n0, nt);
             }
           }
         }
@@ -104,6 +112,11 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
           beta = T(1);
         }
         gemm<T>(ctx, false, false, OCg, N, K, T(1), pw + g * OCg * K, K, cols, N, beta, yout, N);
+        if (ep == ConvEpilogue::SiLU) {
+          const int64_t n = OCg * N;
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+          for (int64_t c0 = 0; c0 < n; c0 += 4096) silu_inplace(yout + c0, std::min<int64_t>(4096, n - c0));
+        }
       }
   });
   return y;

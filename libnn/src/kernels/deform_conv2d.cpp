@@ -1,8 +1,11 @@
 // Deformable conv forward (torchvision.ops.deform_conv2d): per image,
 //   col = deform_im2col(x, offset, mask)   (C*KH*KW, OH*OW)
 //   y   = W (OC, C*KH*KW) x col + bias
+#include <algorithm>
+
 #include "deform_inl.h"
 #include "im2col_inl.h"
+#include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
 #include "nn/kernels.h"
@@ -35,7 +38,7 @@ DeformGeom check_deform_args(const Tensor& x, const Tensor& offset, const Tensor
 }  // namespace
 
 Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, const Tensor& mask_in,
-                     const Tensor& w_in, const Tensor& bias, const DeformConv2dParams& p) {
+                     const Tensor& w_in, const Tensor& bias, const DeformConv2dParams& p, ConvEpilogue ep) {
   const DeformGeom g = check_deform_args(x_in, off_in, mask_in, w_in, bias, p);
   Tensor x = x_in.contiguous(), off = off_in.contiguous(), w = w_in.contiguous();
   Tensor mask = mask_in.defined() ? mask_in.contiguous() : Tensor();
@@ -55,6 +58,11 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
         for (int64_t o = 0; o < OC; ++o)
           for (int64_t i = 0; i < N; ++i) yb[o * N + i] = pb[o];
       gemm<T>(ctx, false, false, OC, N, K, T(1), w.data<T>(), K, col, N, pb ? T(1) : T(0), yb, N);
+      if (ep == ConvEpilogue::SiLU) {
+        const int64_t n = OC * N;
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+        for (int64_t c0 = 0; c0 < n; c0 += 4096) silu_inplace(yb + c0, std::min<int64_t>(4096, n - c0));
+      }
     }
   });
   return y;

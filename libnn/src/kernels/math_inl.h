@@ -64,6 +64,12 @@ inline double lane_sum(int64_t n, F f) {
   return ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
 }
 
+// y[i] = silu(y[i]) in place (the conv epilogue).
+template <class T>
+inline void silu_inplace(T* y, int64_t n) {
+  for (int64_t i = 0; i < n; ++i) y[i] = y[i] * sigmoid_fast(y[i]);
+}
+
 // log(1 + exp(-|x|)) + max(-x, 0) = -log(sigmoid(x)), stable for any x.
 template <class T>
 inline T neg_log_sigmoid(T x) {
