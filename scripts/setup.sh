@@ -22,7 +22,10 @@ PKGS=(
   qemu-user              # qemu-aarch64 runs the aarch64 binary (tests/embedded)
 )
 if [[ "${AEROLITE_WITH_TORCH:-0}" == "1" ]]; then
-  PKGS+=(python3-torch python3-torchvision python3-numpy)
+  # OpenBLAS: Debian's PyTorch otherwise runs its BLAS calls (torchvision's deformable conv, linear
+  # layers) on the netlib reference BLAS, 5-12x slower: not the PyTorch a user would compare with.
+  # python3-onnx: the ONNX export of the whole-model benchmark (benchmarks/run_model.sh).
+  PKGS+=(python3-torch python3-torchvision python3-numpy libopenblas0-openmp python3-onnx)
 fi
 
 missing=()
