@@ -7,6 +7,7 @@ set(NN_CORE_SOURCES
   src/tensor.cpp
   src/context.cpp
   src/gemm.cpp
+  src/sgemm_avx512.cpp
   src/kernels/elementwise.cpp
   src/kernels/reduce.cpp
   src/kernels/shape.cpp

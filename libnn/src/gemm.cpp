@@ -2,6 +2,9 @@
 
 #include <Eigen/Core>
 #include <algorithm>
+#include <type_traits>
+
+#include "sgemm_avx512.h"
 
 namespace nn {
 
@@ -22,6 +25,14 @@ void gemm_panel(bool ta, bool tb, int64_t m0, int64_t mm, int64_t n0, int64_t nn
   if (beta == T(0)) c.setZero();
   else if (beta != T(1)) c *= beta;
   if (K == 0) return;
+  // The conv forward's product (float, no transposes, alpha 1) on the packed AVX-512 kernel when
+  // the CPU has it; everything else on Eigen (the tests' oracle).
+  if constexpr (std::is_same_v<T, float>) {
+    if (!ta && !tb && alpha == T(1) && detail::sgemm_avx512_available()) {
+      detail::sgemm_avx512_nn(mm, nn, K, A + m0 * lda, lda, B + n0, ldb, C + m0 * ldc + n0, ldc);
+      return;
+    }
+  }
   // A block: rows m0.. of op(A); B block: columns n0.. of op(B).
   if (!ta && !tb) {
     CMap<T> a(A + m0 * lda, mm, K, Eigen::OuterStride<>(lda));

@@ -63,7 +63,9 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     const Tensor bias_c = bias.defined() ? bias.contiguous() : Tensor();
     const T* pb = bias.defined() ? bias_c.data<T>() : nullptr;
     const int threads = ctx.threads();
-    const int64_t tile_n = std::min(N, std::max<int64_t>(64, (65536 / std::max<int64_t>(K, 1)) / 16 * 16));
+    // ~256 KB of columns per tile, a multiple of the GEMM's panel width (48: AVX-512 kernel) with
+    // at least two panels
+    const int64_t tile_n = std::min(N, std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48));
     const int64_t ntiles = (N + tile_n - 1) / tile_n;
     if (!direct && ntiles >= threads) {
       T* bufs = scratch.alloc<T>(threads * K * tile_n);

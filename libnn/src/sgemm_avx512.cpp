@@ -1,0 +1,139 @@
+// Packed FP32 GEMM, BLIS-style: C is cut into KC x NC x MC blocks; B's block is packed into
+// panels of NR = 48 columns (three zmm per k), A's into panels of MR = 8 rows (the model's channel
+// counts are multiples of 8, so M has no edge); the micro-kernel keeps an 8 x 48 tile of C in 24
+// zmm accumulators and does 24 FMAs per k against 3 loads and 8 broadcasts. Edge tiles run on zero-padded panels and are added to C through a buffer.
+#include "sgemm_avx512.h"
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#if defined(__GNUC__) && !defined(__clang__)
+// GCC 12 warns inside its own avx512fintrin.h (the _mm512_undefined_ps idiom, GCC bug 105593).
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#endif
+#include <immintrin.h>
+
+#include <algorithm>
+#include <cstring>
+#include <vector>
+
+// Only these functions use AVX-512 (target attribute): the rest of the file, including the
+// library templates it instantiates, is built for the baseline ISA, so nothing AVX-512 can be
+// reached on a CPU without it.
+#define NN_AVX512 __attribute__((target("avx512f")))
+
+namespace nn::detail {
+
+bool sgemm_avx512_available() {
+  static const bool ok = __builtin_cpu_supports("avx512f");
+  return ok;
+}
+
+namespace {
+
+constexpr int64_t MR = 8, NR = kSgemmPanelN, NV = NR / 16;
+constexpr int64_t KC = 256, MC = 128, NC = 2400;
+
+// B (kc, nc) at B -> panels of NR columns: panel j holds kc rows of NR floats (zero-padded).
+NN_AVX512 void pack_b(int64_t kc, int64_t nc, const float* B, int64_t ldb, float* out) {
+  for (int64_t j0 = 0; j0 < nc; j0 += NR) {
+    const int64_t nr = std::min(NR, nc - j0);
+    float* dst = out + j0 * kc;
+    if (nr == NR) {
+      for (int64_t k = 0; k < kc; ++k) {
+        const float* src = B + k * ldb + j0;
+        for (int v = 0; v < NV; ++v) _mm512_storeu_ps(dst + k * NR + 16 * v, _mm512_loadu_ps(src + 16 * v));
+      }
+    } else {
+      for (int64_t k = 0; k < kc; ++k) {
+        const float* src = B + k * ldb + j0;
+        float* d = dst + k * NR;
+        for (int64_t j = 0; j < nr; ++j) d[j] = src[j];
+        for (int64_t j = nr; j < NR; ++j) d[j] = 0.f;
+      }
+    }
+  }
+}
+
+// A (mc, kc) at A -> panels of MR rows: panel i holds kc columns of MR floats (zero-padded).
+void pack_a(int64_t mc, int64_t kc, const float* A, int64_t lda, float* out) {
+  for (int64_t i0 = 0; i0 < mc; i0 += MR) {
+    const int64_t mr = std::min(MR, mc - i0);
+    float* dst = out + i0 * kc;
+    for (int64_t k = 0; k < kc; ++k) {
+      float* d = dst + k * MR;
+      for (int64_t i = 0; i < mr; ++i) d[i] = A[(i0 + i) * lda + k];
+      for (int64_t i = mr; i < MR; ++i) d[i] = 0.f;
+    }
+  }
+}
+
+// C tile (MR, NR) at C (leading dimension ldc) += Ap (kc x MR) x Bp (kc x NR).
+NN_AVX512 inline void micro_kernel(int64_t kc, const float* Ap, const float* Bp, float* C, int64_t ldc) {
+  __m512 c[MR][NV];
+  for (int i = 0; i < MR; ++i)
+    for (int v = 0; v < NV; ++v) c[i][v] = _mm512_setzero_ps();
+  for (int64_t k = 0; k < kc; ++k) {
+    __m512 b[NV];
+    for (int v = 0; v < NV; ++v) b[v] = _mm512_loadu_ps(Bp + k * NR + 16 * v);
+    const float* a = Ap + k * MR;
+    for (int i = 0; i < MR; ++i) {
+      const __m512 ai = _mm512_set1_ps(a[i]);
+      for (int v = 0; v < NV; ++v) c[i][v] = _mm512_fmadd_ps(ai, b[v], c[i][v]);
+    }
+  }
+  for (int i = 0; i < MR; ++i) {
+    float* row = C + i * ldc;
+    for (int v = 0; v < NV; ++v) _mm512_storeu_ps(row + 16 * v, _mm512_add_ps(_mm512_loadu_ps(row + 16 * v), c[i][v]));
+  }
+}
+
+}  // namespace
+
+NN_AVX512 void sgemm_avx512_nn(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B,
+                               int64_t ldb, float* C, int64_t ldc) {
+  if (M <= 0 || N <= 0 || K <= 0) return;
+  // Per-thread packing buffers, kept between calls (no allocation in the hot loop).
+  thread_local std::vector<float> bufA, bufB;
+  bufA.resize(static_cast<size_t>(((MC + MR - 1) / MR) * MR * KC));
+  bufB.resize(static_cast<size_t>(((NC + NR - 1) / NR) * NR * KC));
+  alignas(64) float edge[MR * NR];
+  for (int64_t j0 = 0; j0 < N; j0 += NC) {
+    const int64_t nc = std::min(NC, N - j0);
+    for (int64_t k0 = 0; k0 < K; k0 += KC) {
+      const int64_t kc = std::min(KC, K - k0);
+      pack_b(kc, nc, B + k0 * ldb + j0, ldb, bufB.data());
+      for (int64_t i0 = 0; i0 < M; i0 += MC) {
+        const int64_t mc = std::min(MC, M - i0);
+        pack_a(mc, kc, A + i0 * lda + k0, lda, bufA.data());
+        for (int64_t jr = 0; jr < nc; jr += NR) {
+          const int64_t nr = std::min(NR, nc - jr);
+          const float* Bp = bufB.data() + jr * kc;
+          for (int64_t ir = 0; ir < mc; ir += MR) {
+            const int64_t mr = std::min(MR, mc - ir);
+            const float* Ap = bufA.data() + ir * kc;
+            float* Ct = C + (i0 + ir) * ldc + j0 + jr;
+            if (mr == MR && nr == NR) {
+              micro_kernel(kc, Ap, Bp, Ct, ldc);
+            } else {
+              std::memset(edge, 0, sizeof edge);
+              micro_kernel(kc, Ap, Bp, edge, NR);
+              for (int64_t i = 0; i < mr; ++i)
+                for (int64_t j = 0; j < nr; ++j) Ct[i * ldc + j] += edge[i * NR + j];
+            }
+          }
+        }
+      }
+    }
+  }
+}
+
+}  // namespace nn::detail
+
+#else
+
+namespace nn::detail {
+bool sgemm_avx512_available() { return false; }
+void sgemm_avx512_nn(int64_t, int64_t, int64_t, const float*, int64_t, const float*, int64_t, float*, int64_t) {}
+}  // namespace nn::detail
+
+#endif

@@ -1,0 +1,24 @@
+// Packed FP32 GEMM with an AVX-512 micro-kernel (internal header of gemm.cpp).
+//   C (M,N) += A (M,K) x B (K,N), all row-major, no transposes: the conv forward's shape
+// (weights x im2col columns). Built into every x86-64 binary with per-function target attributes
+// and chosen at run time when the CPU has AVX-512F; elsewhere, and for every other product, gemm.cpp
+// uses Eigen, which also stays the oracle of the tests.
+#pragma once
+
+#include <cstdint>
+
+namespace nn::detail {
+
+// Column panel width of the micro-kernel: callers that choose N (conv tiles) use multiples of it.
+constexpr int64_t kSgemmPanelN = 48;
+
+// True on an x86-64 CPU with AVX-512F (checked once).
+bool sgemm_avx512_available();
+
+// C += A x B (alpha 1; the caller has applied beta to C). Single-threaded; only call it when
+// sgemm_avx512_available(). Deterministic: the order of the sums of an element of C depends on K
+// only, not on M, N or how callers split them.
+void sgemm_avx512_nn(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb,
+                     float* C, int64_t ldc);
+
+}  // namespace nn::detail
