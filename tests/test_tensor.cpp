@@ -86,35 +86,43 @@ TEST_CASE("gemm matches a naive product for all transposes and is deterministic 
     }
 }
 
-// The float product without transposes runs on the packed AVX-512 kernel where the CPU has it
-// (libnn/src/sgemm_avx512.cpp: 8 x 48 tiles, K blocks of 256, N blocks of 2400): edges in M, N
-// and K, several blocks, beta, a leading dimension wider than N, 1 and 2 threads.
+// Float products run on the packed AVX-512 kernel where the CPU has it (libnn/src/sgemm_avx512.cpp:
+// 8 x 48 tiles, K blocks of 256, N blocks of 2400, transposes absorbed by packing): edges in M, N
+// and K, several blocks, beta, a leading dimension wider than N, all transposes, 1 and 2 threads.
 TEST_CASE("float gemm matches a naive product across the packed kernel's edges and blocks", "[gemm]") {
   struct Case { int64_t M, N, K; float beta; };
   const Case cases[] = {{37, 300, 300, 0.f}, {8, 48, 256, 1.f}, {13, 2500, 9, 0.5f}, {64, 97, 513, 0.f}, {1, 1, 1, 1.f}};
   for (const Case& q : cases)
-    for (int threads : {1, 2}) {
-      Context c(threads, 5);
-      const int64_t ldc = q.N + 3;
-      const Tensor A = c.uniform({q.M, q.K}, -1, 1), B = c.uniform({q.K, q.N}, -1, 1), C0 = c.uniform({q.M, ldc}, -1, 1);
-      Tensor C = C0.contiguous().clone();
-      gemm<float>(c, false, false, q.M, q.N, q.K, 1.f, A.data<float>(), q.K, B.data<float>(), q.N, q.beta,
-                  C.data<float>(), ldc);
-      double worst = 0;
-      for (int64_t m = 0; m < q.M; ++m)
-        for (int64_t n = 0; n < ldc; ++n) {
-          const double c0 = C0.data<float>()[m * ldc + n];
-          double want = c0;  // columns past N are untouched
-          if (n < q.N) {
-            double s = 0;
-            for (int64_t k = 0; k < q.K; ++k) s += double(A.data<float>()[m * q.K + k]) * B.data<float>()[k * q.N + n];
-            want = s + double(q.beta) * c0;
+    for (int t = 0; t < 4; ++t)
+      for (int threads : {1, 2}) {
+        const bool ta = t & 1, tb = t & 2;
+        Context c(threads, 5);
+        const int64_t ldc = q.N + 3;
+        const Tensor A = c.uniform(ta ? Shape{q.K, q.M} : Shape{q.M, q.K}, -1, 1);
+        const Tensor B = c.uniform(tb ? Shape{q.N, q.K} : Shape{q.K, q.N}, -1, 1);
+        const Tensor C0 = c.uniform({q.M, ldc}, -1, 1);
+        Tensor C = C0.clone();
+        gemm<float>(c, ta, tb, q.M, q.N, q.K, 1.f, A.data<float>(), A.size(1), B.data<float>(), B.size(1), q.beta,
+                    C.data<float>(), ldc);
+        const float* pa = A.data<float>();
+        const float* pb = B.data<float>();
+        double worst = 0;
+        for (int64_t m = 0; m < q.M; ++m)
+          for (int64_t n = 0; n < ldc; ++n) {
+            const double c0 = C0.data<float>()[m * ldc + n];
+            double want = c0;  // columns past N are untouched
+            if (n < q.N) {
+              double s = 0;
+              for (int64_t k = 0; k < q.K; ++k)
+                s += double(ta ? pa[k * q.M + m] : pa[m * q.K + k]) * (tb ? pb[n * q.K + k] : pb[k * q.N + n]);
+              want = s + double(q.beta) * c0;
+            }
+            worst = std::max(worst, std::abs(want - C.data<float>()[m * ldc + n]));
           }
-          worst = std::max(worst, std::abs(want - C.data<float>()[m * ldc + n]));
-        }
-      INFO("M " << q.M << " N " << q.N << " K " << q.K << " beta " << q.beta << ", threads " << threads);
-      CHECK(worst < 2e-6 * std::sqrt(double(q.K)) * 4);
-    }
+        INFO("M " << q.M << " N " << q.N << " K " << q.K << " beta " << q.beta << " ta " << ta << " tb " << tb
+                  << ", threads " << threads);
+        CHECK(worst < 8e-6 * std::sqrt(double(q.K)));
+      }
 }
 
 TEST_CASE("conv2d is bitwise deterministic for a given thread count", "[conv2d][determinism]") {

@@ -1,5 +1,10 @@
 #include "nn/gemm.h"
 
+#if defined(__GNUC__) && !defined(__clang__)
+// GCC 12 warns inside its own avx512fintrin.h when Eigen uses it (-march=native on AVX-512; GCC bug 105593).
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Wuninitialized"
+#endif
 #include <Eigen/Core>
 #include <algorithm>
 #include <type_traits>
@@ -25,11 +30,13 @@ void gemm_panel(bool ta, bool tb, int64_t m0, int64_t mm, int64_t n0, int64_t nn
   if (beta == T(0)) c.setZero();
   else if (beta != T(1)) c *= beta;
   if (K == 0) return;
-  // The conv forward's product (float, no transposes, alpha 1) on the packed AVX-512 kernel when
-  // the CPU has it; everything else on Eigen (the tests' oracle).
+  // Float products with alpha 1 (all the model's) on the packed AVX-512 kernel when the CPU has
+  // it; doubles, other alphas and other CPUs on Eigen (also the tests' oracle).
   if constexpr (std::is_same_v<T, float>) {
-    if (!ta && !tb && alpha == T(1) && detail::sgemm_avx512_available()) {
-      detail::sgemm_avx512_nn(mm, nn, K, A + m0 * lda, lda, B + n0, ldb, C + m0 * ldc + n0, ldc);
+    if (alpha == T(1) && detail::sgemm_avx512_available()) {
+      const T* a0 = ta ? A + m0 : A + m0 * lda;  // first row of the panel in op(A)
+      const T* b0 = tb ? B + n0 * ldb : B + n0;  // first column of the panel in op(B)
+      detail::sgemm_avx512(ta, tb, mm, nn, K, a0, lda, b0, ldb, C + m0 * ldc + n0, ldc);
       return;
     }
   }

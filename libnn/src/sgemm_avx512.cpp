@@ -33,35 +33,50 @@ namespace {
 constexpr int64_t MR = 8, NR = kSgemmPanelN, NV = NR / 16;
 constexpr int64_t KC = 256, MC = 128, NC = 2400;
 
-// B (kc, nc) at B -> panels of NR columns: panel j holds kc rows of NR floats (zero-padded).
-NN_AVX512 void pack_b(int64_t kc, int64_t nc, const float* B, int64_t ldb, float* out) {
+// op(B) (kc, nc) -> panels of NR columns: panel j holds kc rows of NR floats (zero-padded).
+// Element (k, j) of op(B) is B[k * ldb + j] (tb false) or B[j * ldb + k] (tb true).
+NN_AVX512 void pack_b(bool tb, int64_t kc, int64_t nc, const float* B, int64_t ldb, float* out) {
   for (int64_t j0 = 0; j0 < nc; j0 += NR) {
     const int64_t nr = std::min(NR, nc - j0);
     float* dst = out + j0 * kc;
-    if (nr == NR) {
+    if (!tb && nr == NR) {
       for (int64_t k = 0; k < kc; ++k) {
         const float* src = B + k * ldb + j0;
         for (int v = 0; v < NV; ++v) _mm512_storeu_ps(dst + k * NR + 16 * v, _mm512_loadu_ps(src + 16 * v));
       }
-    } else {
+    } else if (!tb) {
       for (int64_t k = 0; k < kc; ++k) {
         const float* src = B + k * ldb + j0;
         float* d = dst + k * NR;
         for (int64_t j = 0; j < nr; ++j) d[j] = src[j];
         for (int64_t j = nr; j < NR; ++j) d[j] = 0.f;
       }
+    } else {
+      // rows of B are columns of op(B): read each along k (contiguous), write into the panel
+      for (int64_t j = 0; j < NR; ++j) {
+        if (j < nr) {
+          const float* src = B + (j0 + j) * ldb;
+          for (int64_t k = 0; k < kc; ++k) dst[k * NR + j] = src[k];
+        } else {
+          for (int64_t k = 0; k < kc; ++k) dst[k * NR + j] = 0.f;
+        }
+      }
     }
   }
 }
 
-// A (mc, kc) at A -> panels of MR rows: panel i holds kc columns of MR floats (zero-padded).
-void pack_a(int64_t mc, int64_t kc, const float* A, int64_t lda, float* out) {
+// op(A) (mc, kc) -> panels of MR rows: panel i holds kc columns of MR floats (zero-padded).
+// Element (i, k) of op(A) is A[i * lda + k] (ta false) or A[k * lda + i] (ta true).
+void pack_a(bool ta, int64_t mc, int64_t kc, const float* A, int64_t lda, float* out) {
   for (int64_t i0 = 0; i0 < mc; i0 += MR) {
     const int64_t mr = std::min(MR, mc - i0);
     float* dst = out + i0 * kc;
     for (int64_t k = 0; k < kc; ++k) {
       float* d = dst + k * MR;
-      for (int64_t i = 0; i < mr; ++i) d[i] = A[(i0 + i) * lda + k];
+      if (ta)
+        for (int64_t i = 0; i < mr; ++i) d[i] = A[k * lda + i0 + i];
+      else
+        for (int64_t i = 0; i < mr; ++i) d[i] = A[(i0 + i) * lda + k];
       for (int64_t i = mr; i < MR; ++i) d[i] = 0.f;
     }
   }
@@ -89,8 +104,8 @@ NN_AVX512 inline void micro_kernel(int64_t kc, const float* Ap, const float* Bp,
 
 }  // namespace
 
-NN_AVX512 void sgemm_avx512_nn(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B,
-                               int64_t ldb, float* C, int64_t ldc) {
+NN_AVX512 void sgemm_avx512(bool ta, bool tb, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
+                            const float* B, int64_t ldb, float* C, int64_t ldc) {
   if (M <= 0 || N <= 0 || K <= 0) return;
   // Per-thread packing buffers, kept between calls (no allocation in the hot loop).
   thread_local std::vector<float> bufA, bufB;
@@ -101,10 +116,10 @@ NN_AVX512 void sgemm_avx512_nn(int64_t M, int64_t N, int64_t K, const float* A, 
     const int64_t nc = std::min(NC, N - j0);
     for (int64_t k0 = 0; k0 < K; k0 += KC) {
       const int64_t kc = std::min(KC, K - k0);
-      pack_b(kc, nc, B + k0 * ldb + j0, ldb, bufB.data());
+      pack_b(tb, kc, nc, tb ? B + j0 * ldb + k0 : B + k0 * ldb + j0, ldb, bufB.data());
       for (int64_t i0 = 0; i0 < M; i0 += MC) {
         const int64_t mc = std::min(MC, M - i0);
-        pack_a(mc, kc, A + i0 * lda + k0, lda, bufA.data());
+        pack_a(ta, mc, kc, ta ? A + k0 * lda + i0 : A + i0 * lda + k0, lda, bufA.data());
         for (int64_t jr = 0; jr < nc; jr += NR) {
           const int64_t nr = std::min(NR, nc - jr);
           const float* Bp = bufB.data() + jr * kc;
@@ -133,7 +148,7 @@ NN_AVX512 void sgemm_avx512_nn(int64_t M, int64_t N, int64_t K, const float* A, 
 
 namespace nn::detail {
 bool sgemm_avx512_available() { return false; }
-void sgemm_avx512_nn(int64_t, int64_t, int64_t, const float*, int64_t, const float*, int64_t, float*, int64_t) {}
+void sgemm_avx512(bool, bool, int64_t, int64_t, int64_t, const float*, int64_t, const float*, int64_t, float*, int64_t) {}
 }  // namespace nn::detail
 
 #endif

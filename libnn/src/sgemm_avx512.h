@@ -1,6 +1,6 @@
 // Packed FP32 GEMM with an AVX-512 micro-kernel (internal header of gemm.cpp).
-//   C (M,N) += A (M,K) x B (K,N), all row-major, no transposes: the conv forward's shape
-// (weights x im2col columns). Built into every x86-64 binary with per-function target attributes
+//   C (M,N) += op(A) (M,K) x op(B) (K,N), row-major, op(X) = X or X^T: the conv forward (weights x
+// im2col columns) and its backward (gy x col^T, W^T x gy); the transposes are absorbed by packing. Built into every x86-64 binary with per-function target attributes
 // and chosen at run time when the CPU has AVX-512F; elsewhere, and for every other product, gemm.cpp
 // uses Eigen, which also stays the oracle of the tests.
 #pragma once
@@ -15,10 +15,10 @@ constexpr int64_t kSgemmPanelN = 48;
 // True on an x86-64 CPU with AVX-512F (checked once).
 bool sgemm_avx512_available();
 
-// C += A x B (alpha 1; the caller has applied beta to C). Single-threaded; only call it when
+// C += op(A) x op(B) (alpha 1; the caller has applied beta to C). Single-threaded; only call it when
 // sgemm_avx512_available(). Deterministic: the order of the sums of an element of C depends on K
 // only, not on M, N or how callers split them.
-void sgemm_avx512_nn(int64_t M, int64_t N, int64_t K, const float* A, int64_t lda, const float* B, int64_t ldb,
-                     float* C, int64_t ldc);
+void sgemm_avx512(bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
+                  const float* B, int64_t ldb, float* C, int64_t ldc);
 
 }  // namespace nn::detail
