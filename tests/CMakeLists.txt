@@ -7,12 +7,21 @@ add_library(aerolite_catch_main OBJECT catch_main.cpp)
 target_link_libraries(aerolite_catch_main PUBLIC Catch2::Catch2)
 
 # One executable per area keeps rebuilds small; each test case is registered with CTest.
+# OMP_WAIT_POLICY=passive, as the tools run (nn/omp_wait.h): ctest -j runs tests side by side, and
+# spinning OpenMP threads of one test then starve the others (the 2-thread overfit test took over
+# 600 s instead of about 60 when another process held a core). PROCESSORS N (optional): the test
+# cases need N cores to themselves, ctest -j schedules them so.
 function(aerolite_test name)
-  add_executable(${name} ${ARGN} $<TARGET_OBJECTS:aerolite_catch_main>)
+  cmake_parse_arguments(T "" "PROCESSORS" "" ${ARGN})
+  add_executable(${name} ${T_UNPARSED_ARGUMENTS} $<TARGET_OBJECTS:aerolite_catch_main>)
   target_link_libraries(${name} PRIVATE nn_autograd Catch2::Catch2)
   target_compile_definitions(${name} PRIVATE AEROLITE_FIXTURE_DIR="${CMAKE_CURRENT_SOURCE_DIR}/reference/fixtures"
                                              AEROLITE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
-  catch_discover_tests(${name} TEST_PREFIX "${name}:" PROPERTIES TIMEOUT 600)
+  if(NOT T_PROCESSORS)
+    set(T_PROCESSORS 1)
+  endif()
+  catch_discover_tests(${name} TEST_PREFIX "${name}:"
+                       PROPERTIES TIMEOUT 600 ENVIRONMENT "OMP_WAIT_POLICY=passive" PROCESSORS ${T_PROCESSORS})
 endfunction()
 
 aerolite_test(test_tensor test_tensor.cpp)
@@ -33,7 +42,7 @@ target_link_libraries(test_loss PRIVATE aerolite_train)
 aerolite_test(test_metrics test_metrics.cpp)
 target_link_libraries(test_metrics PRIVATE aerolite_train)
 if(TARGET aerolite_trainer)
-  aerolite_test(test_train test_train.cpp)
+  aerolite_test(test_train test_train.cpp PROCESSORS 2)  # 2-thread training runs: the overfit test
   target_link_libraries(test_train PRIVATE aerolite_trainer)
   add_executable(make_toy_dataset make_toy_dataset.cpp)
   target_link_libraries(make_toy_dataset PRIVATE nlohmann_json::nlohmann_json ${OpenCV_LIBS})
