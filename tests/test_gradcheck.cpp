@@ -119,6 +119,10 @@ GRADCHECK("max_pool2d", "k3 s2 p1 odd size", IN((Ins{Distinct(c, {1, 3, 7, 5})})
           FW(max_pool2d(c, x[0], Pool2dParams{{3, 3}, {2, 2}, {1, 1}})));
 GRADCHECK("conv2d", "3x3 s1 p1 bias", IN((Ins{U(c, {2, 3, 5, 6}), U(c, {4, 3, 3, 3}), U(c, {4})})),
           FW(conv2d(c, x[0], x[1], x[2], conv(1, 1, 1, 1))));
+GRADCHECK("conv2d", "3x3 s1 p0 groups 2 (input gradient as a convolution)",
+          IN((Ins{U(c, {2, 4, 6, 5}), U(c, {6, 2, 3, 3}), U(c, {6})})), FW(conv2d(c, x[0], x[1], x[2], conv(1, 0, 1, 2))));
+GRADCHECK("conv2d", "5x3 s1 padding 2x0", IN((Ins{U(c, {1, 3, 7, 6}), U(c, {2, 3, 5, 3})})),
+          FW(conv2d(c, x[0], x[1], Var(), (Conv2dParams{{1, 1}, {2, 0}, {1, 1}, 1}))));
 GRADCHECK("conv2d", "3x3 s2 p2 dilation 2 groups 2", IN((Ins{U(c, {2, 4, 7, 6}), U(c, {6, 2, 3, 3}), U(c, {6})})),
           FW(conv2d(c, x[0], x[1], x[2], conv(2, 2, 2, 2))));
 GRADCHECK("conv2d", "1x1 direct path, no bias, non-contiguous input", IN((Ins{UT(c, {2, 5, 3, 4}), U(c, {3, 5, 1, 1})})),

@@ -2,6 +2,9 @@
 //   gW_g += gy_g (OC/G, N) x col^T (N, K)       accumulated over the batch in image order
 //   gcol  = W_g^T (K, OC/G) x gy_g (OC/G, N);   gx = col2im(gcol)
 //   gbias = sum of gy over batch and positions
+// Stride 1, dilation 1 (the model's 3x3 bottlenecks): gx is itself a convolution, of gy with the
+// weights flipped in space and swapped in/out (padding k-1-p), so it runs on the tiled forward
+// path (im2col tiles in cache) instead of a K x N gcol matrix written and read back by col2im.
 #include "im2col_inl.h"
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
@@ -20,7 +23,32 @@ Conv2dGrads conv2d_backward(Context& ctx, const Tensor& x_in, const Tensor& w_in
   const bool direct = KH == 1 && KW == 1 && p.stride[0] == 1 && p.stride[1] == 1 && p.padding[0] == 0 &&
                       p.padding[1] == 0;
   Conv2dGrads g;
-  if (need_x) g.x = Tensor::zeros(x.shape(), x.dtype());
+  const bool as_conv = need_x && !direct && p.stride[0] == 1 && p.stride[1] == 1 && p.dilation[0] == 1 &&
+                       p.dilation[1] == 1 && p.padding[0] <= KH - 1 && p.padding[1] <= KW - 1;
+  if (as_conv) {
+    // wt (C, OC/G, KH, KW): wt[g*Cg + c][o][kh][kw] = w[g*OCg + o][c][KH-1-kh][KW-1-kw]
+    Tensor wt = Tensor::empty({C, OCg, KH, KW}, w.dtype());
+    dispatch(w.dtype(), [&](auto tag_T) {
+      using T = NN_TYPE(tag_T);
+      const T* pw = w.data<T>();
+      T* pt = wt.data<T>();
+      for (int64_t gi = 0; gi < G; ++gi)
+        for (int64_t c = 0; c < Cg; ++c)
+          for (int64_t o = 0; o < OCg; ++o)
+            for (int64_t kh = 0; kh < KH; ++kh)
+              for (int64_t kw = 0; kw < KW; ++kw)
+                pt[(((gi * Cg + c) * OCg + o) * KH + kh) * KW + kw] =
+                    pw[(((gi * OCg + o) * Cg + c) * KH + (KH - 1 - kh)) * KW + (KW - 1 - kw)];
+    });
+    Conv2dParams q;
+    q.padding = {KH - 1 - p.padding[0], KW - 1 - p.padding[1]};
+    q.groups = G;
+    g.x = conv2d(ctx, gy, wt, Tensor(), q);
+    NN_CHECK(g.x.shape() == x.shape(), "conv2d_backward: input gradient " + g.x.str() + " for input " + x.str());
+    need_x = false;  // done
+  } else if (need_x) {
+    g.x = Tensor::zeros(x.shape(), x.dtype());
+  }
   if (need_w) g.w = Tensor::zeros(w.shape(), w.dtype());
   if (need_bias) g.bias = Tensor::zeros({OC}, x.dtype());
   dispatch(x.dtype(), [&](auto tag_T) {
