@@ -13,7 +13,10 @@ OUT=${OUT:-$ROOT/runs/main-job}
 LANDINGS=${LANDINGS:-3}
 SEED=${SEED:-13}
 FPS=${FPS:-10}
-WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-synth320.fp16.safetensors}
+WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-synth192.fp16.safetensors}
+# Score threshold for detections (and for the decision): the shipped model's scores are low (focal
+# loss, 10 epochs), at the tools' default 0.25 it recognises too little; 0.1 measured best of 0.25/0.15/0.1.
+CONF=${CONF:-0.1}
 BUILD_DIR=${BUILD_DIR:-$ROOT/build-main}
 JOBS=${JOBS:-$(nproc)}
 start=$(date +%s)
@@ -47,7 +50,7 @@ for l in json.load(open(sys.argv[1]))["landings"]:
 EOF
 
 step "warning system on every frame (640x640 center crop -> model), alerts as they fire"
-"$BUILD_DIR/infer/aerolite-warn-eval" --landings "$OUT/landings" --weights "$WEIGHTS" --out "$OUT" \
+"$BUILD_DIR/infer/aerolite-warn-eval" --landings "$OUT/landings" --weights "$WEIGHTS" --out "$OUT" --conf "$CONF" \
   --realtime --save-videos --threads "$JOBS" --quiet
 
 step "done in $(( $(date +%s) - start )) s. Results in $OUT:"

@@ -10,7 +10,7 @@
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 BUILD_DIR=${BUILD_DIR:-$ROOT/build}
-WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-synth320.fp16.safetensors}
+WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-synth192.fp16.safetensors}
 DURATION=${DURATION:-60}
 OUT=${OUT:-$ROOT/runs/stream-demo}
 source "$ROOT/tests/lib/net_helpers.sh"
@@ -40,7 +40,7 @@ mosquitto_sub -h 127.0.0.1 -p "$MQTT" -t uav/alerts -q 1 > "$OUT/mqtt.jsonl" 2> 
 PIDS+=($!)
 sleep 0.5
 echo "== rtsp://127.0.0.1:$RTSP/landing -> aerolite-infer -> mqtt://127.0.0.1:$MQTT/uav/alerts and http://127.0.0.1:$HTTP/alerts ($DURATION s)"
-"$BUILD_DIR/infer/aerolite-infer" --weights "$WEIGHTS" --source "rtsp://127.0.0.1:$RTSP/landing" \
+"$BUILD_DIR/infer/aerolite-infer" --weights "$WEIGHTS" --conf "${CONF:-0.1}" --source "rtsp://127.0.0.1:$RTSP/landing" \
   --json-lines "$OUT/frames.jsonl" --save-video "$OUT/annotated.mp4" \
   --webhook "http://127.0.0.1:$HTTP/alerts" --mqtt "mqtt://127.0.0.1:$MQTT/uav/alerts" --alert-spool "$OUT/spool.jsonl" &
 INFER=$!

@@ -155,6 +155,7 @@ SourceSetup source_setup(const ModelConfig& cfg, const SourceArgs& a) {
   s.nms.iou = static_cast<float>(a.iou);
   s.dc.delta = a.delta;
   s.dc.confirm_frames = a.confirm;
+  s.dc.min_score = static_cast<float>(a.conf);  // one threshold: what NMS keeps is what the rule sees
   std::signal(SIGINT, on_signal);
   std::signal(SIGTERM, on_signal);
   return s;

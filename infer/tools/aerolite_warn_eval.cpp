@@ -162,6 +162,7 @@ int main(int argc, char** argv) {
     DeviationConfig dc;
     dc.delta = a.delta;
     dc.confirm_frames = a.confirm;
+    dc.min_score = static_cast<float>(a.conf);  // one threshold: what NMS keeps is what the rule sees
     if (!a.oracle) {
       nn::TensorFile wf = nn::load_safetensors(a.weights);
       if (!wf.metadata.count("config")) throw nn::Error(a.weights + ": no model config in the file's metadata");
