@@ -6,8 +6,14 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <set>
 
+#include "aerolite/data/coco.h"
+#include "aerolite/data/pipeline.h"
+#include "aerolite/graph.h"
+#include "aerolite/infer_model.h"
 #include "aerolite/train/trainer.h"
+#include "aerolite/train/validator.h"
 #include "aerolite/weights.h"
 #include "nn/safetensors.h"
 #include "toy_dataset.h"
@@ -179,4 +185,42 @@ TEST_CASE("a non-finite loss stops training with a clear message and keeps the l
   CHECK(fs::last_write_time(last) == before);
   CHECK(fs::file_size(last) == bytes);
   CHECK_NOTHROW(load_weights(g, last.string()));
+}
+
+// predictions.json (aerolite-val) is in the COCO results format: the annotation file's category ids.
+// Renumbered to 11..13 here so that neither the model's indices (0..2) nor index + 1 pass.
+TEST_CASE("validation predictions carry the annotation file's category ids", "[train][val]") {
+  const fs::path dir = temp_dir("val_categories");
+  make_toy_dataset(dir / "data", 4, 64, 11);
+  const fs::path ann = dir / "data" / "annotations" / "instances_val.json";
+  nlohmann::json j;
+  {
+    std::ifstream f(ann);
+    f >> j;
+  }
+  for (auto& c : j["categories"]) c["id"] = c["id"].get<int>() + 10;
+  for (auto& a : j["annotations"]) a["category_id"] = a["category_id"].get<int>() + 10;
+  std::ofstream(ann) << j.dump();
+  const ModelConfig cfg = ModelConfig::load(tiny_model(dir).string());
+  const Graph g = build_graph(cfg);
+  nn::Context ctx(1, 3);
+  const Weights w = init_weights(g, ctx);
+  data::CocoOptions co;
+  co.class_names = cfg.names;
+  auto ds = std::make_shared<const data::CocoDataset>(
+      data::load_coco(ann.string(), (dir / "data" / "images" / "val").string(), co));
+  data::PipelineConfig pc;
+  pc.imgsz = 64;
+  pc.augment = false;
+  const data::Pipeline pipe(ds, pc);
+  const InferModel model(g, w);
+  ValOptions vo;
+  vo.conf = 1e-6f;
+  vo.collect_predictions = true;
+  const ValResult v = validate(ctx, model, pipe, vo);
+  REQUIRE(!v.predictions_json.empty());
+  std::set<int64_t> seen;
+  for (const auto& p : v.predictions_json) seen.insert(nlohmann::json::parse(p)["category_id"].get<int64_t>());
+  INFO(v.predictions_json.size() << " predictions, first " << v.predictions_json.front());
+  for (int64_t c : seen) CHECK((c >= 11 && c <= 13));
 }

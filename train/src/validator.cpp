@@ -4,6 +4,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <map>
 
 namespace aerolite {
 
@@ -40,6 +41,16 @@ ValResult validate(nn::Context& ctx, const InferModel& model, const data::Pipeli
   int total = static_cast<int>(val.size());
   if (opt.max_images > 0) total = std::min(total, opt.max_images);
   ValResult R;
+  // predictions.json is in the COCO results format: category ids of the annotation file, not the
+  // model's class indices. A class without any instance in the split falls back to index + 1
+  // (aerolite-synth's and UAVLandData's numbering).
+  std::map<int, int64_t> category_of;
+  for (const auto& im : val.dataset().images)
+    for (const auto& in : im.instances) category_of.emplace(in.class_id, in.category_id);
+  auto category_id = [&](int cls) {
+    const auto it = category_of.find(cls);
+    return it != category_of.end() ? it->second : static_cast<int64_t>(cls) + 1;
+  };
   R.confusion = ConfusionMatrix(nc);
   R.has_mask = seg;
   IouAccumulator ious(nc);
@@ -121,7 +132,7 @@ ValResult validate(nn::Context& ctx, const InferModel& model, const data::Pipeli
         pb.push_back({d.cls, d.score, d.x1, d.y1, d.x2, d.y2});
         if (opt.collect_predictions) {
           nlohmann::json j = {{"image_id", s.image_id},
-                              {"category_id", d.cls},
+                              {"category_id", category_id(d.cls)},
                               {"bbox", {d.x1, d.y1, d.x2 - d.x1, d.y2 - d.y1}},
                               {"score", d.score}};
           R.predictions_json.push_back(j.dump());
