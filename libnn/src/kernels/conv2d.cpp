@@ -114,11 +114,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
           beta = T(1);
         }
         gemm<T>(ctx, false, false, OCg, N, K, T(1), pw + g * OCg * K, K, cols, N, beta, yout, N);
-        if (ep == ConvEpilogue::SiLU) {
-          const int64_t n = OCg * N;
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
-          for (int64_t c0 = 0; c0 < n; c0 += 4096) silu_inplace(yout + c0, std::min<int64_t>(4096, n - c0));
-        }
+        if (ep == ConvEpilogue::SiLU) silu_inplace(ctx, yout, OCg * N);
       }
   });
   return y;

@@ -58,11 +58,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
         for (int64_t o = 0; o < OC; ++o)
           for (int64_t i = 0; i < N; ++i) yb[o * N + i] = pb[o];
       gemm<T>(ctx, false, false, OC, N, K, T(1), w.data<T>(), K, col, N, pb ? T(1) : T(0), yb, N);
-      if (ep == ConvEpilogue::SiLU) {
-        const int64_t n = OC * N;
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
-        for (int64_t c0 = 0; c0 < n; c0 += 4096) silu_inplace(yb + c0, std::min<int64_t>(4096, n - c0));
-      }
+      if (ep == ConvEpilogue::SiLU) silu_inplace(ctx, yb, OC * N);
     }
   });
   return y;

@@ -6,6 +6,8 @@
 #include <cstring>
 #include <type_traits>
 
+#include "nn/context.h"
+
 namespace nn::kernels {
 
 template <class T>
@@ -68,6 +70,13 @@ inline double lane_sum(int64_t n, F f) {
 template <class T>
 inline void silu_inplace(T* y, int64_t n) {
   for (int64_t i = 0; i < n; ++i) y[i] = y[i] * sigmoid_fast(y[i]);
+}
+
+// The same over a whole output, in 4096-element chunks split over the context's threads.
+template <class T>
+inline void silu_inplace(Context& ctx, T* y, int64_t n) {
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+  for (int64_t c0 = 0; c0 < n; c0 += 4096) silu_inplace(y + c0, n - c0 < 4096 ? n - c0 : 4096);
 }
 
 // log(1 + exp(-|x|)) + max(-x, 0) = -log(sigmoid(x)), stable for any x.
