@@ -2,6 +2,7 @@
 #include <catch2/catch.hpp>
 #include <cmath>
 #include <cstring>
+#include <vector>
 
 #include "nn/gemm.h"
 #include "nn/ops.h"
@@ -125,6 +126,39 @@ TEST_CASE("float gemm matches a naive product across the packed kernel's edges a
       }
 }
 
+// Weights packed once (PackedGemmA, the conv tiles' path) give the very products of gemm_serial:
+// same kernel, same order of sums; on CPUs without the packed kernel both are Eigen's.
+TEST_CASE("gemm with a pre-packed A equals gemm_serial bit for bit", "[gemm]") {
+  struct Case { int64_t M, N, K; float beta; };
+  const Case cases[] = {{64, 96, 576, 0.f}, {37, 300, 300, 1.f}, {13, 50, 9, 0.5f}, {136, 97, 513, 0.f}, {1, 1, 1, 1.f}};
+  Context c(1, 11);
+  for (const Case& q : cases)
+    for (int ta = 0; ta < 2; ++ta) {
+      const int64_t ldc = q.N + 5, ldb = q.N + 2;
+      const Tensor A = c.uniform(ta ? Shape{q.K, q.M} : Shape{q.M, q.K}, -1, 1);
+      const Tensor Bm = c.uniform({q.K, ldb}, -1, 1);
+      const Tensor C0 = c.uniform({q.M, ldc}, -1, 1);
+      Tensor want = C0.clone(), got = C0.clone();
+      gemm_serial<float>(ta, false, q.M, q.N, q.K, 1.f, A.data<float>(), A.size(1), Bm.data<float>(), ldb, q.beta,
+                         want.data<float>(), ldc);
+      std::vector<float> storage(static_cast<size_t>(std::max<int64_t>(1, PackedGemmA::floats(q.M, q.K))), -7.f);
+      const PackedGemmA pa(ta, q.M, q.K, A.data<float>(), A.size(1), storage.data());
+      gemm_serial_packed_a(pa, q.N, Bm.data<float>(), ldb, q.beta, got.data<float>(), ldc);
+      INFO("M " << q.M << " N " << q.N << " K " << q.K << " ta " << ta << " packed floats " << PackedGemmA::floats(q.M, q.K));
+      CHECK(std::memcmp(want.raw_data(), got.raw_data(), want.numel() * sizeof(float)) == 0);
+      double worst = 0;  // and both are the product (guards against two equally wrong results)
+      const float* a = A.data<float>();
+      const float* b = Bm.data<float>();
+      for (int64_t m = 0; m < q.M; ++m)
+        for (int64_t n = 0; n < q.N; ++n) {
+          double s = double(q.beta) * C0.data<float>()[m * ldc + n];
+          for (int64_t k = 0; k < q.K; ++k) s += double(ta ? a[k * q.M + m] : a[m * q.K + k]) * b[k * ldb + n];
+          worst = std::max(worst, std::abs(s - got.data<float>()[m * ldc + n]));
+        }
+      CHECK(worst < 8e-6 * std::sqrt(double(q.K)));
+    }
+}
+
 TEST_CASE("conv2d is bitwise deterministic for a given thread count", "[conv2d][determinism]") {
   Context c(2, 3);
   Tensor x = c.randn({2, 16, 20, 20}), w = c.randn({32, 16, 3, 3});
@@ -181,6 +215,66 @@ TEST_CASE("conv2d matches a naive convolution on tiled and whole-matrix paths", 
             }
       INFO("case C " << q.C << " H " << q.H << " W " << q.W << " k " << q.KH << " s " << q.s << ", threads " << threads);
       CHECK(worst < 1e-4 * std::sqrt(double(Cg * q.KH * q.KW)));
+    }
+}
+
+// deform_conv2d's tiled path (sampling tables + columns of one tile of positions + a GEMM with the
+// weights packed once, tiles split over threads) and its whole-matrix path against a naive float64
+// deformable convolution written here from the definition (torchvision semantics: bilinear, zero
+// outside, times the mask): offsets up to +-3 px so that samples leave the image, with and
+// without mask, bias, the fused SiLU, 1 and 2 threads.
+TEST_CASE("deform_conv2d matches a naive deformable convolution on tiled and whole-matrix paths", "[deform_conv2d]") {
+  struct Case { int64_t B, C, H, W, OC, s; bool mask, silu; };
+  const Case cases[] = {{2, 32, 41, 37, 8, 1, true, false},   // K 288: tiles of 192 positions, mid-row starts
+                        {1, 16, 60, 60, 16, 2, false, true},  // stride 2, no mask, SiLU epilogue
+                        {1, 16, 30, 30, 8, 2, true, true}};   // one tile: the whole-matrix path
+  auto bilinear = [](const float* plane, int64_t H, int64_t W, double y, double x) {
+    if (y <= -1 || y >= H || x <= -1 || x >= W) return 0.0;
+    const int64_t y0 = int64_t(std::floor(y)), x0 = int64_t(std::floor(x));
+    double v = 0;
+    for (int dy = 0; dy < 2; ++dy)
+      for (int dx = 0; dx < 2; ++dx) {
+        const int64_t yy = y0 + dy, xx = x0 + dx;
+        if (yy < 0 || yy >= H || xx < 0 || xx >= W) continue;
+        v += (dy ? y - y0 : 1 - (y - y0)) * (dx ? x - x0 : 1 - (x - x0)) * plane[yy * W + xx];
+      }
+    return v;
+  };
+  for (const Case& q : cases)
+    for (int threads : {1, 2}) {
+      Context c(threads, 21);
+      const int64_t OH = (q.H + 2 - 3) / q.s + 1, OW = (q.W + 2 - 3) / q.s + 1;
+      const Tensor x = c.randn({q.B, q.C, q.H, q.W}), w = c.randn({q.OC, q.C, 3, 3}), bias = c.randn({q.OC});
+      const Tensor off = c.uniform({q.B, 18, OH, OW}, -3, 3);
+      const Tensor mask = q.mask ? c.uniform({q.B, 9, OH, OW}, 0, 1) : Tensor();
+      DeformConv2dParams p;
+      p.stride = {q.s, q.s};
+      p.padding = {1, 1};
+      const Tensor y = kernels::deform_conv2d(c, x, off, mask, w, bias, p,
+                                              q.silu ? kernels::ConvEpilogue::SiLU : kernels::ConvEpilogue::None);
+      REQUIRE(y.shape() == Shape{q.B, q.OC, OH, OW});
+      double worst = 0;
+      for (int64_t b = 0; b < q.B; ++b)
+        for (int64_t oh = 0; oh < OH; ++oh)
+          for (int64_t ow = 0; ow < OW; ++ow) {
+            std::vector<double> cols(static_cast<size_t>(q.C * 9));
+            for (int64_t k = 0; k < 9; ++k) {
+              const int64_t pos = oh * OW + ow, N = OH * OW;
+              const double py = oh * q.s - 1 + k / 3 + off.data<float>()[(b * 18 + 2 * k) * N + pos];
+              const double px = ow * q.s - 1 + k % 3 + off.data<float>()[(b * 18 + 2 * k + 1) * N + pos];
+              const double m = q.mask ? mask.data<float>()[(b * 9 + k) * N + pos] : 1.0;
+              for (int64_t ci = 0; ci < q.C; ++ci)
+                cols[ci * 9 + k] = m * bilinear(x.data<float>() + (b * q.C + ci) * q.H * q.W, q.H, q.W, py, px);
+            }
+            for (int64_t o = 0; o < q.OC; ++o) {
+              double acc = bias.data<float>()[o];
+              for (int64_t r = 0; r < q.C * 9; ++r) acc += cols[r] * w.data<float>()[o * q.C * 9 + r];
+              if (q.silu) acc = acc / (1 + std::exp(-acc));
+              worst = std::max(worst, std::abs(acc - y.data<float>()[((b * q.OC + o) * OH + oh) * OW + ow]));
+            }
+          }
+      INFO("case C " << q.C << " H " << q.H << " W " << q.W << " s " << q.s << ", threads " << threads);
+      CHECK(worst < 1e-4 * std::sqrt(double(q.C * 9)));
     }
 }
 

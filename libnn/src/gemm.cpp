@@ -93,6 +93,33 @@ void gemm_serial(bool ta, bool tb, int64_t M, int64_t N, int64_t K, T alpha, con
   gemm_panel<T>(ta, tb, 0, M, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
 }
 
+PackedGemmA::PackedGemmA(bool ta, int64_t M, int64_t K, const float* A, int64_t lda, float* storage)
+    : ta_(ta), M_(M), K_(K), lda_(lda), A_(A), packed_(nullptr) {
+  if (floats(M, K) > 0 && storage) {
+    detail::sgemm_avx512_pack_a(ta, M, K, A, lda, storage);
+    packed_ = storage;
+  }
+}
+
+int64_t PackedGemmA::floats(int64_t M, int64_t K) {
+  return detail::sgemm_avx512_available() ? detail::sgemm_avx512_packed_a_floats(M, K) : 0;
+}
+
+void gemm_serial_packed_a(const PackedGemmA& A, int64_t N, const float* B, int64_t ldb, float beta, float* C,
+                          int64_t ldc) {
+  if (A.M_ <= 0 || N <= 0) return;
+  if (!A.packed_) {
+    gemm_panel<float>(A.ta_, false, 0, A.M_, 0, N, A.K_, 1.f, A.A_, A.lda_, B, ldb, beta, C, ldc);
+    return;
+  }
+  // beta as gemm_panel applies it, then the packed product
+  MMap<float> c(C, A.M_, N, Eigen::OuterStride<>(ldc));
+  if (beta == 0.f) c.setZero();
+  else if (beta != 1.f) c *= beta;
+  if (A.K_ == 0) return;
+  detail::sgemm_avx512_prepacked(A.M_, N, A.K_, A.packed_, false, B, ldb, C, ldc);
+}
+
 template void gemm_serial<float>(bool, bool, int64_t, int64_t, int64_t, float, const float*, int64_t, const float*,
                                  int64_t, float, float*, int64_t);
 template void gemm_serial<double>(bool, bool, int64_t, int64_t, int64_t, double, const double*, int64_t,

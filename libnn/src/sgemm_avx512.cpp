@@ -102,14 +102,13 @@ NN_AVX512 inline void micro_kernel(int64_t kc, const float* Ap, const float* Bp,
   }
 }
 
-}  // namespace
-
-NN_AVX512 void sgemm_avx512(bool ta, bool tb, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
-                            const float* B, int64_t ldb, float* C, int64_t ldc) {
-  if (M <= 0 || N <= 0 || K <= 0) return;
-  // Per-thread packing buffers, kept between calls (no allocation in the hot loop).
-  thread_local std::vector<float> bufA, bufB;
-  bufA.resize(static_cast<size_t>(((MC + MR - 1) / MR) * MR * KC));
+// The blocked loop over C. a_block(k0, kc, i0, mc) returns the packed MR-row panels of rows
+// [i0, i0+mc) and columns [k0, k0+kc) of op(A) (panel ir at offset ir * kc).
+template <class ABlock>
+NN_AVX512 inline void sgemm_blocked(int64_t M, int64_t N, int64_t K, ABlock&& a_block, bool tb, const float* B,
+                                    int64_t ldb, float* C, int64_t ldc) {
+  // Per-thread packing buffer, kept between calls (no allocation in the hot loop).
+  thread_local std::vector<float> bufB;
   bufB.resize(static_cast<size_t>(((NC + NR - 1) / NR) * NR * KC));
   alignas(64) float edge[MR * NR];
   for (int64_t j0 = 0; j0 < N; j0 += NC) {
@@ -119,13 +118,13 @@ NN_AVX512 void sgemm_avx512(bool ta, bool tb, int64_t M, int64_t N, int64_t K, c
       pack_b(tb, kc, nc, tb ? B + j0 * ldb + k0 : B + k0 * ldb + j0, ldb, bufB.data());
       for (int64_t i0 = 0; i0 < M; i0 += MC) {
         const int64_t mc = std::min(MC, M - i0);
-        pack_a(ta, mc, kc, ta ? A + k0 * lda + i0 : A + i0 * lda + k0, lda, bufA.data());
+        const float* Apanels = a_block(k0, kc, i0, mc);
         for (int64_t jr = 0; jr < nc; jr += NR) {
           const int64_t nr = std::min(NR, nc - jr);
           const float* Bp = bufB.data() + jr * kc;
           for (int64_t ir = 0; ir < mc; ir += MR) {
             const int64_t mr = std::min(MR, mc - ir);
-            const float* Ap = bufA.data() + ir * kc;
+            const float* Ap = Apanels + ir * kc;
             float* Ct = C + (i0 + ir) * ldc + j0 + jr;
             if (mr == MR && nr == NR) {
               micro_kernel(kc, Ap, Bp, Ct, ldc);
@@ -142,6 +141,45 @@ NN_AVX512 void sgemm_avx512(bool ta, bool tb, int64_t M, int64_t N, int64_t K, c
   }
 }
 
+int64_t padded_m(int64_t M) { return (M + MR - 1) / MR * MR; }
+
+}  // namespace
+
+NN_AVX512 void sgemm_avx512(bool ta, bool tb, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
+                            const float* B, int64_t ldb, float* C, int64_t ldc) {
+  if (M <= 0 || N <= 0 || K <= 0) return;
+  thread_local std::vector<float> bufA;
+  bufA.resize(static_cast<size_t>(padded_m(MC) * KC));
+  sgemm_blocked(
+      M, N, K,
+      [&](int64_t k0, int64_t kc, int64_t i0, int64_t mc) {
+        pack_a(ta, mc, kc, ta ? A + k0 * lda + i0 : A + i0 * lda + k0, lda, bufA.data());
+        return static_cast<const float*>(bufA.data());
+      },
+      tb, B, ldb, C, ldc);
+}
+
+// Layout of a pre-packed op(A): K block k0 (KC columns) starts at padded_m(M) * k0 and holds the
+// MR-row panels of all M rows, panel i at offset i * kc: the layout pack_a writes for one block,
+// so the products (and the order of every sum) are those of sgemm_avx512.
+int64_t sgemm_avx512_packed_a_floats(int64_t M, int64_t K) { return padded_m(M) * K; }
+
+void sgemm_avx512_pack_a(bool ta, int64_t M, int64_t K, const float* A, int64_t lda, float* out) {
+  for (int64_t k0 = 0; k0 < K; k0 += KC) {
+    const int64_t kc = std::min(KC, K - k0);
+    pack_a(ta, M, kc, ta ? A + k0 * lda : A + k0, lda, out + padded_m(M) * k0);
+  }
+}
+
+NN_AVX512 void sgemm_avx512_prepacked(int64_t M, int64_t N, int64_t K, const float* Ap, bool tb, const float* B,
+                                      int64_t ldb, float* C, int64_t ldc) {
+  if (M <= 0 || N <= 0 || K <= 0) return;
+  const int64_t Mp = padded_m(M);
+  sgemm_blocked(
+      M, N, K, [&](int64_t k0, int64_t kc, int64_t i0, int64_t) { return Ap + Mp * k0 + i0 * kc; }, tb, B, ldb, C,
+      ldc);
+}
+
 }  // namespace nn::detail
 
 #else
@@ -149,6 +187,9 @@ NN_AVX512 void sgemm_avx512(bool ta, bool tb, int64_t M, int64_t N, int64_t K, c
 namespace nn::detail {
 bool sgemm_avx512_available() { return false; }
 void sgemm_avx512(bool, bool, int64_t, int64_t, int64_t, const float*, int64_t, const float*, int64_t, float*, int64_t) {}
+int64_t sgemm_avx512_packed_a_floats(int64_t, int64_t) { return 0; }
+void sgemm_avx512_pack_a(bool, int64_t, int64_t, const float*, int64_t, float*) {}
+void sgemm_avx512_prepacked(int64_t, int64_t, int64_t, const float*, bool, const float*, int64_t, float*, int64_t) {}
 }  // namespace nn::detail
 
 #endif

@@ -21,4 +21,12 @@ bool sgemm_avx512_available();
 void sgemm_avx512(bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
                   const float* B, int64_t ldb, float* C, int64_t ldc);
 
+// The same product with op(A) packed beforehand, for callers that multiply one A by many B (a
+// conv's weights by its column tiles): sgemm_avx512_packed_a_floats(M, K) floats at `Ap`, written by
+// sgemm_avx512_pack_a. Results equal sgemm_avx512's bit for bit. B is op(B) = B or B^T (tb).
+int64_t sgemm_avx512_packed_a_floats(int64_t M, int64_t K);
+void sgemm_avx512_pack_a(bool trans_a, int64_t M, int64_t K, const float* A, int64_t lda, float* Ap);
+void sgemm_avx512_prepacked(int64_t M, int64_t N, int64_t K, const float* Ap, bool trans_b, const float* B,
+                            int64_t ldb, float* C, int64_t ldc);
+
 }  // namespace nn::detail

@@ -21,4 +21,29 @@ template <class T>
 void gemm_serial(bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, T alpha, const T* A, int64_t lda,
                  const T* B, int64_t ldb, T beta, T* C, int64_t ldc);
 
+// op(A) packed once for many serial float products with it (a conv's weights times each of its
+// column tiles: packing per tile costs as much as a sixth of a 3x3 conv). Empty (floats() == 0)
+// where the packed kernel does not run (no AVX-512); gemm_serial_packed_a then uses A as stored.
+class PackedGemmA {
+ public:
+  // Holds a pointer to A: A must outlive this object and stay unchanged.
+  PackedGemmA(bool trans_a, int64_t M, int64_t K, const float* A, int64_t lda, float* storage);
+  static int64_t floats(int64_t M, int64_t K);  // storage needed; 0: nothing is packed
+  bool trans_a() const { return ta_; }
+  int64_t rows() const { return M_; }
+  int64_t depth() const { return K_; }
+
+ private:
+  friend void gemm_serial_packed_a(const PackedGemmA&, int64_t, const float*, int64_t, float, float*, int64_t);
+  bool ta_;
+  int64_t M_, K_, lda_;
+  const float* A_;
+  const float* packed_;
+};
+
+// C (M,N) = op(A) (M,K) x B (K,N) + beta * C on the calling thread; equal bit for bit to
+// gemm_serial<float> with the same A.
+void gemm_serial_packed_a(const PackedGemmA& A, int64_t N, const float* B, int64_t ldb, float beta, float* C,
+                          int64_t ldc);
+
 }  // namespace nn

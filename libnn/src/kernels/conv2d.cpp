@@ -9,6 +9,8 @@
 #endif
 
 #include <algorithm>
+#include <optional>
+#include <type_traits>
 
 #include "im2col_inl.h"
 #include "math_inl.h"
@@ -69,8 +71,14 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     const int64_t ntiles = (N + tile_n - 1) / tile_n;
     if (!direct && ntiles >= threads) {
       T* bufs = scratch.alloc<T>(threads * K * tile_n);
-      for (int64_t b = 0; b < B; ++b)
-        for (int64_t g = 0; g < G; ++g) {
+      // Float weights are packed once per group for the GEMM kernel instead of once per tile.
+      const int64_t packed_floats = std::is_same_v<T, float> ? PackedGemmA::floats(OCg, K) : 0;
+      float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
+      for (int64_t g = 0; g < G; ++g) {
+        std::optional<PackedGemmA> wg;
+        if constexpr (std::is_same_v<T, float>)
+          if (packed_w) wg.emplace(false, OCg, K, pw + g * OCg * K, K, packed_w);
+        for (int64_t b = 0; b < B; ++b) {
           const T* xin = px + (b * C + g * Cg) * H * W;
           T* yout = py + (b * OC + g * OCg) * N;
 #pragma omp parallel num_threads(threads) if (ntiles > 1 && 2.0 * OCg * N * K > 4e6)
@@ -86,13 +94,19 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
               im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, n0, nt, colt);
               if (pb)
                 for (int64_t o = 0; o < OCg; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
-              gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, nt, pb ? T(1) : T(0),
-                             yout + n0, N);
+              if constexpr (std::is_same_v<T, float>) {
+                if (wg) gemm_serial_packed_a(*wg, nt, colt, nt, pb ? 1.f : 0.f, yout + n0, N);
+                else gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, nt, pb ? T(1) : T(0), yout + n0, N);
+              } else {
+                gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, nt, pb ? T(1) : T(0),
+                               yout + n0, N);
+              }
               if (ep == ConvEpilogue::SiLU)
                 for (int64_t o = 0; o < OCg; ++o) silu_inplace(yout + o * N + n0, nt);
             }
           }
         }
+      }
       return;
     }
     for (int64_t b = 0; b < B; ++b)

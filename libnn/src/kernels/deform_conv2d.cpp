@@ -1,7 +1,17 @@
 // Deformable conv forward (torchvision.ops.deform_conv2d): per image,
 //   col = deform_im2col(x, offset, mask)   (C*KH*KW, OH*OW)
 //   y   = W (OC, C*KH*KW) x col + bias
+// As conv2d, large outputs are computed one cache-sized tile of positions at a time (sampling
+// tables, columns, GEMM with the weights packed once, epilogue), threads taking whole tiles: the
+// columns never go out to memory. Small outputs take the whole-matrix path.
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
 #include <algorithm>
+#include <optional>
+#include <type_traits>
+#include <vector>
 
 #include "deform_inl.h"
 #include "im2col_inl.h"
@@ -47,9 +57,53 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     ScratchScope scratch(ctx.scratch());
-    T* col = scratch.alloc<T>(K * N);
     const Tensor bias_c = bias.defined() ? bias.contiguous() : Tensor();
     const T* pb = bias.defined() ? bias_c.data<T>() : nullptr;
+    const int threads = ctx.threads();
+    const int64_t tile_n = std::min(N, std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48));
+    const int64_t ntiles = (N + tile_n - 1) / tile_n;
+    if (ntiles >= 2 * threads) {
+      T* bufs = scratch.alloc<T>(threads * K * tile_n);
+      const int64_t packed_floats = std::is_same_v<T, float> ? PackedGemmA::floats(OC, K) : 0;
+      float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
+      std::optional<PackedGemmA> wp;
+      if constexpr (std::is_same_v<T, float>)
+        if (packed_w) wp.emplace(false, OC, K, w.data<float>(), K, packed_w);
+      for (int64_t b = 0; b < B; ++b) {
+        const T* xb = x.data<T>() + b * g.C * g.H * g.W;
+        const T* ob = off.data<T>() + b * 2 * KK * N;
+        const T* mb = mask.defined() ? mask.data<T>() + b * KK * N : nullptr;
+        T* yb = y.data<T>() + b * OC * N;
+#pragma omp parallel num_threads(threads) if (2.0 * OC * N * K > 4e6)
+        {
+          int tid = 0;
+#ifdef _OPENMP
+          tid = omp_get_thread_num();
+#endif
+          T* colt = bufs + tid * K * tile_n;
+          std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * tile_n));
+          std::vector<T> wt(static_cast<size_t>(KK * 4 * tile_n));
+#pragma omp for schedule(static)
+          for (int64_t t = 0; t < ntiles; ++t) {
+            const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
+            deform_tap_tables(g, ob, n0, nt, tile_n, idx.data(), wt.data());
+            deform_gather(g, xb, mb, n0, nt, 0, g.C, idx.data(), wt.data(), tile_n, colt, nt);
+            if (pb)
+              for (int64_t o = 0; o < OC; ++o) std::fill_n(yb + o * N + n0, nt, pb[o]);
+            if constexpr (std::is_same_v<T, float>) {
+              if (wp) gemm_serial_packed_a(*wp, nt, colt, nt, pb ? 1.f : 0.f, yb + n0, N);
+              else gemm_serial<T>(false, false, OC, nt, K, T(1), w.data<T>(), K, colt, nt, pb ? T(1) : T(0), yb + n0, N);
+            } else {
+              gemm_serial<T>(false, false, OC, nt, K, T(1), w.data<T>(), K, colt, nt, pb ? T(1) : T(0), yb + n0, N);
+            }
+            if (ep == ConvEpilogue::SiLU)
+              for (int64_t o = 0; o < OC; ++o) silu_inplace(yb + o * N + n0, nt);
+          }
+        }
+      }
+      return;
+    }
+    T* col = scratch.alloc<T>(K * N);
     for (int64_t b = 0; b < B; ++b) {
       deform_im2col<T>(ctx, g, x.data<T>() + b * g.C * g.H * g.W, off.data<T>() + b * 2 * KK * N,
                        mask.defined() ? mask.data<T>() + b * KK * N : nullptr, col);

@@ -60,18 +60,72 @@ struct DeformGeom {
   int64_t base_x(int64_t k, int64_t ow) const { return ow * p.stride[1] - p.padding[1] + (k % KW) * p.dilation[1]; }
 };
 
-// Deformable im2col for one image: col (C*KH*KW, OH*OW), row (c*KH*KW + k); value = mask * sample.
-// offset (2*KH*KW, OH*OW), mask (KH*KW, OH*OW) or nullptr.
-//
 // The sampling point of tap k at output pos is the same for every channel, so its four corner
 // indices and bilinear weights are computed once per chunk of positions (a table that stays in
 // L2) and then applied to all C planes: the floor / bounds work is done KK*N times, not C*KK*N.
 // Same arithmetic as deform_bilinear (weights hy*hx etc., the sum in the same order, then the mask):
 // equal results, except that a corner outside the image contributes weight 0 times an in-image
 // value rather than an exact 0 (differs only in the sign of an exact zero, or for a non-finite input).
+//
+// Tables of positions [p0, p0+np) for all taps: tap k's corner c at I/Wt[(k*4 + c)*stride + j].
+// offset (2*KH*KW, OH*OW).
+template <class T>
+void deform_tap_tables(const DeformGeom& g, const T* offset, int64_t p0, int64_t np, int64_t stride, int32_t* idx,
+                       T* wt) {
+  const int64_t KK = g.KH * g.KW, N = g.OH * g.OW;
+  for (int64_t k = 0; k < KK; ++k) {
+    int32_t* I = idx + k * 4 * stride;
+    T* Wt = wt + k * 4 * stride;
+    const T* offy = offset + (2 * k) * N + p0;
+    const T* offx = offset + (2 * k + 1) * N + p0;
+    for (int64_t j = 0; j < np; ++j) {
+      const int64_t pos = p0 + j, oh = pos / g.OW, ow = pos - oh * g.OW;
+      const T y = T(g.base_y(k, oh)) + offy[j], x = T(g.base_x(k, ow)) + offx[j];
+      T w00 = 0, w01 = 0, w10 = 0, w11 = 0;
+      int64_t i00 = 0, i01 = 0, i10 = 0, i11 = 0;
+      if (!(y <= T(-1) || T(g.H) <= y || x <= T(-1) || T(g.W) <= x)) {
+        const int64_t y0 = static_cast<int64_t>(std::floor(y)), x0 = static_cast<int64_t>(std::floor(x));
+        const int64_t y1 = y0 + 1, x1 = x0 + 1;
+        const T ly = y - T(y0), lx = x - T(x0), hy = T(1) - ly, hx = T(1) - lx;
+        if (y0 >= 0 && x0 >= 0) w00 = hy * hx, i00 = y0 * g.W + x0;
+        if (y0 >= 0 && x1 <= g.W - 1) w01 = hy * lx, i01 = y0 * g.W + x1;
+        if (y1 <= g.H - 1 && x0 >= 0) w10 = ly * hx, i10 = y1 * g.W + x0;
+        if (y1 <= g.H - 1 && x1 <= g.W - 1) w11 = ly * lx, i11 = y1 * g.W + x1;
+      }
+      I[j] = static_cast<int32_t>(i00), I[stride + j] = static_cast<int32_t>(i01);
+      I[2 * stride + j] = static_cast<int32_t>(i10), I[3 * stride + j] = static_cast<int32_t>(i11);
+      Wt[j] = w00, Wt[stride + j] = w01, Wt[2 * stride + j] = w10, Wt[3 * stride + j] = w11;
+    }
+  }
+}
+
+// Columns of positions [p0, p0+np) for channels [c0, c1) from the tables: row (c*KK + k) at
+// out + (c*KK + k) * ld, value = mask * sample. mask (KH*KW, OH*OW) or nullptr.
+template <class T>
+void deform_gather(const DeformGeom& g, const T* im, const T* mask, int64_t p0, int64_t np, int64_t c0, int64_t c1,
+                   const int32_t* idx, const T* wt, int64_t stride, T* out, int64_t ld) {
+  const int64_t KK = g.KH * g.KW, N = g.OH * g.OW, HW = g.H * g.W;
+  for (int64_t c = c0; c < c1; ++c) {
+    const T* plane = im + c * HW;
+    for (int64_t k = 0; k < KK; ++k) {
+      const int32_t* I = idx + k * 4 * stride;
+      const T* Wt = wt + k * 4 * stride;
+      const T* m = mask ? mask + k * N + p0 : nullptr;
+      T* o = out + (c * KK + k) * ld;
+      for (int64_t j = 0; j < np; ++j) {
+        const T v = Wt[j] * plane[I[j]] + Wt[stride + j] * plane[I[stride + j]] +
+                    Wt[2 * stride + j] * plane[I[2 * stride + j]] + Wt[3 * stride + j] * plane[I[3 * stride + j]];
+        o[j] = m ? v * m[j] : v;
+      }
+    }
+  }
+}
+
+// Deformable im2col for one image: col (C*KH*KW, OH*OW), row (c*KH*KW + k), in chunks of 256
+// positions (and channel groups when the chunks are too few for the threads).
 template <class T>
 void deform_im2col(Context& ctx, const DeformGeom& g, const T* im, const T* offset, const T* mask, T* col) {
-  const int64_t KK = g.KH * g.KW, N = g.OH * g.OW, HW = g.H * g.W;
+  const int64_t KK = g.KH * g.KW, N = g.OH * g.OW;
   constexpr int64_t kChunk = 256;
   const int64_t nchunks = (N + kChunk - 1) / kChunk;
   const int threads = ctx.threads();
@@ -80,7 +134,6 @@ void deform_im2col(Context& ctx, const DeformGeom& g, const T* im, const T* offs
   const int64_t cper = (g.C + ngroups - 1) / ngroups;
 #pragma omp parallel num_threads(threads) if (g.C * KK * N > 32768)
   {
-    // per tap k: 4 corner indices and 4 weights for each position of the chunk (structure of arrays)
     std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * kChunk));
     std::vector<T> wt(static_cast<size_t>(KK * 4 * kChunk));
 #pragma omp for schedule(static) collapse(2)
@@ -89,44 +142,8 @@ void deform_im2col(Context& ctx, const DeformGeom& g, const T* im, const T* offs
         const int64_t p0 = ch * kChunk, np = std::min(kChunk, N - p0);
         const int64_t c0 = cg * cper, c1 = std::min(g.C, c0 + cper);
         if (c0 >= c1) continue;
-        for (int64_t k = 0; k < KK; ++k) {
-          int32_t* I = idx.data() + k * 4 * kChunk;
-          T* Wt = wt.data() + k * 4 * kChunk;
-          const T* offy = offset + (2 * k) * N + p0;
-          const T* offx = offset + (2 * k + 1) * N + p0;
-          for (int64_t j = 0; j < np; ++j) {
-            const int64_t pos = p0 + j, oh = pos / g.OW, ow = pos - oh * g.OW;
-            const T y = T(g.base_y(k, oh)) + offy[j], x = T(g.base_x(k, ow)) + offx[j];
-            T w00 = 0, w01 = 0, w10 = 0, w11 = 0;
-            int64_t i00 = 0, i01 = 0, i10 = 0, i11 = 0;
-            if (!(y <= T(-1) || T(g.H) <= y || x <= T(-1) || T(g.W) <= x)) {
-              const int64_t y0 = static_cast<int64_t>(std::floor(y)), x0 = static_cast<int64_t>(std::floor(x));
-              const int64_t y1 = y0 + 1, x1 = x0 + 1;
-              const T ly = y - T(y0), lx = x - T(x0), hy = T(1) - ly, hx = T(1) - lx;
-              if (y0 >= 0 && x0 >= 0) w00 = hy * hx, i00 = y0 * g.W + x0;
-              if (y0 >= 0 && x1 <= g.W - 1) w01 = hy * lx, i01 = y0 * g.W + x1;
-              if (y1 <= g.H - 1 && x0 >= 0) w10 = ly * hx, i10 = y1 * g.W + x0;
-              if (y1 <= g.H - 1 && x1 <= g.W - 1) w11 = ly * lx, i11 = y1 * g.W + x1;
-            }
-            I[j] = static_cast<int32_t>(i00), I[kChunk + j] = static_cast<int32_t>(i01);
-            I[2 * kChunk + j] = static_cast<int32_t>(i10), I[3 * kChunk + j] = static_cast<int32_t>(i11);
-            Wt[j] = w00, Wt[kChunk + j] = w01, Wt[2 * kChunk + j] = w10, Wt[3 * kChunk + j] = w11;
-          }
-        }
-        for (int64_t c = c0; c < c1; ++c) {
-          const T* plane = im + c * HW;
-          for (int64_t k = 0; k < KK; ++k) {
-            const int32_t* I = idx.data() + k * 4 * kChunk;
-            const T* Wt = wt.data() + k * 4 * kChunk;
-            const T* m = mask ? mask + k * N + p0 : nullptr;
-            T* out = col + (c * KK + k) * N + p0;
-            for (int64_t j = 0; j < np; ++j) {
-              const T v = Wt[j] * plane[I[j]] + Wt[kChunk + j] * plane[I[kChunk + j]] +
-                          Wt[2 * kChunk + j] * plane[I[2 * kChunk + j]] + Wt[3 * kChunk + j] * plane[I[3 * kChunk + j]];
-              out[j] = m ? v * m[j] : v;
-            }
-          }
-        }
+        deform_tap_tables(g, offset, p0, np, kChunk, idx.data(), wt.data());
+        deform_gather(g, im, mask, p0, np, c0, c1, idx.data(), wt.data(), kChunk, col + p0, N);
       }
   }
 }
