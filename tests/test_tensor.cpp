@@ -278,6 +278,36 @@ TEST_CASE("deform_conv2d matches a naive deformable convolution on tiled and who
     }
 }
 
+// The inference variants with a Context (threads split the work) give the very values of the
+// plain kernels the autograd ops use: concat, nearest upsampling, and channel mean + max in one pass.
+TEST_CASE("threaded concat, upsample and channel_mean_max equal the plain kernels bit for bit", "[ops][forward]") {
+  for (int threads : {1, 2}) {
+    Context c(threads, 31);
+    const Tensor a = c.randn({2, 24, 50, 50}), b = c.randn({2, 40, 50, 50}), d = c.randn({2, 3, 50, 50});
+    for (int64_t axis : {1, 0, 3}) {
+      const Tensor bb = axis == 1 ? b : axis == 0 ? c.randn({5, 24, 50, 50}) : c.randn({2, 24, 50, 7});
+      const Tensor want = kernels::concat({a, bb}, axis), got = kernels::concat(c, {a, bb}, axis);
+      REQUIRE(want.shape() == got.shape());
+      CHECK(std::memcmp(want.raw_data(), got.raw_data(), want.numel() * 4) == 0);
+    }
+    const Tensor nc = kernels::concat({a, b.slice(1, 3, 20), d}, 1);  // a non-contiguous input
+    const Tensor ncg = kernels::concat(c, {a, b.slice(1, 3, 20), d}, 1);
+    CHECK(std::memcmp(nc.raw_data(), ncg.raw_data(), nc.numel() * 4) == 0);
+    for (int64_t s : {2, 3}) {
+      const Tensor u1 = kernels::upsample_nearest(a, s), u2 = kernels::upsample_nearest(c, a, s);
+      REQUIRE(u1.shape() == u2.shape());
+      CHECK(std::memcmp(u1.raw_data(), u2.raw_data(), u1.numel() * 4) == 0);
+    }
+    Tensor x = c.randn({2, 37, 33, 35});
+    x.data<float>()[5] = std::nanf("");  // NaN propagates into the max as in max()
+    const Tensor want = kernels::concat({kernels::mean(x, {1}, true), kernels::max(x, {1}, true)}, 1);
+    const Tensor got = kernels::channel_mean_max(c, x);
+    REQUIRE(got.shape() == Shape{2, 2, 33, 35});
+    CHECK(std::memcmp(want.raw_data(), got.raw_data(), want.numel() * 4) == 0);
+    CHECK(std::isnan(got.data<float>()[33 * 35 + 5]));  // image 0, max channel, position 5
+  }
+}
+
 TEST_CASE("elementwise forward values match the formulas", "[ops][forward]") {
   Context c;
   Tensor x = Tensor::from_data({5}, std::vector<double>{-3.0, -0.5, 0.0, 0.7, 40.0});

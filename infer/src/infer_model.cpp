@@ -133,7 +133,7 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
         break;
       }
       case NodeKind::SpatialAttn: {
-        Tensor v = k::concat({k::mean(in, {1}, true), k::max(in, {1}, true)}, 1);
+        Tensor v = k::channel_mean_max(ctx, in);  // = concat(mean over C, max over C), one parallel pass
         Tensor a = k::unary(ctx, k::conv2d(ctx, v, L.w, Tensor(), nn::Conv2dParams{}), nn::UnaryOp::Sigmoid);
         act[i] = k::binary(ctx, in, a, nn::BinaryOp::Mul);
         break;
@@ -141,11 +141,11 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
       case NodeKind::MaxPool:
         act[i] = k::max_pool2d(ctx, in, nn::Pool2dParams{{n.k, n.k}, {1, 1}, {n.p, n.p}});
         break;
-      case NodeKind::Upsample: act[i] = k::upsample_nearest(in, 2); break;
+      case NodeKind::Upsample: act[i] = k::upsample_nearest(ctx, in, 2); break;
       case NodeKind::Concat: {
         std::vector<Tensor> xs;
         for (int j : n.inputs) xs.push_back(act[j]);
-        act[i] = k::concat(xs, 1);
+        act[i] = k::concat(ctx, xs, 1);
         break;
       }
       case NodeKind::Add: act[i] = k::binary(ctx, act[n.inputs[0]], act[n.inputs[1]], nn::BinaryOp::Add); break;

@@ -65,17 +65,23 @@ Tensor mean(const Tensor& x, std::vector<int64_t> axes, bool keepdim);
 // Max over axes; when `argmax` is given it receives, for each output element, the flat index
 // into x (row-major) of the first maximum, which the backward pass routes the gradient to.
 Tensor max(const Tensor& x, std::vector<int64_t> axes, bool keepdim, std::vector<int64_t>* argmax = nullptr);
+// inp (B,C,H,W) -> (B,2,H,W): channel 0 the mean over C, channel 1 the max over C, in one pass
+// split over threads (spatial attention at inference); equal to concat(mean(x,{1}), max(x,{1})).
+Tensor channel_mean_max(Context& ctx, const Tensor& x);
 Tensor softmax(const Tensor& x, int64_t axis);
 Tensor log_softmax(const Tensor& x, int64_t axis);
 
 // ---- shape ------------------------------------------------------------------------------------
 Tensor concat(const std::vector<Tensor>& xs, int64_t axis);
+// The same, with the copies split over the Context's threads (inference: concats of large maps).
+Tensor concat(Context& ctx, const std::vector<Tensor>& xs, int64_t axis);
 // x (N, ...) -> rows x[index[i]] (len(index), ...)
 Tensor index_select(const Tensor& x, const std::vector<int64_t>& index);
 // gx (N, ...) with gx[index[i]] += gy[i]
 Tensor index_select_backward(const Tensor& gy, const Shape& x_shape, const std::vector<int64_t>& index);
 // inp (B,C,H,W) -> (B,C,H*s,W*s)
 Tensor upsample_nearest(const Tensor& x, int64_t scale);
+Tensor upsample_nearest(Context& ctx, const Tensor& x, int64_t scale);  // rows split over threads
 Tensor upsample_nearest_backward(const Tensor& gy, int64_t scale);
 
 // ---- pooling ------------------------------------------------------------------------------------

@@ -170,6 +170,47 @@ Tensor max(const Tensor& x, std::vector<int64_t> axes, bool keepdim, std::vector
   return y;
 }
 
+// Per image, the H*W positions in chunks over the threads; per chunk the channel planes are read
+// in order with the running sums (float64, as mean) and maxima (first maximum, NaN propagates, as
+// max) in small arrays: the same sums in the same order, so equal to mean / max bit for bit.
+Tensor channel_mean_max(Context& ctx, const Tensor& x_in) {
+  NN_CHECK(x_in.dim() == 4 && x_in.size(1) > 0, "channel_mean_max: expects (B,C,H,W) with C > 0, got " + x_in.str());
+  const Tensor x = x_in.contiguous();
+  const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
+  Tensor y = Tensor::empty({B, 2, x.size(2), x.size(3)}, x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    constexpr int64_t kChunk = 512;
+    const int64_t nchunks = (HW + kChunk - 1) / kChunk;
+    const T* px = x.data<T>();
+    T* py = y.data<T>();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) collapse(2) if (B * C * HW > 65536)
+    for (int64_t b = 0; b < B; ++b)
+      for (int64_t ch = 0; ch < nchunks; ++ch) {
+        const int64_t p0 = ch * kChunk, np = std::min(kChunk, HW - p0);
+        double acc[kChunk];
+        T best[kChunk];
+        const T* in = px + b * C * HW + p0;
+        for (int64_t j = 0; j < np; ++j) acc[j] = in[j], best[j] = in[j];
+        for (int64_t c = 1; c < C; ++c) {
+          const T* row = in + c * HW;
+          for (int64_t j = 0; j < np; ++j) {
+            const T v = row[j];
+            acc[j] += v;
+            if (v > best[j] || (std::isnan(v) && !std::isnan(best[j]))) best[j] = v;
+          }
+        }
+        T* mean_out = py + b * 2 * HW + p0;
+        T* max_out = mean_out + HW;
+        for (int64_t j = 0; j < np; ++j) {
+          mean_out[j] = static_cast<T>(acc[j] / static_cast<double>(C));
+          max_out[j] = best[j];
+        }
+      }
+  });
+  return y;
+}
+
 namespace {
 Tensor softmax_impl(const Tensor& x, int64_t axis, bool log) {
   const int64_t a = wrap_axis(axis, x.dim(), log ? "log_softmax" : "softmax");
