@@ -1,8 +1,9 @@
 // conv2d forward: per image and group, y_g (OC/G, OH*OW) = W_g (OC/G, C/G*KH*KW) x col.
 // 1x1 stride-1 unpadded convs skip im2col: the input plane already is the column matrix.
-// Other convs build the column matrix one tile of output positions at a time (about 256 KB, so it
-// is still in cache when the GEMM packs it) and the threads take whole tiles (im2col + GEMM each,
-// no barrier in between); a tile's result does not depend on the thread count. Outputs too small
+// The output is computed one tile of positions at a time (about 256 KB of columns, so they are
+// still in cache when the GEMM packs them), bias, GEMM and epilogue on the tile while it is in
+// cache, and the threads take whole tiles (no barrier in between); a tile's result does not depend
+// on the thread count. For 1x1 convs the tile's columns are the input itself. Outputs too small
 // for a tile per thread take the whole-matrix path with the GEMM split across threads.
 #ifdef _OPENMP
 #include <omp.h>
@@ -58,7 +59,6 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     ScratchScope scratch(ctx.scratch());
-    T* col = direct ? nullptr : scratch.alloc<T>(K * N);
     const T* px = x.data<T>();
     const T* pw = w.data<T>();
     T* py = y.data<T>();
@@ -69,8 +69,8 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     // at least two panels
     const int64_t tile_n = std::min(N, std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48));
     const int64_t ntiles = (N + tile_n - 1) / tile_n;
-    if (!direct && ntiles >= threads) {
-      T* bufs = scratch.alloc<T>(threads * K * tile_n);
+    if (ntiles >= threads) {
+      T* bufs = direct ? nullptr : scratch.alloc<T>(threads * K * tile_n);
       // Float weights are packed once per group for the GEMM kernel instead of once per tile.
       const int64_t packed_floats = std::is_same_v<T, float> ? PackedGemmA::floats(OCg, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
@@ -87,18 +87,20 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
 #ifdef _OPENMP
             tid = omp_get_thread_num();
 #endif
-            T* colt = bufs + tid * K * tile_n;
+            T* colbuf = direct ? nullptr : bufs + tid * K * tile_n;
 #pragma omp for schedule(static)
             for (int64_t t = 0; t < ntiles; ++t) {
               const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
-              im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, n0, nt, colt);
+              const T* colt = direct ? xin + n0 : colbuf;  // columns (K, nt), leading dimension ldb
+              const int64_t ldb = direct ? N : nt;
+              if (!direct) im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, n0, nt, colbuf);
               if (pb)
                 for (int64_t o = 0; o < OCg; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
               if constexpr (std::is_same_v<T, float>) {
-                if (wg) gemm_serial_packed_a(*wg, nt, colt, nt, pb ? 1.f : 0.f, yout + n0, N);
-                else gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, nt, pb ? T(1) : T(0), yout + n0, N);
+                if (wg) gemm_serial_packed_a(*wg, nt, colt, ldb, pb ? 1.f : 0.f, yout + n0, N);
+                else gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, ldb, pb ? T(1) : T(0), yout + n0, N);
               } else {
-                gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, nt, pb ? T(1) : T(0),
+                gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, ldb, pb ? T(1) : T(0),
                                yout + n0, N);
               }
               if (ep == ConvEpilogue::SiLU)
@@ -109,6 +111,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
       }
       return;
     }
+    T* col = direct ? nullptr : scratch.alloc<T>(K * N);
     for (int64_t b = 0; b < B; ++b)
       for (int64_t g = 0; g < G; ++g) {
         const T* xin = px + (b * C + g * Cg) * H * W;

@@ -86,8 +86,8 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
 #pragma omp for schedule(static)
           for (int64_t t = 0; t < ntiles; ++t) {
             const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
-            deform_tap_tables(g, ob, n0, nt, tile_n, idx.data(), wt.data());
-            deform_gather(g, xb, mb, n0, nt, 0, g.C, idx.data(), wt.data(), tile_n, colt, nt);
+            deform_tap_tables(g, ob, mb, n0, nt, tile_n, idx.data(), wt.data());
+            deform_gather(g, xb, nt, 0, g.C, idx.data(), wt.data(), tile_n, colt, nt);
             if (pb)
               for (int64_t o = 0; o < OC; ++o) std::fill_n(yb + o * N + n0, nt, pb[o]);
             if constexpr (std::is_same_v<T, float>) {

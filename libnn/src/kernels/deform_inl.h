@@ -61,23 +61,25 @@ struct DeformGeom {
 };
 
 // The sampling point of tap k at output pos is the same for every channel, so its four corner
-// indices and bilinear weights are computed once per chunk of positions (a table that stays in
-// L2) and then applied to all C planes: the floor / bounds work is done KK*N times, not C*KK*N.
-// Same arithmetic as deform_bilinear (weights hy*hx etc., the sum in the same order, then the mask):
-// equal results, except that a corner outside the image contributes weight 0 times an in-image
-// value rather than an exact 0 (differs only in the sign of an exact zero, or for a non-finite input).
+// indices and bilinear weights (times the mask) are computed once per chunk of positions (a table
+// that stays in L2) and then applied to all C planes: the floor / bounds work is done KK*N times,
+// not C*KK*N. The gather takes four channels per pass over the table, so each index and weight
+// is loaded once for four samples. Versus deform_bilinear(...) * mask the only difference is
+// rounding (the mask multiplies the four weights rather than their sum), and a corner outside the
+// image contributes weight 0 times an in-image value rather than an exact 0.
 //
 // Tables of positions [p0, p0+np) for all taps: tap k's corner c at I/Wt[(k*4 + c)*stride + j].
-// offset (2*KH*KW, OH*OW).
+// offset (2*KH*KW, OH*OW); mask (KH*KW, OH*OW) or nullptr.
 template <class T>
-void deform_tap_tables(const DeformGeom& g, const T* offset, int64_t p0, int64_t np, int64_t stride, int32_t* idx,
-                       T* wt) {
+void deform_tap_tables(const DeformGeom& g, const T* offset, const T* mask, int64_t p0, int64_t np, int64_t stride,
+                       int32_t* idx, T* wt) {
   const int64_t KK = g.KH * g.KW, N = g.OH * g.OW;
   for (int64_t k = 0; k < KK; ++k) {
     int32_t* I = idx + k * 4 * stride;
     T* Wt = wt + k * 4 * stride;
     const T* offy = offset + (2 * k) * N + p0;
     const T* offx = offset + (2 * k + 1) * N + p0;
+    const T* m = mask ? mask + k * N + p0 : nullptr;
     for (int64_t j = 0; j < np; ++j) {
       const int64_t pos = p0 + j, oh = pos / g.OW, ow = pos - oh * g.OW;
       const T y = T(g.base_y(k, oh)) + offy[j], x = T(g.base_x(k, ow)) + offx[j];
@@ -92,6 +94,7 @@ void deform_tap_tables(const DeformGeom& g, const T* offset, int64_t p0, int64_t
         if (y1 <= g.H - 1 && x0 >= 0) w10 = ly * hx, i10 = y1 * g.W + x0;
         if (y1 <= g.H - 1 && x1 <= g.W - 1) w11 = ly * lx, i11 = y1 * g.W + x1;
       }
+      if (m) w00 *= m[j], w01 *= m[j], w10 *= m[j], w11 *= m[j];
       I[j] = static_cast<int32_t>(i00), I[stride + j] = static_cast<int32_t>(i01);
       I[2 * stride + j] = static_cast<int32_t>(i10), I[3 * stride + j] = static_cast<int32_t>(i11);
       Wt[j] = w00, Wt[stride + j] = w01, Wt[2 * stride + j] = w10, Wt[3 * stride + j] = w11;
@@ -100,23 +103,43 @@ void deform_tap_tables(const DeformGeom& g, const T* offset, int64_t p0, int64_t
 }
 
 // Columns of positions [p0, p0+np) for channels [c0, c1) from the tables: row (c*KK + k) at
-// out + (c*KK + k) * ld, value = mask * sample. mask (KH*KW, OH*OW) or nullptr.
+// out + (c*KK + k) * ld.
 template <class T>
-void deform_gather(const DeformGeom& g, const T* im, const T* mask, int64_t p0, int64_t np, int64_t c0, int64_t c1,
-                   const int32_t* idx, const T* wt, int64_t stride, T* out, int64_t ld) {
-  const int64_t KK = g.KH * g.KW, N = g.OH * g.OW, HW = g.H * g.W;
-  for (int64_t c = c0; c < c1; ++c) {
+void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int64_t c1, const int32_t* idx,
+                   const T* wt, int64_t stride, T* out, int64_t ld) {
+  const int64_t KK = g.KH * g.KW, HW = g.H * g.W;
+  int64_t c = c0;
+  for (; c + 4 <= c1; c += 4) {
+    const T* p0 = im + c * HW;
+    const T* p1 = p0 + HW;
+    const T* p2 = p1 + HW;
+    const T* p3 = p2 + HW;
+    for (int64_t k = 0; k < KK; ++k) {
+      const int32_t* I = idx + k * 4 * stride;
+      const T* Wt = wt + k * 4 * stride;
+      T* o0 = out + (c * KK + k) * ld;
+      T* o1 = o0 + KK * ld;
+      T* o2 = o1 + KK * ld;
+      T* o3 = o2 + KK * ld;
+      for (int64_t j = 0; j < np; ++j) {
+        const int32_t a = I[j], b = I[stride + j], cc = I[2 * stride + j], d = I[3 * stride + j];
+        const T wa = Wt[j], wb = Wt[stride + j], wc = Wt[2 * stride + j], wd = Wt[3 * stride + j];
+        o0[j] = wa * p0[a] + wb * p0[b] + wc * p0[cc] + wd * p0[d];
+        o1[j] = wa * p1[a] + wb * p1[b] + wc * p1[cc] + wd * p1[d];
+        o2[j] = wa * p2[a] + wb * p2[b] + wc * p2[cc] + wd * p2[d];
+        o3[j] = wa * p3[a] + wb * p3[b] + wc * p3[cc] + wd * p3[d];
+      }
+    }
+  }
+  for (; c < c1; ++c) {
     const T* plane = im + c * HW;
     for (int64_t k = 0; k < KK; ++k) {
       const int32_t* I = idx + k * 4 * stride;
       const T* Wt = wt + k * 4 * stride;
-      const T* m = mask ? mask + k * N + p0 : nullptr;
       T* o = out + (c * KK + k) * ld;
-      for (int64_t j = 0; j < np; ++j) {
-        const T v = Wt[j] * plane[I[j]] + Wt[stride + j] * plane[I[stride + j]] +
-                    Wt[2 * stride + j] * plane[I[2 * stride + j]] + Wt[3 * stride + j] * plane[I[3 * stride + j]];
-        o[j] = m ? v * m[j] : v;
-      }
+      for (int64_t j = 0; j < np; ++j)
+        o[j] = Wt[j] * plane[I[j]] + Wt[stride + j] * plane[I[stride + j]] +
+               Wt[2 * stride + j] * plane[I[2 * stride + j]] + Wt[3 * stride + j] * plane[I[3 * stride + j]];
     }
   }
 }
@@ -142,8 +165,8 @@ void deform_im2col(Context& ctx, const DeformGeom& g, const T* im, const T* offs
         const int64_t p0 = ch * kChunk, np = std::min(kChunk, N - p0);
         const int64_t c0 = cg * cper, c1 = std::min(g.C, c0 + cper);
         if (c0 >= c1) continue;
-        deform_tap_tables(g, offset, p0, np, kChunk, idx.data(), wt.data());
-        deform_gather(g, im, mask, p0, np, c0, c1, idx.data(), wt.data(), kChunk, col + p0, N);
+        deform_tap_tables(g, offset, mask, p0, np, kChunk, idx.data(), wt.data());
+        deform_gather(g, im, np, c0, c1, idx.data(), wt.data(), kChunk, col + p0, N);
       }
   }
 }
