@@ -279,8 +279,9 @@ TEST_CASE("deform_conv2d matches a naive deformable convolution on tiled and who
 }
 
 // The inference variants with a Context (threads split the work) give the very values of the
-// plain kernels the autograd ops use: concat, nearest upsampling, and channel mean + max in one pass.
-TEST_CASE("threaded concat, upsample and channel_mean_max equal the plain kernels bit for bit", "[ops][forward]") {
+// plain kernels the autograd ops use: concat, nearest upsampling, channel mean + max in one pass,
+// and the spatial mean of channel attention.
+TEST_CASE("threaded concat, upsample, channel_mean_max and spatial_mean equal the plain kernels bit for bit", "[ops][forward]") {
   for (int threads : {1, 2}) {
     Context c(threads, 31);
     const Tensor a = c.randn({2, 24, 50, 50}), b = c.randn({2, 40, 50, 50}), d = c.randn({2, 3, 50, 50});
@@ -304,8 +305,29 @@ TEST_CASE("threaded concat, upsample and channel_mean_max equal the plain kernel
     const Tensor got = kernels::channel_mean_max(c, x);
     REQUIRE(got.shape() == Shape{2, 2, 33, 35});
     CHECK(std::memcmp(want.raw_data(), got.raw_data(), want.numel() * 4) == 0);
+    const Tensor sm = kernels::spatial_mean(c, x), sm_want = kernels::mean(x, {2, 3}, false);
+    REQUIRE(sm.shape() == Shape{2, 37});
+    CHECK(std::memcmp(sm.raw_data(), sm_want.raw_data(), sm.numel() * 4) == 0);
     CHECK(std::isnan(got.data<float>()[33 * 35 + 5]));  // image 0, max channel, position 5
   }
+}
+
+// max_pool2d without argmax at stride 1 (inference, SPPF) takes the separable two-pass path; its
+// values must be those of the windowed loop the training path (with argmax) runs.
+TEST_CASE("max_pool2d separable inference path equals the windowed loop", "[ops][forward]") {
+  struct Case { int64_t k, pad, H, W; };
+  const Case cases[] = {{5, 2, 20, 20}, {5, 2, 7, 3}, {3, 1, 9, 12}, {3, 0, 6, 5}, {1, 0, 4, 4}};
+  for (const Case& q : cases)
+    for (int threads : {1, 2}) {
+      Context c(threads, 41);
+      const Tensor x = c.randn({2, 5, q.H, q.W});
+      const Pool2dParams p{{q.k, q.k}, {1, 1}, {q.pad, q.pad}};
+      std::vector<int64_t> am;
+      const Tensor want = kernels::max_pool2d(c, x, p, &am), got = kernels::max_pool2d(c, x, p);
+      REQUIRE(want.shape() == got.shape());
+      INFO("k " << q.k << " pad " << q.pad << " " << q.H << "x" << q.W << ", threads " << threads);
+      CHECK(std::memcmp(want.raw_data(), got.raw_data(), want.numel() * 4) == 0);
+    }
 }
 
 TEST_CASE("elementwise forward values match the formulas", "[ops][forward]") {

@@ -127,7 +127,7 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
         break;
       }
       case NodeKind::ChannelAttn: {
-        Tensor g = k::mean(in, {2, 3}, false);
+        Tensor g = k::spatial_mean(ctx, in);  // = mean over H,W, planes split over threads
         Tensor s = k::unary(ctx, k::linear(ctx, g, L.fc_w, L.fc_b), nn::UnaryOp::Sigmoid);
         act[i] = k::binary(ctx, in, s.view({s.size(0), s.size(1), 1, 1}), nn::BinaryOp::Mul);
         break;

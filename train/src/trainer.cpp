@@ -98,7 +98,6 @@ std::string hms(double s) {
   return b;
 }
 
-nn::Tensor scalar64(double v) { return nn::Tensor::scalar(v, nn::DType::F64); }
 
 void write_text_atomic(const fs::path& path, const std::string& text) {
   const fs::path tmp = path.string() + ".tmp";

@@ -68,6 +68,9 @@ Tensor max(const Tensor& x, std::vector<int64_t> axes, bool keepdim, std::vector
 // inp (B,C,H,W) -> (B,2,H,W): channel 0 the mean over C, channel 1 the max over C, in one pass
 // split over threads (spatial attention at inference); equal to concat(mean(x,{1}), max(x,{1})).
 Tensor channel_mean_max(Context& ctx, const Tensor& x);
+// inp (B,C,H,W) -> (B,C), the mean over H,W with the planes split over threads (channel
+// attention at inference); equal to mean(x, {2,3}).
+Tensor spatial_mean(Context& ctx, const Tensor& x);
 Tensor softmax(const Tensor& x, int64_t axis);
 Tensor log_softmax(const Tensor& x, int64_t axis);
 

@@ -1,5 +1,7 @@
 // max_pool2d forward and backward. Padding reads as -inf (PyTorch semantics).
+#include <algorithm>
 #include <limits>
+#include <vector>
 
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
@@ -23,6 +25,41 @@ Tensor max_pool2d(Context& ctx, const Tensor& x_in, const Pool2dParams& p, std::
     using T = NN_TYPE(tag_T);
     const T* px = x.data<T>();
     T* py = y.data<T>();
+    if (!argmax && p.stride[0] == 1 && p.stride[1] == 1) {
+      // Inference (no argmax), stride 1 (SPPF): the window max is the max over rows of the max
+      // over columns, two passes of KH and KW compares instead of KH*KW per output. Same values
+      // as the loop below for finite inputs (a NaN may propagate differently).
+      const int64_t KH = p.kernel[0], KW = p.kernel[1], ph = p.padding[0], pw = p.padding[1];
+#pragma omp parallel num_threads(ctx.threads())
+      {
+        std::vector<T> rowmax(static_cast<size_t>(H * OW));
+#pragma omp for schedule(static)
+        for (int64_t bc = 0; bc < B * C; ++bc) {
+          const T* plane = px + bc * H * W;
+          for (int64_t h = 0; h < H; ++h) {
+            const T* in = plane + h * W;
+            T* rm = rowmax.data() + h * OW;
+            for (int64_t ow = 0; ow < OW; ++ow) {
+              const int64_t lo = std::max<int64_t>(0, ow - pw), hi = std::min<int64_t>(W, ow - pw + KW);
+              T best = in[lo];
+              for (int64_t iw = lo + 1; iw < hi; ++iw) best = in[iw] > best ? in[iw] : best;
+              rm[ow] = best;
+            }
+          }
+          T* out = py + bc * OH * OW;
+          for (int64_t oh = 0; oh < OH; ++oh) {
+            const int64_t lo = std::max<int64_t>(0, oh - ph), hi = std::min<int64_t>(H, oh - ph + KH);
+            T* o = out + oh * OW;
+            std::copy(rowmax.data() + lo * OW, rowmax.data() + (lo + 1) * OW, o);
+            for (int64_t ih = lo + 1; ih < hi; ++ih) {
+              const T* r = rowmax.data() + ih * OW;
+              for (int64_t ow = 0; ow < OW; ++ow) o[ow] = r[ow] > o[ow] ? r[ow] : o[ow];
+            }
+          }
+        }
+      }
+      return;
+    }
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static)
     for (int64_t bc = 0; bc < B * C; ++bc) {
       const T* plane = px + bc * H * W;

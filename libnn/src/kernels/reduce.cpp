@@ -170,6 +170,29 @@ Tensor max(const Tensor& x, std::vector<int64_t> axes, bool keepdim, std::vector
   return y;
 }
 
+// One plane per (image, channel), split over threads; the sum in float64 in memory order, as
+// mean's fast path for a reduction over the last axes, so the values are equal bit for bit.
+Tensor spatial_mean(Context& ctx, const Tensor& x_in) {
+  NN_CHECK(x_in.dim() == 4 && x_in.size(2) * x_in.size(3) > 0,
+           "spatial_mean: expects (B,C,H,W) with H*W > 0, got " + x_in.str());
+  const Tensor x = x_in.contiguous();
+  const int64_t BC = x.size(0) * x.size(1), HW = x.size(2) * x.size(3);
+  Tensor y = Tensor::empty({x.size(0), x.size(1)}, x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* px = x.data<T>();
+    T* py = y.data<T>();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (BC * HW > 65536)
+    for (int64_t i = 0; i < BC; ++i) {
+      double s = 0.0;
+      const T* in = px + i * HW;
+      for (int64_t j = 0; j < HW; ++j) s += in[j];
+      py[i] = static_cast<T>(s / static_cast<double>(HW));
+    }
+  });
+  return y;
+}
+
 // Per image, the H*W positions in chunks over the threads; per chunk the channel planes are read
 // in order with the running sums (float64, as mean) and maxima (first maximum, NaN propagates, as
 // max) in small arrays: the same sums in the same order, so equal to mean / max bit for bit.
