@@ -24,8 +24,8 @@ step() { echo; echo "== [$(( $(date +%s) - start )) s] $*"; }
 
 [[ -f "$WEIGHTS" ]] || { echo "main-job: weights $WEIGHTS not found" >&2; exit 1; }
 
-step "set-up (Debian packages; a no-op when present)"
-bash "$ROOT/scripts/setup.sh"
+step "set-up (the Debian packages the main job builds with; a no-op when present)"
+bash "$ROOT/scripts/setup.sh" --main
 
 step "build (Release, this machine's ISA): aerolite-synth, aerolite-infer, aerolite-warn-eval -> $BUILD_DIR"
 mkdir -p "$BUILD_DIR"

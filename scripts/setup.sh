@@ -2,6 +2,9 @@
 # Installs the Debian 12 packages AeroLite needs to build and test. A no-op when all are present.
 # Run as root (or with sudo available). Set AEROLITE_WITH_TORCH=1 to also install the PyTorch
 # reference tools (only needed to regenerate fixtures or run the PyTorch benchmark comparison).
+#   scripts/setup.sh          everything: the tools and the whole test suite (scripts/test.sh)
+#   scripts/setup.sh --main   only what the main job builds with (scripts/main-job.sh): a fresh
+#                             machine skips the test-only packages (cross compiler, qemu, GStreamer)
 set -euo pipefail
 
 PKGS=(
@@ -10,17 +13,25 @@ PKGS=(
   libomp-dev             # OpenMP runtime headers (GCC's libgomp ships with g++)
   nlohmann-json3-dev     # safetensors headers, configs
   libstb-dev             # image I/O for the lean inference build
-  catch2                 # unit tests (Catch2 v2)
   libopencv-dev          # video / camera I/O and drawing
   python3                # small test and report scripts (standard library only)
   libcurl4-openssl-dev   # webhook alerts
   libmosquitto-dev       # MQTT alerts
-  mosquitto mosquitto-clients   # broker and mosquitto_sub for the alerts integration test
-  python3-gi gir1.2-gstreamer-1.0 gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-base gstreamer1.0-plugins-good
-                         # the local RTSP server of the stream test (tests/stream/rtsp_server.py)
-  g++-aarch64-linux-gnu  # embedded build: aarch64 cross compiler (tests/embedded)
-  qemu-user              # qemu-aarch64 runs the aarch64 binary (tests/embedded)
 )
+case "${1:-}" in
+  --main) ;;
+  "")
+    PKGS+=(
+      catch2                 # unit tests (Catch2 v2)
+      mosquitto mosquitto-clients   # broker and mosquitto_sub for the alerts integration test
+      python3-gi gir1.2-gstreamer-1.0 gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-base gstreamer1.0-plugins-good
+                             # the local RTSP server of the stream test (tests/stream/rtsp_server.py)
+      g++-aarch64-linux-gnu  # embedded build: aarch64 cross compiler (tests/embedded)
+      qemu-user              # qemu-aarch64 runs the aarch64 binary (tests/embedded)
+    )
+    ;;
+  *) echo "usage: scripts/setup.sh [--main]" >&2; exit 2 ;;
+esac
 if [[ "${AEROLITE_WITH_TORCH:-0}" == "1" ]]; then
   # OpenBLAS: Debian's PyTorch otherwise runs its BLAS calls (torchvision's deformable conv, linear
   # layers) on the netlib reference BLAS, 5-12x slower: not the PyTorch a user would compare with.
