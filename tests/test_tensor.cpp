@@ -182,7 +182,9 @@ TEST_CASE("conv2d matches a naive convolution on tiled and whole-matrix paths", 
   const Case cases[] = {{1, 3, 70, 61, 8, 6, 6, 2, 2, 1, 1},    // the stem's shape (tiles of 2416 cols)
                         {2, 5, 67, 43, 7, 3, 3, 1, 1, 1, 1},    // N = 2881: two tiles, second mid-row
                         {1, 4, 50, 50, 6, 3, 3, 2, 3, 2, 2},    // pad > reach, dilation, groups
-                        {1, 64, 9, 9, 16, 3, 3, 1, 1, 1, 1}};   // K = 576: many small tiles of 64+
+                        {1, 64, 9, 9, 16, 3, 3, 1, 1, 1, 1},    // K = 576: many small tiles of 64+
+                        {1, 8, 41, 97, 16, 3, 3, 2, 1, 1, 1},   // stride 2, rows of 49: the vector stride-2 copy
+                        {1, 3, 64, 130, 8, 6, 6, 2, 2, 1, 1}};  // the stem's 6x6 s2 with runs of 33-65
   for (const Case& q : cases)
     for (int threads : {1, 2}) {
       Context c(threads, 11);
