@@ -179,12 +179,16 @@ TEST_CASE("conv2d is bitwise deterministic for a given thread count", "[conv2d][
 // paddings wider than the kernel reach, dilation, groups, bias, 1 and 2 threads.
 TEST_CASE("conv2d matches a naive convolution on tiled and whole-matrix paths", "[conv2d]") {
   struct Case { int64_t B, C, H, W, OC, KH, KW, s, pad, dil, groups; };
-  const Case cases[] = {{1, 3, 70, 61, 8, 6, 6, 2, 2, 1, 1},    // the stem's shape (tiles of 2416 cols)
-                        {2, 5, 67, 43, 7, 3, 3, 1, 1, 1, 1},    // N = 2881: two tiles, second mid-row
+  const Case cases[] = {{1, 3, 70, 61, 8, 6, 6, 2, 2, 1, 1},    // the stem's 6x6 s2 (2 tiles of 576 columns)
+                        {2, 5, 67, 43, 7, 3, 3, 1, 1, 1, 1},    // N = 2881: 3 tiles, mid-row starts, a 1-column last tile
                         {1, 4, 50, 50, 6, 3, 3, 2, 3, 2, 2},    // pad > reach, dilation, groups
-                        {1, 64, 9, 9, 16, 3, 3, 1, 1, 1, 1},    // K = 576: many small tiles of 64+
-                        {1, 8, 41, 97, 16, 3, 3, 2, 1, 1, 1},   // stride 2, rows of 49: the vector stride-2 copy
-                        {1, 3, 64, 130, 8, 6, 6, 2, 2, 1, 1}};  // the stem's 6x6 s2 with runs of 33-65
+                        {1, 64, 9, 9, 16, 3, 3, 1, 1, 1, 1},    // K = 576, N = 81: the whole-matrix path
+                        {1, 64, 20, 20, 16, 3, 3, 1, 1, 1, 1},  // K = 576: 5 tiles of 96
+                        {1, 8, 41, 97, 16, 3, 3, 2, 1, 1, 1},   // stride 2, rows of 49
+                        {1, 3, 64, 130, 8, 6, 6, 2, 2, 1, 1},   // the stem's 6x6 s2 with rows of 65
+                        {1, 32, 40, 40, 32, 3, 3, 1, 1, 1, 1},  // 9 tiles over 2 threads (above the parallel threshold)
+                        {1, 16, 70, 70, 24, 1, 1, 1, 0, 1, 1},  // 1x1: tiled with the input as columns (ldb = N), 2 tiles
+                        {1, 16, 100, 100, 32, 1, 1, 1, 0, 1, 2}};  // grouped 1x1, 2 tiles per group, parallel
   for (const Case& q : cases)
     for (int threads : {1, 2}) {
       Context c(threads, 11);
@@ -228,6 +232,7 @@ TEST_CASE("conv2d matches a naive convolution on tiled and whole-matrix paths", 
 TEST_CASE("deform_conv2d matches a naive deformable convolution on tiled and whole-matrix paths", "[deform_conv2d]") {
   struct Case { int64_t B, C, H, W, OC, s; bool mask, silu; };
   const Case cases[] = {{2, 32, 41, 37, 8, 1, true, false},   // K 288: tiles of 192 positions, mid-row starts
+                        {1, 18, 40, 40, 8, 1, true, true},    // C 18: the gather's 4-channel blocks and 2 left over
                         {1, 16, 60, 60, 16, 2, false, true},  // stride 2, no mask, SiLU epilogue
                         {1, 16, 30, 30, 8, 2, true, true}};   // one tile: the whole-matrix path
   auto bilinear = [](const float* plane, int64_t H, int64_t W, double y, double x) {
@@ -303,6 +308,7 @@ TEST_CASE("threaded concat, upsample, channel_mean_max and spatial_mean equal th
     }
     Tensor x = c.randn({2, 37, 33, 35});
     x.data<float>()[5] = std::nanf("");  // NaN propagates into the max as in max()
+    for (int64_t ch = 0; ch < 37; ++ch) x.data<float>()[(37 + ch) * 33 * 35 + 7] = -0.0f;  // image 1, position 7: mean +0
     const Tensor want = kernels::concat({kernels::mean(x, {1}, true), kernels::max(x, {1}, true)}, 1);
     const Tensor got = kernels::channel_mean_max(c, x);
     REQUIRE(got.shape() == Shape{2, 2, 33, 35});
@@ -329,6 +335,25 @@ TEST_CASE("max_pool2d separable inference path equals the windowed loop", "[ops]
       REQUIRE(want.shape() == got.shape());
       INFO("k " << q.k << " pad " << q.pad << " " << q.H << "x" << q.W << ", threads " << threads);
       CHECK(std::memcmp(want.raw_data(), got.raw_data(), want.numel() * 4) == 0);
+    }
+}
+
+// A NaN sampling offset (a diverged training run) samples nothing: zero, never an index made from
+// floor(NaN). Tiled path (1 and 2 threads) and whole-matrix path.
+TEST_CASE("deform_conv2d with NaN offsets reads no memory outside the input", "[deform_conv2d]") {
+  for (int64_t H : {40, 10})
+    for (int threads : {1, 2}) {
+      Context c(threads, 5);
+      const Tensor x = c.randn({1, 8, H, H}), w = c.randn({4, 8, 3, 3}), bias = c.randn({4});
+      Tensor off = c.uniform({1, 18, H, H}, -1, 1);
+      for (int64_t i = 0; i < off.numel(); ++i) off.data<float>()[i] = std::nanf("");
+      DeformConv2dParams p;
+      p.padding = {1, 1};
+      const Tensor y = kernels::deform_conv2d(c, x, off, Tensor(), w, bias, p);
+      bool all_bias = true;
+      for (int64_t o = 0; o < 4; ++o)
+        for (int64_t i = 0; i < H * H; ++i) all_bias = all_bias && y.data<float>()[o * H * H + i] == bias.data<float>()[o];
+      CHECK(all_bias);
     }
 }
 

@@ -102,14 +102,19 @@ NN_AVX512 inline void micro_kernel(int64_t kc, const float* Ap, const float* Bp,
   }
 }
 
+// Per-thread B packing buffer, kept between calls (no allocation in the hot loop); one per thread
+// for every instantiation of sgemm_blocked.
+std::vector<float>& packing_buffer_b() {
+  thread_local std::vector<float> buf(static_cast<size_t>(((NC + NR - 1) / NR) * NR * KC));
+  return buf;
+}
+
 // The blocked loop over C. a_block(k0, kc, i0, mc) returns the packed MR-row panels of rows
 // [i0, i0+mc) and columns [k0, k0+kc) of op(A) (panel ir at offset ir * kc).
 template <class ABlock>
 NN_AVX512 inline void sgemm_blocked(int64_t M, int64_t N, int64_t K, ABlock&& a_block, bool tb, const float* B,
                                     int64_t ldb, float* C, int64_t ldc) {
-  // Per-thread packing buffer, kept between calls (no allocation in the hot loop).
-  thread_local std::vector<float> bufB;
-  bufB.resize(static_cast<size_t>(((NC + NR - 1) / NR) * NR * KC));
+  std::vector<float>& bufB = packing_buffer_b();
   alignas(64) float edge[MR * NR];
   for (int64_t j0 = 0; j0 < N; j0 += NC) {
     const int64_t nc = std::min(NC, N - j0);

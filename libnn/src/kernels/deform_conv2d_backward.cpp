@@ -62,7 +62,7 @@ DeformConv2dGrads deform_conv2d_backward(Context& ctx, const Tensor& x_in, const
         const int64_t y1 = y0 + 1, x1 = x0 + 1;
         const bool vy0 = y0 >= 0 && y0 < g.H, vy1 = y1 >= 0 && y1 < g.H, vx0 = x0 >= 0 && x0 < g.W,
                    vx1 = x1 >= 0 && x1 < g.W;
-        const bool inside = !(yy <= T(-1) || T(g.H) <= yy || xx <= T(-1) || T(g.W) <= xx);
+        const bool inside = deform_in_range(g.H, g.W, yy, xx);
         flags[kp] = static_cast<uint8_t>((vy0 && vx0) | (vy0 && vx1) << 1 | (vy1 && vx0) << 2 | (vy1 && vx1) << 3 |
                                          inside << 4);
         int32_t* I = idx.data() + 4 * kp;

@@ -10,10 +10,17 @@
 
 namespace nn::kernels {
 
+// True when (y,x) is close enough to plane (H,W) for a bilinear sample; false outside and for a
+// NaN coordinate (written positively so that NaN fails it: floor(NaN) would make garbage indices).
+template <class T>
+inline bool deform_in_range(int64_t H, int64_t W, T y, T x) {
+  return y > T(-1) && y < T(H) && x > T(-1) && x < T(W);
+}
+
 // Bilinear sample of plane (H,W) at (y,x); zero outside (torchvision's bilinear_interpolate).
 template <class T>
 inline T deform_bilinear(const T* plane, int64_t H, int64_t W, T y, T x) {
-  if (y <= T(-1) || T(H) <= y || x <= T(-1) || T(W) <= x) return T(0);
+  if (!deform_in_range(H, W, y, x)) return T(0);
   const int64_t y0 = static_cast<int64_t>(std::floor(y)), x0 = static_cast<int64_t>(std::floor(x));
   const int64_t y1 = y0 + 1, x1 = x0 + 1;
   const T ly = y - T(y0), lx = x - T(x0), hy = T(1) - ly, hx = T(1) - lx;
@@ -42,7 +49,7 @@ inline void deform_bilinear_grad_coord(const T* plane, int64_t H, int64_t W, T y
 // plane (H,W) += g * bilinear weights at (y,x): the adjoint of deform_bilinear.
 template <class T>
 inline void deform_bilinear_scatter(T* plane, int64_t H, int64_t W, T y, T x, T g) {
-  if (y <= T(-1) || T(H) <= y || x <= T(-1) || T(W) <= x) return;
+  if (!deform_in_range(H, W, y, x)) return;
   const int64_t y0 = static_cast<int64_t>(std::floor(y)), x0 = static_cast<int64_t>(std::floor(x));
   const int64_t y1 = y0 + 1, x1 = x0 + 1;
   const T ly = y - T(y0), lx = x - T(x0), hy = T(1) - ly, hx = T(1) - lx;
@@ -66,7 +73,8 @@ struct DeformGeom {
 // not C*KK*N. The gather takes four channels per pass over the table, so each index and weight
 // is loaded once for four samples. Versus deform_bilinear(...) * mask the only difference is
 // rounding (the mask multiplies the four weights rather than their sum), and a corner outside the
-// image contributes weight 0 times an in-image value rather than an exact 0.
+// image contributes weight 0 times pixel (0,0) rather than an exact 0 (differs only in the sign of
+// an exact zero, or when that pixel is not finite).
 //
 // Tables of positions [p0, p0+np) for all taps: tap k's corner c at I/Wt[(k*4 + c)*stride + j].
 // offset (2*KH*KW, OH*OW); mask (KH*KW, OH*OW) or nullptr.
@@ -85,7 +93,7 @@ void deform_tap_tables(const DeformGeom& g, const T* offset, const T* mask, int6
       const T y = T(g.base_y(k, oh)) + offy[j], x = T(g.base_x(k, ow)) + offx[j];
       T w00 = 0, w01 = 0, w10 = 0, w11 = 0;
       int64_t i00 = 0, i01 = 0, i10 = 0, i11 = 0;
-      if (!(y <= T(-1) || T(g.H) <= y || x <= T(-1) || T(g.W) <= x)) {
+      if (deform_in_range(g.H, g.W, y, x)) {
         const int64_t y0 = static_cast<int64_t>(std::floor(y)), x0 = static_cast<int64_t>(std::floor(x));
         const int64_t y1 = y0 + 1, x1 = x0 + 1;
         const T ly = y - T(y0), lx = x - T(x0), hy = T(1) - ly, hx = T(1) - lx;

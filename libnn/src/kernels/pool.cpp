@@ -12,6 +12,8 @@ static int64_t pool_out(int64_t in, int64_t k, int64_t s, int64_t p) { return (i
 
 Tensor max_pool2d(Context& ctx, const Tensor& x_in, const Pool2dParams& p, std::vector<int64_t>* argmax) {
   NN_CHECK(x_in.dim() == 4, "max_pool2d: expects (B,C,H,W), got " + x_in.str());
+  NN_CHECK(p.kernel[0] >= 1 && p.kernel[1] >= 1 && p.stride[0] >= 1 && p.stride[1] >= 1,
+           "max_pool2d: kernel and stride must be >= 1");
   NN_CHECK(p.padding[0] * 2 <= p.kernel[0] && p.padding[1] * 2 <= p.kernel[1],
            "max_pool2d: padding must be at most half the kernel");
   Tensor x = x_in.contiguous();
@@ -25,7 +27,7 @@ Tensor max_pool2d(Context& ctx, const Tensor& x_in, const Pool2dParams& p, std::
     using T = NN_TYPE(tag_T);
     const T* px = x.data<T>();
     T* py = y.data<T>();
-    if (!argmax && p.stride[0] == 1 && p.stride[1] == 1) {
+    if (!argmax && p.stride[0] == 1 && p.stride[1] == 1 && H > 0 && W > 0) {
       // Inference (no argmax), stride 1 (SPPF): the window max is the max over rows of the max
       // over columns, two passes of KH and KW compares instead of KH*KW per output. Same values
       // as the loop below for finite inputs (a NaN may propagate differently).

@@ -214,7 +214,7 @@ Tensor channel_mean_max(Context& ctx, const Tensor& x_in) {
         double acc[kChunk];
         T best[kChunk];
         const T* in = px + b * C * HW + p0;
-        for (int64_t j = 0; j < np; ++j) acc[j] = in[j], best[j] = in[j];
+        for (int64_t j = 0; j < np; ++j) acc[j] = 0.0 + in[j], best[j] = in[j];  // 0.0 + : -0.0 sums to +0, as in mean
         for (int64_t c = 1; c < C; ++c) {
           const T* row = in + c * HW;
           for (int64_t j = 0; j < np; ++j) {
