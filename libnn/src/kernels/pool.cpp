@@ -30,9 +30,10 @@ Tensor max_pool2d(Context& ctx, const Tensor& x_in, const Pool2dParams& p, std::
     if (!argmax && p.stride[0] == 1 && p.stride[1] == 1 && H > 0 && W > 0) {
       // Inference (no argmax), stride 1 (SPPF): the window max is the max over rows of the max
       // over columns, two passes of KH and KW compares instead of KH*KW per output. Same values
-      // as the loop below for finite inputs (a NaN may propagate differently).
+      // as the loop below for finite inputs (a NaN may propagate differently). Threads only for
+      // big inputs: at SPPF's 20x20 maps a second thread costs more than it saves.
       const int64_t KH = p.kernel[0], KW = p.kernel[1], ph = p.padding[0], pw = p.padding[1];
-#pragma omp parallel num_threads(ctx.threads())
+#pragma omp parallel num_threads(ctx.threads()) if (B * C * H * W >= (1 << 18))
       {
         std::vector<T> rowmax(static_cast<size_t>(H * OW));
 #pragma omp for schedule(static)
