@@ -194,8 +194,9 @@ JOURNAL="$WORK/journal4.jsonl"
   >"$WORK/driver4.out" 2>"$WORK/driver4.err" &
 DRIVER_PID=$!
 BACKGROUND+=("$DRIVER_PID")
-python3 - "$JOURNAL" "$N" <<'EOF' ||
-  fail "phase 4: the journal never showed $N webhook alerts delivered and $N MQTT alerts pending"
+# (the "|| fail" must stay on the line of the here-document operator: on the next line it would
+# be read as the first line of the Python program, which then fails at once and the wait never runs)
+python3 - "$JOURNAL" "$N" <<'EOF' || fail "phase 4: the journal never showed $N webhook alerts delivered and $N MQTT alerts pending"
 import json, sys, time
 path, n = sys.argv[1], int(sys.argv[2])
 def pending():
