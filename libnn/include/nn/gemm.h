@@ -26,12 +26,10 @@ void gemm_serial(bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, T 
 // where the packed kernel does not run (no AVX-512); gemm_serial_packed_a then uses A as stored.
 class PackedGemmA {
  public:
-  // Holds a pointer to A: A must outlive this object and stay unchanged.
+  // Holds a pointer to A: A must outlive this object and stay unchanged. storage: floats(M, K)
+  // floats, or nullptr (nothing packed: the products use A as stored).
   PackedGemmA(bool trans_a, int64_t M, int64_t K, const float* A, int64_t lda, float* storage);
   static int64_t floats(int64_t M, int64_t K);  // storage needed; 0: nothing is packed
-  bool trans_a() const { return ta_; }
-  int64_t rows() const { return M_; }
-  int64_t depth() const { return K_; }
 
  private:
   friend void gemm_serial_packed_a(const PackedGemmA&, int64_t, const float*, int64_t, float, float*, int64_t);

@@ -75,9 +75,8 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
       const int64_t packed_floats = std::is_same_v<T, float> ? PackedGemmA::floats(OCg, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       for (int64_t g = 0; g < G; ++g) {
-        std::optional<PackedGemmA> wg;
-        if constexpr (std::is_same_v<T, float>)
-          if (packed_w) wg.emplace(false, OCg, K, pw + g * OCg * K, K, packed_w);
+        std::optional<PackedGemmA> wg;  // float: packed (or, without the packed kernel, A as stored)
+        if constexpr (std::is_same_v<T, float>) wg.emplace(false, OCg, K, pw + g * OCg * K, K, packed_w);
         for (int64_t b = 0; b < B; ++b) {
           const T* xin = px + (b * C + g * Cg) * H * W;
           T* yout = py + (b * OC + g * OCg) * N;
@@ -96,13 +95,11 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
               if (!direct) im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, n0, nt, colbuf);
               if (pb)
                 for (int64_t o = 0; o < OCg; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
-              if constexpr (std::is_same_v<T, float>) {
-                if (wg) gemm_serial_packed_a(*wg, nt, colt, ldb, pb ? 1.f : 0.f, yout + n0, N);
-                else gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, ldb, pb ? T(1) : T(0), yout + n0, N);
-              } else {
+              if constexpr (std::is_same_v<T, float>)
+                gemm_serial_packed_a(*wg, nt, colt, ldb, pb ? 1.f : 0.f, yout + n0, N);
+              else
                 gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, ldb, pb ? T(1) : T(0),
                                yout + n0, N);
-              }
               if (ep == ConvEpilogue::SiLU)
                 for (int64_t o = 0; o < OCg; ++o) silu_inplace(yout + o * N + n0, nt);
             }

@@ -66,9 +66,8 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
       T* bufs = scratch.alloc<T>(threads * K * tile_n);
       const int64_t packed_floats = std::is_same_v<T, float> ? PackedGemmA::floats(OC, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
-      std::optional<PackedGemmA> wp;
-      if constexpr (std::is_same_v<T, float>)
-        if (packed_w) wp.emplace(false, OC, K, w.data<float>(), K, packed_w);
+      std::optional<PackedGemmA> wp;  // float: packed (or, without the packed kernel, A as stored)
+      if constexpr (std::is_same_v<T, float>) wp.emplace(false, OC, K, w.data<float>(), K, packed_w);
       for (int64_t b = 0; b < B; ++b) {
         const T* xb = x.data<T>() + b * g.C * g.H * g.W;
         const T* ob = off.data<T>() + b * 2 * KK * N;
@@ -90,12 +89,10 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
             deform_gather(g, xb, nt, 0, g.C, idx.data(), wt.data(), tile_n, colt, nt);
             if (pb)
               for (int64_t o = 0; o < OC; ++o) std::fill_n(yb + o * N + n0, nt, pb[o]);
-            if constexpr (std::is_same_v<T, float>) {
-              if (wp) gemm_serial_packed_a(*wp, nt, colt, nt, pb ? 1.f : 0.f, yb + n0, N);
-              else gemm_serial<T>(false, false, OC, nt, K, T(1), w.data<T>(), K, colt, nt, pb ? T(1) : T(0), yb + n0, N);
-            } else {
+            if constexpr (std::is_same_v<T, float>)
+              gemm_serial_packed_a(*wp, nt, colt, nt, pb ? 1.f : 0.f, yb + n0, N);
+            else
               gemm_serial<T>(false, false, OC, nt, K, T(1), w.data<T>(), K, colt, nt, pb ? T(1) : T(0), yb + n0, N);
-            }
             if (ep == ConvEpilogue::SiLU)
               for (int64_t o = 0; o < OC; ++o) silu_inplace(yb + o * N + n0, nt);
           }
