@@ -3,6 +3,8 @@
 //   {"task":"infer","imgsz":640,"batch":1,"threads":2,"ms_per_iter":...,"img_per_s":...,"peak_rss_mb":...}
 //   aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG] [--weights W]
 //   aerolite-bench peak [--threads T]      measured FP32 FMA peak: {"task":"peak","gflops":...}
+//   aerolite-bench infer --profile ...     also a table per layer kind (best time of each graph node
+//                                          over the iterations, its GFLOP/s and share of the FMA peak)
 // The infer/train line also carries the model's floating-point work per iteration (gflop_per_iter,
 // conv_gflop_per_iter: the convolutions alone, deformable included) and the rate achieved on it.
 #include <sys/resource.h>
@@ -30,8 +32,79 @@ void usage(std::FILE* f) {
   std::fprintf(f,
                "usage: aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG] [--weights W]\n"
                "       aerolite-bench peak [--threads T]\n"
-               "  --weights W  safetensors weights of the --cfg model (default: seeded random init)\n");
+               "  --weights W  safetensors weights of the --cfg model (default: seeded random init)\n"
+               "  --profile    infer only: a Markdown table of the time per layer kind (best of the iterations per\n"
+               "               graph node), GFLOP/s and %% of the measured FMA peak, before the JSON line\n"
+               "  --unfused    infer only: without the load-time weight packing and layer fusions (InferOptions::\n"
+               "               fuse_layers = false), to measure what they bring\n");
 }
+// The layer kinds of the profile table: convs by kernel and stride, the rest by node kind.
+std::string profile_kind(const Node& n) {
+  switch (n.kind) {
+    case NodeKind::ConvBnAct:
+      return "conv " + std::to_string(n.k) + "x" + std::to_string(n.k) + " s" + std::to_string(n.s) + " + SiLU";
+    case NodeKind::ConvBias: return "head conv 1x1 + bias";
+    case NodeKind::DeformBnAct: return "deformable conv (offsets, sampling, GEMM)";
+    case NodeKind::ChannelAttn: return "channel attention";
+    case NodeKind::SpatialAttn: return "spatial attention";
+    case NodeKind::MaxPool: return "max pool (SPPF)";
+    case NodeKind::Upsample:
+    case NodeKind::Concat:
+    case NodeKind::Add: return "upsample / concat / add";
+    case NodeKind::Input: break;
+  }
+  return "input";
+}
+
+// best_ms: per graph node, the best time over the iterations.
+void print_profile(const Graph& g, const std::vector<nn::Shape>& shapes, const std::vector<double>& best_ms,
+                   const std::vector<double>& flops, double peak_gflops, int threads) {
+  struct Row {
+    std::string kind;
+    int nodes = 0;
+    double ms = 0, gflop = 0;
+  };
+  std::vector<Row> rows;
+  double total_ms = 0, total_gflop = 0;
+  for (size_t i = 0; i < g.nodes.size(); ++i) {
+    if (g.nodes[i].kind == NodeKind::Input) continue;
+    const std::string kind = profile_kind(g.nodes[i]);
+    auto it = std::find_if(rows.begin(), rows.end(), [&](const Row& r) { return r.kind == kind; });
+    if (it == rows.end()) it = rows.insert(rows.end(), Row{kind});
+    it->nodes += 1, it->ms += best_ms[i], it->gflop += flops[i] * 1e-9;
+    total_ms += best_ms[i], total_gflop += flops[i] * 1e-9;
+  }
+  std::sort(rows.begin(), rows.end(), [](const Row& a, const Row& b) { return a.ms > b.ms; });
+  std::printf("\nProfile, %d thread%s (best time of each graph node over the iterations; FMA peak %.1f GFLOP/s):\n\n",
+              threads, threads == 1 ? "" : "s", peak_gflops);
+  std::printf("| layer kind | nodes | ms | %% of time | GFLOP | GFLOP/s | %% FMA peak |\n|---|---:|---:|---:|---:|---:|---:|\n");
+  for (const Row& r : rows)
+    std::printf("| %s | %d | %.2f | %.1f %% | %.3f | %.1f | %.1f %% |\n", r.kind.c_str(), r.nodes, r.ms,
+                100.0 * r.ms / total_ms, r.gflop, r.ms > 0 ? r.gflop / (r.ms * 1e-3) : 0.0,
+                r.ms > 0 ? 100.0 * r.gflop / (r.ms * 1e-3) / peak_gflops : 0.0);
+  std::printf("| **all** | %zu | %.2f | 100 %% | %.3f | %.1f | %.1f %% |\n\n", g.nodes.size() - 1, total_ms, total_gflop,
+              total_gflop / (total_ms * 1e-3), 100.0 * total_gflop / (total_ms * 1e-3) / peak_gflops);
+  // The slowest nodes, with their shapes: where a kernel falls short of the peak.
+  std::vector<size_t> order;
+  for (size_t i = 1; i < g.nodes.size(); ++i) order.push_back(i);
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return best_ms[a] > best_ms[b]; });
+  order.resize(std::min<size_t>(order.size(), 200));
+  std::printf("The 20 slowest nodes:\n\n| node | kind | input -> output | ms | GFLOP/s | %% FMA peak |\n|---|---|---|---:|---:|---:|\n");
+  auto shape_str = [](const nn::Shape& s) {
+    std::string r;
+    for (size_t d = 1; d < s.size(); ++d) r += (d > 1 ? "x" : "") + std::to_string(s[d]);
+    return r;
+  };
+  for (size_t i : order) {
+    const Node& n = g.nodes[i];
+    const double gf = flops[i] * 1e-9 / (best_ms[i] * 1e-3);
+    std::printf("| %s | %s | %s -> %s | %.2f | %.1f | %.1f %% |\n", n.name.c_str(), profile_kind(n).c_str(),
+                shape_str(shapes[n.inputs.empty() ? 0 : n.inputs[0]]).c_str(), shape_str(shapes[i]).c_str(), best_ms[i],
+                gf, 100.0 * gf / peak_gflops);
+  }
+  std::printf("\n");
+}
+
 double peak_rss_mb() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
@@ -57,9 +130,14 @@ int main(int argc, char** argv) {
     return 2;
   }
   int imgsz = task == "infer" ? 640 : 320, batch = task == "infer" ? 1 : 8, threads = 2, iters = 5;
+  bool profile = false, unfused = false;
   std::string cfg_path = std::string(AEROLITE_SOURCE_DIR) + "/models/aerolite-mdnet.json", weights_path;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
+    if (a == "--profile" || a == "--unfused") {
+      (a == "--profile" ? profile : unfused) = true;
+      continue;
+    }
     if (i + 1 >= argc) {
       usage(stderr);
       return 2;
@@ -79,6 +157,8 @@ int main(int argc, char** argv) {
   }
   try {
     if (threads < 1) throw nn::Error("--threads must be >= 1");
+    if (iters < 1) throw nn::Error("--iters must be >= 1");
+    if ((profile || unfused) && task != "infer") throw nn::Error("--profile and --unfused are for the infer task only");
     if (task == "peak") {
       const bench::FmaPeak p = bench::measure_fma_peak(threads);
       std::printf("{\"task\":\"peak\",\"threads\":%d,\"isa\":\"%s\",\"lanes\":%d,\"gflops\":%.1f}\n", threads, p.isa,
@@ -94,9 +174,9 @@ int main(int argc, char** argv) {
     // Work per iteration from the graph's own count (forward); a training step is counted as 3x the
     // forward (input and weight gradients each cost about one forward), as is usual.
     double gflop = 0, conv_gflop = 0;
+    const std::vector<nn::Shape> shapes = g.infer_shapes(batch, imgsz, imgsz);
+    const std::vector<double> fl = g.node_flops(shapes);
     {
-      const auto shapes = g.infer_shapes(batch, imgsz, imgsz);
-      const auto fl = g.node_flops(shapes);
       for (size_t i = 0; i < g.nodes.size(); ++i) {
         gflop += fl[i] * 1e-9;
         const NodeKind k = g.nodes[i].kind;
@@ -107,14 +187,21 @@ int main(int argc, char** argv) {
     const nn::Tensor x = ctx.uniform({batch, 3, imgsz, imgsz}, 0, 1);
     std::vector<double> times;
     if (task == "infer") {
-      InferModel m(g, w);
+      InferOptions io;
+      io.fuse_layers = !unfused;
+      InferModel m(g, w, io);
+      std::vector<double> node_ms, best_ms(g.nodes.size(), 1e300);
       for (int it = 0; it < iters + 1; ++it) {
         const auto t0 = std::chrono::steady_clock::now();
-        m.run(ctx, x);
+        m.run(ctx, x, profile ? &node_ms : nullptr);
         const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-        if (it) times.push_back(ms);  // the first run is warm-up
+        if (it) {  // the first run is warm-up
+          times.push_back(ms);
+          for (size_t i = 0; i < node_ms.size(); ++i) best_ms[i] = std::min(best_ms[i], node_ms[i]);
+        }
         std::fprintf(stderr, "iter %d: %.1f ms\n", it, ms);
       }
+      if (profile) print_profile(g, shapes, best_ms, fl, bench::measure_fma_peak(threads).gflops, threads);
     } else {
       TrainModel m(g, w);
       std::vector<nn::Var> ps;

@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include <catch2/catch.hpp>
+#include <cstring>
 
 #include "test_util.h"
 #include <algorithm>
@@ -173,6 +174,43 @@ TEST_CASE("fused-BN inference equals unfused inference and the training executor
       auto v = b[i].to_vector();
       CHECK(*std::max_element(v.begin(), v.end()) - *std::min_element(v.begin(), v.end()) > 1e-2);
     }
+  }
+}
+
+// The load-time packing and the shortcut adds fused into conv epilogues (InferOptions::fuse_layers)
+// change nothing: the outputs equal the one-kernel-per-node executor bit for bit, with and without
+// DCN, batch 2, 2 threads; a requested intermediate conv output stays the conv's own output (its
+// add is then not fused).
+TEST_CASE("inference layer fusions equal the one-kernel-per-node executor bit for bit", "[model][infer]") {
+  nn::GradContext ctx(2, 12);
+  for (bool dcn : {true, false}) {
+    ModelConfig cfg = small_config();
+    cfg.dcn = dcn;
+    Graph g = build_graph(cfg);
+    Weights w = lively_weights(g, ctx);
+    nn::Tensor x = ctx.uniform({2, 3, 96, 64}, 0, 1);
+    InferOptions plain;
+    plain.fuse_layers = false;
+    InferModel fused(g, w), reference(g, w, plain);
+    CHECK(fused.fused_adds() > 0);
+    CHECK(reference.fused_adds() == 0);
+    auto a = fused.run(ctx, x), b = reference.run(ctx, x);
+    REQUIRE(a.size() == b.size());
+    for (size_t i = 0; i < a.size(); ++i) {
+      INFO(g.output_names[i] << " dcn " << dcn);
+      REQUIRE(a[i].shape() == b[i].shape());
+      CHECK(std::memcmp(a[i].raw_data(), b[i].raw_data(), a[i].numel() * 4) == 0);
+    }
+    // the conv before the first Add, and the Add: both as the reference computes them
+    int add = -1;
+    for (size_t i = 0; i < g.nodes.size() && add < 0; ++i)
+      if (g.nodes[i].kind == NodeKind::Add) add = static_cast<int>(i);
+    REQUIRE(add > 0);
+    const int conv = std::max(g.nodes[add].inputs[0], g.nodes[add].inputs[1]);
+    auto fa = fused.run_nodes(ctx, x, {conv, add}), fb = reference.run_nodes(ctx, x, {conv, add});
+    for (int k = 0; k < 2; ++k)
+      CHECK(std::memcmp(fa[k].raw_data(), fb[k].raw_data(), fa[k].numel() * 4) == 0);
+    CHECK(std::memcmp(fa[0].raw_data(), fa[1].raw_data(), fa[0].numel() * 4) != 0);
   }
 }
 

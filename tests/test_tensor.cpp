@@ -285,6 +285,76 @@ TEST_CASE("deform_conv2d matches a naive deformable convolution on tiled and who
     }
 }
 
+// ConvFusion (inference): weights packed at load time and a residual added in the epilogue give the
+// values of the unfused calls (conv, SiLU, then binary add) bit for bit, on the tiled path (3x3, 1x1,
+// grouped, several tiles, 1 and 2 threads) and the whole-matrix path; deform_conv2d likewise. A
+// packed weight built from another tensor, or a residual of the wrong shape, is refused by name.
+TEST_CASE("conv2d and deform_conv2d fusions equal the unfused calls bit for bit", "[conv2d][deform_conv2d]") {
+  struct Case { int64_t C, H, OC, k, s, groups; };
+  const Case cases[] = {{32, 40, 32, 3, 1, 1}, {16, 70, 24, 1, 1, 1}, {16, 100, 32, 1, 1, 2}, {64, 9, 16, 3, 1, 1},
+                        {8, 41, 16, 3, 2, 1}};
+  auto same = [](const Tensor& a, const Tensor& b) {
+    return a.shape() == b.shape() && std::memcmp(a.raw_data(), b.raw_data(), a.numel() * 4) == 0;
+  };
+  for (const Case& q : cases)
+    for (int threads : {1, 2}) {
+      Context c(threads, 51);
+      const Tensor x = c.randn({2, q.C, q.H, q.H}), w = c.randn({q.OC, q.C / q.groups, q.k, q.k}), b = c.randn({q.OC});
+      Conv2dParams p;
+      p.stride = {q.s, q.s};
+      p.padding = {q.k / 2, q.k / 2};
+      p.groups = q.groups;
+      const Tensor plain = kernels::conv2d(c, x, w, b, p, kernels::ConvEpilogue::SiLU);
+      const Tensor r = c.randn(plain.shape());
+      const Tensor want = kernels::binary(c, plain, r, BinaryOp::Add);
+      const kernels::PackedConvWeights packed(w, q.groups);
+      kernels::ConvFusion f;
+      f.packed = &packed;
+      INFO("C " << q.C << " H " << q.H << " k " << q.k << " s " << q.s << " groups " << q.groups << ", threads " << threads);
+      CHECK(same(kernels::conv2d(c, x, w, b, p, kernels::ConvEpilogue::SiLU, f), plain));
+      f.residual = &r;
+      CHECK(same(kernels::conv2d(c, x, w, b, p, kernels::ConvEpilogue::SiLU, f), want));
+      f.packed = nullptr;
+      CHECK(same(kernels::conv2d(c, x, w, b, p, kernels::ConvEpilogue::SiLU, f), want));
+      // the residual must really be added: with it the output differs from the plain conv
+      CHECK_FALSE(same(want, plain));
+    }
+  for (int64_t H : {40, 12})  // tiled, whole-matrix
+    for (int threads : {1, 2}) {
+      Context c(threads, 52);
+      const Tensor x = c.randn({2, 16, H, H}), w = c.randn({24, 16, 3, 3}), b = c.randn({24});
+      const int64_t OH = (H - 1) / 2 + 1;
+      const Tensor off = c.uniform({2, 18, OH, OH}, -2, 2), mask = c.uniform({2, 9, OH, OH}, 0, 1);
+      DeformConv2dParams p;
+      p.stride = {2, 2};
+      p.padding = {1, 1};
+      const Tensor plain = kernels::deform_conv2d(c, x, off, mask, w, b, p, kernels::ConvEpilogue::SiLU);
+      const Tensor r = c.randn(plain.shape());
+      const kernels::PackedConvWeights packed(w, 1);
+      kernels::ConvFusion f;
+      f.packed = &packed;
+      f.residual = &r;
+      INFO("deform H " << H << ", threads " << threads);
+      CHECK(same(kernels::deform_conv2d(c, x, off, mask, w, b, p, kernels::ConvEpilogue::SiLU, f),
+                 kernels::binary(c, plain, r, BinaryOp::Add)));
+    }
+  Context c(1, 53);
+  const Tensor x = c.randn({1, 8, 20, 20}), w = c.randn({8, 8, 3, 3}), w2 = c.randn({8, 8, 3, 3});
+  Conv2dParams p;
+  p.padding = {1, 1};
+  const kernels::PackedConvWeights other(w2, 1);
+  kernels::ConvFusion f;
+  f.packed = &other;
+  REQUIRE_THROWS_WITH(kernels::conv2d(c, x, w, Tensor(), p, kernels::ConvEpilogue::None, f),
+                      Contains("conv2d") && Contains("packed weights") && Contains("[8,8,3,3]"));
+  const Tensor bad = c.randn({1, 8, 10, 10});
+  kernels::ConvFusion fr;
+  fr.residual = &bad;
+  REQUIRE_THROWS_WITH(kernels::conv2d(c, x, w, Tensor(), p, kernels::ConvEpilogue::None, fr),
+                      Contains("residual") && Contains("[1,8,20,20]"));
+  REQUIRE_THROWS_WITH(kernels::PackedConvWeights(w.to(DType::F64), 1), Contains("PackedConvWeights") && Contains("float32"));
+}
+
 // The inference variants with a Context (threads split the work) give the very values of the
 // plain kernels the autograd ops use: concat, nearest upsampling, channel mean + max in one pass,
 // and the spatial mean of channel attention.

@@ -1,5 +1,6 @@
 #include "aerolite/infer_model.h"
 
+#include <chrono>
 #include <cmath>
 
 #include "nn/kernels.h"
@@ -65,16 +66,50 @@ InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std
     }
   }
   last_use_.assign(graph_.nodes.size(), -1);
+  std::vector<int> consumers(graph_.nodes.size(), 0);
   for (size_t i = 0; i < graph_.nodes.size(); ++i)
-    for (int j : graph_.nodes[i].inputs) last_use_[j] = static_cast<int>(i);
-  for (int o : graph_.outputs) last_use_[o] = static_cast<int>(graph_.nodes.size());
+    for (int j : graph_.nodes[i].inputs) last_use_[j] = static_cast<int>(i), consumers[j] += 1;
+  for (int o : graph_.outputs) last_use_[o] = static_cast<int>(graph_.nodes.size()), consumers[o] += 1;
+  if (!opt_.fuse_bn || !opt_.fuse_layers) return;
+  for (size_t i = 0; i < graph_.nodes.size(); ++i) {
+    const Node& n = graph_.nodes[i];
+    Layer& L = layers_[i];
+    if (opt_.dtype == nn::DType::F32 && (n.kind == NodeKind::ConvBnAct || n.kind == NodeKind::ConvBias ||
+                                         n.kind == NodeKind::DeformBnAct))
+      L.packed_w = std::make_shared<const nn::kernels::PackedConvWeights>(L.w, 1);
+    if (opt_.dtype == nn::DType::F32 && n.kind == NodeKind::DeformBnAct)
+      L.packed_ow = std::make_shared<const nn::kernels::PackedConvWeights>(L.ow, 1);
+    // y = a + h with h = ConvBnAct used by this Add alone and a computed before h: h's epilogue adds a.
+    if (n.kind == NodeKind::Add && n.inputs.size() == 2) {
+      for (int side = 0; side < 2; ++side) {
+        const int h = n.inputs[side], a = n.inputs[1 - side];
+        if (graph_.nodes[h].kind == NodeKind::ConvBnAct && consumers[h] == 1 && a < h && layers_[h].fused_add < 0) {
+          layers_[h].fused_add = static_cast<int>(i);
+          break;
+        }
+      }
+    }
+  }
 }
 
-std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in) const {
-  return run_nodes(ctx, x_in, graph_.outputs);
+int InferModel::fused_adds() const {
+  int n = 0;
+  for (const Layer& L : layers_) n += L.fused_add >= 0;
+  return n;
 }
 
-std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, const std::vector<int>& wanted) const {
+int InferModel::fused_producer(const Node& add, int add_index, const std::vector<char>& is_wanted) const {
+  for (int h : add.inputs)
+    if (layers_[h].fused_add == add_index && !is_wanted[h]) return h;
+  return -1;
+}
+
+std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in, std::vector<double>* node_ms) const {
+  return run_nodes(ctx, x_in, graph_.outputs, node_ms);
+}
+
+std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, const std::vector<int>& wanted,
+                                          std::vector<double>* node_ms) const {
   NN_CHECK(x_in.dim() == 4 && x_in.size(1) == 3, "model input must be (B,3,H,W), got " + x_in.str());
   NN_CHECK(x_in.size(2) % 32 == 0 && x_in.size(3) % 32 == 0,
            "model input " + x_in.str() + ": height and width must be multiples of 32");
@@ -84,16 +119,20 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
   size_t live = 0;
   int last_needed = 0;
   std::vector<int> last_use = last_use_;
+  std::vector<char> is_wanted(graph_.nodes.size(), 0);
   for (int n : wanted) {
     NN_CHECK(n >= 0 && n < static_cast<int>(graph_.nodes.size()), "run_nodes: no node " + std::to_string(n));
     last_needed = std::max(last_needed, n);
+    is_wanted[n] = 1;
     last_use[n] = static_cast<int>(graph_.nodes.size());  // keep requested outputs alive
   }
   peak_bytes_ = 0;
+  if (node_ms) node_ms->assign(graph_.nodes.size(), 0.0);
   auto bytes = [](const Tensor& t) { return t.defined() ? static_cast<size_t>(t.numel()) * nn::dtype_size(t.dtype()) : 0; };
   for (size_t i = 0; i <= static_cast<size_t>(last_needed); ++i) {
     const Node& n = graph_.nodes[i];
     const Layer& L = layers_[i];
+    const auto t_node = std::chrono::steady_clock::now();
     const Tensor& in = n.kind == NodeKind::Input ? x : act[n.inputs[0]];
     auto finish_bn_act = [&](Tensor y) {
       if (!opt_.fuse_bn) y = k::batch_norm2d_eval(ctx, y, L.bn_g, L.bn_b, L.bn_m, L.bn_v, bnp);
@@ -105,24 +144,40 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
         nn::Conv2dParams p;
         p.stride = {n.s, n.s};
         p.padding = {n.p, n.p};
-        // BN folded: conv + bias + SiLU in one kernel (the epilogue runs on each tile in cache)
-        act[i] = opt_.fuse_bn ? k::conv2d(ctx, in, L.w, L.b, p, k::ConvEpilogue::SiLU)
+        // BN folded: conv + bias + SiLU in one kernel (the epilogue runs on each tile in cache), and
+        // the shortcut add of the Add node after it, unless this conv's own output was asked for
+        k::ConvFusion f;
+        f.packed = L.packed_w.get();
+        if (L.fused_add >= 0 && !is_wanted[i]) {
+          const Node& add = graph_.nodes[L.fused_add];
+          f.residual = &act[add.inputs[0] == static_cast<int>(i) ? add.inputs[1] : add.inputs[0]];
+        }
+        act[i] = opt_.fuse_bn ? k::conv2d(ctx, in, L.w, L.b, p, k::ConvEpilogue::SiLU, f)
                               : finish_bn_act(k::conv2d(ctx, in, L.w, L.b, p));
         break;
       }
-      case NodeKind::ConvBias: act[i] = k::conv2d(ctx, in, L.w, L.b, nn::Conv2dParams{}); break;
+      case NodeKind::ConvBias: {
+        k::ConvFusion f;
+        f.packed = L.packed_w.get();
+        act[i] = k::conv2d(ctx, in, L.w, L.b, nn::Conv2dParams{}, k::ConvEpilogue::None, f);
+        break;
+      }
       case NodeKind::DeformBnAct: {
         nn::Conv2dParams op;
         op.stride = {n.s, n.s};
         op.padding = {n.p, n.p};
-        Tensor om = k::conv2d(ctx, in, L.ow, L.ob, op);
+        k::ConvFusion fo;
+        fo.packed = L.packed_ow.get();
+        Tensor om = k::conv2d(ctx, in, L.ow, L.ob, op, k::ConvEpilogue::None, fo);
         const int64_t kk = n.k * n.k;
         Tensor off = om.slice(1, 0, 2 * kk);
         Tensor mask = n.modulated ? k::unary(ctx, om.slice(1, 2 * kk, 3 * kk), nn::UnaryOp::Sigmoid) : Tensor();
         nn::DeformConv2dParams dp;
         dp.stride = {n.s, n.s};
         dp.padding = {n.p, n.p};
-        act[i] = opt_.fuse_bn ? k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp, k::ConvEpilogue::SiLU)
+        k::ConvFusion f;
+        f.packed = L.packed_w.get();
+        act[i] = opt_.fuse_bn ? k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp, k::ConvEpilogue::SiLU, f)
                               : finish_bn_act(k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp));
         break;
       }
@@ -148,8 +203,20 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
         act[i] = k::concat(ctx, xs, 1);
         break;
       }
-      case NodeKind::Add: act[i] = k::binary(ctx, act[n.inputs[0]], act[n.inputs[1]], nn::BinaryOp::Add); break;
+      case NodeKind::Add: {
+        const int h = fused_producer(n, static_cast<int>(i), is_wanted);
+        if (h >= 0) {  // the conv before computed the sum: hand its tensor over
+          act[i] = std::move(act[h]);
+          live -= bytes(act[i]);
+          act[h] = Tensor();
+        } else {
+          act[i] = k::binary(ctx, act[n.inputs[0]], act[n.inputs[1]], nn::BinaryOp::Add);
+        }
+        break;
+      }
     }
+    if (node_ms)
+      (*node_ms)[i] = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_node).count();
     live += bytes(act[i]);
     peak_bytes_ = std::max(peak_bytes_, live);
     for (int j : n.inputs)

@@ -4,17 +4,23 @@
 #pragma once
 
 #include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "aerolite/graph.h"
 #include "aerolite/weights.h"
 #include "nn/context.h"
+#include "nn/kernels.h"
 
 namespace aerolite {
 
 struct InferOptions {
   bool fuse_bn = true;  // false: run BatchNorm in eval mode as its own step (for cross-checks)
+  // With fuse_bn: float32 conv weights packed for the GEMM kernel at load time, and each bottleneck's
+  // shortcut add done in the epilogue of the conv before it. Bit-identical to false (tested); false
+  // is the reference executor, one kernel per graph node.
+  bool fuse_layers = true;
   nn::DType dtype = nn::DType::F32;  // F64 for numerical cross-checks
 };
 
@@ -24,13 +30,18 @@ class InferModel {
 
   // x (B,3,H,W) float32 in [0,1], H and W multiples of 32. Outputs in graph order
   // (det.0, det.1, det.2[, seg]); names in graph().output_names.
-  std::vector<nn::Tensor> run(nn::Context& ctx, const nn::Tensor& x) const;
+  // node_ms: when given, receives the wall time of every graph node in milliseconds (index = node;
+  // nodes that did not run get 0), for profiles such as `aerolite-bench infer --profile`.
+  std::vector<nn::Tensor> run(nn::Context& ctx, const nn::Tensor& x, std::vector<double>* node_ms = nullptr) const;
   // The outputs of the given nodes (graph().nodes indices); stops after the last one needed.
-  std::vector<nn::Tensor> run_nodes(nn::Context& ctx, const nn::Tensor& x, const std::vector<int>& nodes) const;
+  std::vector<nn::Tensor> run_nodes(nn::Context& ctx, const nn::Tensor& x, const std::vector<int>& nodes,
+                                    std::vector<double>* node_ms = nullptr) const;
 
   const Graph& graph() const { return graph_; }
   // Peak bytes of live activations in the last run (for memory reports).
   size_t last_peak_activation_bytes() const { return peak_bytes_; }
+  // How many Add nodes the conv before them computes in its epilogue (0 without fuse_layers).
+  int fused_adds() const;
 
  private:
   struct Layer {
@@ -38,7 +49,11 @@ class InferModel {
     nn::Tensor ow, ob;          // deformable offset conv
     nn::Tensor bn_g, bn_b, bn_m, bn_v;  // unfused BatchNorm
     nn::Tensor fc_w, fc_b;      // channel attention
+    std::shared_ptr<const nn::kernels::PackedConvWeights> packed_w, packed_ow;  // w, ow packed at load time
+    int fused_add = -1;         // the Add node whose shortcut this conv's epilogue adds, or -1
   };
+  // The conv whose epilogue computed this Add (see Layer::fused_add), or -1.
+  int fused_producer(const Node& add, int add_index, const std::vector<char>& is_wanted) const;
   Graph graph_;
   InferOptions opt_;
   std::vector<Layer> layers_;

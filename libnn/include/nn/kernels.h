@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "nn/context.h"
+#include "nn/gemm.h"
 #include "nn/tensor.h"
 
 namespace nn {
@@ -105,8 +106,35 @@ Tensor conv2d(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias
 // while it is still in cache (no second pass over the output, no extra tensor). No backward:
 // the training path keeps the pre-activation for SiLU's gradient.
 enum class ConvEpilogue { None, SiLU };
+
+// Float conv (or deformable conv) weights packed for the GEMM kernel once, per group, when a model
+// is loaded, instead of in every call (packing is a read and a write of every weight: a few ms per
+// 640x640 frame). Keeps a reference to w, which must not change afterwards. Not copyable (the
+// packed panels point into its own storage); hold it by pointer.
+class PackedConvWeights {
+ public:
+  PackedConvWeights(const Tensor& w, int64_t groups);  // w (OC, C/G, KH, KW) float32
+  PackedConvWeights(const PackedConvWeights&) = delete;
+  PackedConvWeights& operator=(const PackedConvWeights&) = delete;
+  const Tensor& weight() const { return w_; }
+  int64_t groups() const { return static_cast<int64_t>(groups_.size()); }
+  const PackedGemmA& group(int64_t g) const { return groups_[static_cast<size_t>(g)]; }
+
+ private:
+  Tensor w_;
+  std::vector<float> storage_;
+  std::vector<PackedGemmA> groups_;
+};
+
+// Inference-only fusions of conv2d and deform_conv2d; results equal the unfused sequence bit for bit.
+struct ConvFusion {
+  const PackedConvWeights* packed = nullptr;  // w packed at load time (must be built from this call's w)
+  const Tensor* residual = nullptr;  // y = epilogue(conv(x) + bias) + residual, residual shaped as y
+                                     // (a bottleneck's shortcut, added to each tile in cache)
+};
+
 Tensor conv2d(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dParams& p,
-              ConvEpilogue ep);
+              ConvEpilogue ep, const ConvFusion& fusion = {});
 struct Conv2dGrads {
   Tensor x, w, bias;
 };
@@ -117,7 +145,8 @@ Conv2dGrads conv2d_backward(Context& ctx, const Tensor& x, const Tensor& w, cons
 // inp (B,C,H,W), offset (B,2*KH*KW,OH,OW) [channel 2i = dy, 2i+1 = dx of kernel tap i = ky*KW+kx],
 // mask (B,KH*KW,OH,OW) or undefined (DCNv1), weight (OC,C,KH,KW), bias (OC) or undefined.
 Tensor deform_conv2d(Context& ctx, const Tensor& x, const Tensor& offset, const Tensor& mask, const Tensor& w,
-                     const Tensor& bias, const DeformConv2dParams& p, ConvEpilogue ep = ConvEpilogue::None);
+                     const Tensor& bias, const DeformConv2dParams& p, ConvEpilogue ep = ConvEpilogue::None,
+                     const ConvFusion& fusion = {});
 struct DeformConv2dGrads {
   Tensor x, offset, mask, w, bias;
 };

@@ -13,6 +13,7 @@
 #include <optional>
 #include <type_traits>
 
+#include "conv_fusion_inl.h"
 #include "im2col_inl.h"
 #include "math_inl.h"
 #include "nn/dispatch.h"
@@ -39,12 +40,24 @@ void check_conv_args(const Tensor& x, const Tensor& w, const Tensor& bias, const
 }
 }  // namespace
 
+PackedConvWeights::PackedConvWeights(const Tensor& w, int64_t groups) : w_(w.contiguous()) {
+  NN_CHECK(w_.dim() == 4 && w_.dtype() == DType::F32, "PackedConvWeights: weight must be float32 (OC,C/G,KH,KW), got " + w_.str());
+  NN_CHECK(groups >= 1 && w_.size(0) % groups == 0,
+           "PackedConvWeights: " + std::to_string(groups) + " groups do not divide the " + std::to_string(w_.size(0)) +
+               " output channels of " + w_.str());
+  const int64_t OCg = w_.size(0) / groups, K = w_.numel() / w_.size(0);
+  const int64_t per = PackedGemmA::floats(OCg, K);
+  storage_.resize(static_cast<size_t>(per * groups));
+  for (int64_t g = 0; g < groups; ++g)
+    groups_.emplace_back(false, OCg, K, w_.data<float>() + g * OCg * K, K, per > 0 ? storage_.data() + g * per : nullptr);
+}
+
 Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor& bias, const Conv2dParams& p) {
   return conv2d(ctx, x_in, w_in, bias, p, ConvEpilogue::None);
 }
 
 Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor& bias, const Conv2dParams& p,
-              ConvEpilogue ep) {
+              ConvEpilogue ep, const ConvFusion& fusion) {
   check_conv_args(x_in, w_in, bias, p);
   Tensor x = x_in.contiguous(), w = w_in.contiguous();
   const int64_t B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3);
@@ -56,6 +69,8 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
   const bool direct = KH == 1 && KW == 1 && p.stride[0] == 1 && p.stride[1] == 1 && p.padding[0] == 0 &&
                       p.padding[1] == 0;
   Tensor y = Tensor::empty({B, OC, OH, OW}, x.dtype());
+  check_conv_fusion("conv2d", fusion, w, G, y.shape());
+  const Tensor res = fusion.residual ? fusion.residual->contiguous() : Tensor();
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     ScratchScope scratch(ctx.scratch());
@@ -64,6 +79,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     T* py = y.data<T>();
     const Tensor bias_c = bias.defined() ? bias.contiguous() : Tensor();
     const T* pb = bias.defined() ? bias_c.data<T>() : nullptr;
+    const T* pr = res.defined() ? res.data<T>() : nullptr;
     const int threads = ctx.threads();
     // ~256 KB of columns per tile, a multiple of the GEMM's panel width (48: AVX-512 kernel) with
     // at least two panels
@@ -71,15 +87,26 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     const int64_t ntiles = (N + tile_n - 1) / tile_n;
     if (ntiles >= threads) {
       T* bufs = direct ? nullptr : scratch.alloc<T>(threads * K * tile_n);
-      // Float weights are packed once per group for the GEMM kernel instead of once per tile.
-      const int64_t packed_floats = std::is_same_v<T, float> ? PackedGemmA::floats(OCg, K) : 0;
+      // Float weights are packed once per group for the GEMM kernel instead of once per tile (or
+      // were packed at load time: fusion.packed).
+      const int64_t packed_floats =
+          std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OCg, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       for (int64_t g = 0; g < G; ++g) {
         std::optional<PackedGemmA> wg;  // float: packed (or, without the packed kernel, A as stored)
-        if constexpr (std::is_same_v<T, float>) wg.emplace(false, OCg, K, pw + g * OCg * K, K, packed_w);
+        const PackedGemmA* wa = nullptr;
+        if constexpr (std::is_same_v<T, float>) {
+          if (fusion.packed) {
+            wa = &fusion.packed->group(g);
+          } else {
+            wg.emplace(false, OCg, K, pw + g * OCg * K, K, packed_w);
+            wa = &*wg;
+          }
+        }
         for (int64_t b = 0; b < B; ++b) {
           const T* xin = px + (b * C + g * Cg) * H * W;
           T* yout = py + (b * OC + g * OCg) * N;
+          const T* rout = pr ? pr + (b * OC + g * OCg) * N : nullptr;
 #pragma omp parallel num_threads(threads) if (ntiles > 1 && 2.0 * OCg * N * K > 4e6)
           {
             int tid = 0;
@@ -96,12 +123,14 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
               if (pb)
                 for (int64_t o = 0; o < OCg; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
               if constexpr (std::is_same_v<T, float>)
-                gemm_serial_packed_a(*wg, nt, colt, ldb, pb ? 1.f : 0.f, yout + n0, N);
+                gemm_serial_packed_a(*wa, nt, colt, ldb, pb ? 1.f : 0.f, yout + n0, N);
               else
                 gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, ldb, pb ? T(1) : T(0),
                                yout + n0, N);
               if (ep == ConvEpilogue::SiLU)
                 for (int64_t o = 0; o < OCg; ++o) silu_inplace(yout + o * N + n0, nt);
+              if (rout)
+                for (int64_t o = 0; o < OCg; ++o) add_rows(yout + o * N + n0, rout + o * N + n0, nt);
             }
           }
         }
@@ -129,6 +158,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
         }
         gemm<T>(ctx, false, false, OCg, N, K, T(1), pw + g * OCg * K, K, cols, N, beta, yout, N);
         if (ep == ConvEpilogue::SiLU) silu_inplace(ctx, yout, OCg * N);
+        if (pr) add_rows(yout, pr + (b * OC + g * OCg) * N, OCg * N);
       }
   });
   return y;

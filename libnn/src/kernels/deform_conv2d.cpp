@@ -13,6 +13,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "conv_fusion_inl.h"
 #include "deform_inl.h"
 #include "im2col_inl.h"
 #include "math_inl.h"
@@ -48,31 +49,44 @@ DeformGeom check_deform_args(const Tensor& x, const Tensor& offset, const Tensor
 }  // namespace
 
 Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, const Tensor& mask_in,
-                     const Tensor& w_in, const Tensor& bias, const DeformConv2dParams& p, ConvEpilogue ep) {
+                     const Tensor& w_in, const Tensor& bias, const DeformConv2dParams& p, ConvEpilogue ep,
+                     const ConvFusion& fusion) {
   const DeformGeom g = check_deform_args(x_in, off_in, mask_in, w_in, bias, p);
   Tensor x = x_in.contiguous(), off = off_in.contiguous(), w = w_in.contiguous();
   Tensor mask = mask_in.defined() ? mask_in.contiguous() : Tensor();
   const int64_t B = x.size(0), OC = w.size(0), KK = g.KH * g.KW, K = g.C * KK, N = g.OH * g.OW;
   Tensor y = Tensor::empty({B, OC, g.OH, g.OW}, x.dtype());
+  check_conv_fusion("deform_conv2d", fusion, w, 1, y.shape());
+  const Tensor res = fusion.residual ? fusion.residual->contiguous() : Tensor();
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     ScratchScope scratch(ctx.scratch());
     const Tensor bias_c = bias.defined() ? bias.contiguous() : Tensor();
     const T* pb = bias.defined() ? bias_c.data<T>() : nullptr;
+    const T* pr = res.defined() ? res.data<T>() : nullptr;
     const int threads = ctx.threads();
     const int64_t tile_n = std::min(N, std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48));
     const int64_t ntiles = (N + tile_n - 1) / tile_n;
     if (ntiles >= 2 * threads) {
       T* bufs = scratch.alloc<T>(threads * K * tile_n);
-      const int64_t packed_floats = std::is_same_v<T, float> ? PackedGemmA::floats(OC, K) : 0;
+      const int64_t packed_floats = std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OC, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
-      std::optional<PackedGemmA> wp;  // float: packed (or, without the packed kernel, A as stored)
-      if constexpr (std::is_same_v<T, float>) wp.emplace(false, OC, K, w.data<float>(), K, packed_w);
+      std::optional<PackedGemmA> wp;  // float: packed here, or at load time (fusion.packed)
+      const PackedGemmA* wa = nullptr;
+      if constexpr (std::is_same_v<T, float>) {
+        if (fusion.packed) {
+          wa = &fusion.packed->group(0);
+        } else {
+          wp.emplace(false, OC, K, w.data<float>(), K, packed_w);
+          wa = &*wp;
+        }
+      }
       for (int64_t b = 0; b < B; ++b) {
         const T* xb = x.data<T>() + b * g.C * g.H * g.W;
         const T* ob = off.data<T>() + b * 2 * KK * N;
         const T* mb = mask.defined() ? mask.data<T>() + b * KK * N : nullptr;
         T* yb = y.data<T>() + b * OC * N;
+        const T* rb = pr ? pr + b * OC * N : nullptr;
 #pragma omp parallel num_threads(threads) if (2.0 * OC * N * K > 4e6)
         {
           int tid = 0;
@@ -90,11 +104,13 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
             if (pb)
               for (int64_t o = 0; o < OC; ++o) std::fill_n(yb + o * N + n0, nt, pb[o]);
             if constexpr (std::is_same_v<T, float>)
-              gemm_serial_packed_a(*wp, nt, colt, nt, pb ? 1.f : 0.f, yb + n0, N);
+              gemm_serial_packed_a(*wa, nt, colt, nt, pb ? 1.f : 0.f, yb + n0, N);
             else
               gemm_serial<T>(false, false, OC, nt, K, T(1), w.data<T>(), K, colt, nt, pb ? T(1) : T(0), yb + n0, N);
             if (ep == ConvEpilogue::SiLU)
               for (int64_t o = 0; o < OC; ++o) silu_inplace(yb + o * N + n0, nt);
+            if (rb)
+              for (int64_t o = 0; o < OC; ++o) add_rows(yb + o * N + n0, rb + o * N + n0, nt);
           }
         }
       }
@@ -110,6 +126,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
           for (int64_t i = 0; i < N; ++i) yb[o * N + i] = pb[o];
       gemm<T>(ctx, false, false, OC, N, K, T(1), w.data<T>(), K, col, N, pb ? T(1) : T(0), yb, N);
       if (ep == ConvEpilogue::SiLU) silu_inplace(ctx, yb, OC * N);
+      if (pr) add_rows(yb, pr + b * OC * N, OC * N);
     }
   });
   return y;
