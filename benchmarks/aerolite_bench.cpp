@@ -88,7 +88,7 @@ void print_profile(const Graph& g, const std::vector<nn::Shape>& shapes, const s
   std::vector<size_t> order;
   for (size_t i = 1; i < g.nodes.size(); ++i) order.push_back(i);
   std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return best_ms[a] > best_ms[b]; });
-  order.resize(std::min<size_t>(order.size(), 200));
+  order.resize(std::min<size_t>(order.size(), 20));
   std::printf("The 20 slowest nodes:\n\n| node | kind | input -> output | ms | GFLOP/s | %% FMA peak |\n|---|---|---|---:|---:|---:|\n");
   auto shape_str = [](const nn::Shape& s) {
     std::string r;
@@ -98,7 +98,8 @@ void print_profile(const Graph& g, const std::vector<nn::Shape>& shapes, const s
   for (size_t i : order) {
     const Node& n = g.nodes[i];
     const double gf = flops[i] * 1e-9 / (best_ms[i] * 1e-3);
-    std::printf("| %s | %s | %s -> %s | %.2f | %.1f | %.1f %% |\n", n.name.c_str(), profile_kind(n).c_str(),
+    const std::string name = n.name.empty() ? "#" + std::to_string(i) + " " + node_kind_name(n.kind) : n.name;
+    std::printf("| %s | %s | %s -> %s | %.2f | %.1f | %.1f %% |\n", name.c_str(), profile_kind(n).c_str(),
                 shape_str(shapes[n.inputs.empty() ? 0 : n.inputs[0]]).c_str(), shape_str(shapes[i]).c_str(), best_ms[i],
                 gf, 100.0 * gf / peak_gflops);
   }

@@ -285,6 +285,32 @@ TEST_CASE("deform_conv2d matches a naive deformable convolution on tiled and who
     }
 }
 
+// Binary ops with a per-plane value (B,C,1,1) or a per-image plane (B,1,H,W) take a threaded
+// plane-by-plane path; the values must equal the generic strided path's (reached here with a
+// non-contiguous copy of the same operand), for every op and either operand order.
+TEST_CASE("binary ops broadcasting attention scales equal the generic strided path", "[ops][forward]") {
+  for (int threads : {1, 2})
+    for (int64_t H : {5, 40}) {
+      Context c(threads, 61);
+      const Tensor x = c.randn({2, 6, H, H + 3});
+      const Tensor wide_s = c.uniform({2, 12, 1, 1}, 0.5, 2), wide_a = c.uniform({2, 1, H, 2 * (H + 3)}, 0.5, 2);
+      const Tensor s_nc = wide_s.slice(1, 0, 12, 2), a_nc = wide_a.slice(3, 0, 2 * (H + 3), 2);
+      REQUIRE_FALSE(s_nc.is_contiguous());
+      REQUIRE_FALSE(a_nc.is_contiguous());
+      for (const Tensor* nc : {&s_nc, &a_nc}) {
+        const Tensor cont = nc->contiguous();
+        for (BinaryOp op : {BinaryOp::Add, BinaryOp::Sub, BinaryOp::Mul, BinaryOp::Div}) {
+          INFO("threads " << threads << " H " << H << " operand " << cont.str() << " op " << int(op));
+          const Tensor want1 = kernels::binary(c, x, *nc, op), got1 = kernels::binary(c, x, cont, op);
+          const Tensor want2 = kernels::binary(c, *nc, x, op), got2 = kernels::binary(c, cont, x, op);
+          REQUIRE(got1.shape() == x.shape());
+          CHECK(std::memcmp(want1.raw_data(), got1.raw_data(), x.numel() * 4) == 0);
+          CHECK(std::memcmp(want2.raw_data(), got2.raw_data(), x.numel() * 4) == 0);
+        }
+      }
+    }
+}
+
 // ConvFusion (inference): weights packed at load time and a residual added in the epilogue give the
 // values of the unfused calls (conv, SiLU, then binary add) bit for bit, on the tiled path (3x3, 1x1,
 // grouped, several tiles, 1 and 2 threads) and the whole-matrix path; deform_conv2d likewise. A

@@ -32,6 +32,46 @@ void map_unary(Context& ctx, const T* x, T* y, int64_t n, F f) {
   for (int64_t i = 0; i < n; ++i) y[i] = f(x[i]);
 }
 
+// How a contiguous 4-D operand of a binary op maps onto the (B,C,H,W) output: the whole tensor, one
+// value per plane (B,C,1,1: channel attention's scale) or one plane per image (B,1,H,W: spatial
+// attention's map).
+enum class PlaneBroadcast { Full, ValuePerPlane, PlanePerImage, None };
+
+PlaneBroadcast plane_broadcast(const Tensor& t, const Shape& out) {
+  if (!t.is_contiguous() || t.dim() != 4 || out.size() != 4 || t.size(0) != out[0]) return PlaneBroadcast::None;
+  if (t.shape() == out) return PlaneBroadcast::Full;
+  if (t.size(1) == out[1] && t.size(2) == 1 && t.size(3) == 1) return PlaneBroadcast::ValuePerPlane;
+  if (t.size(1) == 1 && t.size(2) == out[2] && t.size(3) == out[3]) return PlaneBroadcast::PlanePerImage;
+  return PlaneBroadcast::None;
+}
+
+// y (B,C,H,W) = f(a, b) plane by plane, planes split over threads; each operand read as its
+// PlaneBroadcast says. The same single operation per element as the strided loop (equal values).
+template <class T, class F>
+void binary_planes(Context& ctx, const T* pa, PlaneBroadcast ka, const T* pb, PlaneBroadcast kb, T* py,
+                   const Shape& out, F f) {
+  const int64_t C = out[1], HW = out[2] * out[3], planes = out[0] * C;
+  auto operand = [&](const T* p, PlaneBroadcast k, int64_t plane) {
+    return k == PlaneBroadcast::Full ? p + plane * HW
+                                     : k == PlaneBroadcast::ValuePerPlane ? p + plane : p + (plane / C) * HW;
+  };
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > 32768)
+  for (int64_t pc = 0; pc < planes; ++pc) {
+    const T* xa = operand(pa, ka, pc);
+    const T* xb = operand(pb, kb, pc);
+    T* yo = py + pc * HW;
+    if (ka == PlaneBroadcast::ValuePerPlane) {
+      const T u = *xa;
+      for (int64_t i = 0; i < HW; ++i) yo[i] = f(u, xb[i]);
+    } else if (kb == PlaneBroadcast::ValuePerPlane) {
+      const T v = *xb;
+      for (int64_t i = 0; i < HW; ++i) yo[i] = f(xa[i], v);
+    } else {
+      for (int64_t i = 0; i < HW; ++i) yo[i] = f(xa[i], xb[i]);
+    }
+  }
+}
+
 }  // namespace
 
 Tensor unary(Context& ctx, const Tensor& x_in, UnaryOp op, UnaryArgs args) {
@@ -71,7 +111,20 @@ Tensor binary(Context& ctx, const Tensor& a, const Tensor& b, BinaryOp op) {
     };
     T* py = y.data<T>();
     const int64_t n = y.numel();
-    if (a.shape() == b.shape() && a.is_contiguous() && b.is_contiguous()) {
+    const PlaneBroadcast ka = plane_broadcast(a, out_shape), kb = plane_broadcast(b, out_shape);
+    const bool planes = ka != PlaneBroadcast::None && kb != PlaneBroadcast::None &&
+                        (ka == PlaneBroadcast::Full || kb == PlaneBroadcast::Full) && ka != kb;
+    if (planes) {
+      // attention scales: threaded, one vectorisable loop per plane and op
+      const T* pa = a.data<T>();
+      const T* pb = b.data<T>();
+      switch (op) {
+        case BinaryOp::Add: binary_planes(ctx, pa, ka, pb, kb, py, out_shape, [](T u, T v) { return u + v; }); break;
+        case BinaryOp::Sub: binary_planes(ctx, pa, ka, pb, kb, py, out_shape, [](T u, T v) { return u - v; }); break;
+        case BinaryOp::Mul: binary_planes(ctx, pa, ka, pb, kb, py, out_shape, [](T u, T v) { return u * v; }); break;
+        case BinaryOp::Div: binary_planes(ctx, pa, ka, pb, kb, py, out_shape, [](T u, T v) { return u / v; }); break;
+      }
+    } else if (a.shape() == b.shape() && a.is_contiguous() && b.is_contiguous()) {
       const T* pa = a.data<T>();
       const T* pb = b.data<T>();
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
