@@ -38,6 +38,10 @@ void usage(std::FILE* f) {
                "  --unfused    infer only: without the load-time weight packing and layer fusions (InferOptions::\n"
                "               fuse_layers = false), to measure what they bring\n");
 }
+bool is_conv(NodeKind k) {
+  return k == NodeKind::ConvBnAct || k == NodeKind::ConvBias || k == NodeKind::DeformBnAct;
+}
+
 // The layer kinds of the profile table: convs by kernel and stride, the rest by node kind.
 std::string profile_kind(const Node& n) {
   switch (n.kind) {
@@ -84,6 +88,13 @@ void print_profile(const Graph& g, const std::vector<nn::Shape>& shapes, const s
                 r.ms > 0 ? 100.0 * r.gflop / (r.ms * 1e-3) / peak_gflops : 0.0);
   std::printf("| **all** | %zu | %.2f | 100 %% | %.3f | %.1f | %.1f %% |\n\n", g.nodes.size() - 1, total_ms, total_gflop,
               total_gflop / (total_ms * 1e-3), 100.0 * total_gflop / (total_ms * 1e-3) / peak_gflops);
+  double conv_ms = 0, conv_gflop = 0;
+  for (size_t i = 1; i < g.nodes.size(); ++i)
+    if (is_conv(g.nodes[i].kind)) conv_ms += best_ms[i], conv_gflop += flops[i] * 1e-9;
+  std::printf("Convolutions (deformable included): %.1f ms of %.1f (%.0f %%), %.1f GFLOP/s = %.1f %% of the FMA peak on "
+              "their own; the memory-bound rest (attention, upsampling, concat, adds, pooling): %.1f ms (%.0f %%).\n\n",
+              conv_ms, total_ms, 100.0 * conv_ms / total_ms, conv_gflop / (conv_ms * 1e-3),
+              100.0 * conv_gflop / (conv_ms * 1e-3) / peak_gflops, total_ms - conv_ms, 100.0 * (total_ms - conv_ms) / total_ms);
   // The slowest nodes, with their shapes: where a kernel falls short of the peak.
   std::vector<size_t> order;
   for (size_t i = 1; i < g.nodes.size(); ++i) order.push_back(i);
@@ -181,7 +192,7 @@ int main(int argc, char** argv) {
       for (size_t i = 0; i < g.nodes.size(); ++i) {
         gflop += fl[i] * 1e-9;
         const NodeKind k = g.nodes[i].kind;
-        if (k == NodeKind::ConvBnAct || k == NodeKind::ConvBias || k == NodeKind::DeformBnAct) conv_gflop += fl[i] * 1e-9;
+        if (is_conv(k)) conv_gflop += fl[i] * 1e-9;
       }
       if (task == "train") gflop *= 3, conv_gflop *= 3;
     }
@@ -202,7 +213,17 @@ int main(int argc, char** argv) {
         }
         std::fprintf(stderr, "iter %d: %.1f ms\n", it, ms);
       }
-      if (profile) print_profile(g, shapes, best_ms, fl, bench::measure_fma_peak(threads).gflops, threads);
+      // The work actually done: 1x1 convs that ran before an upsampling did 1/scale^2 of theirs.
+      std::vector<double> done = fl;
+      const std::vector<int64_t>& scale = m.last_input_scales();
+      for (size_t i = 0; i < done.size() && i < scale.size(); ++i) done[i] /= double(scale[i] * scale[i]);
+      double saved = 0, conv_saved = 0;
+      for (size_t i = 0; i < done.size(); ++i) {
+        saved += (fl[i] - done[i]) * 1e-9;
+        if (is_conv(g.nodes[i].kind)) conv_saved += (fl[i] - done[i]) * 1e-9;
+      }
+      gflop -= saved, conv_gflop -= conv_saved;
+      if (profile) print_profile(g, shapes, best_ms, done, bench::measure_fma_peak(threads).gflops, threads);
     } else {
       TrainModel m(g, w);
       std::vector<nn::Var> ps;

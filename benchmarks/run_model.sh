@@ -10,7 +10,8 @@
 #   infer 640x640 batch 1: AeroLite, PyTorch (eager or frozen, the faster), ONNX Runtime
 #   train 320x320 batch 8: AeroLite, PyTorch (forward, full loss, backward, Adam step)
 # and prints a Markdown table with the ratios next to the speed issue's goals, and AeroLite's share of
-# the measured FMA peak (aerolite-bench peak). --quick: inference at 320x320 and training at batch 2.
+# the measured FMA peak (aerolite-bench peak), then AeroLite's inference profile (aerolite-bench infer
+# --profile: time, GFLOP/s and % of the peak per layer kind, the 20 slowest nodes). --quick: inference at 320x320 and training at batch 2.
 # --scaling: AeroLite only, inference at 320 for batch 1, 8, 32 and at 640 and 960 for batch 1, on 1 and
 # --threads threads: time per image and the speed-up. Peers are optional: without Debian's python3-torch
 # (AEROLITE_WITH_TORCH=1 scripts/setup.sh) or without node/npm their columns show "-" and a note says why.
@@ -233,9 +234,22 @@ if [[ ",$TASKS," == *",train,"* ]]; then
   run "train-aerolite" aerolite "" "$BENCH" train "${A[@]}" "${OURS_W[@]}"
   [ "$HAVE_TORCH" = 1 ] && run "train-pytorch" pytorch "" "${TORCH_ENV[@]}" /usr/bin/python3 benchmarks/model_torch.py --task train --weights "$WEIGHTS" "${A[@]}"
 fi
+PROFILE_OUT=""
+if [[ ",$TASKS," == *",infer,"* ]]; then
+  # profile evidence: where AeroLite's inference time goes, per layer kind and slowest node
+  log "infer-profile: $BENCH infer --profile (same input, weights and threads)"
+  PROFILE_OUT=$WORK/logs/infer-profile.out
+  "$BENCH" infer --profile --imgsz "$INFER_IMGSZ" --batch "$INFER_BATCH" --threads "$THREADS" --iters "$ITERS" "${OURS_W[@]}" \
+    > "$PROFILE_OUT" 2> "$WORK/logs/infer-profile.log" || { note "infer-profile failed: see $WORK/logs/infer-profile.log"; PROFILE_OUT=""; }
+fi
 note "timing: median of $ITERS iterations after 1 warm-up, each task in its own process (peak RSS per process); load average after the run: $(cut -d' ' -f1-3 /proc/loadavg)"
 [ "$QUICK" = 1 ] && note "--quick: inference at ${INFER_IMGSZ}x$INFER_IMGSZ and training at batch $TRAIN_BATCH (the goals are for 640 / batch 8)"
 
 "$PY" benchmarks/compare_model.py "$OUT"
+if [ -n "$PROFILE_OUT" ]; then
+  echo
+  echo "AeroLite inference, ${INFER_IMGSZ}x$INFER_IMGSZ batch $INFER_BATCH: where the time goes (aerolite-bench infer --profile; what it means for the goals and the plan: docs/PERFORMANCE.md)"
+  grep -v '^{' "$PROFILE_OUT"
+fi
 echo
 echo "JSON lines: $OUT"

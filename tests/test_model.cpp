@@ -178,9 +178,10 @@ TEST_CASE("fused-BN inference equals unfused inference and the training executor
 }
 
 // The load-time packing and the shortcut adds fused into conv epilogues (InferOptions::fuse_layers)
-// change nothing: the outputs equal the one-kernel-per-node executor bit for bit, with and without
-// DCN, batch 2, 2 threads; a requested intermediate conv output stays the conv's own output (its
-// add is then not fused).
+// change nothing: the detection outputs equal the one-kernel-per-node executor bit for bit, with and
+// without DCN, batch 2, 2 threads; the seg logits, whose 1x1 convs run before the upsamplings, agree
+// to float rounding. A requested intermediate conv output stays the conv's own output (its add is
+// then not fused).
 TEST_CASE("inference layer fusions equal the one-kernel-per-node executor bit for bit", "[model][infer]") {
   nn::GradContext ctx(2, 12);
   for (bool dcn : {true, false}) {
@@ -195,11 +196,16 @@ TEST_CASE("inference layer fusions equal the one-kernel-per-node executor bit fo
     CHECK(fused.fused_adds() > 0);
     CHECK(reference.fused_adds() == 0);
     auto a = fused.run(ctx, x), b = reference.run(ctx, x);
+    CHECK(fused.last_deferred_upsamplings() == 3);  // the seg branch's three, before its 1x1 convs
+    CHECK(reference.last_deferred_upsamplings() == 0);
     REQUIRE(a.size() == b.size());
     for (size_t i = 0; i < a.size(); ++i) {
       INFO(g.output_names[i] << " dcn " << dcn);
       REQUIRE(a[i].shape() == b[i].shape());
-      CHECK(std::memcmp(a[i].raw_data(), b[i].raw_data(), a[i].numel() * 4) == 0);
+      if (g.output_names[i] == "seg")  // 1x1 convs at low resolution: the same sums, SiLU's vector/scalar
+        CHECK(rel_error(a[i], b[i]) <= 1e-6);  // lanes may round differently
+      else
+        CHECK(std::memcmp(a[i].raw_data(), b[i].raw_data(), a[i].numel() * 4) == 0);
     }
     // the conv before the first Add, and the Add: both as the reference computes them
     int add = -1;

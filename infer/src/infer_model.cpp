@@ -67,8 +67,12 @@ InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std
   }
   last_use_.assign(graph_.nodes.size(), -1);
   std::vector<int> consumers(graph_.nodes.size(), 0);
+  consumers_.assign(graph_.nodes.size(), {});
   for (size_t i = 0; i < graph_.nodes.size(); ++i)
-    for (int j : graph_.nodes[i].inputs) last_use_[j] = static_cast<int>(i), consumers[j] += 1;
+    for (int j : graph_.nodes[i].inputs) {
+      last_use_[j] = static_cast<int>(i), consumers[j] += 1;
+      consumers_[j].push_back(static_cast<int>(i));
+    }
   for (int o : graph_.outputs) last_use_[o] = static_cast<int>(graph_.nodes.size()), consumers[o] += 1;
   if (!opt_.fuse_bn || !opt_.fuse_layers) return;
   for (size_t i = 0; i < graph_.nodes.size(); ++i) {
@@ -83,13 +87,19 @@ InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std
     if (n.kind == NodeKind::Add && n.inputs.size() == 2) {
       for (int side = 0; side < 2; ++side) {
         const int h = n.inputs[side], a = n.inputs[1 - side];
-        if (graph_.nodes[h].kind == NodeKind::ConvBnAct && consumers[h] == 1 && a < h && layers_[h].fused_add < 0) {
+        // (not a 1x1 conv: those may run before an upsampling, see run_nodes)
+        if (graph_.nodes[h].kind == NodeKind::ConvBnAct && graph_.nodes[h].k > 1 && consumers[h] == 1 && a < h &&
+            layers_[h].fused_add < 0) {
           layers_[h].fused_add = static_cast<int>(i);
           break;
         }
       }
     }
   }
+}
+
+bool InferModel::pointwise(const Node& n) {
+  return (n.kind == NodeKind::ConvBnAct || n.kind == NodeKind::ConvBias) && n.k == 1 && n.s == 1 && n.p == 0;
 }
 
 int InferModel::fused_adds() const {
@@ -128,12 +138,31 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
   }
   peak_bytes_ = 0;
   if (node_ms) node_ms->assign(graph_.nodes.size(), 0.0);
+  // Nearest upsampling commutes with 1x1 convs (+ SiLU): the seg branch's conv, up, conv, up, conv,
+  // up, conv runs its convs at the lowest resolution and upsamples once at the end (8x less work
+  // there). up[i] > 1: act[i] holds the tensor before an upsampling by up[i] still to be done;
+  // a node defers so only when all its consumers commute too and nobody asked for it.
+  std::vector<int64_t> up(graph_.nodes.size(), 1);
+  std::vector<char> alias(graph_.nodes.size(), 0);  // act[i] shares its input's tensor (bytes counted there)
+  deferred_upsamplings_ = 0;
+  input_scale_.assign(graph_.nodes.size(), 1);
+  const bool commute = opt_.fuse_bn && opt_.fuse_layers;
+  auto may_defer = [&](size_t i) {
+    if (!commute || is_wanted[i] || consumers_[i].empty()) return false;
+    for (int c : consumers_[i])
+      if (graph_.nodes[c].kind != NodeKind::Upsample && !pointwise(graph_.nodes[c])) return false;
+    return true;
+  };
   auto bytes = [](const Tensor& t) { return t.defined() ? static_cast<size_t>(t.numel()) * nn::dtype_size(t.dtype()) : 0; };
   for (size_t i = 0; i <= static_cast<size_t>(last_needed); ++i) {
     const Node& n = graph_.nodes[i];
     const Layer& L = layers_[i];
     const auto t_node = std::chrono::steady_clock::now();
     const Tensor& in = n.kind == NodeKind::Input ? x : act[n.inputs[0]];
+    const int64_t in_up = n.kind == NodeKind::Input ? 1 : up[n.inputs[0]];
+    for (int j : n.inputs)  // only upsamplings and 1x1 convs read a deferred upsampling (may_defer)
+      NN_CHECK(up[j] == 1 || n.kind == NodeKind::Upsample || pointwise(n),
+               "InferModel: node " + std::to_string(i) + " reads a deferred upsampling");
     auto finish_bn_act = [&](Tensor y) {
       if (!opt_.fuse_bn) y = k::batch_norm2d_eval(ctx, y, L.bn_g, L.bn_b, L.bn_m, L.bn_v, bnp);
       return k::unary(ctx, y, nn::UnaryOp::SiLU);
@@ -196,7 +225,15 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
       case NodeKind::MaxPool:
         act[i] = k::max_pool2d(ctx, in, nn::Pool2dParams{{n.k, n.k}, {1, 1}, {n.p, n.p}});
         break;
-      case NodeKind::Upsample: act[i] = k::upsample_nearest(ctx, in, 2); break;
+      case NodeKind::Upsample:
+        if (may_defer(i)) {
+          // shares its input's tensor: counted once, unless the input is released right here
+          act[i] = in, up[i] = 2 * in_up, alias[i] = last_use[n.inputs[0]] != static_cast<int>(i);
+          ++deferred_upsamplings_;
+        } else {
+          act[i] = k::upsample_nearest(ctx, in, 2 * in_up);
+        }
+        break;
       case NodeKind::Concat: {
         std::vector<Tensor> xs;
         for (int j : n.inputs) xs.push_back(act[j]);
@@ -215,13 +252,18 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
         break;
       }
     }
+    input_scale_[i] = in_up;
+    if (in_up > 1 && pointwise(n)) {  // this 1x1 conv ran before its input's upsampling
+      if (may_defer(i)) up[i] = in_up;
+      else act[i] = k::upsample_nearest(ctx, act[i], in_up);
+    }
     if (node_ms)
       (*node_ms)[i] = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_node).count();
-    live += bytes(act[i]);
+    if (!alias[i]) live += bytes(act[i]);  // (an alias's bytes stay counted with its input's)
     peak_bytes_ = std::max(peak_bytes_, live);
     for (int j : n.inputs)
       if (last_use[j] == static_cast<int>(i)) {
-        live -= bytes(act[j]);
+        if (!alias[j]) live -= bytes(act[j]);
         act[j] = Tensor();
       }
   }

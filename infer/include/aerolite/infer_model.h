@@ -17,9 +17,10 @@ namespace aerolite {
 
 struct InferOptions {
   bool fuse_bn = true;  // false: run BatchNorm in eval mode as its own step (for cross-checks)
-  // With fuse_bn: float32 conv weights packed for the GEMM kernel at load time, and each bottleneck's
-  // shortcut add done in the epilogue of the conv before it. Bit-identical to false (tested); false
-  // is the reference executor, one kernel per graph node.
+  // With fuse_bn: float32 conv weights packed for the GEMM kernel at load time, each bottleneck's
+  // shortcut add done in the epilogue of the conv before it (bit-identical), and 1x1 convs run before
+  // the nearest upsamplings that precede them (equal up to float rounding: the seg branch). false is
+  // the reference executor, one kernel per graph node.
   bool fuse_layers = true;
   nn::DType dtype = nn::DType::F32;  // F64 for numerical cross-checks
 };
@@ -42,6 +43,11 @@ class InferModel {
   size_t last_peak_activation_bytes() const { return peak_bytes_; }
   // How many Add nodes the conv before them computes in its epilogue (0 without fuse_layers).
   int fused_adds() const;
+  // How many upsamplings the last run moved after the 1x1 convs that follow them.
+  int last_deferred_upsamplings() const { return deferred_upsamplings_; }
+  // Per node, by how much its input was still to be upsampled in the last run (1: not at all): such
+  // a 1x1 conv did 1/scale^2 of its nominal work (benchmarks count the work actually done).
+  const std::vector<int64_t>& last_input_scales() const { return input_scale_; }
 
  private:
   struct Layer {
@@ -52,13 +58,17 @@ class InferModel {
     std::shared_ptr<const nn::kernels::PackedConvWeights> packed_w, packed_ow;  // w, ow packed at load time
     int fused_add = -1;         // the Add node whose shortcut this conv's epilogue adds, or -1
   };
+  static bool pointwise(const Node& n);  // a 1x1 stride-1 conv (+ bias, + SiLU): commutes with upsampling
   // The conv whose epilogue computed this Add (see Layer::fused_add), or -1.
   int fused_producer(const Node& add, int add_index, const std::vector<char>& is_wanted) const;
   Graph graph_;
   InferOptions opt_;
   std::vector<Layer> layers_;
   std::vector<int> last_use_;
+  std::vector<std::vector<int>> consumers_;  // per node, the nodes that read it
   mutable size_t peak_bytes_ = 0;
+  mutable int deferred_upsamplings_ = 0;
+  mutable std::vector<int64_t> input_scale_;
 };
 
 }  // namespace aerolite
