@@ -311,6 +311,34 @@ TEST_CASE("binary ops broadcasting attention scales equal the generic strided pa
     }
 }
 
+// The conv epilogue's SiLU (an AVX-512 kernel with a reciprocal estimate where the CPU has it, the
+// scalar loop elsewhere) against the float64 formula, over the whole float range that matters:
+// an identity 1x1 conv passes x through exactly, so y must be silu(x). Rows of 4080 and a 7-element
+// tail (the masked remainder), inputs from -95 to 95 (beyond the clamps of the exp), -88.7 and 0.
+// The bound is the exp polynomial's 2 ulp: measured 2.3e-7 (AVX-512 kernel), 1.7e-7 (scalar loop).
+TEST_CASE("the conv epilogue's SiLU is within 3e-7 of the float64 formula", "[conv2d]") {
+  Context c(2, 71);
+  const int64_t C = 16, H = 61, W = 67, n = C * H * W;
+  std::vector<float> xs(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i) xs[i] = -95.0f + 190.0f * float(i) / float(n - 1);
+  xs[5] = -88.7f, xs[6] = -88.69f, xs[7] = 0.0f, xs[8] = -1e-30f, xs[n - 1] = 30.0f;
+  const Tensor x = Tensor::from_data({1, C, H, W}, xs);
+  std::vector<float> eye(static_cast<size_t>(C * C), 0.0f);
+  for (int64_t i = 0; i < C; ++i) eye[i * C + i] = 1.0f;
+  const Tensor w = Tensor::from_data({C, C, 1, 1}, eye);
+  const Tensor y = kernels::conv2d(c, x, w, Tensor(), Conv2dParams{}, kernels::ConvEpilogue::SiLU);
+  double worst_rel = 0, worst_abs_small = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    const double v = xs[i], want = v / (1.0 + std::exp(-v)), got = y.data<float>()[i];
+    if (std::abs(want) > 1e-30) worst_rel = std::max(worst_rel, std::abs(got - want) / std::abs(want));
+    else worst_abs_small = std::max(worst_abs_small, std::abs(got - want));
+  }
+  CHECK(worst_rel < 3e-7);
+  CHECK(worst_abs_small < 1e-35);
+  CHECK(y.data<float>()[7] == 0.0f);
+  CHECK(y.data<float>()[n - 1] == Approx(30.0).epsilon(1e-7));
+}
+
 // ConvFusion (inference): weights packed at load time and a residual added in the epilogue give the
 // values of the unfused calls (conv, SiLU, then binary add) bit for bit, on the tiled path (3x3, 1x1,
 // grouped, several tiles, 1 and 2 threads) and the whole-matrix path; deform_conv2d likewise. A

@@ -4,29 +4,16 @@
 // zmm accumulators and does 24 FMAs per k against 3 loads and 8 broadcasts. Edge tiles run on zero-padded panels and are added to C through a buffer.
 #include "sgemm_avx512.h"
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-#if defined(__GNUC__) && !defined(__clang__)
-// GCC 12 warns inside its own avx512fintrin.h (the _mm512_undefined_ps idiom, GCC bug 105593).
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#pragma GCC diagnostic ignored "-Wuninitialized"
-#endif
-#include <immintrin.h>
+#include "avx512_target.h"
 
+#ifdef NN_HAVE_AVX512_TARGET
 #include <algorithm>
 #include <cstring>
 #include <vector>
 
-// Only these functions use AVX-512 (target attribute): the rest of the file, including the
-// library templates it instantiates, is built for the baseline ISA, so nothing AVX-512 can be
-// reached on a CPU without it.
-#define NN_AVX512 __attribute__((target("avx512f")))
-
 namespace nn::detail {
 
-bool sgemm_avx512_available() {
-  static const bool ok = __builtin_cpu_supports("avx512f");
-  return ok;
-}
+bool sgemm_avx512_available() { return cpu_has_avx512f(); }
 
 namespace {
 

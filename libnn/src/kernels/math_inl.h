@@ -6,6 +6,7 @@
 #include <cstring>
 #include <type_traits>
 
+#include "../silu_avx512.h"
 #include "nn/context.h"
 
 namespace nn::kernels {
@@ -66,9 +67,16 @@ inline double lane_sum(int64_t n, F f) {
   return ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
 }
 
-// y[i] = silu(y[i]) in place (the conv epilogue).
+// y[i] = silu(y[i]) in place (the conv epilogue); float on AVX-512 CPUs: silu_avx512.cpp (a
+// reciprocal estimate instead of the division; relative error 2.3e-7, this loop's 1.7e-7).
 template <class T>
 inline void silu_inplace(T* y, int64_t n) {
+  if constexpr (std::is_same_v<T, float>) {
+    if (detail::silu_avx512_available()) {
+      detail::silu_avx512(y, n);
+      return;
+    }
+  }
   for (int64_t i = 0; i < n; ++i) y[i] = y[i] * sigmoid_fast(y[i]);
 }
 
