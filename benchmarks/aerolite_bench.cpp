@@ -35,6 +35,7 @@ void usage(std::FILE* f) {
                "  --weights W  safetensors weights of the --cfg model (default: seeded random init)\n"
                "  --profile    infer only: a Markdown table of the time per layer kind (best of the iterations per\n"
                "               graph node), GFLOP/s and %% of the measured FMA peak, before the JSON line\n"
+               "  --profile-top N  the same with the N slowest nodes listed (default 20)\n"
                "  --unfused    infer only: without the load-time weight packing and layer fusions (InferOptions::\n"
                "               fuse_layers = false), to measure what they bring\n");
 }
@@ -62,7 +63,7 @@ std::string profile_kind(const Node& n) {
 
 // best_ms: per graph node, the best time over the iterations.
 void print_profile(const Graph& g, const std::vector<nn::Shape>& shapes, const std::vector<double>& best_ms,
-                   const std::vector<double>& flops, double peak_gflops, int threads) {
+                   const std::vector<double>& flops, double peak_gflops, int threads, int top) {
   struct Row {
     std::string kind;
     int nodes = 0;
@@ -99,8 +100,8 @@ void print_profile(const Graph& g, const std::vector<nn::Shape>& shapes, const s
   std::vector<size_t> order;
   for (size_t i = 1; i < g.nodes.size(); ++i) order.push_back(i);
   std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return best_ms[a] > best_ms[b]; });
-  order.resize(std::min<size_t>(order.size(), 20));
-  std::printf("The 20 slowest nodes:\n\n| node | kind | input -> output | ms | GFLOP/s | %% FMA peak |\n|---|---|---|---:|---:|---:|\n");
+  order.resize(std::min<size_t>(order.size(), static_cast<size_t>(std::max(top, 0))));
+  std::printf("The %zu slowest nodes:\n\n| node | kind | input -> output | ms | GFLOP/s | %% FMA peak |\n|---|---|---|---:|---:|---:|\n", order.size());
   auto shape_str = [](const nn::Shape& s) {
     std::string r;
     for (size_t d = 1; d < s.size(); ++d) r += (d > 1 ? "x" : "") + std::to_string(s[d]);
@@ -143,9 +144,19 @@ int main(int argc, char** argv) {
   }
   int imgsz = task == "infer" ? 640 : 320, batch = task == "infer" ? 1 : 8, threads = 2, iters = 5;
   bool profile = false, unfused = false;
+  int profile_top = 20;
   std::string cfg_path = std::string(AEROLITE_SOURCE_DIR) + "/models/aerolite-mdnet.json", weights_path;
   for (int i = 2; i < argc; ++i) {
     const std::string a = argv[i];
+    if (a == "--profile-top") {
+      if (i + 1 >= argc) {
+        usage(stderr);
+        return 2;
+      }
+      profile = true;
+      profile_top = std::stoi(argv[++i]);
+      continue;
+    }
     if (a == "--profile" || a == "--unfused") {
       (a == "--profile" ? profile : unfused) = true;
       continue;
@@ -223,7 +234,8 @@ int main(int argc, char** argv) {
         if (is_conv(g.nodes[i].kind)) conv_saved += (fl[i] - done[i]) * 1e-9;
       }
       gflop -= saved, conv_gflop -= conv_saved;
-      if (profile) print_profile(g, shapes, best_ms, done, bench::measure_fma_peak(threads).gflops, threads);
+      if (profile) print_profile(g, shapes, best_ms, done, bench::measure_fma_peak(threads).gflops, threads,
+                                profile_top);
     } else {
       TrainModel m(g, w);
       std::vector<nn::Var> ps;

@@ -6,6 +6,7 @@
 
 #include "nn/gemm.h"
 #include "nn/ops.h"
+#include "test_util.h"
 
 using namespace nn;
 using Catch::Matchers::Contains;
@@ -188,7 +189,9 @@ TEST_CASE("conv2d matches a naive convolution on tiled and whole-matrix paths", 
                         {1, 3, 64, 130, 8, 6, 6, 2, 2, 1, 1},   // the stem's 6x6 s2 with rows of 65
                         {1, 32, 40, 40, 32, 3, 3, 1, 1, 1, 1},  // 9 tiles over 2 threads (above the parallel threshold)
                         {1, 16, 70, 70, 24, 1, 1, 1, 0, 1, 1},  // 1x1: tiled with the input as columns (ldb = N), 2 tiles
-                        {1, 16, 100, 100, 32, 1, 1, 1, 0, 1, 2}};  // grouped 1x1, 2 tiles per group, parallel
+                        {1, 16, 100, 100, 32, 1, 1, 1, 0, 1, 2},  // grouped 1x1, 2 tiles per group, parallel
+                        {1, 64, 20, 20, 72, 3, 3, 1, 1, 1, 1},    // 5 tiles on 2 threads: row blocks of 40 + 32
+                        {1, 256, 20, 20, 64, 1, 1, 1, 0, 1, 1}};  // 1x1, 5 tiles: row blocks of 32
   for (const Case& q : cases)
     for (int threads : {1, 2}) {
       Context c(threads, 11);
@@ -234,7 +237,8 @@ TEST_CASE("deform_conv2d matches a naive deformable convolution on tiled and who
   const Case cases[] = {{2, 32, 41, 37, 8, 1, true, false},   // K 288: tiles of 192 positions, mid-row starts
                         {1, 18, 40, 40, 8, 1, true, true},    // C 18: the gather's 4-channel blocks and 2 left over
                         {1, 16, 60, 60, 16, 2, false, true},  // stride 2, no mask, SiLU epilogue
-                        {1, 16, 30, 30, 8, 2, true, true}};   // one tile: the whole-matrix path
+                        {1, 16, 30, 30, 8, 2, true, true},    // one tile: the whole-matrix path
+                        {1, 64, 40, 40, 128, 2, true, true}};  // 5 tiles on 2 threads: two row blocks of 64
   auto bilinear = [](const float* plane, int64_t H, int64_t W, double y, double x) {
     if (y <= -1 || y >= H || x <= -1 || x >= W) return 0.0;
     const int64_t y0 = int64_t(std::floor(y)), x0 = int64_t(std::floor(x));
@@ -337,6 +341,33 @@ TEST_CASE("the conv epilogue's SiLU is within 3e-7 of the float64 formula", "[co
   CHECK(worst_abs_small < 1e-35);
   CHECK(y.data<float>()[7] == 0.0f);
   CHECK(y.data<float>()[n - 1] == Approx(30.0).epsilon(1e-7));
+}
+
+// Work items of (tile, block of output channels) when there are few tiles for the threads: with
+// the packed float kernel (every sum's order depends on K only) the values are those of one thread
+// working whole tiles, bit for bit; with Eigen (no AVX-512) within float rounding.
+TEST_CASE("conv2d and deform_conv2d row blocks give the values of whole tiles", "[conv2d][deform_conv2d]") {
+  const bool packed_kernel = PackedGemmA::floats(8, 8) > 0;
+  Context c1(1, 81), c2(2, 81);
+  const Tensor x = c1.randn({1, 64, 20, 20}), w = c1.randn({72, 64, 3, 3}), b = c1.randn({72});
+  Conv2dParams p;
+  p.padding = {1, 1};
+  const Tensor y1 = kernels::conv2d(c1, x, w, b, p, kernels::ConvEpilogue::SiLU);
+  const Tensor y2 = kernels::conv2d(c2, x, w, b, p, kernels::ConvEpilogue::SiLU);
+  const Tensor xd = c1.randn({1, 64, 40, 40}), wd = c1.randn({128, 64, 3, 3});
+  const Tensor off = c1.uniform({1, 18, 20, 20}, -2, 2), mask = c1.uniform({1, 9, 20, 20}, 0, 1);
+  DeformConv2dParams dp;
+  dp.stride = {2, 2};
+  dp.padding = {1, 1};
+  const Tensor d1 = kernels::deform_conv2d(c1, xd, off, mask, wd, Tensor(), dp);
+  const Tensor d2 = kernels::deform_conv2d(c2, xd, off, mask, wd, Tensor(), dp);
+  if (packed_kernel) {
+    CHECK(std::memcmp(y1.raw_data(), y2.raw_data(), y1.numel() * 4) == 0);
+    CHECK(std::memcmp(d1.raw_data(), d2.raw_data(), d1.numel() * 4) == 0);
+  } else {
+    CHECK(testutil::rel_error(y2, y1) < 1e-5);
+    CHECK(testutil::rel_error(d2, d1) < 1e-5);
+  }
 }
 
 // ConvFusion (inference): weights packed at load time and a residual added in the epilogue give the

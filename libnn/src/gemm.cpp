@@ -7,8 +7,10 @@
 #endif
 #include <Eigen/Core>
 #include <algorithm>
+#include <string>
 #include <type_traits>
 
+#include "nn/tensor.h"
 #include "sgemm_avx512.h"
 
 namespace nn {
@@ -107,17 +109,25 @@ int64_t PackedGemmA::floats(int64_t M, int64_t K) {
 
 void gemm_serial_packed_a(const PackedGemmA& A, int64_t N, const float* B, int64_t ldb, float beta, float* C,
                           int64_t ldc) {
-  if (A.M_ <= 0 || N <= 0) return;
+  gemm_serial_packed_a_rows(A, 0, A.rows(), N, B, ldb, beta, C, ldc);
+}
+
+void gemm_serial_packed_a_rows(const PackedGemmA& A, int64_t m0, int64_t mr, int64_t N, const float* B, int64_t ldb,
+                               float beta, float* C, int64_t ldc) {
+  NN_CHECK(m0 >= 0 && mr >= 0 && m0 + mr <= A.M_ && m0 % kGemmRowBlock == 0,
+           "gemm_serial_packed_a_rows: rows [" + std::to_string(m0) + ", " + std::to_string(m0 + mr) + ") of " +
+               std::to_string(A.M_) + " (the first must be a multiple of " + std::to_string(kGemmRowBlock) + ")");
+  if (mr <= 0 || N <= 0) return;
   if (!A.packed_) {
-    gemm_panel<float>(A.ta_, false, 0, A.M_, 0, N, A.K_, 1.f, A.A_, A.lda_, B, ldb, beta, C, ldc);
+    gemm_panel<float>(A.ta_, false, m0, mr, 0, N, A.K_, 1.f, A.A_, A.lda_, B, ldb, beta, C, ldc);
     return;
   }
   // beta as gemm_panel applies it, then the packed product
-  MMap<float> c(C, A.M_, N, Eigen::OuterStride<>(ldc));
+  MMap<float> c(C + m0 * ldc, mr, N, Eigen::OuterStride<>(ldc));
   if (beta == 0.f) c.setZero();
   else if (beta != 1.f) c *= beta;
   if (A.K_ == 0) return;
-  detail::sgemm_avx512_prepacked(A.M_, N, A.K_, A.packed_, false, B, ldb, C, ldc);
+  detail::sgemm_avx512_prepacked_rows(A.M_, m0, mr, N, A.K_, A.packed_, false, B, ldb, C + m0 * ldc, ldc);
 }
 
 template void gemm_serial<float>(bool, bool, int64_t, int64_t, int64_t, float, const float*, int64_t, const float*,

@@ -165,11 +165,17 @@ void sgemm_avx512_pack_a(bool ta, int64_t M, int64_t K, const float* A, int64_t 
 
 NN_AVX512 void sgemm_avx512_prepacked(int64_t M, int64_t N, int64_t K, const float* Ap, bool tb, const float* B,
                                       int64_t ldb, float* C, int64_t ldc) {
-  if (M <= 0 || N <= 0 || K <= 0) return;
+  sgemm_avx512_prepacked_rows(M, 0, M, N, K, Ap, tb, B, ldb, C, ldc);
+}
+
+NN_AVX512 void sgemm_avx512_prepacked_rows(int64_t M, int64_t m0, int64_t mr, int64_t N, int64_t K, const float* Ap,
+                                           bool tb, const float* B, int64_t ldb, float* C, int64_t ldc) {
+  if (mr <= 0 || N <= 0 || K <= 0) return;
   const int64_t Mp = padded_m(M);
+  // block k0 holds all Mp rows' panels (panel i at i * kc): rows m0.. start at panel m0 / MR
   sgemm_blocked(
-      M, N, K, [&](int64_t k0, int64_t kc, int64_t i0, int64_t) { return Ap + Mp * k0 + i0 * kc; }, tb, B, ldb, C,
-      ldc);
+      mr, N, K, [&](int64_t k0, int64_t kc, int64_t i0, int64_t) { return Ap + Mp * k0 + (m0 + i0) * kc; }, tb, B,
+      ldb, C, ldc);
 }
 
 }  // namespace nn::detail
@@ -182,6 +188,8 @@ void sgemm_avx512(bool, bool, int64_t, int64_t, int64_t, const float*, int64_t, 
 int64_t sgemm_avx512_packed_a_floats(int64_t, int64_t) { return 0; }
 void sgemm_avx512_pack_a(bool, int64_t, int64_t, const float*, int64_t, float*) {}
 void sgemm_avx512_prepacked(int64_t, int64_t, int64_t, const float*, bool, const float*, int64_t, float*, int64_t) {}
+void sgemm_avx512_prepacked_rows(int64_t, int64_t, int64_t, int64_t, int64_t, const float*, bool, const float*, int64_t,
+                                 float*, int64_t) {}
 }  // namespace nn::detail
 
 #endif

@@ -28,5 +28,8 @@ int64_t sgemm_avx512_packed_a_floats(int64_t M, int64_t K);
 void sgemm_avx512_pack_a(bool trans_a, int64_t M, int64_t K, const float* A, int64_t lda, float* Ap);
 void sgemm_avx512_prepacked(int64_t M, int64_t N, int64_t K, const float* Ap, bool trans_b, const float* B,
                             int64_t ldb, float* C, int64_t ldc);
+// Rows [m0, m0 + mr) of op(A) (M rows packed at Ap; m0 a multiple of 8) times op(B): C (mr, N).
+void sgemm_avx512_prepacked_rows(int64_t M, int64_t m0, int64_t mr, int64_t N, int64_t K, const float* Ap,
+                                 bool trans_b, const float* B, int64_t ldb, float* C, int64_t ldc);
 
 }  // namespace nn::detail

@@ -30,9 +30,11 @@ class PackedGemmA {
   // floats, or nullptr (nothing packed: the products use A as stored).
   PackedGemmA(bool trans_a, int64_t M, int64_t K, const float* A, int64_t lda, float* storage);
   static int64_t floats(int64_t M, int64_t K);  // storage needed; 0: nothing is packed
+  int64_t rows() const { return M_; }
 
  private:
-  friend void gemm_serial_packed_a(const PackedGemmA&, int64_t, const float*, int64_t, float, float*, int64_t);
+  friend void gemm_serial_packed_a_rows(const PackedGemmA&, int64_t, int64_t, int64_t, const float*, int64_t, float,
+                                        float*, int64_t);
   bool ta_;
   int64_t M_, K_, lda_;
   const float* A_;
@@ -43,5 +45,12 @@ class PackedGemmA {
 // gemm_serial<float> with the same A.
 void gemm_serial_packed_a(const PackedGemmA& A, int64_t N, const float* B, int64_t ldb, float beta, float* C,
                           int64_t ldc);
+
+// Rows [m0, m0 + mr) of that product (C still points at row 0), for callers that split M over
+// threads: m0 a multiple of kGemmRowBlock. With the packed kernel every element's sum depends on K
+// only, so the rows equal the whole product's bit for bit.
+constexpr int64_t kGemmRowBlock = 8;
+void gemm_serial_packed_a_rows(const PackedGemmA& A, int64_t m0, int64_t mr, int64_t N, const float* B, int64_t ldb,
+                               float beta, float* C, int64_t ldc);
 
 }  // namespace nn

@@ -3,7 +3,9 @@
 // The output is computed one tile of positions at a time (about 256 KB of columns, so they are
 // still in cache when the GEMM packs them), bias, GEMM and epilogue on the tile while it is in
 // cache, and the threads take whole tiles (no barrier in between); a tile's result does not depend
-// on the thread count. For 1x1 convs the tile's columns are the input itself. Outputs too small
+// on the thread count. For 1x1 convs the tile's columns are the input itself. When there are few
+// tiles for the threads, each tile's output channels are also split into row blocks (equal values
+// with the packed float kernel, whose sums depend on K only; Eigen's may round differently). Outputs too small
 // for a tile per thread take the whole-matrix path with the GEMM split across threads.
 #ifdef _OPENMP
 #include <omp.h>
@@ -87,6 +89,13 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     const int64_t ntiles = (N + tile_n - 1) / tile_n;
     if (ntiles >= threads) {
       T* bufs = direct ? nullptr : scratch.alloc<T>(threads * K * tile_n);
+      // Few tiles for the threads (the deep layers: 5 tiles of a 20x20 output on 2 threads leave
+      // one thread a tile short): each tile's output channels are cut into blocks of rows as well,
+      // and a work item is one (tile, row block); its columns are built once per item.
+      const int64_t mchunks0 = threads > 1 && ntiles < 4 * threads ? std::min<int64_t>(threads, OCg / 32) : 1;
+      const int64_t mstep = (OCg + std::max<int64_t>(mchunks0, 1) - 1) / std::max<int64_t>(mchunks0, 1);
+      const int64_t mstep8 = (mstep + kGemmRowBlock - 1) / kGemmRowBlock * kGemmRowBlock;
+      const int64_t mchunks = (OCg + mstep8 - 1) / mstep8, items = ntiles * mchunks;
       // Float weights are packed once per group for the GEMM kernel instead of once per tile (or
       // were packed at load time: fusion.packed).
       const int64_t packed_floats =
@@ -107,7 +116,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
           const T* xin = px + (b * C + g * Cg) * H * W;
           T* yout = py + (b * OC + g * OCg) * N;
           const T* rout = pr ? pr + (b * OC + g * OCg) * N : nullptr;
-#pragma omp parallel num_threads(threads) if (ntiles > 1 && 2.0 * OCg * N * K > 4e6)
+#pragma omp parallel num_threads(threads) if (items > 1 && 2.0 * OCg * N * K > 4e6)
           {
             int tid = 0;
 #ifdef _OPENMP
@@ -115,22 +124,23 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
 #endif
             T* colbuf = direct ? nullptr : bufs + tid * K * tile_n;
 #pragma omp for schedule(static)
-            for (int64_t t = 0; t < ntiles; ++t) {
+            for (int64_t it = 0; it < items; ++it) {
+              const int64_t t = it / mchunks, m0 = (it % mchunks) * mstep8, m1 = std::min(OCg, m0 + mstep8);
               const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
               const T* colt = direct ? xin + n0 : colbuf;  // columns (K, nt), leading dimension ldb
               const int64_t ldb = direct ? N : nt;
               if (!direct) im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, n0, nt, colbuf);
               if (pb)
-                for (int64_t o = 0; o < OCg; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
+                for (int64_t o = m0; o < m1; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
               if constexpr (std::is_same_v<T, float>)
-                gemm_serial_packed_a(*wa, nt, colt, ldb, pb ? 1.f : 0.f, yout + n0, N);
+                gemm_serial_packed_a_rows(*wa, m0, m1 - m0, nt, colt, ldb, pb ? 1.f : 0.f, yout + n0, N);
               else
-                gemm_serial<T>(false, false, OCg, nt, K, T(1), pw + g * OCg * K, K, colt, ldb, pb ? T(1) : T(0),
-                               yout + n0, N);
+                gemm_serial<T>(false, false, m1 - m0, nt, K, T(1), pw + (g * OCg + m0) * K, K, colt, ldb,
+                               pb ? T(1) : T(0), yout + m0 * N + n0, N);
               if (ep == ConvEpilogue::SiLU)
-                for (int64_t o = 0; o < OCg; ++o) silu_inplace(yout + o * N + n0, nt);
+                for (int64_t o = m0; o < m1; ++o) silu_inplace(yout + o * N + n0, nt);
               if (rout)
-                for (int64_t o = 0; o < OCg; ++o) add_rows(yout + o * N + n0, rout + o * N + n0, nt);
+                for (int64_t o = m0; o < m1; ++o) add_rows(yout + o * N + n0, rout + o * N + n0, nt);
             }
           }
         }

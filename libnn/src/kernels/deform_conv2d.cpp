@@ -69,6 +69,12 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
     const int64_t ntiles = (N + tile_n - 1) / tile_n;
     if (ntiles >= 2 * threads) {
       T* bufs = scratch.alloc<T>(threads * K * tile_n);
+      // few tiles for the threads (down4: 5 tiles of 20x20 on 2 threads): work items are (tile, block
+      // of output channels), as in conv2d; the sampling is cheap next to a GEMM of >= 64 rows
+      const int64_t mchunks0 = threads > 1 && ntiles < 4 * threads ? std::min<int64_t>(threads, OC / 64) : 1;
+      const int64_t mstep = (OC + std::max<int64_t>(mchunks0, 1) - 1) / std::max<int64_t>(mchunks0, 1);
+      const int64_t mstep8 = (mstep + kGemmRowBlock - 1) / kGemmRowBlock * kGemmRowBlock;
+      const int64_t mchunks = (OC + mstep8 - 1) / mstep8, items = ntiles * mchunks;
       const int64_t packed_floats = std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OC, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       std::optional<PackedGemmA> wp;  // float: packed here, or at load time (fusion.packed)
@@ -97,20 +103,22 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
           std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * tile_n));
           std::vector<T> wt(static_cast<size_t>(KK * 4 * tile_n));
 #pragma omp for schedule(static)
-          for (int64_t t = 0; t < ntiles; ++t) {
+          for (int64_t it = 0; it < items; ++it) {
+            const int64_t t = it / mchunks, m0 = (it % mchunks) * mstep8, m1 = std::min(OC, m0 + mstep8);
             const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
             deform_tap_tables(g, ob, mb, n0, nt, tile_n, idx.data(), wt.data());
             deform_gather(g, xb, nt, 0, g.C, idx.data(), wt.data(), tile_n, colt, nt);
             if (pb)
-              for (int64_t o = 0; o < OC; ++o) std::fill_n(yb + o * N + n0, nt, pb[o]);
+              for (int64_t o = m0; o < m1; ++o) std::fill_n(yb + o * N + n0, nt, pb[o]);
             if constexpr (std::is_same_v<T, float>)
-              gemm_serial_packed_a(*wa, nt, colt, nt, pb ? 1.f : 0.f, yb + n0, N);
+              gemm_serial_packed_a_rows(*wa, m0, m1 - m0, nt, colt, nt, pb ? 1.f : 0.f, yb + n0, N);
             else
-              gemm_serial<T>(false, false, OC, nt, K, T(1), w.data<T>(), K, colt, nt, pb ? T(1) : T(0), yb + n0, N);
+              gemm_serial<T>(false, false, m1 - m0, nt, K, T(1), w.data<T>() + m0 * K, K, colt, nt, pb ? T(1) : T(0),
+                             yb + m0 * N + n0, N);
             if (ep == ConvEpilogue::SiLU)
-              for (int64_t o = 0; o < OC; ++o) silu_inplace(yb + o * N + n0, nt);
+              for (int64_t o = m0; o < m1; ++o) silu_inplace(yb + o * N + n0, nt);
             if (rb)
-              for (int64_t o = 0; o < OC; ++o) add_rows(yb + o * N + n0, rb + o * N + n0, nt);
+              for (int64_t o = m0; o < m1; ++o) add_rows(yb + o * N + n0, rb + o * N + n0, nt);
           }
         }
       }
