@@ -224,3 +224,24 @@ TEST_CASE("validation predictions carry the annotation file's category ids", "[t
   INFO(v.predictions_json.size() << " predictions, first " << v.predictions_json.front());
   for (int64_t c : seen) CHECK((c >= 11 && c <= 13));
 }
+
+// The shipped recipe file parses and equals the built-in defaults (so neither drifts); --set and
+// the file reach the loss (the focal alpha among them); bad values are refused with the key named.
+TEST_CASE("training hyperparameters: the recipe file, overrides, and refusals", "[train][config]") {
+  const TrainConfig file = TrainConfig::load(std::string(AEROLITE_SOURCE_DIR) + "/train/hyp.scratch.json");
+  CHECK(file.to_json_text() == TrainConfig{}.to_json_text());
+  CHECK(file.loss_config().fl_gamma == 1.5);
+  CHECK(file.loss_config().fl_alpha == 0.25);
+  TrainConfig c;
+  c.set("fl_alpha=0.5");
+  c.set("fl_gamma=0");
+  CHECK(c.loss_config().fl_alpha == 0.5);
+  CHECK(c.loss_config().fl_gamma == 0.0);
+  const TrainConfig j = TrainConfig::from_json_text(R"({"fl_alpha": 0.4, "obj": 2.0})", "h.json");
+  CHECK(j.loss_config().fl_alpha == 0.4);
+  CHECK(j.loss_config().obj == 2.0);
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_alpha": 1.5})", "h.json"),
+                      Contains("h.json") && Contains("fl_alpha"));
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_gamma": -1})", "h.json"), Contains("fl_gamma"));
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_alfa": 0.3})", "h.json"), Contains("fl_alfa"));
+}

@@ -46,6 +46,7 @@ const std::map<std::string, Field>& fields() {
       {"ema_decay", field(&TrainConfig::ema_decay)}, {"ema_tau", field(&TrainConfig::ema_tau)},
       {"box", field(&TrainConfig::box)}, {"obj", field(&TrainConfig::obj)}, {"cls", field(&TrainConfig::cls)},
       {"anchor_t", field(&TrainConfig::anchor_t)}, {"fl_gamma", field(&TrainConfig::fl_gamma)},
+      {"fl_alpha", field(&TrainConfig::fl_alpha)},
       {"lambda_seg", field(&TrainConfig::lambda_seg)}, {"hsv_h", field(&TrainConfig::hsv_h)},
       {"hsv_s", field(&TrainConfig::hsv_s)}, {"hsv_v", field(&TrainConfig::hsv_v)},
       {"degrees", field(&TrainConfig::degrees)}, {"translate", field(&TrainConfig::translate)},
@@ -75,12 +76,15 @@ void validate(const TrainConfig& c, const std::string& src) {
   if (!(c.lrf > 0 && c.lrf <= 1)) bad("lrf", "must be in (0, 1]");
   if (c.nbs < 1) bad("nbs", "must be at least 1");
   if (c.val_every < 1) bad("val_every", "must be at least 1");
+  if (!(c.fl_gamma >= 0)) bad("fl_gamma", "must be >= 0");
+  if (!(c.fl_alpha > 0 && c.fl_alpha < 1)) bad("fl_alpha", "must be in (0, 1)");
 }
 }  // namespace
 
 LossConfig TrainConfig::loss_config() const {
   LossConfig l;
-  l.box = box, l.obj = obj, l.cls = cls, l.anchor_t = anchor_t, l.fl_gamma = fl_gamma, l.lambda_seg = lambda_seg;
+  l.box = box, l.obj = obj, l.cls = cls, l.anchor_t = anchor_t, l.fl_gamma = fl_gamma, l.fl_alpha = fl_alpha,
+  l.lambda_seg = lambda_seg;
   return l;
 }
 

@@ -19,7 +19,7 @@ struct TrainConfig {
   bool cos_lr = true;
   double ema_decay = 0.9999, ema_tau = 2000;
   // losses
-  double box = 0.05, obj = 1.0, cls = 0.5, anchor_t = 4.0, fl_gamma = 1.5, lambda_seg = 1.0;
+  double box = 0.05, obj = 1.0, cls = 0.5, anchor_t = 4.0, fl_gamma = 1.5, fl_alpha = 0.25, lambda_seg = 1.0;
   // augmentation (YOLOv5 hyp.scratch names)
   double hsv_h = 0.015, hsv_s = 0.7, hsv_v = 0.4, degrees = 0.0, translate = 0.1, scale = 0.5;
   double flipud = 0.0, fliplr = 0.5, mosaic = 1.0, mixup = 0.0;
