@@ -248,16 +248,23 @@ int main(int argc, char** argv) {
       const nn::Tensor targets = nn::Tensor::from_data({batch * 4, 6}, t).to(nn::DType::F32);
       nn::Tensor masks = ctx.uniform({batch, cfg.nc, imgsz, imgsz}, 0, 1);
       for (int64_t i = 0; i < masks.numel(); ++i) masks.data<float>()[i] = masks.data<float>()[i] > 0.8f;
+      auto since = [](std::chrono::steady_clock::time_point t) {
+        return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
+      };
       for (int it = 0; it < iters + 1; ++it) {
         const auto t0 = std::chrono::steady_clock::now();
         auto outs = m.forward(ctx, nn::Var(x), true);
+        const double t_fwd = since(t0);
         TotalLoss L = total_loss(ctx, outs, targets, masks, cfg, imgsz);
+        const double t_loss = since(t0) - t_fwd;
         ctx.backward(L.total);
+        const double t_bwd = since(t0) - t_fwd - t_loss;
         opt.step();
         opt.zero_grad();
-        const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+        const double ms = since(t0);
         if (it) times.push_back(ms);
-        std::fprintf(stderr, "iter %d: %.1f ms (loss %.4f)\n", it, ms, L.total.item());
+        std::fprintf(stderr, "iter %d: %.1f ms (forward %.0f, losses %.0f, backward %.0f, Adam %.0f; loss %.4f)\n", it, ms,
+                     t_fwd, t_loss, t_bwd, ms - t_fwd - t_loss - t_bwd, L.total.item());
       }
     }
     std::sort(times.begin(), times.end());

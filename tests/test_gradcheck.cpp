@@ -167,6 +167,9 @@ GRADCHECK("focal_bce", "gamma 1.5 alpha 0.25 mean", IN((Ins{U(c, {4, 5}, -4, 4),
 GRADCHECK("focal_bce", "gamma 2 sum, hard targets",
           IN((Ins{U(c, {3, 4}, -4, 4), Const(Tensor::from_data({3, 4}, std::vector<double>{0, 1, 1, 0, 0, 0, 1, 1, 0, 1, 0, 1}))})),
           FW(focal_bce(c, x[0], x[1].value(), 2.0, 0.25, Reduction::Sum)));
+GRADCHECK("focal_bce", "gamma 0.7 alpha 0.5 mean (the general pow path)",
+          IN((Ins{U(c, {4, 5}, -4, 4), Const(c.uniform({4, 5}, 0, 1, DType::F64))})),
+          FW(focal_bce(c, x[0], x[1].value(), 0.7, 0.5, Reduction::Mean)));
 GRADCHECK("ciou", "full alpha gradient, both boxes",
           IN((Ins{Var(Tensor::from_data({4, 4}, std::vector<double>{0.5, 0.5, 1.0, 1.2, 2.0, 1.0, 0.8, 0.6, 0.0, 0.0, 0.5, 0.5,
                                                                      3.0, 3.0, 1.0, 2.0}),

@@ -6,8 +6,10 @@
 
 #include "test_util.h"
 #include <cmath>
+#include <cstring>
 
 #include "aerolite/train/loss.h"
+#include "nn/kernels.h"
 #include "nn/safetensors.h"
 
 using namespace aerolite;
@@ -115,4 +117,38 @@ TEST_CASE("total loss = L_det + lambda_seg * L_seg * batch", "[loss]") {
   TotalLoss T = total_loss(ctx, outs, d.f.get("targets"), masks, d.cfg, static_cast<int>(S), lc);
   CHECK(T.total.item() == Approx(T.det.total.item() + 0.7 * T.seg.total.item() * B).epsilon(1e-12));
   CHECK(T.det.total.item() == Approx(d.f.get("loss.total").item()).epsilon(1e-10));
+}
+
+// The loss kernels split large inputs over threads (elementwise losses element by element, Dice
+// plane by plane with the plane sums combined in order): values and gradients equal one thread's
+// bit for bit, at a size above the threading threshold (8 x 3 x 64 x 64 = 98,304 elements).
+TEST_CASE("loss kernels give the same values on 1 and 2 threads", "[loss]") {
+  nn::Context c1(1, 91), c2(2, 91);
+  const nn::Tensor x = c1.uniform({8, 3, 64, 64}, -6, 6), t = c1.uniform({8, 3, 64, 64}, 0, 1);
+  nn::Tensor hard = t.contiguous();
+  for (int64_t i = 0; i < hard.numel(); ++i) hard.data<float>()[i] = hard.data<float>()[i] > 0.7f ? 1.0f : 0.0f;
+  const nn::Tensor w = c1.uniform({8, 3, 64, 64}, 0.5, 2), gy = c1.uniform({8, 3, 64, 64}, -1, 1);
+  auto same = [](const nn::Tensor& a, const nn::Tensor& b) {
+    return a.shape() == b.shape() && std::memcmp(a.raw_data(), b.raw_data(), a.numel() * nn::dtype_size(a.dtype())) == 0;
+  };
+  namespace k = nn::kernels;
+  for (double g : {1.5, 2.0, 0.7}) {
+    INFO("gamma " << g);
+    CHECK(same(k::focal_bce(c1, x, t, g, 0.25), k::focal_bce(c2, x, t, g, 0.25)));
+    CHECK(same(k::focal_bce_backward(c1, x, t, g, 0.25, gy), k::focal_bce_backward(c2, x, t, g, 0.25, gy)));
+  }
+  CHECK(same(k::bce_with_logits(c1, x, t, w, nn::Tensor()), k::bce_with_logits(c2, x, t, w, nn::Tensor())));
+  CHECK(same(k::bce_with_logits_backward(c1, x, t, w, nn::Tensor(), gy),
+             k::bce_with_logits_backward(c2, x, t, w, nn::Tensor(), gy)));
+  CHECK(same(k::dice_loss(c1, x, hard), k::dice_loss(c2, x, hard)));
+  CHECK(same(k::dice_loss_backward(c1, x, hard, 0.7), k::dice_loss_backward(c2, x, hard, 0.7)));
+  // and the focal loss is what its formula says at a few points (gamma 2 and 1.5 take no pow call)
+  const nn::Tensor f2 = k::focal_bce(c2, x, t, 2.0, 0.25), f15 = k::focal_bce(c2, x, t, 1.5, 0.25);
+  for (int64_t i : {int64_t(0), int64_t(777), x.numel() - 1}) {
+    const double v = x.data<float>()[i], tt = t.data<float>()[i], p = 1 / (1 + std::exp(-v));
+    const double bce = -(tt * std::log(p) + (1 - tt) * std::log(1 - p));
+    const double q = 1 - (tt * p + (1 - tt) * (1 - p)), af = tt * 0.25 + (1 - tt) * 0.75;
+    CHECK(f2.data<float>()[i] == Approx(bce * af * q * q).epsilon(1e-5));
+    CHECK(f15.data<float>()[i] == Approx(bce * af * std::pow(q, 1.5)).epsilon(1e-5));
+  }
 }

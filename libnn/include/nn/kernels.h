@@ -174,12 +174,12 @@ BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x, const Tensor
 // ---- losses (elementwise parts; reductions are done by the ops) --------------------------------------
 // Elementwise BCE with logits: -(pw*t*log s(x) + (1-t)*log(1-s(x))) * w. weight and pos_weight
 // broadcast against x and may be undefined.
-Tensor bce_with_logits(const Tensor& x, const Tensor& t, const Tensor& weight, const Tensor& pos_weight);
-Tensor bce_with_logits_backward(const Tensor& x, const Tensor& t, const Tensor& weight, const Tensor& pos_weight,
+Tensor bce_with_logits(Context& ctx, const Tensor& x, const Tensor& t, const Tensor& weight, const Tensor& pos_weight);
+Tensor bce_with_logits_backward(Context& ctx, const Tensor& x, const Tensor& t, const Tensor& weight, const Tensor& pos_weight,
                                 const Tensor& gy);
 // YOLOv5 FocalLoss, elementwise: bce * alpha_factor * (1 - p_t)^gamma.
-Tensor focal_bce(const Tensor& x, const Tensor& t, double gamma, double alpha);
-Tensor focal_bce_backward(const Tensor& x, const Tensor& t, double gamma, double alpha, const Tensor& gy);
+Tensor focal_bce(Context& ctx, const Tensor& x, const Tensor& t, double gamma, double alpha);
+Tensor focal_bce_backward(Context& ctx, const Tensor& x, const Tensor& t, double gamma, double alpha, const Tensor& gy);
 // CIoU of box pairs (N,4) as (x,y,w,h) -> (N). detach_alpha: YOLOv5's alpha computed without grad.
 Tensor ciou(const Tensor& box1, const Tensor& box2);
 void ciou_backward(const Tensor& box1, const Tensor& box2, const Tensor& gy, bool detach_alpha, Tensor* g1,
@@ -187,8 +187,8 @@ void ciou_backward(const Tensor& box1, const Tensor& box2, const Tensor& gy, boo
 // Dice loss over (B,C,H,W) logits and binary targets: mean over included classes of
 // 1 - (2*sum(p*t)+1)/(sum(p)+sum(t)+1), p = sigmoid(logits); a class is included if it has target
 // pixels or any p > 0.5. Returns a 0-d tensor.
-Tensor dice_loss(const Tensor& logits, const Tensor& targets);
-Tensor dice_loss_backward(const Tensor& logits, const Tensor& targets, double gy);
+Tensor dice_loss(Context& ctx, const Tensor& logits, const Tensor& targets);
+Tensor dice_loss_backward(Context& ctx, const Tensor& logits, const Tensor& targets, double gy);
 
 }  // namespace kernels
 }  // namespace nn

@@ -17,13 +17,30 @@ Tensor expand_like(const Tensor& t, const Tensor& x, const char* what) {
   NN_CHECK(t.dtype() == x.dtype(), std::string(what) + ": dtype of " + t.str() + " differs from " + x.str());
   return t.expand(x.shape()).contiguous();
 }
+// Elementwise loss loops split over threads above this size (each element is independent: the
+// values do not depend on the thread count).
+constexpr int64_t kParallelElems = 32768;
+
+// q^g for the focal modulating factor: the SPEC's gammas (2 for the seg loss, 1.5 for objectness
+// and classes) and 0.5 and 1 (their derivatives) without a pow call, which was most of the losses'
+// time over a 320x320 batch of masks; other gammas through pow.
+template <class T>
+inline T focal_power(T q, T g) {
+  if (g == T(2)) return q * q;
+  if (g == T(1.5)) return q * std::sqrt(q);
+  if (g == T(1)) return q;
+  if (g == T(0.5)) return std::sqrt(q);
+  if (g == T(0)) return T(1);
+  return std::pow(q, g);
+}
+
 void check_same(const Tensor& x, const Tensor& t, const char* what) {
   NN_CHECK(x.shape() == t.shape() && x.dtype() == t.dtype(),
            std::string(what) + ": logits " + x.str() + " and targets " + t.str() + " must match");
 }
 }  // namespace
 
-Tensor bce_with_logits(const Tensor& x_in, const Tensor& t_in, const Tensor& weight, const Tensor& pos_weight) {
+Tensor bce_with_logits(Context& ctx, const Tensor& x_in, const Tensor& t_in, const Tensor& weight, const Tensor& pos_weight) {
   check_same(x_in, t_in, "bce_with_logits");
   Tensor x = x_in.contiguous(), t = t_in.contiguous();
   Tensor w = expand_like(weight, x, "bce_with_logits weight"), pw = expand_like(pos_weight, x, "bce_with_logits pos_weight");
@@ -34,7 +51,9 @@ Tensor bce_with_logits(const Tensor& x_in, const Tensor& t_in, const Tensor& wei
     const T* pww = w.defined() ? w.data<T>() : nullptr;
     const T* ppw = pw.defined() ? pw.data<T>() : nullptr;
     T* py = y.data<T>();
-    for (int64_t i = 0; i < x.numel(); ++i) {
+    const int64_t n = x.numel();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > kParallelElems)
+    for (int64_t i = 0; i < n; ++i) {
       const T lw = ppw ? (ppw[i] - T(1)) * pt[i] + T(1) : T(1);
       T l = (T(1) - pt[i]) * px[i] + lw * neg_log_sigmoid(px[i]);
       py[i] = pww ? l * pww[i] : l;
@@ -43,7 +62,7 @@ Tensor bce_with_logits(const Tensor& x_in, const Tensor& t_in, const Tensor& wei
   return y;
 }
 
-Tensor bce_with_logits_backward(const Tensor& x_in, const Tensor& t_in, const Tensor& weight, const Tensor& pos_weight,
+Tensor bce_with_logits_backward(Context& ctx, const Tensor& x_in, const Tensor& t_in, const Tensor& weight, const Tensor& pos_weight,
                                 const Tensor& gy_in) {
   Tensor x = x_in.contiguous(), t = t_in.contiguous(), gy = gy_in.contiguous();
   Tensor w = expand_like(weight, x, "bce_with_logits weight"), pw = expand_like(pos_weight, x, "bce_with_logits pos_weight");
@@ -54,7 +73,9 @@ Tensor bce_with_logits_backward(const Tensor& x_in, const Tensor& t_in, const Te
     const T* pww = w.defined() ? w.data<T>() : nullptr;
     const T* ppw = pw.defined() ? pw.data<T>() : nullptr;
     T* po = gx.data<T>();
-    for (int64_t i = 0; i < x.numel(); ++i) {
+    const int64_t n = x.numel();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > kParallelElems)
+    for (int64_t i = 0; i < n; ++i) {
       const T lw = ppw ? (ppw[i] - T(1)) * pt[i] + T(1) : T(1);
       // d/dx [(1-t) x - lw log s(x)] = (1 - t) - lw * s(-x)
       T d = (T(1) - pt[i]) - lw * sigmoid_t(-px[i]);
@@ -64,7 +85,7 @@ Tensor bce_with_logits_backward(const Tensor& x_in, const Tensor& t_in, const Te
   return gx;
 }
 
-Tensor focal_bce(const Tensor& x_in, const Tensor& t_in, double gamma, double alpha) {
+Tensor focal_bce(Context& ctx, const Tensor& x_in, const Tensor& t_in, double gamma, double alpha) {
   check_same(x_in, t_in, "focal_bce");
   Tensor x = x_in.contiguous(), t = t_in.contiguous();
   Tensor y = Tensor::empty(x.shape(), x.dtype());
@@ -73,19 +94,21 @@ Tensor focal_bce(const Tensor& x_in, const Tensor& t_in, double gamma, double al
     const T *px = x.data<T>(), *pt = t.data<T>();
     T* py = y.data<T>();
     const T g = static_cast<T>(gamma), a = static_cast<T>(alpha);
-    for (int64_t i = 0; i < x.numel(); ++i) {
+    const int64_t n = x.numel();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > kParallelElems)
+    for (int64_t i = 0; i < n; ++i) {
       const T v = px[i], tt = pt[i];
       const T bce = (T(1) - tt) * v + neg_log_sigmoid(v);
       const T p = sigmoid_t(v);
       const T p_t = tt * p + (T(1) - tt) * (T(1) - p);
       const T af = tt * a + (T(1) - tt) * (T(1) - a);
-      py[i] = bce * af * std::pow(T(1) - p_t, g);
+      py[i] = bce * af * focal_power(T(1) - p_t, g);
     }
   });
   return y;
 }
 
-Tensor focal_bce_backward(const Tensor& x_in, const Tensor& t_in, double gamma, double alpha, const Tensor& gy_in) {
+Tensor focal_bce_backward(Context& ctx, const Tensor& x_in, const Tensor& t_in, double gamma, double alpha, const Tensor& gy_in) {
   Tensor x = x_in.contiguous(), t = t_in.contiguous(), gy = gy_in.contiguous();
   Tensor gx = Tensor::empty(x.shape(), x.dtype());
   dispatch(x.dtype(), [&](auto tag_T) {
@@ -93,7 +116,9 @@ Tensor focal_bce_backward(const Tensor& x_in, const Tensor& t_in, double gamma, 
     const T *px = x.data<T>(), *pt = t.data<T>(), *pg = gy.data<T>();
     T* po = gx.data<T>();
     const T g = static_cast<T>(gamma), a = static_cast<T>(alpha);
-    for (int64_t i = 0; i < x.numel(); ++i) {
+    const int64_t n = x.numel();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > kParallelElems)
+    for (int64_t i = 0; i < n; ++i) {
       const T v = px[i], tt = pt[i];
       const T bce = (T(1) - tt) * v + neg_log_sigmoid(v);
       const T p = sigmoid_t(v);
@@ -101,8 +126,8 @@ Tensor focal_bce_backward(const Tensor& x_in, const Tensor& t_in, double gamma, 
       const T af = tt * a + (T(1) - tt) * (T(1) - a);
       // d q / dx = -(2t - 1) p (1 - p);  d bce / dx = p - t
       const T dq = -(T(2) * tt - T(1)) * p * (T(1) - p);
-      const T mod = std::pow(q, g);
-      const T dmod = q > T(0) ? g * std::pow(q, g - T(1)) * dq : T(0);
+      const T mod = focal_power(q, g);
+      const T dmod = q > T(0) ? g * focal_power(q, g - T(1)) * dq : T(0);
       po[i] = pg[i] * af * ((p - tt) * mod + bce * dmod);
     }
   });
@@ -211,38 +236,51 @@ struct DiceStats {
   std::vector<bool> included;
   int64_t n_included = 0;
 };
+// Per (image, class) plane sums in parallel, then combined in plane order: the same values for any
+// thread count.
 template <class T>
-DiceStats dice_stats(const T* x, const T* t, int64_t B, int64_t C, int64_t HW) {
+DiceStats dice_stats(Context& ctx, const T* x, const T* t, int64_t B, int64_t C, int64_t HW) {
   DiceStats s{std::vector<double>(C), std::vector<double>(C), std::vector<double>(C), std::vector<bool>(C), 0};
-  std::vector<bool> predicted(C, false);
-  for (int64_t b = 0; b < B; ++b)
-    for (int64_t c = 0; c < C; ++c) {
-      const T* xi = x + (b * C + c) * HW;
-      const T* ti = t + (b * C + c) * HW;
-      for (int64_t i = 0; i < HW; ++i) {
-        const double p = sigmoid_t(static_cast<double>(xi[i]));
-        s.inter[c] += p * ti[i];
-        s.psum[c] += p;
-        s.tsum[c] += ti[i];
-        if (p > 0.5) predicted[c] = true;
-      }
+  const int64_t planes = B * C;
+  std::vector<double> inter(planes), psum(planes), tsum(planes);
+  std::vector<char> predicted(planes, 0);
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > kParallelElems)
+  for (int64_t bc = 0; bc < planes; ++bc) {
+    const T* xi = x + bc * HW;
+    const T* ti = t + bc * HW;
+    double in = 0, ps = 0, ts = 0;
+    bool pred = false;
+    for (int64_t i = 0; i < HW; ++i) {
+      const double p = sigmoid_t(static_cast<double>(xi[i]));
+      in += p * ti[i];
+      ps += p;
+      ts += ti[i];
+      pred = pred || p > 0.5;
     }
+    inter[bc] = in, psum[bc] = ps, tsum[bc] = ts, predicted[bc] = pred;
+  }
+  std::vector<bool> any_pred(C, false);
+  for (int64_t bc = 0; bc < planes; ++bc) {
+    const int64_t c = bc % C;
+    s.inter[c] += inter[bc], s.psum[c] += psum[bc], s.tsum[c] += tsum[bc];
+    if (predicted[bc]) any_pred[c] = true;
+  }
   for (int64_t c = 0; c < C; ++c) {
-    s.included[c] = s.tsum[c] > 0 || predicted[c];
+    s.included[c] = s.tsum[c] > 0 || any_pred[c];
     s.n_included += s.included[c];
   }
   return s;
 }
 }  // namespace
 
-Tensor dice_loss(const Tensor& logits, const Tensor& targets) {
+Tensor dice_loss(Context& ctx, const Tensor& logits, const Tensor& targets) {
   check_same(logits, targets, "dice_loss");
   NN_CHECK(logits.dim() == 4, "dice_loss: expects (B,C,H,W), got " + logits.str());
   Tensor x = logits.contiguous(), t = targets.contiguous();
   double loss = 0;
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
-    DiceStats s = dice_stats(x.data<T>(), t.data<T>(), x.size(0), x.size(1), x.size(2) * x.size(3));
+    DiceStats s = dice_stats(ctx, x.data<T>(), t.data<T>(), x.size(0), x.size(1), x.size(2) * x.size(3));
     for (int64_t c = 0; c < x.size(1); ++c)
       if (s.included[c]) loss += 1.0 - (2 * s.inter[c] + 1) / (s.psum[c] + s.tsum[c] + 1);
     if (s.n_included) loss /= s.n_included;
@@ -250,29 +288,30 @@ Tensor dice_loss(const Tensor& logits, const Tensor& targets) {
   return Tensor::scalar(loss, logits.dtype());
 }
 
-Tensor dice_loss_backward(const Tensor& logits, const Tensor& targets, double gy) {
+Tensor dice_loss_backward(Context& ctx, const Tensor& logits, const Tensor& targets, double gy) {
   Tensor x = logits.contiguous(), t = targets.contiguous();
   const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
   Tensor gx = Tensor::zeros(x.shape(), x.dtype());
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
-    DiceStats s = dice_stats(x.data<T>(), t.data<T>(), B, C, HW);
+    DiceStats s = dice_stats(ctx, x.data<T>(), t.data<T>(), B, C, HW);
     if (s.n_included == 0) return;
     const T* px = x.data<T>();
     const T* pt = t.data<T>();
     T* po = gx.data<T>();
-    for (int64_t b = 0; b < B; ++b)
-      for (int64_t c = 0; c < C; ++c) {
-        if (!s.included[c]) continue;
-        const double den = s.psum[c] + s.tsum[c] + 1, num = 2 * s.inter[c] + 1;
-        const double k = -gy / s.n_included / (den * den);
-        for (int64_t i = 0; i < HW; ++i) {
-          const int64_t o = (b * C + c) * HW + i;
-          const double p = sigmoid_t(static_cast<double>(px[o]));
-          // d dice / dp = (2 t den - num) / den^2
-          po[o] = static_cast<T>(k * (2 * pt[o] * den - num) * p * (1 - p));
-        }
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > kParallelElems)
+    for (int64_t bc = 0; bc < B * C; ++bc) {
+      const int64_t c = bc % C;
+      if (!s.included[c]) continue;
+      const double den = s.psum[c] + s.tsum[c] + 1, num = 2 * s.inter[c] + 1;
+      const double k = -gy / s.n_included / (den * den);
+      for (int64_t i = 0; i < HW; ++i) {
+        const int64_t o = bc * HW + i;
+        const double p = sigmoid_t(static_cast<double>(px[o]));
+        // d dice / dp = (2 t den - num) / den^2
+        po[o] = static_cast<T>(k * (2 * pt[o] * den - num) * p * (1 - p));
       }
+    }
   });
   return gx;
 }

@@ -22,18 +22,18 @@ Tensor expand_loss_grad(const Tensor& gy, const Shape& shape, int64_t n, Reducti
 
 Var bce_with_logits(Context& ctx, const Var& x, const Tensor& target, const Tensor& weight, const Tensor& pos_weight,
                     Reduction r) {
-  Tensor y = reduce_loss(kernels::bce_with_logits(x.value(), target, weight, pos_weight), r);
-  return record_op(ctx, y, {&x}, [x, target, weight, pos_weight, r](const Tensor& gy) mutable {
+  Tensor y = reduce_loss(kernels::bce_with_logits(ctx, x.value(), target, weight, pos_weight), r);
+  return record_op(ctx, y, {&x}, [&ctx, x, target, weight, pos_weight, r](const Tensor& gy) mutable {
     Tensor g = expand_loss_grad(gy, x.shape(), x.value().numel(), r);
-    acc_owned(x, kernels::bce_with_logits_backward(x.value(), target, weight, pos_weight, g));
+    acc_owned(x, kernels::bce_with_logits_backward(ctx, x.value(), target, weight, pos_weight, g));
   });
 }
 
 Var focal_bce(Context& ctx, const Var& x, const Tensor& target, double gamma, double alpha, Reduction r) {
-  Tensor y = reduce_loss(kernels::focal_bce(x.value(), target, gamma, alpha), r);
-  return record_op(ctx, y, {&x}, [x, target, gamma, alpha, r](const Tensor& gy) mutable {
+  Tensor y = reduce_loss(kernels::focal_bce(ctx, x.value(), target, gamma, alpha), r);
+  return record_op(ctx, y, {&x}, [&ctx, x, target, gamma, alpha, r](const Tensor& gy) mutable {
     Tensor g = expand_loss_grad(gy, x.shape(), x.value().numel(), r);
-    acc_owned(x, kernels::focal_bce_backward(x.value(), target, gamma, alpha, g));
+    acc_owned(x, kernels::focal_bce_backward(ctx, x.value(), target, gamma, alpha, g));
   });
 }
 
@@ -49,9 +49,9 @@ Var ciou(Context& ctx, const Var& box1, const Var& box2, bool detach_alpha) {
 }
 
 Var dice_loss(Context& ctx, const Var& logits, const Tensor& targets) {
-  Tensor y = kernels::dice_loss(logits.value(), targets);
-  return record_op(ctx, y, {&logits}, [logits, targets](const Tensor& gy) mutable {
-    acc_owned(logits, kernels::dice_loss_backward(logits.value(), targets, gy.item()));
+  Tensor y = kernels::dice_loss(ctx, logits.value(), targets);
+  return record_op(ctx, y, {&logits}, [&ctx, logits, targets](const Tensor& gy) mutable {
+    acc_owned(logits, kernels::dice_loss_backward(ctx, logits.value(), targets, gy.item()));
   });
 }
 
