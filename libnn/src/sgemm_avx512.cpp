@@ -20,6 +20,32 @@ namespace {
 constexpr int64_t MR = 8, NR = kSgemmPanelN, NV = NR / 16;
 constexpr int64_t KC = 256, MC = 128, NC = 2400;
 
+// dst[i * ldd + j] = src[j * lds + i] for a 16 x 16 block (four rounds of in-register shuffles).
+NN_AVX512 inline void transpose16(const float* src, int64_t lds, float* dst, int64_t ldd) {
+  __m512 r[16], t[16];
+  for (int i = 0; i < 16; ++i) r[i] = _mm512_loadu_ps(src + i * lds);
+  for (int i = 0; i < 16; i += 2) {
+    t[i] = _mm512_unpacklo_ps(r[i], r[i + 1]);
+    t[i + 1] = _mm512_unpackhi_ps(r[i], r[i + 1]);
+  }
+  for (int i = 0; i < 16; i += 4) {
+    r[i] = _mm512_shuffle_ps(t[i], t[i + 2], 0x44);
+    r[i + 1] = _mm512_shuffle_ps(t[i], t[i + 2], 0xEE);
+    r[i + 2] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0x44);
+    r[i + 3] = _mm512_shuffle_ps(t[i + 1], t[i + 3], 0xEE);
+  }
+  for (int i = 0; i < 16; i += 8)
+    for (int j = 0; j < 4; ++j) {
+      t[i + j] = _mm512_shuffle_f32x4(r[i + j], r[i + j + 4], 0x88);
+      t[i + j + 4] = _mm512_shuffle_f32x4(r[i + j], r[i + j + 4], 0xDD);
+    }
+  for (int j = 0; j < 8; ++j) {
+    r[j] = _mm512_shuffle_f32x4(t[j], t[j + 8], 0x88);
+    r[j + 8] = _mm512_shuffle_f32x4(t[j], t[j + 8], 0xDD);
+  }
+  for (int i = 0; i < 16; ++i) _mm512_storeu_ps(dst + i * ldd, r[i]);
+}
+
 // op(B) (kc, nc) -> panels of NR columns: panel j holds kc rows of NR floats (zero-padded).
 // Element (k, j) of op(B) is B[k * ldb + j] (tb false) or B[j * ldb + k] (tb true).
 NN_AVX512 void pack_b(bool tb, int64_t kc, int64_t nc, const float* B, int64_t ldb, float* out) {
@@ -39,14 +65,20 @@ NN_AVX512 void pack_b(bool tb, int64_t kc, int64_t nc, const float* B, int64_t l
         for (int64_t j = nr; j < NR; ++j) d[j] = 0.f;
       }
     } else {
-      // rows of B are columns of op(B): read each along k (contiguous), write into the panel
+      // rows of B are columns of op(B) (the weight gradients: gy x col^T): 16 x 16 blocks read
+      // along k and transposed in registers; the rest element by element
+      const int64_t k16 = kc / 16 * 16;
+      for (int64_t jb = 0; jb + 16 <= nr; jb += 16)
+        for (int64_t kb = 0; kb < k16; kb += 16) transpose16(B + (j0 + jb) * ldb + kb, ldb, dst + kb * NR + jb, NR);
+      const int64_t j16 = nr / 16 * 16;
       for (int64_t j = 0; j < NR; ++j) {
-        if (j < nr) {
-          const float* src = B + (j0 + j) * ldb;
-          for (int64_t k = 0; k < kc; ++k) dst[k * NR + j] = src[k];
-        } else {
-          for (int64_t k = 0; k < kc; ++k) dst[k * NR + j] = 0.f;
+        float* d = dst + j;
+        if (j >= nr) {
+          for (int64_t k = 0; k < kc; ++k) d[k * NR] = 0.f;
+          continue;
         }
+        const float* src = B + (j0 + j) * ldb;
+        for (int64_t k = j < j16 ? k16 : 0; k < kc; ++k) d[k * NR] = src[k];
       }
     }
   }
