@@ -56,6 +56,7 @@ def main_table(rows, peaks):
           "| ORT ms | img/s | RSS MB | AeroLite / PyTorch speed (goal) | AeroLite / ORT speed (goal) "
           "| AeroLite / PyTorch RSS (goal) | goals |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|---|")
+    shortfalls = []
     for task, imgsz, batch, threads in keys:
         by = {r["impl"]: r for r in runs if (r["task"], r["imgsz"], r["batch"], r["threads"]) == (task, imgsz, batch, threads)}
         ours, pt, ort = by.get("aerolite"), by.get("pytorch"), by.get("onnxruntime")
@@ -93,6 +94,16 @@ def main_table(rows, peaks):
         else:
             cells.append("NOT met: " + ", ".join(n for n, ok in verdicts if not ok))
         print("| " + " | ".join(cells) + " |")
+        # what meeting each speed goal would take, in this run's terms
+        for impl, peer in (("pytorch", pt), ("onnxruntime", ort)):
+            goal = GOALS.get(task, {}).get(impl)
+            if goal and ours and peer and ms_per_img(peer) / ms_per_img(ours) < goal:
+                shortfalls.append(f"- {task} {imgsz}x{imgsz} batch {batch}: >= {goal:g}x {PEER_NAMES[impl]} needs AeroLite at "
+                                  f"<= {ms_per_img(peer) / goal:.1f} ms per image; it took {ms_per_img(ours):.1f} "
+                                  f"({ms_per_img(ours) / (ms_per_img(peer) / goal):.2f}x too long)")
+    if shortfalls:
+        print("\nSpeed goals not met in this run:\n")
+        print("\n".join(shortfalls))
 
 
 def scaling_table(rows, peaks):
