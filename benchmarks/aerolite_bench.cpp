@@ -118,6 +118,22 @@ void print_profile(const Graph& g, const std::vector<nn::Shape>& shapes, const s
   std::printf("\n");
 }
 
+// The value of an integer option, or a message naming the option and a false return.
+bool parse_int(const std::string& opt, const std::string& v, int* out) {
+  size_t used = 0;
+  try {
+    *out = std::stoi(v, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used == 0 || used != v.size()) {
+    std::fprintf(stderr, "aerolite-bench: %s expects an integer, got '%s'\n", opt.c_str(), v.c_str());
+    usage(stderr);
+    return false;
+  }
+  return true;
+}
+
 double peak_rss_mb() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
@@ -154,7 +170,7 @@ int main(int argc, char** argv) {
         return 2;
       }
       profile = true;
-      profile_top = std::stoi(argv[++i]);
+      if (!parse_int(a, argv[++i], &profile_top)) return 2;
       continue;
     }
     if (a == "--profile" || a == "--unfused") {
@@ -166,11 +182,10 @@ int main(int argc, char** argv) {
       return 2;
     }
     const std::string v = argv[++i];
-    if (a == "--imgsz") imgsz = std::stoi(v);
-    else if (a == "--batch") batch = std::stoi(v);
-    else if (a == "--threads") threads = std::stoi(v);
-    else if (a == "--iters") iters = std::stoi(v);
-    else if (a == "--cfg") cfg_path = v;
+    if (a == "--imgsz" || a == "--batch" || a == "--threads" || a == "--iters") {
+      int* dst = a == "--imgsz" ? &imgsz : a == "--batch" ? &batch : a == "--threads" ? &threads : &iters;
+      if (!parse_int(a, v, dst)) return 2;
+    } else if (a == "--cfg") cfg_path = v;
     else if (a == "--weights") weights_path = v;
     else {
       std::fprintf(stderr, "aerolite-bench: unknown option '%s'\n", a.c_str());
@@ -228,12 +243,17 @@ int main(int argc, char** argv) {
       std::vector<double> done = fl;
       const std::vector<int64_t>& scale = m.last_input_scales();
       for (size_t i = 0; i < done.size() && i < scale.size(); ++i) done[i] /= double(scale[i] * scale[i]);
+      // An Add computed in the epilogue of the conv before it takes no time of its own: its work
+      // counts with that conv.
+      const std::vector<int> producer = m.fused_add_producers();
+      for (size_t i = 0; i < done.size(); ++i)
+        if (producer[i] >= 0) done[producer[i]] += done[i], done[i] = 0;
       double saved = 0, conv_saved = 0;
       for (size_t i = 0; i < done.size(); ++i) {
         saved += (fl[i] - done[i]) * 1e-9;
         if (is_conv(g.nodes[i].kind)) conv_saved += (fl[i] - done[i]) * 1e-9;
       }
-      gflop -= saved, conv_gflop -= conv_saved;
+      gflop -= saved, conv_gflop -= conv_saved;  // (the fused adds' work now counts as convolution work)
       if (profile) print_profile(g, shapes, best_ms, done, bench::measure_fma_peak(threads).gflops, threads,
                                 profile_top);
     } else {

@@ -191,7 +191,7 @@ TEST_CASE("conv2d matches a naive convolution on tiled and whole-matrix paths", 
                         {1, 16, 70, 70, 24, 1, 1, 1, 0, 1, 1},  // 1x1: tiled with the input as columns (ldb = N), 2 tiles
                         {1, 16, 100, 100, 32, 1, 1, 1, 0, 1, 2},  // grouped 1x1, 2 tiles per group, parallel
                         {1, 64, 20, 20, 72, 3, 3, 1, 1, 1, 1},    // 5 tiles on 2 threads: row blocks of 40 + 32
-                        {1, 256, 20, 20, 64, 1, 1, 1, 0, 1, 1}};  // 1x1, 5 tiles: row blocks of 32
+                        {1, 256, 20, 20, 64, 1, 1, 1, 0, 1, 1}};  // 1x1, 2 tiles of 240: row blocks of 32
   for (const Case& q : cases)
     for (int threads : {1, 2}) {
       Context c(threads, 11);
@@ -294,7 +294,7 @@ TEST_CASE("deform_conv2d matches a naive deformable convolution on tiled and who
 // non-contiguous copy of the same operand), for every op and either operand order.
 TEST_CASE("binary ops broadcasting attention scales equal the generic strided path", "[ops][forward]") {
   for (int threads : {1, 2})
-    for (int64_t H : {5, 40}) {
+    for (int64_t H : {5, 64}) {  // 5: one thread's loop; 64: 2 x 6 planes of 64 x 67 = 51,456 > 32,768, threaded
       Context c(threads, 61);
       const Tensor x = c.randn({2, 6, H, H + 3});
       const Tensor wide_s = c.uniform({2, 12, 1, 1}, 0.5, 2), wide_a = c.uniform({2, 1, H, 2 * (H + 3)}, 0.5, 2);
@@ -377,7 +377,7 @@ TEST_CASE("conv2d and deform_conv2d row blocks give the values of whole tiles", 
 TEST_CASE("conv2d and deform_conv2d fusions equal the unfused calls bit for bit", "[conv2d][deform_conv2d]") {
   struct Case { int64_t C, H, OC, k, s, groups; };
   const Case cases[] = {{32, 40, 32, 3, 1, 1}, {16, 70, 24, 1, 1, 1}, {16, 100, 32, 1, 1, 2}, {64, 9, 16, 3, 1, 1},
-                        {8, 41, 16, 3, 2, 1}};
+                        {8, 41, 16, 3, 2, 1}, {64, 20, 72, 3, 1, 1}};  // the last: row blocks of 40 + 32 on 2 threads
   auto same = [](const Tensor& a, const Tensor& b) {
     return a.shape() == b.shape() && std::memcmp(a.raw_data(), b.raw_data(), a.numel() * 4) == 0;
   };
@@ -404,10 +404,12 @@ TEST_CASE("conv2d and deform_conv2d fusions equal the unfused calls bit for bit"
       // the residual must really be added: with it the output differs from the plain conv
       CHECK_FALSE(same(want, plain));
     }
-  for (int64_t H : {40, 12})  // tiled, whole-matrix
+  struct DCase { int64_t C, H, OC; };  // tiled (17 tiles), tiled with row blocks (5 tiles, OC 128), whole-matrix
+  for (const DCase& d : {DCase{64, 80, 32}, DCase{64, 40, 128}, DCase{16, 12, 24}})
     for (int threads : {1, 2}) {
       Context c(threads, 52);
-      const Tensor x = c.randn({2, 16, H, H}), w = c.randn({24, 16, 3, 3}), b = c.randn({24});
+      const int64_t H = d.H;
+      const Tensor x = c.randn({2, d.C, H, H}), w = c.randn({d.OC, d.C, 3, 3}), b = c.randn({d.OC});
       const int64_t OH = (H - 1) / 2 + 1;
       const Tensor off = c.uniform({2, 18, OH, OH}, -2, 2), mask = c.uniform({2, 9, OH, OH}, 0, 1);
       DeformConv2dParams p;
@@ -419,7 +421,7 @@ TEST_CASE("conv2d and deform_conv2d fusions equal the unfused calls bit for bit"
       kernels::ConvFusion f;
       f.packed = &packed;
       f.residual = &r;
-      INFO("deform H " << H << ", threads " << threads);
+      INFO("deform C " << d.C << " H " << H << " OC " << d.OC << ", threads " << threads);
       CHECK(same(kernels::deform_conv2d(c, x, off, mask, w, b, p, kernels::ConvEpilogue::SiLU, f),
                  kernels::binary(c, plain, r, BinaryOp::Add)));
     }

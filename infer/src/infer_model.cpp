@@ -102,6 +102,13 @@ bool InferModel::pointwise(const Node& n) {
   return (n.kind == NodeKind::ConvBnAct || n.kind == NodeKind::ConvBias) && n.k == 1 && n.s == 1 && n.p == 0;
 }
 
+std::vector<int> InferModel::fused_add_producers() const {
+  std::vector<int> p(graph_.nodes.size(), -1);
+  for (size_t i = 0; i < layers_.size(); ++i)
+    if (layers_[i].fused_add >= 0) p[layers_[i].fused_add] = static_cast<int>(i);
+  return p;
+}
+
 int InferModel::fused_adds() const {
   int n = 0;
   for (const Layer& L : layers_) n += L.fused_add >= 0;
@@ -228,7 +235,10 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
       case NodeKind::Upsample:
         if (may_defer(i)) {
           // shares its input's tensor: counted once, unless the input is released right here
-          act[i] = in, up[i] = 2 * in_up, alias[i] = last_use[n.inputs[0]] != static_cast<int>(i);
+          // (an alias of an alias is not counted either; if another consumer releases the input first,
+          // the report undercounts this tensor until it is released: peak_bytes_ is an estimate there)
+          act[i] = in, up[i] = 2 * in_up;
+          alias[i] = alias[n.inputs[0]] || last_use[n.inputs[0]] != static_cast<int>(i);
           ++deferred_upsamplings_;
         } else {
           act[i] = k::upsample_nearest(ctx, in, 2 * in_up);

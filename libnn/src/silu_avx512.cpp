@@ -3,7 +3,8 @@
 // 2^n from the exponent bits), but 1 / (1 + e^-x) as a 14-bit reciprocal estimate refined by one
 // Newton step instead of a division: the division was the slowest part of the conv epilogue (a
 // 1x1 conv with 32 input channels spends about as long in SiLU as in its GEMM). Max relative
-// error of SiLU 2.3e-7 over [-95, 95] (the scalar loop's 1.7e-7; tested against float64).
+// error of SiLU 2.3e-7 over [-95, 95] where |silu| > 1e-30 (the scalar loop's 1.7e-7; tested against
+// float64); between -88.7 and -88.376 the clamped exp makes it relative-inexact but below 1e-36.
 #include "silu_avx512.h"
 
 #include "avx512_target.h"

@@ -25,6 +25,8 @@ struct InferOptions {
   nn::DType dtype = nn::DType::F32;  // F64 for numerical cross-checks
 };
 
+// run() and run_nodes() keep the last run's statistics in the object (peak bytes, deferred
+// upsamplings, input scales): one InferModel must not run on two threads at once.
 class InferModel {
  public:
   InferModel(Graph g, const Weights& w, InferOptions opt = {});
@@ -41,8 +43,10 @@ class InferModel {
   const Graph& graph() const { return graph_; }
   // Peak bytes of live activations in the last run (for memory reports).
   size_t last_peak_activation_bytes() const { return peak_bytes_; }
-  // How many Add nodes the conv before them computes in its epilogue (0 without fuse_layers).
+  // How many Add nodes the conv before them computes in its epilogue (0 without fuse_layers), and
+  // per node the conv that computes it (-1: none) when its own output is not requested.
   int fused_adds() const;
+  std::vector<int> fused_add_producers() const;
   // How many upsamplings the last run moved after the 1x1 convs that follow them.
   int last_deferred_upsamplings() const { return deferred_upsamplings_; }
   // Per node, by how much its input was still to be upsampled in the last run (1: not at all): such
