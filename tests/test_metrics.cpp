@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include <catch2/catch.hpp>
+#include <algorithm>
 #include <fstream>
 
 #include "aerolite/train/metrics.h"
@@ -60,8 +61,10 @@ TEST_CASE("matching - AP - P/R/F1 and confusion matrix equal YOLOv5's on every c
       ApResult r = ap_per_class(tp, conf, pred_cls, target_cls, nc);
       const auto& ref = cs["ap"];
       REQUIRE(r.classes == ref["classes"].get<std::vector<int>>());
+      REQUIRE(r.labels.size() == r.classes.size());
       for (size_t c = 0; c < r.classes.size(); ++c) {
         INFO("class " << r.classes[c]);
+        CHECK(r.labels[c] == std::count(target_cls.begin(), target_cls.end(), r.classes[c]));
         CHECK(r.p[c] == Approx(ref["p"][c].get<double>()).margin(1e-12));
         CHECK(r.r[c] == Approx(ref["r"][c].get<double>()).margin(1e-12));
         CHECK(r.f1[c] == Approx(ref["f1"][c].get<double>()).margin(1e-12));

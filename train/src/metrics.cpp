@@ -102,6 +102,7 @@ ApResult ap_per_class(const std::vector<std::array<bool, kIouThresholds>>& tp_in
   std::vector<std::vector<double>> pc, rc;
   for (auto& [c, n_l] : nt) {
     R.classes.push_back(c);
+    R.labels.push_back(n_l);
     std::array<double, kIouThresholds> ap{};
     std::vector<double> pcurve(npx, 0.0), rcurve(npx, 0.0), prc(npx, 0.0);
     std::vector<size_t> idx;

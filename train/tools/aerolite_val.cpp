@@ -105,7 +105,8 @@ int main(int argc, char** argv) {
         for (double x : v.mask.ap[c]) s += x;
         return s / kIouThresholds;
       }() : 0.0;
-      std::printf("%-10s %7s %7.3f %7.3f %7.3f %7.3f %9.3f %9.3f %7.3f\n", cfg.names[k].c_str(), "", v.box.p[c], v.box.r[c],
+      std::printf("%-10s %7d %7.3f %7.3f %7.3f %7.3f %9.3f %9.3f %7.3f\n", cfg.names[k].c_str(),
+                  c < v.box.labels.size() ? v.box.labels[c] : 0, v.box.p[c], v.box.r[c],
                   v.box.f1[c], v.box.ap[c][0], [&] {
                     double s = 0;
                     for (double x : v.box.ap[c]) s += x;

@@ -34,6 +34,7 @@ std::vector<std::array<bool, kIouThresholds>> match_predictions(
 
 struct ApResult {
   std::vector<int> classes;          // classes with labels, ascending
+  std::vector<int> labels;           // per class, how many labels it has
   std::vector<double> p, r, f1;      // per class, at the best mean-F1 confidence
   std::vector<std::array<double, kIouThresholds>> ap;  // per class
   double mp = 0, mr = 0, mf1 = 0, map50 = 0, map = 0;  // means over classes
