@@ -5,8 +5,8 @@
 // cache, and the threads take whole tiles (no barrier in between); a tile's result does not depend
 // on the thread count. For 1x1 convs the tile's columns are the input itself. When there are few
 // tiles for the threads, each tile's output channels are also split into row blocks (equal values
-// with the packed float kernel, whose sums depend on K only; Eigen's may round differently). Outputs too small
-// for a tile per thread take the whole-matrix path with the GEMM split across threads.
+// with the packed float kernel, whose sums depend on K only; Eigen's may round differently). Outputs
+// too small for a tile per thread take the whole-matrix path with the GEMM split across threads.
 #ifdef _OPENMP
 #include <omp.h>
 #endif
@@ -91,11 +91,10 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
       T* bufs = direct ? nullptr : scratch.alloc<T>(threads * K * tile_n);
       // Few tiles for the threads (the deep layers: 5 tiles of a 20x20 output on 2 threads leave
       // one thread a tile short): each tile's output channels are cut into blocks of rows as well,
-      // and a work item is one (tile, row block); its columns are built once per item.
-      const int64_t mchunks0 = threads > 1 && ntiles < 4 * threads ? std::min<int64_t>(threads, OCg / 32) : 1;
-      const int64_t mstep = (OCg + std::max<int64_t>(mchunks0, 1) - 1) / std::max<int64_t>(mchunks0, 1);
-      const int64_t mstep8 = (mstep + kGemmRowBlock - 1) / kGemmRowBlock * kGemmRowBlock;
-      const int64_t mchunks = (OCg + mstep8 - 1) / mstep8, items = ntiles * mchunks;
+      // and a work item is one (tile, row block); its columns are built once per item (cheap next
+      // to a GEMM of >= 32 rows).
+      const RowBlocks rb = row_blocks(threads, ntiles, OCg, 32);
+      const int64_t mstep8 = rb.step, mchunks = rb.count, items = ntiles * mchunks;
       // Float weights are packed once per group for the GEMM kernel instead of once per tile (or
       // were packed at load time: fusion.packed).
       const int64_t packed_floats =

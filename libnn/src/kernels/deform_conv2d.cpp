@@ -71,10 +71,8 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
       T* bufs = scratch.alloc<T>(threads * K * tile_n);
       // few tiles for the threads (down4: 5 tiles of 20x20 on 2 threads): work items are (tile, block
       // of output channels), as in conv2d; the sampling is cheap next to a GEMM of >= 64 rows
-      const int64_t mchunks0 = threads > 1 && ntiles < 4 * threads ? std::min<int64_t>(threads, OC / 64) : 1;
-      const int64_t mstep = (OC + std::max<int64_t>(mchunks0, 1) - 1) / std::max<int64_t>(mchunks0, 1);
-      const int64_t mstep8 = (mstep + kGemmRowBlock - 1) / kGemmRowBlock * kGemmRowBlock;
-      const int64_t mchunks = (OC + mstep8 - 1) / mstep8, items = ntiles * mchunks;
+      const RowBlocks rb = row_blocks(threads, ntiles, OC, 64);
+      const int64_t mstep8 = rb.step, mchunks = rb.count, items = ntiles * mchunks;
       const int64_t packed_floats = std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OC, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       std::optional<PackedGemmA> wp;  // float: packed here, or at load time (fusion.packed)
