@@ -66,14 +66,13 @@ InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std
     }
   }
   last_use_.assign(graph_.nodes.size(), -1);
-  std::vector<int> consumers(graph_.nodes.size(), 0);
   consumers_.assign(graph_.nodes.size(), {});
   for (size_t i = 0; i < graph_.nodes.size(); ++i)
     for (int j : graph_.nodes[i].inputs) {
-      last_use_[j] = static_cast<int>(i), consumers[j] += 1;
+      last_use_[j] = static_cast<int>(i);
       consumers_[j].push_back(static_cast<int>(i));
     }
-  for (int o : graph_.outputs) last_use_[o] = static_cast<int>(graph_.nodes.size()), consumers[o] += 1;
+  for (int o : graph_.outputs) last_use_[o] = static_cast<int>(graph_.nodes.size());
   if (!opt_.fuse_bn || !opt_.fuse_layers) return;
   for (size_t i = 0; i < graph_.nodes.size(); ++i) {
     const Node& n = graph_.nodes[i];
@@ -88,7 +87,8 @@ InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std
       for (int side = 0; side < 2; ++side) {
         const int h = n.inputs[side], a = n.inputs[1 - side];
         // (not a 1x1 conv: those may run before an upsampling, see run_nodes)
-        if (graph_.nodes[h].kind == NodeKind::ConvBnAct && graph_.nodes[h].k > 1 && consumers[h] == 1 && a < h &&
+        const bool add_only = consumers_[h].size() == 1 && last_use_[h] < static_cast<int>(graph_.nodes.size());
+        if (graph_.nodes[h].kind == NodeKind::ConvBnAct && graph_.nodes[h].k > 1 && add_only && a < h &&
             layers_[h].fused_add < 0) {
           layers_[h].fused_add = static_cast<int>(i);
           break;
@@ -254,8 +254,8 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
         const int h = fused_producer(n, static_cast<int>(i), is_wanted);
         if (h >= 0) {  // the conv before computed the sum: hand its tensor over
           act[i] = std::move(act[h]);
-          live -= bytes(act[i]);
-          act[h] = Tensor();
+          live -= bytes(act[i]);  // counted again below as act[i]
+          act[h] = Tensor();      // empty, so its release after this node subtracts nothing
         } else {
           act[i] = k::binary(ctx, act[n.inputs[0]], act[n.inputs[1]], nn::BinaryOp::Add);
         }

@@ -93,24 +93,16 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
       // one thread a tile short): each tile's output channels are cut into blocks of rows as well,
       // and a work item is one (tile, row block); its columns are built once per item (cheap next
       // to a GEMM of >= 32 rows).
-      const RowBlocks rb = row_blocks(threads, ntiles, OCg, 32);
-      const int64_t mstep8 = rb.step, mchunks = rb.count, items = ntiles * mchunks;
+      const RowBlocks blocks = row_blocks(threads, ntiles, OCg, 32);
+      const int64_t mstep8 = blocks.step, mchunks = blocks.count, items = ntiles * mchunks;
       // Float weights are packed once per group for the GEMM kernel instead of once per tile (or
       // were packed at load time: fusion.packed).
       const int64_t packed_floats =
           std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OCg, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       for (int64_t g = 0; g < G; ++g) {
-        std::optional<PackedGemmA> wg;  // float: packed (or, without the packed kernel, A as stored)
-        const PackedGemmA* wa = nullptr;
-        if constexpr (std::is_same_v<T, float>) {
-          if (fusion.packed) {
-            wa = &fusion.packed->group(g);
-          } else {
-            wg.emplace(false, OCg, K, pw + g * OCg * K, K, packed_w);
-            wa = &*wg;
-          }
-        }
+        std::optional<PackedGemmA> wg;
+        const PackedGemmA* wa = group_weights(fusion, g, OCg, K, pw + g * OCg * K, packed_w, wg);
         for (int64_t b = 0; b < B; ++b) {
           const T* xin = px + (b * C + g * Cg) * H * W;
           T* yout = py + (b * OC + g * OCg) * N;
@@ -129,17 +121,8 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
               const T* colt = direct ? xin + n0 : colbuf;  // columns (K, nt), leading dimension ldb
               const int64_t ldb = direct ? N : nt;
               if (!direct) im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, n0, nt, colbuf);
-              if (pb)
-                for (int64_t o = m0; o < m1; ++o) std::fill_n(yout + o * N + n0, nt, pb[g * OCg + o]);
-              if constexpr (std::is_same_v<T, float>)
-                gemm_serial_packed_a_rows(*wa, m0, m1 - m0, nt, colt, ldb, pb ? 1.f : 0.f, yout + n0, N);
-              else
-                gemm_serial<T>(false, false, m1 - m0, nt, K, T(1), pw + (g * OCg + m0) * K, K, colt, ldb,
-                               pb ? T(1) : T(0), yout + m0 * N + n0, N);
-              if (ep == ConvEpilogue::SiLU)
-                for (int64_t o = m0; o < m1; ++o) silu_inplace(yout + o * N + n0, nt);
-              if (rout)
-                for (int64_t o = m0; o < m1; ++o) add_rows(yout + o * N + n0, rout + o * N + n0, nt);
+              tile_rows(wa, pw + g * OCg * K, K, m0, m1, colt, ldb, nt, pb ? pb + g * OCg : nullptr, ep,
+                        rout ? rout + n0 : nullptr, yout + n0, N);
             }
           }
         }
@@ -167,7 +150,8 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
         }
         gemm<T>(ctx, false, false, OCg, N, K, T(1), pw + g * OCg * K, K, cols, N, beta, yout, N);
         if (ep == ConvEpilogue::SiLU) silu_inplace(ctx, yout, OCg * N);
-        if (pr) add_rows(yout, pr + (b * OC + g * OCg) * N, OCg * N);
+        if (pr)
+          for (int64_t i = 0; i < OCg * N; ++i) yout[i] += pr[(b * OC + g * OCg) * N + i];
       }
   });
   return y;

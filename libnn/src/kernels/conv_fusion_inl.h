@@ -1,9 +1,13 @@
-// Shared by conv2d and deform_conv2d: checks of a ConvFusion and its residual epilogue (internal header).
+// Shared by conv2d and deform_conv2d: checks of a ConvFusion, the work items of the tiled paths and
+// the per-tile GEMM + epilogue (internal header).
 #pragma once
 
 #include <algorithm>
+#include <optional>
 #include <string>
+#include <type_traits>
 
+#include "math_inl.h"
 #include "nn/gemm.h"
 
 #include "nn/kernels.h"
@@ -40,10 +44,40 @@ inline RowBlocks row_blocks(int threads, int64_t ntiles, int64_t rows, int64_t m
   return r;
 }
 
-// y[0, n) += r[0, n): the residual epilogue on one output row of a tile.
+// The packed weights (M, K) of group g for the float GEMM kernel: packed at load time
+// (fusion.packed), or packed here from w into `storage` and held by `local`. Null for other types,
+// which multiply w as stored.
 template <class T>
-inline void add_rows(T* y, const T* r, int64_t n) {
-  for (int64_t i = 0; i < n; ++i) y[i] += r[i];
+const PackedGemmA* group_weights(const ConvFusion& fusion, int64_t g, int64_t M, int64_t K, const T* w,
+                                 float* storage, std::optional<PackedGemmA>& local) {
+  if constexpr (std::is_same_v<T, float>) {
+    if (fusion.packed) return &fusion.packed->group(g);
+    local.emplace(false, M, K, w, K, storage);
+    return &*local;
+  } else {
+    return nullptr;
+  }
+}
+
+// Rows [m0, m1) of one output tile of nt columns while the tile is in cache:
+//   y = epilogue(W cols + bias) + res
+// cols (K, nt) with leading dimension ldb; y and res point at row 0, column n0 of the output block
+// (leading dimension ldy); w (rows, K) and bias (rows) at the block's row 0. Float multiplies by wa
+// (group_weights), other types by w.
+template <class T>
+void tile_rows(const PackedGemmA* wa, const T* w, int64_t K, int64_t m0, int64_t m1, const T* cols, int64_t ldb,
+               int64_t nt, const T* bias, ConvEpilogue ep, const T* res, T* y, int64_t ldy) {
+  if (bias)
+    for (int64_t o = m0; o < m1; ++o) std::fill_n(y + o * ldy, nt, bias[o]);
+  if constexpr (std::is_same_v<T, float>)
+    gemm_serial_packed_a_rows(*wa, m0, m1 - m0, nt, cols, ldb, bias ? 1.f : 0.f, y, ldy);
+  else
+    gemm_serial<T>(false, false, m1 - m0, nt, K, T(1), w + m0 * K, K, cols, ldb, bias ? T(1) : T(0), y + m0 * ldy, ldy);
+  if (ep == ConvEpilogue::SiLU)
+    for (int64_t o = m0; o < m1; ++o) silu_inplace(y + o * ldy, nt);
+  if (res)
+    for (int64_t o = m0; o < m1; ++o)
+      for (int64_t i = 0; i < nt; ++i) y[o * ldy + i] += res[o * ldy + i];
 }
 
 }  // namespace nn::kernels

@@ -71,20 +71,12 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
       T* bufs = scratch.alloc<T>(threads * K * tile_n);
       // few tiles for the threads (down4: 5 tiles of 20x20 on 2 threads): work items are (tile, block
       // of output channels), as in conv2d; the sampling is cheap next to a GEMM of >= 64 rows
-      const RowBlocks rb = row_blocks(threads, ntiles, OC, 64);
-      const int64_t mstep8 = rb.step, mchunks = rb.count, items = ntiles * mchunks;
+      const RowBlocks blocks = row_blocks(threads, ntiles, OC, 64);
+      const int64_t mstep8 = blocks.step, mchunks = blocks.count, items = ntiles * mchunks;
       const int64_t packed_floats = std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OC, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
-      std::optional<PackedGemmA> wp;  // float: packed here, or at load time (fusion.packed)
-      const PackedGemmA* wa = nullptr;
-      if constexpr (std::is_same_v<T, float>) {
-        if (fusion.packed) {
-          wa = &fusion.packed->group(0);
-        } else {
-          wp.emplace(false, OC, K, w.data<float>(), K, packed_w);
-          wa = &*wp;
-        }
-      }
+      std::optional<PackedGemmA> wp;
+      const PackedGemmA* wa = group_weights(fusion, 0, OC, K, w.data<T>(), packed_w, wp);
       for (int64_t b = 0; b < B; ++b) {
         const T* xb = x.data<T>() + b * g.C * g.H * g.W;
         const T* ob = off.data<T>() + b * 2 * KK * N;
@@ -106,17 +98,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
             const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
             deform_tap_tables(g, ob, mb, n0, nt, tile_n, idx.data(), wt.data());
             deform_gather(g, xb, nt, 0, g.C, idx.data(), wt.data(), tile_n, colt, nt);
-            if (pb)
-              for (int64_t o = m0; o < m1; ++o) std::fill_n(yb + o * N + n0, nt, pb[o]);
-            if constexpr (std::is_same_v<T, float>)
-              gemm_serial_packed_a_rows(*wa, m0, m1 - m0, nt, colt, nt, pb ? 1.f : 0.f, yb + n0, N);
-            else
-              gemm_serial<T>(false, false, m1 - m0, nt, K, T(1), w.data<T>() + m0 * K, K, colt, nt, pb ? T(1) : T(0),
-                             yb + m0 * N + n0, N);
-            if (ep == ConvEpilogue::SiLU)
-              for (int64_t o = m0; o < m1; ++o) silu_inplace(yb + o * N + n0, nt);
-            if (rb)
-              for (int64_t o = m0; o < m1; ++o) add_rows(yb + o * N + n0, rb + o * N + n0, nt);
+            tile_rows(wa, w.data<T>(), K, m0, m1, colt, nt, nt, pb, ep, rb ? rb + n0 : nullptr, yb + n0, N);
           }
         }
       }
@@ -132,7 +114,8 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
           for (int64_t i = 0; i < N; ++i) yb[o * N + i] = pb[o];
       gemm<T>(ctx, false, false, OC, N, K, T(1), w.data<T>(), K, col, N, pb ? T(1) : T(0), yb, N);
       if (ep == ConvEpilogue::SiLU) silu_inplace(ctx, yb, OC * N);
-      if (pr) add_rows(yb, pr + b * OC * N, OC * N);
+      if (pr)
+        for (int64_t i = 0; i < OC * N; ++i) yb[i] += pr[b * OC * N + i];
     }
   });
   return y;
