@@ -370,6 +370,79 @@ TEST_CASE("conv2d and deform_conv2d row blocks give the values of whole tiles", 
   }
 }
 
+// Small outputs with a batch (the deep layers at training sizes) run several whole images per GEMM
+// tile (forward) or per GEMM (backward). Each image's forward values must be those of the image run
+// alone (with the packed float kernel every sum's order depends on K only: bit for bit; with Eigen
+// within rounding), with the SiLU epilogue and a fused residual; backward, the input gradients too,
+// and the weight gradient equals the per-image sum (another order of the same sums: 1e-5).
+TEST_CASE("batched small-output convs give each image's values", "[conv2d][deform_conv2d]") {
+  const bool packed_kernel = PackedGemmA::floats(8, 8) > 0;
+  auto image = [](const Tensor& t, int64_t b) { return t.slice(0, b, b + 1).contiguous(); };
+  auto check_equal = [&](const Tensor& got, const Tensor& want) {
+    REQUIRE(got.shape() == want.shape());
+    if (packed_kernel) CHECK(std::memcmp(got.raw_data(), want.raw_data(), got.numel() * 4) == 0);
+    else CHECK(testutil::rel_error(got, want) < 1e-5);
+  };
+  struct Case { int64_t B, C, H, OC, k, s, groups; };
+  const Case cases[] = {{8, 64, 4, 64, 3, 1, 1},    // 16 positions, K 576: two blocks of 4 images, row blocks
+                        {5, 32, 6, 48, 1, 1, 1},    // 1x1: the input rows copied side by side
+                        {3, 16, 9, 32, 3, 2, 2},    // stride 2, grouped
+                        {8, 128, 4, 256, 3, 1, 1}};  // K 1152: tiles of 96 columns, two blocks of 4 images
+  for (const Case& q : cases)
+    for (int threads : {1, 2}) {
+      Context c(threads, 91);
+      const Tensor x = c.randn({q.B, q.C, q.H, q.H}), w = c.randn({q.OC, q.C / q.groups, q.k, q.k}), b = c.randn({q.OC});
+      Conv2dParams p;
+      p.stride = {q.s, q.s};
+      p.padding = {q.k / 2, q.k / 2};
+      p.groups = q.groups;
+      const Tensor y = kernels::conv2d(c, x, w, b, p, kernels::ConvEpilogue::SiLU);
+      const Tensor r = c.randn(y.shape()), gy = c.randn(y.shape());
+      kernels::ConvFusion f;
+      f.residual = &r;
+      const Tensor yr = kernels::conv2d(c, x, w, b, p, kernels::ConvEpilogue::SiLU, f);
+      const kernels::Conv2dGrads g = kernels::conv2d_backward(c, x, w, gy, p, true, true, true);
+      Tensor gw_sum = Tensor::zeros(w.shape(), DType::F64);
+      INFO("B " << q.B << " C " << q.C << " H " << q.H << " k " << q.k << " s " << q.s << ", threads " << threads);
+      for (int64_t i = 0; i < q.B; ++i) {
+        check_equal(image(y, i), kernels::conv2d(c, image(x, i), w, b, p, kernels::ConvEpilogue::SiLU));
+        const Tensor ri = image(r, i);
+        kernels::ConvFusion fi;
+        fi.residual = &ri;
+        check_equal(image(yr, i), kernels::conv2d(c, image(x, i), w, b, p, kernels::ConvEpilogue::SiLU, fi));
+        const kernels::Conv2dGrads gi = kernels::conv2d_backward(c, image(x, i), w, image(gy, i), p, true, true, false);
+        check_equal(image(g.x, i), gi.x);
+        gw_sum.add_(gi.w.to(DType::F64));
+      }
+      CHECK(testutil::rel_error(g.w.to(DType::F64), gw_sum) < 1e-5);
+    }
+  for (int threads : {1, 2}) {  // deformable: down4's 3x3 s2 at 128 px (4x4 outputs), modulated
+    Context c(threads, 92);
+    const int64_t B = 6, C = 32, H = 8, OC = 48, OH = 4;
+    const Tensor x = c.randn({B, C, H, H}), w = c.randn({OC, C, 3, 3}), b = c.randn({OC});
+    const Tensor off = c.uniform({B, 18, OH, OH}, -2, 2), mask = c.uniform({B, 9, OH, OH}, 0, 1);
+    DeformConv2dParams dp;
+    dp.stride = {2, 2};
+    dp.padding = {1, 1};
+    const Tensor y = kernels::deform_conv2d(c, x, off, mask, w, b, dp, kernels::ConvEpilogue::SiLU);
+    const Tensor gy = c.randn(y.shape());
+    const kernels::DeformConv2dGrads g = kernels::deform_conv2d_backward(c, x, off, mask, w, gy, dp, true);
+    Tensor gw_sum = Tensor::zeros(w.shape(), DType::F64);
+    INFO("deform, threads " << threads);
+    for (int64_t i = 0; i < B; ++i) {
+      check_equal(image(y, i), kernels::deform_conv2d(c, image(x, i), image(off, i), image(mask, i), w, b, dp,
+                                                      kernels::ConvEpilogue::SiLU));
+      const kernels::DeformConv2dGrads gi =
+          kernels::deform_conv2d_backward(c, image(x, i), image(off, i), image(mask, i), w, image(gy, i), dp, false);
+      check_equal(image(g.x, i), gi.x);
+      check_equal(image(g.offset, i), gi.offset);
+      check_equal(image(g.mask, i), gi.mask);
+      gw_sum.add_(gi.w.to(DType::F64));
+    }
+    CHECK(testutil::rel_error(g.w.to(DType::F64), gw_sum) < 1e-5);
+  }
+}
+
 // ConvFusion (inference): weights packed at load time and a residual added in the epilogue give the
 // values of the unfused calls (conv, SiLU, then binary add) bit for bit, on the tiled path (3x3, 1x1,
 // grouped, several tiles, 1 and 2 threads) and the whole-matrix path; deform_conv2d likewise. A

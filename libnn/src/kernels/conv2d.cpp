@@ -84,17 +84,22 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     const T* pr = res.defined() ? res.data<T>() : nullptr;
     const int threads = ctx.threads();
     // ~256 KB of columns per tile, a multiple of the GEMM's panel width (48: AVX-512 kernel) with
-    // at least two panels
-    const int64_t tile_n = std::min(N, std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48));
-    const int64_t ntiles = (N + tile_n - 1) / tile_n;
-    if (ntiles >= threads) {
-      T* bufs = direct ? nullptr : scratch.alloc<T>(threads * K * tile_n);
-      // Few tiles for the threads (the deep layers: 5 tiles of a 20x20 output on 2 threads leave
-      // one thread a tile short): each tile's output channels are cut into blocks of rows as well,
-      // and a work item is one (tile, row block); its columns are built once per item (cheap next
-      // to a GEMM of >= 32 rows).
-      const RowBlocks blocks = row_blocks(threads, ntiles, OCg, 32);
-      const int64_t mstep8 = blocks.step, mchunks = blocks.count, items = ntiles * mchunks;
+    // at least two panels; small outputs put several whole images in one tile (column_blocks)
+    const int64_t cap = std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48);
+    const std::vector<ColumnBlock> blocks = column_blocks(B, N, cap);
+    const bool multi = blocks.front().nb > 1;
+    // Few tiles for the threads (the deep layers: 5 tiles of a 20x20 output on 2 threads leave
+    // one thread a tile short): each tile's output channels are cut into blocks of rows as well,
+    // and a work item is one (tile, row block); its columns are built once per item (cheap next
+    // to a GEMM of >= 32 rows).
+    const int64_t nblocks = static_cast<int64_t>(blocks.size());
+    const RowBlocks rb = row_blocks(threads, nblocks, OCg, 32);
+    const int64_t mstep8 = rb.step, mchunks = rb.count, items = nblocks * mchunks;
+    if ((multi ? items : nblocks / B) >= threads) {
+      const int64_t tile_n = std::min(N, cap);
+      const int64_t ldcol = multi ? blocks.front().cols() : tile_n;  // the widest block's columns
+      T* bufs = direct && !multi ? nullptr : scratch.alloc<T>(threads * K * ldcol);
+      T* ybufs = multi ? scratch.alloc<T>(threads * OCg * ldcol) : nullptr;
       // Float weights are packed once per group for the GEMM kernel instead of once per tile (or
       // were packed at load time: fusion.packed).
       const int64_t packed_floats =
@@ -103,27 +108,38 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
       for (int64_t g = 0; g < G; ++g) {
         std::optional<PackedGemmA> wg;
         const PackedGemmA* wa = group_weights(fusion, g, OCg, K, pw + g * OCg * K, packed_w, wg);
-        for (int64_t b = 0; b < B; ++b) {
-          const T* xin = px + (b * C + g * Cg) * H * W;
-          T* yout = py + (b * OC + g * OCg) * N;
-          const T* rout = pr ? pr + (b * OC + g * OCg) * N : nullptr;
-#pragma omp parallel num_threads(threads) if (items > 1 && 2.0 * OCg * N * K > 4e6)
-          {
-            int tid = 0;
+#pragma omp parallel num_threads(threads) if (items > 1 && 2.0 * OCg * N * K * B > 4e6)
+        {
+          int tid = 0;
 #ifdef _OPENMP
-            tid = omp_get_thread_num();
+          tid = omp_get_thread_num();
 #endif
-            T* colbuf = direct ? nullptr : bufs + tid * K * tile_n;
+          T* colbuf = bufs ? bufs + tid * K * ldcol : nullptr;
+          T* ybuf = ybufs ? ybufs + tid * OCg * ldcol : nullptr;
 #pragma omp for schedule(static)
-            for (int64_t it = 0; it < items; ++it) {
-              const int64_t t = it / mchunks, m0 = (it % mchunks) * mstep8, m1 = std::min(OCg, m0 + mstep8);
-              const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
-              const T* colt = direct ? xin + n0 : colbuf;  // columns (K, nt), leading dimension ldb
-              const int64_t ldb = direct ? N : nt;
-              if (!direct) im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, n0, nt, colbuf);
-              tile_rows(wa, pw + g * OCg * K, K, m0, m1, colt, ldb, nt, pb ? pb + g * OCg : nullptr, ep,
-                        rout ? rout + n0 : nullptr, yout + n0, N);
+          for (int64_t it = 0; it < items; ++it) {
+            const ColumnBlock& blk = blocks[it / mchunks];
+            const int64_t m0 = (it % mchunks) * mstep8, m1 = std::min(OCg, m0 + mstep8);
+            const T* bias_g = pb ? pb + g * OCg : nullptr;
+            if (blk.nb > 1) {
+              // whole images side by side: columns (K, nb * N), output rows to ybuf, then scattered
+              const int64_t ld = blk.cols();
+              for (int64_t j = 0; j < blk.nb; ++j)
+                im2col_tile<T>(px + ((blk.b0 + j) * C + g * Cg) * H * W, Cg, H, W, KH, KW, p, OH, OW, 0, N,
+                               colbuf + j * N, ld);
+              tile_rows(wa, pw + g * OCg * K, K, m0, m1, colbuf, ld, ld, bias_g, ep, static_cast<const T*>(nullptr),
+                        ybuf, ld);
+              scatter_block_rows(blk, N, OC, g * OCg, m0, m1, ybuf, pr, py);
+              continue;
             }
+            const T* xin = px + (blk.b0 * C + g * Cg) * H * W;
+            T* yout = py + (blk.b0 * OC + g * OCg) * N;
+            const T* rout = pr ? pr + (blk.b0 * OC + g * OCg) * N : nullptr;
+            const T* colt = direct ? xin + blk.n0 : colbuf;  // columns (K, nt), leading dimension ldb
+            const int64_t ldb = direct ? N : blk.nt;
+            if (!direct) im2col_tile<T>(xin, Cg, H, W, KH, KW, p, OH, OW, blk.n0, blk.nt, colbuf);
+            tile_rows(wa, pw + g * OCg * K, K, m0, m1, colt, ldb, blk.nt, bias_g, ep, rout ? rout + blk.n0 : nullptr,
+                      yout + blk.n0, N);
           }
         }
       }

@@ -1,10 +1,13 @@
-// conv2d backward. Per image and group (col recomputed, not stored: memory over time):
+// conv2d backward. Per image (or, for small outputs, per group of nb images whose columns lie side
+// by side: N below becomes nb*N) and group (col recomputed, not stored: memory over time):
 //   gW_g += gy_g (OC/G, N) x col^T (N, K)       accumulated over the batch in image order
 //   gcol  = W_g^T (K, OC/G) x gy_g (OC/G, N);   gx = col2im(gcol)
 //   gbias = sum of gy over batch and positions
 // Stride 1, dilation 1 (the model's 3x3 bottlenecks): gx is itself a convolution, of gy with the
 // weights flipped in space and swapped in/out (padding k-1-p), so it runs on the tiled forward
 // path (im2col tiles in cache) instead of a K x N gcol matrix written and read back by col2im.
+#include <algorithm>
+
 #include "im2col_inl.h"
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
@@ -51,36 +54,61 @@ Conv2dGrads conv2d_backward(Context& ctx, const Tensor& x_in, const Tensor& w_in
   }
   if (need_w) g.w = Tensor::zeros(w.shape(), w.dtype());
   if (need_bias) g.bias = Tensor::zeros({OC}, x.dtype());
+  // Images per GEMM: small outputs (the deep layers at training sizes) multiply several images'
+  // columns side by side, so the weight gradient's inner dimension is nb * N instead of N (16-144)
+  // and the packing of gy and of W^T is shared by nb images; about 16 MB of columns at most.
+  const int64_t nb = N < 1024 ? std::clamp<int64_t>((int64_t(4) << 20) / std::max<int64_t>(1, K * N), 1, B) : 1;
+  const bool batched = nb > 1;
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     ScratchScope scratch(ctx.scratch());
-    T* col = direct ? nullptr : scratch.alloc<T>(K * N);
-    T* gcol = (need_x && !direct) ? scratch.alloc<T>(K * N) : nullptr;
+    const int64_t L = nb * N;  // columns of one GEMM
+    T* col = direct && !batched ? nullptr : scratch.alloc<T>(K * L);
+    T* gcol = need_x && (!direct || batched) ? scratch.alloc<T>(K * L) : nullptr;
+    T* gyc = batched ? scratch.alloc<T>(OCg * L) : nullptr;
     const T* px = x.data<T>();
     const T* pw = w.data<T>();
     const T* pg = gy.data<T>();
-    for (int64_t b = 0; b < B; ++b)
+    for (int64_t b0 = 0; b0 < B; b0 += nb) {
+      const int64_t n_img = std::min(nb, B - b0), cols = n_img * N, ld = batched ? L : N;
       for (int64_t gi = 0; gi < G; ++gi) {
-        const T* gyg = pg + (b * OC + gi * OCg) * N;
-        const T* xin = px + (b * C + gi * Cg) * H * W;
+        // gy of the images as (OC/G, cols): the plane itself for one image, else copied side by side
+        const T* gyg = pg + (b0 * OC + gi * OCg) * N;
+        if (batched) {
+          for (int64_t j = 0; j < n_img; ++j)
+            for (int64_t o = 0; o < OCg; ++o) {
+              const T* src = pg + ((b0 + j) * OC + gi * OCg + o) * N;
+              std::copy(src, src + N, gyc + o * L + j * N);
+            }
+          gyg = gyc;
+        }
         if (need_w) {
-          const T* cols = xin;
-          if (!direct) {
-            im2col<T>(ctx, xin, Cg, H, W, KH, KW, p, OH, OW, col);
-            cols = col;
+          const T* cols_m = px + (b0 * C + gi * Cg) * H * W;  // direct, one image: the input plane
+          if (!direct || batched) {
+            for (int64_t j = 0; j < n_img; ++j)
+              im2col<T>(ctx, px + ((b0 + j) * C + gi * Cg) * H * W, Cg, H, W, KH, KW, p, OH, OW, col + j * N, ld);
+            cols_m = col;
           }
-          gemm<T>(ctx, false, true, OCg, K, N, T(1), gyg, N, cols, N, T(1), g.w.data<T>() + gi * OCg * K, K);
+          gemm<T>(ctx, false, true, OCg, K, cols, T(1), gyg, ld, cols_m, ld, T(1), g.w.data<T>() + gi * OCg * K, K);
         }
         if (need_x) {
-          T* gxin = g.x.data<T>() + (b * C + gi * Cg) * H * W;
-          if (direct) {
+          if (direct && !batched) {
+            T* gxin = g.x.data<T>() + (b0 * C + gi * Cg) * H * W;
             gemm<T>(ctx, true, false, K, N, OCg, T(1), pw + gi * OCg * K, K, gyg, N, T(0), gxin, N);
-          } else {
-            gemm<T>(ctx, true, false, K, N, OCg, T(1), pw + gi * OCg * K, K, gyg, N, T(0), gcol, N);
-            col2im_add<T>(ctx, gcol, Cg, H, W, KH, KW, p, OH, OW, gxin);
+            continue;
+          }
+          gemm<T>(ctx, true, false, K, cols, OCg, T(1), pw + gi * OCg * K, K, gyg, ld, T(0), gcol, ld);
+          for (int64_t j = 0; j < n_img; ++j) {
+            T* gxin = g.x.data<T>() + ((b0 + j) * C + gi * Cg) * H * W;
+            if (direct) {  // gcol rows are the input gradient's channels
+              for (int64_t r = 0; r < K; ++r) std::copy(gcol + r * ld + j * N, gcol + r * ld + (j + 1) * N, gxin + r * N);
+            } else {
+              col2im_add<T>(ctx, gcol + j * N, Cg, H, W, KH, KW, p, OH, OW, gxin, ld);
+            }
           }
         }
       }
+    }
     if (need_bias) {
       T* gb = g.bias.data<T>();
       for (int64_t o = 0; o < OC; ++o) {

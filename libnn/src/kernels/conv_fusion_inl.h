@@ -6,6 +6,7 @@
 #include <optional>
 #include <string>
 #include <type_traits>
+#include <vector>
 
 #include "math_inl.h"
 #include "nn/gemm.h"
@@ -42,6 +43,50 @@ inline RowBlocks row_blocks(int threads, int64_t ntiles, int64_t rows, int64_t m
   r.step = ((rows + want - 1) / want + kGemmRowBlock - 1) / kGemmRowBlock * kGemmRowBlock;
   r.count = r.step > 0 ? (rows + r.step - 1) / r.step : 1;
   return r;
+}
+
+// The column blocks of the tiled conv paths over a batch of B images of N output positions each.
+// A block is a cache-sized tile of one image's positions [n0, n0 + nt) (nb = 1), or, when a whole
+// image has fewer positions than a tile holds (the deep layers at training sizes: 16-144
+// positions against the GEMM's 48-column panels), nb >= 2 whole images side by side (n0 = 0,
+// nt = N): one GEMM over nb * N columns instead of nb GEMMs that fill a third of their panels.
+// The packed kernel's sums depend on K only, so a block's values equal the per-image products.
+struct ColumnBlock {
+  int64_t b0 = 0, nb = 1, n0 = 0, nt = 0;
+  int64_t cols() const { return nb * nt; }
+};
+inline std::vector<ColumnBlock> column_blocks(int64_t B, int64_t N, int64_t cap) {
+  std::vector<ColumnBlock> blocks;
+  if (N >= cap || B == 1) {
+    const int64_t tile = std::min(N, cap);
+    for (int64_t b = 0; b < B; ++b)
+      for (int64_t n0 = 0; n0 < N; n0 += tile) blocks.push_back({b, 1, n0, std::min(tile, N - n0)});
+    return blocks;
+  }
+  // as many images per block as fit, spread evenly over the fewest blocks
+  const int64_t count = (B + std::max<int64_t>(1, cap / N) - 1) / std::max<int64_t>(1, cap / N);
+  const int64_t per = (B + count - 1) / count;
+  for (int64_t b = 0; b < B; b += per) blocks.push_back({b, std::min(per, B - b), 0, N});
+  return blocks;
+}
+
+// The scatter of a multi-image block's output rows [m0, m1) (ybuf (rows, nb * N)) to y (B, OC, N)
+// of output-channel offset o0, plus the residual of the same layout when there is one (the add
+// after the epilogue, as tile_rows does it).
+template <class T>
+void scatter_block_rows(const ColumnBlock& blk, int64_t N, int64_t OC, int64_t o0, int64_t m0, int64_t m1,
+                        const T* ybuf, const T* res, T* y) {
+  const int64_t ld = blk.cols();
+  for (int64_t j = 0; j < blk.nb; ++j)
+    for (int64_t o = m0; o < m1; ++o) {
+      const T* src = ybuf + o * ld + j * N;
+      const int64_t at = ((blk.b0 + j) * OC + o0 + o) * N;
+      T* dst = y + at;
+      if (res)
+        for (int64_t i = 0; i < N; ++i) dst[i] = src[i] + res[at + i];
+      else
+        std::copy(src, src + N, dst);
+    }
 }
 
 // The packed weights (M, K) of group g for the float GEMM kernel: packed at load time

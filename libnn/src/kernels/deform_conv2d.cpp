@@ -65,41 +65,50 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
     const T* pb = bias.defined() ? bias_c.data<T>() : nullptr;
     const T* pr = res.defined() ? res.data<T>() : nullptr;
     const int threads = ctx.threads();
-    const int64_t tile_n = std::min(N, std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48));
-    const int64_t ntiles = (N + tile_n - 1) / tile_n;
-    if (ntiles >= 2 * threads) {
-      T* bufs = scratch.alloc<T>(threads * K * tile_n);
-      // few tiles for the threads (down4: 5 tiles of 20x20 on 2 threads): work items are (tile, block
-      // of output channels), as in conv2d; the sampling is cheap next to a GEMM of >= 64 rows
-      const RowBlocks blocks = row_blocks(threads, ntiles, OC, 64);
-      const int64_t mstep8 = blocks.step, mchunks = blocks.count, items = ntiles * mchunks;
+    const int64_t cap = std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48);
+    const std::vector<ColumnBlock> blocks = column_blocks(B, N, cap);  // several small images per tile
+    const bool multi = blocks.front().nb > 1;
+    // few tiles for the threads (down4: 5 tiles of 20x20 on 2 threads): work items are (tile, block
+    // of output channels), as in conv2d; the sampling is cheap next to a GEMM of >= 64 rows
+    const int64_t nblocks = static_cast<int64_t>(blocks.size());
+    const RowBlocks rb = row_blocks(threads, nblocks, OC, 64);
+    const int64_t mstep8 = rb.step, mchunks = rb.count, items = nblocks * mchunks;
+    if (multi ? items >= threads : nblocks / B >= 2 * threads) {
+      const int64_t ldcol = multi ? blocks.front().cols() : std::min(N, cap);  // the widest block's columns
+      T* bufs = scratch.alloc<T>(threads * K * ldcol);
+      T* ybufs = multi ? scratch.alloc<T>(threads * OC * ldcol) : nullptr;
       const int64_t packed_floats = std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OC, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       std::optional<PackedGemmA> wp;
       const PackedGemmA* wa = group_weights(fusion, 0, OC, K, w.data<T>(), packed_w, wp);
-      for (int64_t b = 0; b < B; ++b) {
-        const T* xb = x.data<T>() + b * g.C * g.H * g.W;
-        const T* ob = off.data<T>() + b * 2 * KK * N;
-        const T* mb = mask.defined() ? mask.data<T>() + b * KK * N : nullptr;
-        T* yb = y.data<T>() + b * OC * N;
-        const T* rb = pr ? pr + b * OC * N : nullptr;
-#pragma omp parallel num_threads(threads) if (2.0 * OC * N * K > 4e6)
-        {
-          int tid = 0;
+#pragma omp parallel num_threads(threads) if (2.0 * OC * N * K * B > 4e6)
+      {
+        int tid = 0;
 #ifdef _OPENMP
-          tid = omp_get_thread_num();
+        tid = omp_get_thread_num();
 #endif
-          T* colt = bufs + tid * K * tile_n;
-          std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * tile_n));
-          std::vector<T> wt(static_cast<size_t>(KK * 4 * tile_n));
+        T* colt = bufs + tid * K * ldcol;
+        T* ybuf = ybufs ? ybufs + tid * OC * ldcol : nullptr;
+        std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * ldcol));
+        std::vector<T> wt(static_cast<size_t>(KK * 4 * ldcol));
 #pragma omp for schedule(static)
-          for (int64_t it = 0; it < items; ++it) {
-            const int64_t t = it / mchunks, m0 = (it % mchunks) * mstep8, m1 = std::min(OC, m0 + mstep8);
-            const int64_t n0 = t * tile_n, nt = std::min(tile_n, N - n0);
-            deform_tap_tables(g, ob, mb, n0, nt, tile_n, idx.data(), wt.data());
-            deform_gather(g, xb, nt, 0, g.C, idx.data(), wt.data(), tile_n, colt, nt);
-            tile_rows(wa, w.data<T>(), K, m0, m1, colt, nt, nt, pb, ep, rb ? rb + n0 : nullptr, yb + n0, N);
+        for (int64_t it = 0; it < items; ++it) {
+          const ColumnBlock& blk = blocks[it / mchunks];
+          const int64_t m0 = (it % mchunks) * mstep8, m1 = std::min(OC, m0 + mstep8), ld = blk.cols();
+          for (int64_t j = 0; j < blk.nb; ++j) {  // the sampled columns of each image of the block
+            const int64_t b = blk.b0 + j;
+            deform_tap_tables(g, off.data<T>() + b * 2 * KK * N, mask.defined() ? mask.data<T>() + b * KK * N : nullptr,
+                              blk.n0, blk.nt, blk.nt, idx.data(), wt.data());
+            deform_gather(g, x.data<T>() + b * g.C * g.H * g.W, blk.nt, 0, g.C, idx.data(), wt.data(), blk.nt,
+                          colt + j * N, ld);
           }
+          if (blk.nb > 1) {
+            tile_rows(wa, w.data<T>(), K, m0, m1, colt, ld, ld, pb, ep, static_cast<const T*>(nullptr), ybuf, ld);
+            scatter_block_rows(blk, N, OC, 0, m0, m1, ybuf, pr, y.data<T>());
+            continue;
+          }
+          const T* rb0 = pr ? pr + blk.b0 * OC * N + blk.n0 : nullptr;
+          tile_rows(wa, w.data<T>(), K, m0, m1, colt, ld, ld, pb, ep, rb0, y.data<T>() + blk.b0 * OC * N + blk.n0, N);
         }
       }
       return;

@@ -152,11 +152,14 @@ void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int
   }
 }
 
-// Deformable im2col for one image: col (C*KH*KW, OH*OW), row (c*KH*KW + k), in chunks of 256
-// positions (and channel groups when the chunks are too few for the threads).
+// Deformable im2col for one image: col (C*KH*KW, OH*OW) with leading dimension ld (default OH*OW),
+// row (c*KH*KW + k), in chunks of 256 positions (and channel groups when the chunks are too few for
+// the threads).
 template <class T>
-void deform_im2col(Context& ctx, const DeformGeom& g, const T* im, const T* offset, const T* mask, T* col) {
+void deform_im2col(Context& ctx, const DeformGeom& g, const T* im, const T* offset, const T* mask, T* col,
+                   int64_t ld = -1) {
   const int64_t KK = g.KH * g.KW, N = g.OH * g.OW;
+  if (ld < 0) ld = N;
   constexpr int64_t kChunk = 256;
   const int64_t nchunks = (N + kChunk - 1) / kChunk;
   const int threads = ctx.threads();
@@ -174,7 +177,7 @@ void deform_im2col(Context& ctx, const DeformGeom& g, const T* im, const T* offs
         const int64_t c0 = cg * cper, c1 = std::min(g.C, c0 + cper);
         if (c0 >= c1) continue;
         deform_tap_tables(g, offset, mask, p0, np, kChunk, idx.data(), wt.data());
-        deform_gather(g, im, np, c0, c1, idx.data(), wt.data(), kChunk, col + p0, N);
+        deform_gather(g, im, np, c0, c1, idx.data(), wt.data(), kChunk, col + p0, ld);
       }
   }
 }

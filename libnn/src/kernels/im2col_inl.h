@@ -1,5 +1,7 @@
 // im2col / col2im for conv2d (internal header).
 //   im (C,H,W) -> col (C*KH*KW, OH*OW), row r = (c*KH + kh)*KW + kw; zero padding.
+// ld: the column matrix's leading dimension (default OH*OW), larger when several images' columns
+// lie side by side in one matrix (the batched small-output paths).
 #pragma once
 
 #include <algorithm>
@@ -11,13 +13,14 @@ namespace nn::kernels {
 
 template <class T>
 void im2col(Context& ctx, const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW,
-            const Conv2dParams& p, int64_t OH, int64_t OW, T* col) {
+            const Conv2dParams& p, int64_t OH, int64_t OW, T* col, int64_t ld = -1) {
   const int64_t rows = C * KH * KW;
+  if (ld < 0) ld = OH * OW;
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (rows * OH * OW > 65536)
   for (int64_t r = 0; r < rows; ++r) {
     const int64_t kw = r % KW, kh = (r / KW) % KH, c = r / (KH * KW);
     const T* plane = im + c * H * W;
-    T* out = col + r * OH * OW;
+    T* out = col + r * ld;
     for (int64_t oh = 0; oh < OH; ++oh) {
       const int64_t ih = oh * p.stride[0] - p.padding[0] + kh * p.dilation[0];
       T* orow = out + oh * OW;
@@ -41,16 +44,18 @@ void im2col(Context& ctx, const T* im, int64_t C, int64_t H, int64_t W, int64_t 
   }
 }
 
-// Columns [n0, n0+nt) of im2col (output positions pos = oh*OW + ow) into tile (C*KH*KW, nt), on the
-// calling thread: the conv forward builds and consumes one cache-sized tile at a time.
+// Columns [n0, n0+nt) of im2col (output positions pos = oh*OW + ow) into tile (C*KH*KW, nt) with
+// leading dimension ldt (default nt), on the calling thread: the conv forward builds and consumes
+// one cache-sized tile at a time.
 template <class T>
 void im2col_tile(const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW, const Conv2dParams& p,
-                 int64_t OH, int64_t OW, int64_t n0, int64_t nt, T* tile) {
+                 int64_t OH, int64_t OW, int64_t n0, int64_t nt, T* tile, int64_t ldt = -1) {
   const int64_t rows = C * KH * KW, st = p.stride[1];
+  if (ldt < 0) ldt = nt;
   for (int64_t r = 0; r < rows; ++r) {
     const int64_t kw = r % KW, kh = (r / KW) % KH, c = r / (KH * KW);
     const T* plane = im + c * H * W;
-    T* out = tile + r * nt;
+    T* out = tile + r * ldt;
     const int64_t off = kw * p.dilation[1] - p.padding[1];
     const int64_t lo = std::min<int64_t>(OW, off >= 0 ? 0 : (-off + st - 1) / st);
     const int64_t hi = std::max<int64_t>(lo, W - 1 - off < 0 ? 0 : std::min<int64_t>(OW, (W - 1 - off) / st + 1));
@@ -76,16 +81,18 @@ void im2col_tile(const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64
   }
 }
 
-// im (C,H,W) += col2im(col). Parallel over channels: each channel's plane is written by one thread.
+// im (C,H,W) += col2im(col), col with leading dimension ld (default OH*OW). Parallel over
+// channels: each channel's plane is written by one thread.
 template <class T>
 void col2im_add(Context& ctx, const T* col, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW,
-                const Conv2dParams& p, int64_t OH, int64_t OW, T* im) {
+                const Conv2dParams& p, int64_t OH, int64_t OW, T* im, int64_t ld = -1) {
+  if (ld < 0) ld = OH * OW;
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (C * KH * KW * OH * OW > 65536)
   for (int64_t c = 0; c < C; ++c) {
     T* plane = im + c * H * W;
     for (int64_t kh = 0; kh < KH; ++kh)
       for (int64_t kw = 0; kw < KW; ++kw) {
-        const T* in = col + ((c * KH + kh) * KW + kw) * OH * OW;
+        const T* in = col + ((c * KH + kh) * KW + kw) * ld;
         for (int64_t oh = 0; oh < OH; ++oh) {
           const int64_t ih = oh * p.stride[0] - p.padding[0] + kh * p.dilation[0];
           if (ih < 0 || ih >= H) continue;
