@@ -150,6 +150,10 @@ GRADCHECK("batch_norm2d", "eval with running statistics",
           IN((Ins{U(c, {2, 3, 2, 3}), U(c, {3}, 0.5, 1.5), U(c, {3}), Const(c.uniform({3}, -0.5, 0.5, DType::F64)),
                   Const(c.uniform({3}, 0.5, 2.0, DType::F64))})),
           FW(batch_norm2d(c, x[0], x[1], x[2], x[3].mutable_value(), x[4].mutable_value(), BatchNormParams{}, false)));
+GRADCHECK("batch_norm2d_silu", "training statistics, wide range",
+          IN((Ins{U(c, {3, 2, 3, 4}, -3, 3), U(c, {2}, 0.5, 1.5), U(c, {2}), Const(Tensor::zeros({2}, DType::F64)),
+                  Const(Tensor::full({2}, 1.0, DType::F64))})),
+          FW(batch_norm2d_silu(c, x[0], x[1], x[2], x[3].mutable_value(), x[4].mutable_value(), BatchNormParams{})));
 GRADCHECK("linear", "with bias", IN((Ins{U(c, {3, 5}), U(c, {4, 5}), U(c, {4})})), FW(linear(c, x[0], x[1], x[2])));
 GRADCHECK("linear", "non-contiguous input, no bias", IN((Ins{UT(c, {3, 5}), U(c, {2, 5})})), FW(linear(c, x[0], x[1], Var())));
 GRADCHECK("matmul", "2-d", IN((Ins{U(c, {3, 4}), UT(c, {4, 5})})), FW(matmul(c, x[0], x[1])));

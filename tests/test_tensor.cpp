@@ -735,3 +735,37 @@ TEST_CASE("tape frees intermediate gradients and keeps leaf gradients", "[autogr
   CHECK(a.grad().to_vector() == std::vector<double>{4, 8, 12});
   REQUIRE_THROWS_WITH(c.backward(mul(c, a, a)), Contains("not a scalar"));
 }
+
+// The training executor's fused BN + SiLU (one op, the normalised values recomputed in backward)
+// against the two ops it replaces, batch_norm2d (training) then silu: the same output, input,
+// gamma and beta gradients and running statistics, bit for bit, on 1 and 2 threads (the float32
+// path the model trains on; the float64 gradient check covers the formulas).
+TEST_CASE("batch_norm2d_silu equals batch_norm2d then silu bit for bit", "[ops][batch_norm]") {
+  auto same = [](const Tensor& a, const Tensor& b) {
+    return a.shape() == b.shape() && a.dtype() == b.dtype() &&
+           std::memcmp(a.raw_data(), b.raw_data(), a.numel() * dtype_size(a.dtype())) == 0;
+  };
+  for (int threads : {1, 2}) {
+    GradContext c(threads, 101);
+    const Tensor x0 = c.uniform({4, 6, 9, 11}, -4, 4), gy = c.randn({4, 6, 9, 11});
+    const Tensor g0 = c.uniform({6}, 0.5, 1.5), b0 = c.randn({6});
+    Tensor rm1 = c.randn({6}), rv1 = c.uniform({6}, 0.5, 2), rm2 = rm1.clone(), rv2 = rv1.clone();
+    Var x1(x0.clone(), true), ga1(g0.clone(), true), be1(b0.clone(), true);
+    Var x2(x0.clone(), true), ga2(g0.clone(), true), be2(b0.clone(), true);
+    GradContext c1(threads, 1), c2(threads, 1);  // one tape each: a backward pass clears its tape
+    const Var fused = batch_norm2d_silu(c1, x1, ga1, be1, rm1, rv1, BatchNormParams{});
+    const Var plain = silu(c2, batch_norm2d(c2, x2, ga2, be2, rm2, rv2, BatchNormParams{}, true));
+    INFO("threads " << threads);
+    CHECK(same(fused.value(), plain.value()));
+    CHECK(same(rm1, rm2));
+    CHECK(same(rv1, rv2));
+    c1.backward(sum(c1, mul(c1, fused, Var(gy))));
+    c2.backward(sum(c2, mul(c2, plain, Var(gy))));
+    REQUIRE(x1.grad().defined());
+    REQUIRE(x2.grad().defined());
+    CHECK(same(x1.grad(), x2.grad()));
+    CHECK(same(ga1.grad(), ga2.grad()));
+    CHECK(same(be1.grad(), be2.grad()));
+    CHECK_FALSE(same(x1.grad(), gy));  // the gradient really went through the op
+  }
+}

@@ -49,10 +49,13 @@ std::vector<Var> TrainModel::forward(nn::Context& ctx, const Var& x, bool traini
     for (int j : graph_.nodes[i].inputs) last_use[j] = static_cast<int>(i);
   for (int o : graph_.outputs) last_use[o] = static_cast<int>(graph_.nodes.size());
 
+  // BN + SiLU: one fused op in training (one pass, and the normalised values are not kept for
+  // backward), the two ops with the running statistics in eval.
   auto bn_act = [&](const Var& y, const std::string& bn) {
-    Var z = nn::batch_norm2d(ctx, y, param(bn + ".weight"), param(bn + ".bias"), buffers_.at(bn + ".running_mean"),
-                             buffers_.at(bn + ".running_var"), bnp, training);
-    return nn::silu(ctx, z);
+    const Var &gamma = param(bn + ".weight"), &beta = param(bn + ".bias");
+    nn::Tensor &rm = buffers_.at(bn + ".running_mean"), &rv = buffers_.at(bn + ".running_var");
+    if (training) return nn::batch_norm2d_silu(ctx, y, gamma, beta, rm, rv, bnp);
+    return nn::silu(ctx, nn::batch_norm2d(ctx, y, gamma, beta, rm, rv, bnp, false));
   };
   for (size_t i = 0; i < graph_.nodes.size(); ++i) {
     const Node& n = graph_.nodes[i];

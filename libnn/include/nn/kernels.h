@@ -158,9 +158,11 @@ DeformConv2dGrads deform_conv2d_backward(Context& ctx, const Tensor& x, const Te
 // inp (B,C,H,W), gamma/beta/running stats (C). Training mode normalises with the batch statistics,
 // updates running_mean/running_var in place (unbiased variance, as PyTorch) and saves the batch mean
 // and 1/sqrt(var+eps) for backward.
+// silu: y = silu(normalised x) in the same pass (the training executor's BN + SiLU; its backward is
+// batch_norm2d_silu_backward, which recomputes the normalised values from x instead of keeping them).
 Tensor batch_norm2d_train(Context& ctx, const Tensor& x, const Tensor& gamma, const Tensor& beta,
                           Tensor& running_mean, Tensor& running_var, const BatchNormParams& p,
-                          Tensor* saved_mean, Tensor* saved_invstd);
+                          Tensor* saved_mean, Tensor* saved_invstd, bool silu = false);
 Tensor batch_norm2d_eval(Context& ctx, const Tensor& x, const Tensor& gamma, const Tensor& beta,
                          const Tensor& running_mean, const Tensor& running_var, const BatchNormParams& p);
 struct BatchNormGrads {
@@ -170,6 +172,11 @@ struct BatchNormGrads {
 // 1/sqrt(running_var+eps) (the normalisation is then an affine map with constant coefficients).
 BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x, const Tensor& gamma, const Tensor& mean,
                                      const Tensor& invstd, const Tensor& gy, bool training);
+// Backward of batch_norm2d_train(..., silu = true) from its input and saved batch statistics: the
+// normalised z is recomputed exactly as the forward computed it, gz = gy * silu'(z) as the SiLU
+// backward computes it, then the training-mode formula above: the gradients of the unfused pair.
+BatchNormGrads batch_norm2d_silu_backward(Context& ctx, const Tensor& x, const Tensor& gamma, const Tensor& beta,
+                                          const Tensor& mean, const Tensor& invstd, const Tensor& gy);
 
 // ---- losses (elementwise parts; reductions are done by the ops) --------------------------------------
 // Elementwise BCE with logits: -(pw*t*log s(x) + (1-t)*log(1-s(x))) * w. weight and pos_weight

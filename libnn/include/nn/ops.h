@@ -54,6 +54,10 @@ Var deform_conv2d(Context& ctx, const Var& x, const Var& offset, const Var& mask
 // training: batch statistics, running stats updated in place; eval: running statistics.
 Var batch_norm2d(Context& ctx, const Var& x, const Var& gamma, const Var& beta, Tensor& running_mean,
                  Tensor& running_var, const BatchNormParams& p, bool training);
+// silu(batch_norm2d(..., training = true)) in one pass; backward recomputes the normalised values
+// from x, so neither they nor the BN output are kept for it (one activation less per layer).
+Var batch_norm2d_silu(Context& ctx, const Var& x, const Var& gamma, const Var& beta, Tensor& running_mean,
+                      Tensor& running_var, const BatchNormParams& p);
 Var linear(Context& ctx, const Var& x, const Var& w, const Var& bias);
 Var matmul(Context& ctx, const Var& a, const Var& b);
 

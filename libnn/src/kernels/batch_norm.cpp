@@ -2,6 +2,8 @@
 // inp (B,C,H,W), gamma/beta/running_mean/running_var (C).
 #include <cmath>
 
+#include "batch_norm_inl.h"
+
 #include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
@@ -17,30 +19,52 @@ void check_bn(const Tensor& x, const Tensor& gamma, const Tensor& beta, const Te
                ", running_var " + rv.str() + " must all be " + shape_str(c) + " for input " + x.str());
 }
 
-// y = x * scale[c] + shift[c]
+// y = x * scale[c] + shift[c] (bn_affine), then silu(y) when asked
 template <class T>
 void apply_affine(Context& ctx, const T* x, T* y, int64_t B, int64_t C, int64_t HW, const std::vector<double>& scale,
-                  const std::vector<double>& shift) {
+                  const std::vector<double>& shift, bool silu) {
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static)
   for (int64_t bc = 0; bc < B * C; ++bc) {
     const int64_t c = bc % C;
     const T s = static_cast<T>(scale[c]), t = static_cast<T>(shift[c]);
     const T* in = x + bc * HW;
     T* out = y + bc * HW;
-    for (int64_t i = 0; i < HW; ++i) out[i] = in[i] * s + t;
+    if (silu) {
+      for (int64_t i = 0; i < HW; ++i) {
+        const T z = bn_affine(in[i], s, t);
+        out[i] = z * sigmoid_fast(z);  // as the SiLU op's forward
+      }
+    } else {
+      for (int64_t i = 0; i < HW; ++i) out[i] = bn_affine(in[i], s, t);
+    }
   }
 }
 }  // namespace
 
+void batch_norm_scale_shift(const Tensor& gamma, const Tensor& beta, DType dt, const std::vector<double>& mean,
+                            const std::vector<double>& invstd, std::vector<double>& scale, std::vector<double>& shift) {
+  const Tensor g = gamma.to(dt).contiguous(), bt = beta.to(dt).contiguous();
+  const int64_t C = static_cast<int64_t>(mean.size());
+  scale.resize(mean.size());
+  shift.resize(mean.size());
+  dispatch(dt, [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    for (int64_t c = 0; c < C; ++c) {
+      scale[c] = g.data<T>()[c] * invstd[c];
+      shift[c] = bt.data<T>()[c] - mean[c] * scale[c];
+    }
+  });
+}
+
 Tensor batch_norm2d_train(Context& ctx, const Tensor& x_in, const Tensor& gamma, const Tensor& beta,
                           Tensor& running_mean, Tensor& running_var, const BatchNormParams& p, Tensor* saved_mean,
-                          Tensor* saved_invstd) {
+                          Tensor* saved_invstd, bool silu) {
   check_bn(x_in, gamma, beta, running_mean, running_var);
   Tensor x = x_in.contiguous();
   const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3), M = B * HW;
   NN_CHECK(M > 1, "batch_norm2d: training needs more than one value per channel, input is " + x.str());
   Tensor y = Tensor::empty(x.shape(), x.dtype());
-  std::vector<double> mean(C), var(C), scale(C), shift(C);
+  std::vector<double> mean(C), var(C), invstd(C), scale(C), shift(C);
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     const T* px = x.data<T>();
@@ -63,13 +87,9 @@ Tensor batch_norm2d_train(Context& ctx, const Tensor& x_in, const Tensor& gamma,
       mean[c] = m;
       var[c] = v / M;
     }
-    const Tensor g = gamma.to(x.dtype()).contiguous(), bt = beta.to(x.dtype()).contiguous();
-    for (int64_t c = 0; c < C; ++c) {
-      const double inv = 1.0 / std::sqrt(var[c] + p.eps);
-      scale[c] = g.data<T>()[c] * inv;
-      shift[c] = bt.data<T>()[c] - mean[c] * scale[c];
-    }
-    apply_affine<T>(ctx, px, y.data<T>(), B, C, HW, scale, shift);
+    for (int64_t c = 0; c < C; ++c) invstd[c] = 1.0 / std::sqrt(var[c] + p.eps);
+    batch_norm_scale_shift(gamma, beta, x.dtype(), mean, invstd, scale, shift);
+    apply_affine<T>(ctx, px, y.data<T>(), B, C, HW, scale, shift, silu);
   });
   // Running statistics (unbiased variance, as PyTorch), updated in place.
   dispatch(running_mean.dtype(), [&](auto tag_R) {
@@ -87,7 +107,7 @@ Tensor batch_norm2d_train(Context& ctx, const Tensor& x_in, const Tensor& gamma,
     *saved_invstd = Tensor::empty({C}, DType::F64);
     for (int64_t c = 0; c < C; ++c) {
       saved_mean->data<double>()[c] = mean[c];
-      saved_invstd->data<double>()[c] = 1.0 / std::sqrt(var[c] + p.eps);
+      saved_invstd->data<double>()[c] = invstd[c];
     }
   }
   return y;
@@ -107,7 +127,7 @@ Tensor batch_norm2d_eval(Context& ctx, const Tensor& x_in, const Tensor& gamma, 
     shift[c] = bt[c] - rm[c] * scale[c];
   }
   dispatch(x.dtype(), [&](auto tag_T) {
-    using T = NN_TYPE(tag_T); apply_affine<T>(ctx, x.data<T>(), y.data<T>(), B, C, HW, scale, shift); });
+    using T = NN_TYPE(tag_T); apply_affine<T>(ctx, x.data<T>(), y.data<T>(), B, C, HW, scale, shift, false); });
   return y;
 }
 

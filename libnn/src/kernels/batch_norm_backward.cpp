@@ -2,11 +2,63 @@
 //   training: gx = gamma*invstd/M * (M*gy - sum(gy) - xhat*sum(gy*xhat))   (mean/var depend on x)
 //   eval:     gx = gamma*invstd * gy                                         (constant statistics)
 //   ggamma = sum(gy*xhat), gbeta = sum(gy)
+#include <vector>
+
+#include "batch_norm_inl.h"
 #include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
 
 namespace nn::kernels {
+
+namespace {
+
+// Channel c's sums over its B planes: a = sum(gz), bsum = sum(gz * xhat).
+template <class T>
+void bn_channel_sums(const T* px, const T* gz, int64_t B, int64_t C, int64_t HW, int64_t c, double mc, double ic,
+                     double& a, double& bsum) {
+  a = 0, bsum = 0;
+  for (int64_t b = 0; b < B; ++b) {
+    const T* xi = px + (b * C + c) * HW;
+    const T* gi = gz + (b * C + c) * HW;
+    a += lane_sum(HW, [gi](int64_t i) { return static_cast<double>(gi[i]); });
+    bsum += lane_sum(HW, [gi, xi, mc, ic](int64_t i) { return gi[i] * ((xi[i] - mc) * ic); });
+  }
+}
+
+// Channel c's input gradient, training mode: gx = k/M * (M*gz - a - xhat*bsum), k = gamma*invstd.
+// gz may be the output itself (the fused backward computes gz in place).
+template <class T>
+void bn_train_input_grad(const T* px, const T* gz, T* po, int64_t B, int64_t C, int64_t HW, int64_t c, double k,
+                         double M, double mc, double ic, double a, double bsum) {
+  const double kM = k / M;
+  for (int64_t b = 0; b < B; ++b) {
+    const T* xi = px + (b * C + c) * HW;
+    const T* gi = gz + (b * C + c) * HW;
+    T* oi = po + (b * C + c) * HW;
+    for (int64_t i = 0; i < HW; ++i) {
+      const double xh = (xi[i] - mc) * ic;
+      oi[i] = static_cast<T>(kM * (M * gi[i] - a - xh * bsum));
+    }
+  }
+}
+
+// ggamma = sum(gy*xhat), gbeta = sum(gy) per channel, in gamma's dtype.
+void write_affine_grads(BatchNormGrads& r, const Tensor& gamma, const std::vector<double>& sg,
+                        const std::vector<double>& sgx) {
+  const int64_t C = static_cast<int64_t>(sg.size());
+  r.gamma = Tensor::empty({C}, gamma.dtype());
+  r.beta = Tensor::empty({C}, gamma.dtype());
+  dispatch(gamma.dtype(), [&](auto tag_G) {
+    using G = NN_TYPE(tag_G);
+    for (int64_t c = 0; c < C; ++c) {
+      r.gamma.data<G>()[c] = static_cast<G>(sgx[c]);
+      r.beta.data<G>()[c] = static_cast<G>(sg[c]);
+    }
+  });
+}
+
+}  // namespace
 
 BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x_in, const Tensor& gamma, const Tensor& mean_t,
                                      const Tensor& invstd_t, const Tensor& gy_in, bool training) {
@@ -16,8 +68,6 @@ BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x_in, const Ten
   const std::vector<double> g = gamma.to_vector(), mean = mean_t.to_vector(), inv = invstd_t.to_vector();
   BatchNormGrads r;
   r.x = Tensor::empty(x.shape(), x.dtype());
-  r.gamma = Tensor::empty({C}, gamma.dtype());
-  r.beta = Tensor::empty({C}, gamma.dtype());
   std::vector<double> sg(C), sgx(C);
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
@@ -26,40 +76,56 @@ BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x_in, const Ten
     T* po = r.x.data<T>();
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static)
     for (int64_t c = 0; c < C; ++c) {
-      double a = 0, bsum = 0;
-      const double mc = mean[c], ic = inv[c];
-      for (int64_t b = 0; b < B; ++b) {
-        const T* xi = px + (b * C + c) * HW;
-        const T* gi = pg + (b * C + c) * HW;
-        a += lane_sum(HW, [gi](int64_t i) { return static_cast<double>(gi[i]); });
-        bsum += lane_sum(HW, [gi, xi, mc, ic](int64_t i) { return gi[i] * ((xi[i] - mc) * ic); });
-      }
-      sg[c] = a;
-      sgx[c] = bsum;
+      bn_channel_sums(px, pg, B, C, HW, c, mean[c], inv[c], sg[c], sgx[c]);
       const double k = g[c] * inv[c];
-      for (int64_t b = 0; b < B; ++b) {
-        const T* xi = px + (b * C + c) * HW;
-        const T* gi = pg + (b * C + c) * HW;
-        T* oi = po + (b * C + c) * HW;
-        if (training) {
-          const double kM = k / M;
-          for (int64_t i = 0; i < HW; ++i) {
-            const double xh = (xi[i] - mc) * ic;
-            oi[i] = static_cast<T>(kM * (M * gi[i] - a - xh * bsum));
-          }
-        } else {
+      if (training) {
+        bn_train_input_grad(px, pg, po, B, C, HW, c, k, M, mean[c], inv[c], sg[c], sgx[c]);
+      } else {
+        for (int64_t b = 0; b < B; ++b) {
+          const T* gi = pg + (b * C + c) * HW;
+          T* oi = po + (b * C + c) * HW;
           for (int64_t i = 0; i < HW; ++i) oi[i] = static_cast<T>(k * gi[i]);
         }
       }
     }
   });
-  dispatch(gamma.dtype(), [&](auto tag_G) {
-    using G = NN_TYPE(tag_G);
+  write_affine_grads(r, gamma, sg, sgx);
+  return r;
+}
+
+BatchNormGrads batch_norm2d_silu_backward(Context& ctx, const Tensor& x_in, const Tensor& gamma, const Tensor& beta,
+                                          const Tensor& mean_t, const Tensor& invstd_t, const Tensor& gy_in) {
+  Tensor x = x_in.contiguous(), gy = gy_in.contiguous();
+  NN_CHECK(gy.shape() == x.shape(), "batch_norm2d_silu_backward: gradient " + gy.str() + " for input " + x.str());
+  const int64_t B = x.size(0), C = x.size(1), HW = x.size(2) * x.size(3);
+  const double M = static_cast<double>(B * HW);
+  const std::vector<double> g = gamma.to_vector(), mean = mean_t.to_vector(), inv = invstd_t.to_vector();
+  std::vector<double> scale, shift, sg(C), sgx(C);
+  batch_norm_scale_shift(gamma, beta, x.dtype(), mean, inv, scale, shift);
+  BatchNormGrads r;
+  r.x = Tensor::empty(x.shape(), x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* px = x.data<T>();
+    const T* pg = gy.data<T>();
+    T* po = r.x.data<T>();
+    // Per channel (its B planes stay in cache between the passes): gz = gy * silu'(z) into the
+    // output, z recomputed as the forward computed it; then the sums and gx in place.
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
     for (int64_t c = 0; c < C; ++c) {
-      r.gamma.data<G>()[c] = static_cast<G>(sgx[c]);
-      r.beta.data<G>()[c] = static_cast<G>(sg[c]);
+      const T s = static_cast<T>(scale[c]), t = static_cast<T>(shift[c]);
+      for (int64_t b = 0; b < B; ++b) {
+        const T* xi = px + (b * C + c) * HW;
+        const T* gi = pg + (b * C + c) * HW;
+        T* oi = po + (b * C + c) * HW;
+        for (int64_t i = 0; i < HW; ++i) oi[i] = silu_grad(gi[i], bn_affine(xi[i], s, t));
+      }
+      bn_channel_sums(px, static_cast<const T*>(po), B, C, HW, c, mean[c], inv[c], sg[c], sgx[c]);
+      bn_train_input_grad(px, static_cast<const T*>(po), po, B, C, HW, c, g[c] * inv[c], M, mean[c], inv[c], sg[c],
+                          sgx[c]);
     }
   });
+  write_affine_grads(r, gamma, sg, sgx);
   return r;
 }
 

@@ -22,10 +22,7 @@ Tensor unary_backward(Context& ctx, const Tensor& x_in, const Tensor& y_in, cons
     const int64_t n = x.numel();
     if (op == UnaryOp::SiLU) {  // the training step's most frequent op: its own vectorisable loop
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
-      for (int64_t i = 0; i < n; ++i) {
-        const T v = px[i], s = sigmoid_fast(v);
-        po[i] = pg[i] * (s * (T(1) + v * (T(1) - s)));
-      }
+      for (int64_t i = 0; i < n; ++i) po[i] = silu_grad(pg[i], px[i]);
       return;
     }
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)

@@ -54,6 +54,14 @@ inline T sigmoid_fast(T x) {
   else return sigmoid_t(x);
 }
 
+// g * silu'(v) = g * s * (1 + v * (1 - s)), s = sigmoid(v): the SiLU backward, written once for the
+// SiLU op and the fused BN + SiLU, with an explicit fma so that both round the same way.
+template <class T>
+inline T silu_grad(T g, T v) {
+  const T s = sigmoid_fast(v);
+  return g * (s * std::fma(v, T(1) - s, T(1)));
+}
+
 // sum over i in [0, n) of f(i) in float64 with 8 independent partial sums (lane j takes the i with
 // i % 8 == j; the tail goes to lane 0), combined in a fixed order: deterministic, and the loop
 // vectorises instead of waiting on one add chain (BatchNorm's statistics were latency-bound).

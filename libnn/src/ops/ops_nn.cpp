@@ -67,6 +67,19 @@ Var batch_norm2d(Context& ctx, const Var& x, const Var& gamma, const Var& beta, 
   });
 }
 
+Var batch_norm2d_silu(Context& ctx, const Var& x, const Var& gamma, const Var& beta, Tensor& running_mean,
+                      Tensor& running_var, const BatchNormParams& p) {
+  Tensor mean, invstd;
+  Tensor y = kernels::batch_norm2d_train(ctx, x.value(), gamma.value(), beta.value(), running_mean, running_var, p, &mean,
+                                         &invstd, /*silu=*/true);
+  return record_op(ctx, y, {&x, &gamma, &beta}, [&ctx, x, gamma, beta, mean, invstd](const Tensor& gy) mutable {
+    auto g = kernels::batch_norm2d_silu_backward(ctx, x.value(), gamma.value(), beta.value(), mean, invstd, gy);
+    acc_owned(x, g.x);
+    acc_owned(gamma, g.gamma);
+    acc_owned(beta, g.beta);
+  });
+}
+
 Var matmul(Context& ctx, const Var& a, const Var& b) {
   Tensor y = kernels::matmul(ctx, a.value(), b.value());
   return record_op(ctx, y, {&a, &b}, [&ctx, a, b](const Tensor& gy) mutable {
