@@ -33,8 +33,9 @@ void usage(std::FILE* f) {
                "usage: aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG] [--weights W]\n"
                "       aerolite-bench peak [--threads T]\n"
                "  --weights W  safetensors weights of the --cfg model (default: seeded random init)\n"
-               "  --profile    infer only: a Markdown table of the time per layer kind (best of the iterations per\n"
-               "               graph node), GFLOP/s and %% of the measured FMA peak, before the JSON line\n"
+               "  --profile    infer: a Markdown table of the time per layer kind (best of the iterations per\n"
+               "               graph node), GFLOP/s and %% of the measured FMA peak, before the JSON line;\n"
+               "               train: the step by part (forward per layer kind, losses, backward per op, Adam)\n"
                "  --profile-top N  the same with the N slowest nodes listed (default 20)\n"
                "  --unfused    infer only: without the load-time weight packing and layer fusions (InferOptions::\n"
                "               fuse_layers = false), to measure what they bring\n");
@@ -118,6 +119,46 @@ void print_profile(const Graph& g, const std::vector<nn::Shape>& shapes, const s
   std::printf("\n");
 }
 
+// The training step by part: forward per layer kind (node_ms summed over the measured steps), the
+// losses, backward per op (the tape's profile) and the optimiser, as ms per step and share.
+void print_train_profile(const Graph& g, const std::vector<double>& node_ms, double loss_ms, const nn::TapeProfile& tp,
+                         double opt_ms, int steps, int threads) {
+  struct Row {
+    std::string part, what;
+    double ms;
+  };
+  std::vector<Row> rows;
+  for (size_t i = 0; i < g.nodes.size(); ++i) {
+    if (g.nodes[i].kind == NodeKind::Input) continue;
+    const std::string kind = profile_kind(g.nodes[i]);
+    auto it = std::find_if(rows.begin(), rows.end(), [&](const Row& r) { return r.what == kind; });
+    if (it == rows.end()) it = rows.insert(rows.end(), Row{"forward", kind, 0});
+    it->ms += node_ms[i] / steps;
+  }
+  rows.push_back({"losses", "detection + segmentation losses (forward)", loss_ms / steps});
+  for (int op = 0; op < nn::kOpCount; ++op)
+    if (tp.calls[op] > 0)
+      rows.push_back({"backward", std::string(nn::op_name(nn::OpId(op))) + " (" +
+                                      std::to_string(tp.calls[op] / steps) + " per step)",
+                      tp.ms[op] / steps});
+  rows.push_back({"optimiser", "Adam step + zero_grad", opt_ms / steps});
+  double total = 0;
+  for (const Row& r : rows) total += r.ms;
+  std::stable_sort(rows.begin(), rows.end(), [](const Row& a, const Row& b) { return a.ms > b.ms; });
+  std::printf("\nTraining step profile, %d thread%s (mean of %d steps; forward by layer kind, backward by op):\n\n",
+              threads, threads == 1 ? "" : "s", steps);
+  std::printf("| part | layer kind / op | ms per step | %% of step |\n|---|---|---:|---:|\n");
+  for (const Row& r : rows)
+    if (r.ms >= 0.05) std::printf("| %s | %s | %.1f | %.1f %% |\n", r.part.c_str(), r.what.c_str(), r.ms, 100.0 * r.ms / total);
+  for (const char* part : {"forward", "losses", "backward", "optimiser"}) {
+    double ms = 0;
+    for (const Row& r : rows)
+      if (r.part == part) ms += r.ms;
+    std::printf("| **%s** | | **%.1f** | **%.1f %%** |\n", part, ms, 100.0 * ms / total);
+  }
+  std::printf("\n");
+}
+
 // The value of an integer option, or a message naming the option and a false return.
 bool parse_int(const std::string& opt, const std::string& v, int* out) {
   size_t used = 0;
@@ -196,7 +237,8 @@ int main(int argc, char** argv) {
   try {
     if (threads < 1) throw nn::Error("--threads must be >= 1");
     if (iters < 1) throw nn::Error("--iters must be >= 1");
-    if ((profile || unfused) && task != "infer") throw nn::Error("--profile and --unfused are for the infer task only");
+    if (unfused && task != "infer") throw nn::Error("--unfused is for the infer task only");
+    if (profile && task == "peak") throw nn::Error("--profile is for the infer and train tasks");
     if (task == "peak") {
       const bench::FmaPeak p = bench::measure_fma_peak(threads);
       std::printf("{\"task\":\"peak\",\"threads\":%d,\"isa\":\"%s\",\"lanes\":%d,\"gflops\":%.1f}\n", threads, p.isa,
@@ -271,9 +313,14 @@ int main(int argc, char** argv) {
       auto since = [](std::chrono::steady_clock::time_point t) {
         return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
       };
+      std::vector<double> node_ms, node_sum(g.nodes.size(), 0.0);
+      nn::TapeProfile tape_prof;
+      double loss_sum = 0, opt_sum = 0;
       for (int it = 0; it < iters + 1; ++it) {
+        const bool prof = profile && it > 0;  // the first step is warm-up
+        ctx.tape()->set_profile(prof ? &tape_prof : nullptr);
         const auto t0 = std::chrono::steady_clock::now();
-        auto outs = m.forward(ctx, nn::Var(x), true);
+        auto outs = m.forward(ctx, nn::Var(x), true, prof ? &node_ms : nullptr);
         const double t_fwd = since(t0);
         TotalLoss L = total_loss(ctx, outs, targets, masks, cfg, imgsz);
         const double t_loss = since(t0) - t_fwd;
@@ -282,10 +329,16 @@ int main(int argc, char** argv) {
         opt.step();
         opt.zero_grad();
         const double ms = since(t0);
+        if (prof) {
+          for (size_t i = 0; i < node_ms.size(); ++i) node_sum[i] += node_ms[i];
+          loss_sum += t_loss, opt_sum += ms - t_fwd - t_loss - t_bwd;
+        }
         if (it) times.push_back(ms);
         std::fprintf(stderr, "iter %d: %.1f ms (forward %.0f, losses %.0f, backward %.0f, Adam %.0f; loss %.4f)\n", it, ms,
                      t_fwd, t_loss, t_bwd, ms - t_fwd - t_loss - t_bwd, L.total.item());
       }
+      ctx.tape()->set_profile(nullptr);
+      if (profile) print_train_profile(g, node_sum, loss_sum, tape_prof, opt_sum, iters, threads);
     }
     std::sort(times.begin(), times.end());
     const double med = times[times.size() / 2];

@@ -75,6 +75,10 @@ GRADCHECK("add", "non-contiguous + same shape", IN((Ins{UT(c, {3, 4}), U(c, {3, 
 GRADCHECK("sub", "broadcast (2,3,4)-(3,1)", IN((Ins{U(c, {2, 3, 4}), U(c, {3, 1})})), FW(sub(c, x[0], x[1])));
 GRADCHECK("mul", "broadcast (2,1,4)*(3,4) non-contiguous", IN((Ins{U(c, {2, 1, 4}), UT(c, {3, 4})})),
           FW(mul(c, x[0], x[1])));
+GRADCHECK("mul", "channel attention scale (2,3,4,5)*(2,3,1,1)", IN((Ins{U(c, {2, 3, 4, 5}), U(c, {2, 3, 1, 1})})),
+          FW(mul(c, x[0], x[1])));
+GRADCHECK("mul", "spatial attention map (2,1,4,5)*(2,3,4,5)", IN((Ins{U(c, {2, 1, 4, 5}), U(c, {2, 3, 4, 5})})),
+          FW(mul(c, x[0], x[1])));
 GRADCHECK("mul", "same input twice", IN((Ins{U(c, {5, 3})})), FW(mul(c, x[0], x[0])));
 GRADCHECK("div", "broadcast, divisor away from 0", IN((Ins{U(c, {2, 3, 4}), U(c, {4}, 0.5, 2.0)})), FW(div(c, x[0], x[1])));
 GRADCHECK("neg", "3-d", IN((Ins{U(c, {2, 3, 4})})), FW(neg(c, x[0])));
@@ -94,6 +98,7 @@ GRADCHECK("sum", "all axes", IN((Ins{U(c, {2, 3, 4})})), FW(sum(c, x[0])));
 GRADCHECK("sum", "axes {0,2} keepdim, non-contiguous", IN((Ins{UT(c, {2, 3, 4})})), FW(sum(c, x[0], {0, 2}, true)));
 GRADCHECK("mean", "axis -1", IN((Ins{U(c, {3, 5})})), FW(mean(c, x[0], {-1})));
 GRADCHECK("mean", "spatial (2,3) keepdim (GAP)", IN((Ins{U(c, {2, 3, 4, 5})})), FW(mean(c, x[0], {2, 3}, true)));
+GRADCHECK("mean", "over channels keepdim (spatial attention)", IN((Ins{U(c, {2, 3, 4, 5})})), FW(mean(c, x[0], {1}, true)));
 GRADCHECK("max", "over channels keepdim (spatial attention)", IN((Ins{Distinct(c, {2, 4, 3, 3})})),
           FW(max(c, x[0], {1}, true)));
 GRADCHECK("max", "all axes", IN((Ins{Distinct(c, {3, 4})})), FW(max(c, x[0])));

@@ -736,6 +736,32 @@ TEST_CASE("tape frees intermediate gradients and keeps leaf gradients", "[autogr
   REQUIRE_THROWS_WITH(c.backward(mul(c, a, a)), Contains("not a scalar"));
 }
 
+// Every tape entry carries the OpId of the op that recorded it (the table generated from ops.def),
+// and a profile set on the tape counts each op's backward closures.
+TEST_CASE("the tape records each entry's op and profiles backward by op", "[autograd]") {
+  GradContext c(1, 5);
+  Var x(c.randn({1, 2, 5, 5}), true), w(c.randn({3, 2, 3, 3}), true);
+  Var y = silu(c, conv2d(c, x, w, Var(), Conv2dParams{}));
+  Var l = sum(c, mul(c, y, y));
+  const std::vector<OpId> ops = c.tape()->ops();
+  REQUIRE(ops.size() == 4);
+  CHECK(std::string(op_name(ops[0])) == "conv2d");
+  CHECK(std::string(op_name(ops[1])) == "silu");
+  CHECK(std::string(op_name(ops[2])) == "mul");
+  CHECK(std::string(op_name(ops[3])) == "sum");
+  CHECK(std::string(op_name(OpId::count)) == "?");
+  TapeProfile prof;
+  c.tape()->set_profile(&prof);
+  c.backward(l);
+  CHECK(prof.calls[int(OpId::conv2d)] == 1);
+  CHECK(prof.calls[int(OpId::silu)] == 1);
+  CHECK(prof.calls[int(OpId::deform_conv2d)] == 0);
+  CHECK(prof.ms[int(OpId::conv2d)] >= 0);
+  // the registry's names are the table's, in the same order
+  REQUIRE(op_registry().size() == size_t(kOpCount));
+  for (int i = 0; i < kOpCount; ++i) CHECK(op_registry()[i].name == std::string(op_name(OpId(i))));
+}
+
 // The training executor's fused BN + SiLU (one op, the normalised values recomputed in backward)
 // against the two ops it replaces, batch_norm2d (training) then silu: the same output, input,
 // gamma and beta gradients and running statistics, bit for bit, on 1 and 2 threads (the float32

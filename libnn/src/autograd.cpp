@@ -1,5 +1,7 @@
 #include "nn/autograd.h"
 
+#include <chrono>
+
 #include "nn/kernels.h"
 
 namespace nn {
@@ -46,6 +48,13 @@ Tensor reduce_to_shape(const Tensor& g, const Shape& shape) {
   return r.reshape(shape);
 }
 
+std::vector<OpId> Tape::ops() const {
+  std::vector<OpId> r;
+  r.reserve(entries_.size());
+  for (const Entry& e : entries_) r.push_back(e.op);
+  return r;
+}
+
 void Tape::backward(Var loss, const Tensor& seed) {
   NN_CHECK(loss.defined(), "backward: undefined loss");
   Tensor s = seed;
@@ -59,7 +68,15 @@ void Tape::backward(Var loss, const Tensor& seed) {
     Var& out = it->output;
     if (!out.grad().defined()) continue;  // nothing flows through this entry
     Tensor g = out.grad();
-    it->fn(g);
+    if (profile_) {
+      const auto t0 = std::chrono::steady_clock::now();
+      it->fn(g);
+      const int op = static_cast<int>(it->op);
+      profile_->ms[op] += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+      profile_->calls[op] += 1;
+    } else {
+      it->fn(g);
+    }
     // Intermediate results do not keep their gradients (saves memory on deep nets).
     if (!out.is_leaf()) out.zero_grad();
   }

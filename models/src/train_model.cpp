@@ -1,5 +1,7 @@
 #include "aerolite/train_model.h"
 
+#include <chrono>
+
 #include "nn/ops.h"
 
 namespace aerolite {
@@ -37,7 +39,7 @@ void TrainModel::load_state(const Weights& w) {
   for (auto& [name, t] : buffers_) t.copy_from(w.at(name));
 }
 
-std::vector<Var> TrainModel::forward(nn::Context& ctx, const Var& x, bool training) {
+std::vector<Var> TrainModel::forward(nn::Context& ctx, const Var& x, bool training, std::vector<double>* node_ms) {
   NN_CHECK(x.dim() == 4 && x.size(1) == 3, "model input must be (B,3,H,W), got " + x.value().str());
   NN_CHECK(x.size(2) % 32 == 0 && x.size(3) % 32 == 0,
            "model input " + x.value().str() + ": height and width must be multiples of 32");
@@ -57,7 +59,9 @@ std::vector<Var> TrainModel::forward(nn::Context& ctx, const Var& x, bool traini
     if (training) return nn::batch_norm2d_silu(ctx, y, gamma, beta, rm, rv, bnp);
     return nn::silu(ctx, nn::batch_norm2d(ctx, y, gamma, beta, rm, rv, bnp, false));
   };
+  if (node_ms) node_ms->assign(graph_.nodes.size(), 0.0);
   for (size_t i = 0; i < graph_.nodes.size(); ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
     const Node& n = graph_.nodes[i];
     const Var& in = n.kind == NodeKind::Input ? x : act[n.inputs[0]];
     switch (n.kind) {
@@ -116,6 +120,8 @@ std::vector<Var> TrainModel::forward(nn::Context& ctx, const Var& x, bool traini
     }
     for (int j : n.inputs)
       if (last_use[j] == static_cast<int>(i)) act[j] = Var();
+    if (node_ms)
+      (*node_ms)[i] = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   }
   std::vector<Var> out;
   for (int o : graph_.outputs) out.push_back(act[o]);

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "nn/context.h"
+#include "nn/op_id.h"
 #include "nn/tensor.h"
 
 namespace nn {
@@ -66,23 +67,35 @@ class Var {
   std::shared_ptr<VarImpl> p_;
 };
 
+// Time and count of the backward closures run per op (Tape::set_profile), summed over passes.
+struct TapeProfile {
+  double ms[kOpCount] = {};
+  int64_t calls[kOpCount] = {};
+};
+
 class Tape {
  public:
   using BackwardFn = std::function<void(const Tensor& grad_out)>;
 
-  void record(Var output, BackwardFn fn) { entries_.push_back({std::move(output), std::move(fn)}); }
+  void record(OpId op, Var output, BackwardFn fn) { entries_.push_back({op, std::move(output), std::move(fn)}); }
   // Runs backward from `loss` (seed 1 for a one-element loss, or `seed` of the loss's shape),
   // then clears the tape. Gradients of intermediate Vars are freed as soon as they are used.
   void backward(Var loss, const Tensor& seed = Tensor());
   void clear() { entries_.clear(); }
   size_t size() const { return entries_.size(); }
+  // The recorded ops in order (op_name gives their names: a tape can be dumped op by op).
+  std::vector<OpId> ops() const;
+  // When set (not owned; null to stop), backward adds each entry's wall time to profile->ms[op].
+  void set_profile(TapeProfile* profile) { profile_ = profile; }
 
  private:
   struct Entry {
+    OpId op;
     Var output;
     BackwardFn fn;
   };
   std::vector<Entry> entries_;
+  TapeProfile* profile_ = nullptr;
 };
 
 // A Context that carries its own tape: what training code and tests use.

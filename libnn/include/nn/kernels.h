@@ -58,6 +58,12 @@ Tensor unary(Context& ctx, const Tensor& x, UnaryOp op, UnaryArgs args = {});
 Tensor unary_backward(Context& ctx, const Tensor& x, const Tensor& y, const Tensor& gy, UnaryOp op,
                       UnaryArgs args = {});
 Tensor binary(Context& ctx, const Tensor& a, const Tensor& b, BinaryOp op);  // numpy broadcasting
+// The attention backward's broadcasts without a full-size temporary. a, b (B,C,H,W) contiguous:
+// sum of a*b over the dims where `shape` is 1, for shape (B,C,1,1) or (B,1,H,W) (float64 sums).
+Tensor mul_sum_to(Context& ctx, const Tensor& a, const Tensor& b, const Shape& shape);
+// x (B,C,1,1) or (B,1,H,W) broadcast to full (B,C,H,W), times scale. Both return an undefined
+// Tensor for other shapes (the caller falls back to the general path).
+Tensor broadcast_scaled(Context& ctx, const Tensor& x, const Shape& full, double scale);
 
 // ---- reductions -------------------------------------------------------------------------------
 // Empty `axes` reduces over all axes.

@@ -1,4 +1,5 @@
 // Elementwise forward kernels: unary maps and broadcasting binary ops.
+#include <algorithm>
 #include <cmath>
 
 #include "nn/dispatch.h"
@@ -139,6 +140,71 @@ Tensor binary(Context& ctx, const Tensor& a, const Tensor& b, BinaryOp op) {
                             for (int64_t i = 0; i < cnt; ++i)
                               py[o[0] + i * s[0]] = f(pa[o[1] + i * s[1]], pb[o[2] + i * s[2]]);
                           });
+    }
+  });
+  return y;
+}
+
+Tensor mul_sum_to(Context& ctx, const Tensor& a, const Tensor& b, const Shape& shape) {
+  if (a.shape() != b.shape() || a.dtype() != b.dtype() || !a.is_contiguous() || !b.is_contiguous()) return Tensor();
+  const Tensor probe = Tensor::empty(shape, a.dtype());
+  const PlaneBroadcast k = plane_broadcast(probe, a.shape());
+  if (k != PlaneBroadcast::ValuePerPlane && k != PlaneBroadcast::PlanePerImage) return Tensor();
+  const int64_t B = a.size(0), C = a.size(1), HW = a.size(2) * a.size(3);
+  Tensor out = probe;
+  dispatch(a.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T* pa = a.data<T>();
+    const T* pb = b.data<T>();
+    T* po = out.data<T>();
+    if (k == PlaneBroadcast::ValuePerPlane) {  // (B,C,1,1): one sum per plane
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > 32768)
+      for (int64_t pc = 0; pc < B * C; ++pc) {
+        const T* xa = pa + pc * HW;
+        const T* xb = pb + pc * HW;
+        po[pc] = static_cast<T>(lane_sum(HW, [xa, xb](int64_t i) { return static_cast<double>(xa[i] * xb[i]); }));
+      }
+      return;
+    }
+    // (B,1,H,W): per image, sums over the channels position by position, in chunks of positions
+    constexpr int64_t kChunk = 1024;
+    const int64_t chunks = (HW + kChunk - 1) / kChunk;
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > 32768)
+    for (int64_t bc = 0; bc < B * chunks; ++bc) {
+      const int64_t bi = bc / chunks, i0 = (bc % chunks) * kChunk, n = std::min(kChunk, HW - i0);
+      double acc[kChunk] = {};
+      for (int64_t c = 0; c < C; ++c) {
+        const T* xa = pa + (bi * C + c) * HW + i0;
+        const T* xb = pb + (bi * C + c) * HW + i0;
+        for (int64_t i = 0; i < n; ++i) acc[i] += static_cast<double>(xa[i] * xb[i]);
+      }
+      for (int64_t i = 0; i < n; ++i) po[bi * HW + i0 + i] = static_cast<T>(acc[i]);
+    }
+  });
+  return out;
+}
+
+Tensor broadcast_scaled(Context& ctx, const Tensor& x_in, const Shape& full, double scale) {
+  const Tensor x = x_in.contiguous();
+  const PlaneBroadcast k = plane_broadcast(x, full);
+  if (k != PlaneBroadcast::ValuePerPlane && k != PlaneBroadcast::PlanePerImage) return Tensor();
+  const int64_t C = full[1], HW = full[2] * full[3], planes = full[0] * C;
+  Tensor y = Tensor::empty(full, x.dtype());
+  dispatch(x.dtype(), [&](auto tag_T) {
+    using T = NN_TYPE(tag_T);
+    const T s = static_cast<T>(scale);
+    const T* px = x.data<T>();
+    T* py = y.data<T>();
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > 32768)
+    for (int64_t pc = 0; pc < planes; ++pc) {
+      T* yo = py + pc * HW;
+      if (k == PlaneBroadcast::ValuePerPlane) {
+        const T v = s * px[pc];
+        for (int64_t i = 0; i < HW; ++i) yo[i] = v;
+      } else {
+        const T* xi = px + (pc / C) * HW;
+        for (int64_t i = 0; i < HW; ++i) yo[i] = s * xi[i];
+      }
     }
   });
   return y;

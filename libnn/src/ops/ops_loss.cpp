@@ -23,7 +23,7 @@ Tensor expand_loss_grad(const Tensor& gy, const Shape& shape, int64_t n, Reducti
 Var bce_with_logits(Context& ctx, const Var& x, const Tensor& target, const Tensor& weight, const Tensor& pos_weight,
                     Reduction r) {
   Tensor y = reduce_loss(kernels::bce_with_logits(ctx, x.value(), target, weight, pos_weight), r);
-  return record_op(ctx, y, {&x}, [&ctx, x, target, weight, pos_weight, r](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::bce_with_logits, y, {&x}, [&ctx, x, target, weight, pos_weight, r](const Tensor& gy) mutable {
     Tensor g = expand_loss_grad(gy, x.shape(), x.value().numel(), r);
     acc_owned(x, kernels::bce_with_logits_backward(ctx, x.value(), target, weight, pos_weight, g));
   });
@@ -31,7 +31,7 @@ Var bce_with_logits(Context& ctx, const Var& x, const Tensor& target, const Tens
 
 Var focal_bce(Context& ctx, const Var& x, const Tensor& target, double gamma, double alpha, Reduction r) {
   Tensor y = reduce_loss(kernels::focal_bce(ctx, x.value(), target, gamma, alpha), r);
-  return record_op(ctx, y, {&x}, [&ctx, x, target, gamma, alpha, r](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::focal_bce, y, {&x}, [&ctx, x, target, gamma, alpha, r](const Tensor& gy) mutable {
     Tensor g = expand_loss_grad(gy, x.shape(), x.value().numel(), r);
     acc_owned(x, kernels::focal_bce_backward(ctx, x.value(), target, gamma, alpha, g));
   });
@@ -39,7 +39,7 @@ Var focal_bce(Context& ctx, const Var& x, const Tensor& target, double gamma, do
 
 Var ciou(Context& ctx, const Var& box1, const Var& box2, bool detach_alpha) {
   Tensor y = kernels::ciou(box1.value(), box2.value());
-  return record_op(ctx, y, {&box1, &box2}, [box1, box2, detach_alpha](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::ciou, y, {&box1, &box2}, [box1, box2, detach_alpha](const Tensor& gy) mutable {
     Tensor g1, g2;
     kernels::ciou_backward(box1.value(), box2.value(), gy, detach_alpha, box1.requires_grad() ? &g1 : nullptr,
                            box2.requires_grad() ? &g2 : nullptr);
@@ -50,7 +50,7 @@ Var ciou(Context& ctx, const Var& box1, const Var& box2, bool detach_alpha) {
 
 Var dice_loss(Context& ctx, const Var& logits, const Tensor& targets) {
   Tensor y = kernels::dice_loss(ctx, logits.value(), targets);
-  return record_op(ctx, y, {&logits}, [&ctx, logits, targets](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::dice_loss, y, {&logits}, [&ctx, logits, targets](const Tensor& gy) mutable {
     acc_owned(logits, kernels::dice_loss_backward(ctx, logits.value(), targets, gy.item()));
   });
 }

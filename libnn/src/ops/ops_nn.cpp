@@ -12,14 +12,14 @@ Var max_pool2d(Context& ctx, const Var& x, const Pool2dParams& p) {
   auto argmax = std::make_shared<std::vector<int64_t>>();
   const bool need = needs_grad(ctx, {&x});
   Tensor y = kernels::max_pool2d(ctx, x.value(), p, need ? argmax.get() : nullptr);
-  return record_op(ctx, y, {&x}, [x, argmax](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::max_pool2d, y, {&x}, [x, argmax](const Tensor& gy) mutable {
     acc_owned(x, kernels::max_pool2d_backward(gy, x.shape(), *argmax));
   });
 }
 
 Var conv2d(Context& ctx, const Var& x, const Var& w, const Var& bias, const Conv2dParams& p) {
   Tensor y = kernels::conv2d(ctx, x.value(), w.value(), bias.defined() ? bias.value() : Tensor(), p);
-  return record_op(ctx, y, {&x, &w, &bias}, [&ctx, x, w, bias, p](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::conv2d, y, {&x, &w, &bias}, [&ctx, x, w, bias, p](const Tensor& gy) mutable {
     auto g = kernels::conv2d_backward(ctx, x.value(), w.value(), gy, p, x.requires_grad(), w.requires_grad(),
                                       bias.requires_grad());
     acc_owned(x, g.x);
@@ -32,7 +32,7 @@ Var deform_conv2d(Context& ctx, const Var& x, const Var& offset, const Var& mask
                   const DeformConv2dParams& p) {
   Tensor y = kernels::deform_conv2d(ctx, x.value(), offset.value(), mask.defined() ? mask.value() : Tensor(),
                                     w.value(), bias.defined() ? bias.value() : Tensor(), p);
-  return record_op(ctx, y, {&x, &offset, &mask, &w, &bias}, [&ctx, x, offset, mask, w, bias, p](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::deform_conv2d, y, {&x, &offset, &mask, &w, &bias}, [&ctx, x, offset, mask, w, bias, p](const Tensor& gy) mutable {
     auto g = kernels::deform_conv2d_backward(ctx, x.value(), offset.value(), mask.defined() ? mask.value() : Tensor(),
                                              w.value(), gy, p, bias.requires_grad());
     acc_owned(x, g.x);
@@ -59,7 +59,7 @@ Var batch_norm2d(Context& ctx, const Var& x, const Var& gamma, const Var& beta, 
       for (size_t c = 0; c < rv.size(); ++c) invstd.data<double>()[c] = 1.0 / std::sqrt(rv[c] + p.eps);
     }
   }
-  return record_op(ctx, y, {&x, &gamma, &beta}, [&ctx, x, gamma, beta, mean, invstd, training](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::batch_norm2d, y, {&x, &gamma, &beta}, [&ctx, x, gamma, beta, mean, invstd, training](const Tensor& gy) mutable {
     auto g = kernels::batch_norm2d_backward(ctx, x.value(), gamma.value(), mean, invstd, gy, training);
     acc_owned(x, g.x);
     acc_owned(gamma, g.gamma);
@@ -72,7 +72,7 @@ Var batch_norm2d_silu(Context& ctx, const Var& x, const Var& gamma, const Var& b
   Tensor mean, invstd;
   Tensor y = kernels::batch_norm2d_train(ctx, x.value(), gamma.value(), beta.value(), running_mean, running_var, p, &mean,
                                          &invstd, /*silu=*/true);
-  return record_op(ctx, y, {&x, &gamma, &beta}, [&ctx, x, gamma, beta, mean, invstd](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::batch_norm2d_silu, y, {&x, &gamma, &beta}, [&ctx, x, gamma, beta, mean, invstd](const Tensor& gy) mutable {
     auto g = kernels::batch_norm2d_silu_backward(ctx, x.value(), gamma.value(), beta.value(), mean, invstd, gy);
     acc_owned(x, g.x);
     acc_owned(gamma, g.gamma);
@@ -82,7 +82,7 @@ Var batch_norm2d_silu(Context& ctx, const Var& x, const Var& gamma, const Var& b
 
 Var matmul(Context& ctx, const Var& a, const Var& b) {
   Tensor y = kernels::matmul(ctx, a.value(), b.value());
-  return record_op(ctx, y, {&a, &b}, [&ctx, a, b](const Tensor& gy) mutable {
+  return record_op(ctx, OpId::matmul, y, {&a, &b}, [&ctx, a, b](const Tensor& gy) mutable {
     // dA = gy B^T, dB = A^T gy (per batch)
     const int64_t nd = a.dim();
     if (a.requires_grad()) acc_owned(a, kernels::matmul(ctx, gy, b.value().transpose(nd - 2, nd - 1)));
@@ -92,7 +92,7 @@ Var matmul(Context& ctx, const Var& a, const Var& b) {
 
 Var linear(Context& ctx, const Var& x, const Var& w, const Var& bias) {
   Tensor y = kernels::linear(ctx, x.value(), w.value(), bias.defined() ? bias.value() : Tensor());
-  return record_op(ctx, y, {&x, &w, &bias}, [&ctx, x, w, bias](const Tensor& gy_in) mutable {
+  return record_op(ctx, OpId::linear, y, {&x, &w, &bias}, [&ctx, x, w, bias](const Tensor& gy_in) mutable {
     // y (N,O) = x (N,K) W^T (K,O) + b:  dx = gy W,  dW = gy^T x,  db = sum_n gy
     Tensor gy = gy_in.contiguous();
     if (x.requires_grad()) acc_owned(x, kernels::matmul(ctx, gy, w.value()));

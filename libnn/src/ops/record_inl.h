@@ -7,12 +7,13 @@
 
 namespace nn {
 
-// Wrap a forward result as a Var; when gradients are needed, record `backward(grad_out)` on the tape.
+// Wrap a forward result of op `op` as a Var; when gradients are needed, record `backward(grad_out)`
+// on the tape under that op.
 template <class F>
-Var record_op(Context& ctx, Tensor y, std::initializer_list<const Var*> inputs, F&& backward) {
+Var record_op(Context& ctx, OpId op, Tensor y, std::initializer_list<const Var*> inputs, F&& backward) {
   if (!needs_grad(ctx, inputs)) return Var(std::move(y));
   Var out = Var::op_output(std::move(y));
-  ctx.tape()->record(out, std::forward<F>(backward));
+  ctx.tape()->record(op, out, std::forward<F>(backward));
   return out;
 }
 

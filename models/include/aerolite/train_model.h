@@ -19,7 +19,8 @@ class TrainModel {
 
   // Runs the network; returns the outputs in graph order (det.0, det.1, det.2[, seg]).
   // training: BatchNorm uses batch statistics and updates the running buffers.
-  std::vector<nn::Var> forward(nn::Context& ctx, const nn::Var& x, bool training);
+  // node_ms: when given, each graph node's forward wall time in ms (indexed like graph().nodes).
+  std::vector<nn::Var> forward(nn::Context& ctx, const nn::Var& x, bool training, std::vector<double>* node_ms = nullptr);
 
   const Graph& graph() const { return graph_; }
   // Trainable parameters by name (state_dict order), and running statistics.
