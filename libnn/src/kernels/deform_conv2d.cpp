@@ -115,7 +115,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
     }
     T* col = scratch.alloc<T>(K * N);
     for (int64_t b = 0; b < B; ++b) {
-      deform_im2col<T>(ctx, g, x.data<T>() + b * g.C * g.H * g.W, off.data<T>() + b * 2 * KK * N,
+      deform_im2col<T>(ctx.threads(), g, x.data<T>() + b * g.C * g.H * g.W, off.data<T>() + b * 2 * KK * N,
                        mask.defined() ? mask.data<T>() + b * KK * N : nullptr, col);
       T* yb = y.data<T>() + b * OC * N;
       if (pb)

@@ -19,8 +19,9 @@ namespace {
 
 // Input, offset and mask gradients of image b from its column gradients gcol (C*KK, N) with leading
 // dimension ldg (other images' columns may lie beside them).
+// threads: the OpenMP threads to use (1 inside the caller's parallel loop over images).
 template <class T>
-void sampling_gradients(Context& ctx, const DeformGeom& g, const T* x, const T* off_all, const T* mask_all,
+void sampling_gradients(int threads, const DeformGeom& g, const T* x, const T* off_all, const T* mask_all,
                         const T* gcol, int64_t ldg, int64_t b, DeformConv2dGrads& r) {
   const int64_t KK = g.KH * g.KW, N = g.OH * g.OW, HW = g.H * g.W;
   const T* im = x + b * g.C * HW;
@@ -35,7 +36,7 @@ void sampling_gradients(Context& ctx, const DeformGeom& g, const T* x, const T* 
     std::vector<T> fy(static_cast<size_t>(KK * N)), fx(static_cast<size_t>(KK * N));
     // bits 0-3: corner (00,01,10,11) inside the image; bit 4: the sample is inside (bilinear's test)
     std::vector<uint8_t> flags(static_cast<size_t>(KK * N));
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+#pragma omp parallel for num_threads(threads) schedule(static)
     for (int64_t kp = 0; kp < KK * N; ++kp) {
       const int64_t k = kp / N, pos = kp % N, oh = pos / g.OW, ow = pos % g.OW;
       const T yy = T(g.base_y(k, oh)) + ob[2 * k * N + pos];
@@ -59,7 +60,7 @@ void sampling_gradients(Context& ctx, const DeformGeom& g, const T* x, const T* 
     // gx: scatter of gcol * mask with the bilinear weights (deform_bilinear_scatter); one thread
     // per channel plane, taps and positions in order.
     T* gxb = r.x.data<T>() + b * g.C * HW;
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+#pragma omp parallel for num_threads(threads) schedule(static)
     for (int64_t c = 0; c < g.C; ++c) {
       T* plane = gxb + c * HW;
       for (int64_t k = 0; k < KK; ++k) {
@@ -86,7 +87,7 @@ void sampling_gradients(Context& ctx, const DeformGeom& g, const T* x, const T* 
     T* gmb = mask_all ? r.mask.data<T>() + b * KK * N : nullptr;
     constexpr int64_t kChunk = 256;
     const int64_t nchunks = (N + kChunk - 1) / kChunk;
-#pragma omp parallel num_threads(ctx.threads())
+#pragma omp parallel num_threads(threads)
     {
       std::vector<T> sy(static_cast<size_t>(KK * kChunk)), sx(sy.size()), sm(sy.size());
 #pragma omp for schedule(static)
@@ -159,6 +160,7 @@ DeformConv2dGrads deform_conv2d_backward(Context& ctx, const Tensor& x_in, const
     T* col = scratch.alloc<T>(K * L);
     T* gcol_all = scratch.alloc<T>(K * L);
     T* gyc = nb > 1 ? scratch.alloc<T>(OC * L) : nullptr;
+    const int threads = ctx.threads();
     for (int64_t b0 = 0; b0 < B; b0 += nb) {
       const int64_t n_img = std::min(nb, B - b0), cols = n_img * N;
       const T* gyg = gy.data<T>() + b0 * OC * N;
@@ -170,14 +172,20 @@ DeformConv2dGrads deform_conv2d_backward(Context& ctx, const Tensor& x_in, const
           }
         gyg = gyc;
       }
+      // Several small images: one image per thread (the per-image loops have too few positions
+      // to split: down4 at 128 px has 16), each image's work on one thread as with one thread.
+      const bool by_image = threads > 1 && n_img >= threads && (N <= 512 || n_img % threads == 0);
+      const int inner = by_image ? 1 : threads;
+      const T* mp = mask.defined() ? mask.data<T>() : nullptr;
+#pragma omp parallel for num_threads(threads) schedule(static) if (by_image)
       for (int64_t j = 0; j < n_img; ++j)
-        deform_im2col<T>(ctx, g, x.data<T>() + (b0 + j) * g.C * HW, off.data<T>() + (b0 + j) * 2 * KK * N,
-                         mask.defined() ? mask.data<T>() + (b0 + j) * KK * N : nullptr, col + j * N, L);
+        deform_im2col<T>(inner, g, x.data<T>() + (b0 + j) * g.C * HW, off.data<T>() + (b0 + j) * 2 * KK * N,
+                         mp ? mp + (b0 + j) * KK * N : nullptr, col + j * N, L);
       gemm<T>(ctx, false, true, OC, K, cols, T(1), gyg, L, col, L, T(1), r.w.data<T>(), K);
       gemm<T>(ctx, true, false, K, cols, OC, T(1), w.data<T>(), K, gyg, L, T(0), gcol_all, L);
+#pragma omp parallel for num_threads(threads) schedule(static) if (by_image)
       for (int64_t j = 0; j < n_img; ++j)
-        sampling_gradients(ctx, g, x.data<T>(), off.data<T>(), mask.defined() ? mask.data<T>() : nullptr, gcol_all + j * N, L,
-                           b0 + j, r);
+        sampling_gradients(inner, g, x.data<T>(), off.data<T>(), mp, gcol_all + j * N, L, b0 + j, r);
     }
 
     if (need_bias) {

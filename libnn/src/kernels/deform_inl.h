@@ -155,18 +155,18 @@ void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int
 // Deformable im2col for one image: col (C*KH*KW, OH*OW) with leading dimension ld (default OH*OW),
 // row (c*KH*KW + k), in chunks of 256 positions (and channel groups when the chunks are too few for
 // the threads).
+// threads: the OpenMP threads to use (1 inside a caller's own parallel loop over images).
 template <class T>
-void deform_im2col(Context& ctx, const DeformGeom& g, const T* im, const T* offset, const T* mask, T* col,
+void deform_im2col(int threads, const DeformGeom& g, const T* im, const T* offset, const T* mask, T* col,
                    int64_t ld = -1) {
   const int64_t KK = g.KH * g.KW, N = g.OH * g.OW;
   if (ld < 0) ld = N;
   constexpr int64_t kChunk = 256;
   const int64_t nchunks = (N + kChunk - 1) / kChunk;
-  const int threads = ctx.threads();
   // Few chunks (small outputs): split the channels too, so every thread has work.
   const int64_t ngroups = nchunks >= 4 * threads ? 1 : std::min<int64_t>(g.C, 4 * threads);
   const int64_t cper = (g.C + ngroups - 1) / ngroups;
-#pragma omp parallel num_threads(threads) if (g.C * KK * N > 32768)
+#pragma omp parallel num_threads(threads) if (threads > 1 && g.C * KK * N > 32768)
   {
     std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * kChunk));
     std::vector<T> wt(static_cast<size_t>(KK * 4 * kChunk));
