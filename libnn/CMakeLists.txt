@@ -48,5 +48,8 @@ if(NOT AEROLITE_INFERENCE_ONLY)
     src/optim/ema.cpp
   )
   add_library(nn_autograd STATIC ${NN_AUTOGRAD_SOURCES})
+  # The optimisers' square roots (of sums of squares, never negative) need not set errno: without
+  # this the compiler keeps the Adam update scalar (sqrtf's errno path cannot be vectorised).
+  set_source_files_properties(src/optim/optimizer.cpp PROPERTIES COMPILE_OPTIONS "-fno-math-errno")
   target_link_libraries(nn_autograd PUBLIC nn_core)
 endif()

@@ -17,11 +17,13 @@ namespace {
 
 template <class T>
 void ema_kernel(const Tensor& ema, const Tensor& cur, double d) {
-  T* e = ema.data<T>();
-  const T* c = cur.data<T>();
+  T* __restrict e = ema.data<T>();
+  const T* __restrict c = cur.data<T>();
   const T td = static_cast<T>(d);
   const T omd = static_cast<T>(1 - d);
   const int64_t n = ema.numel();
+  // an explicit SIMD loop (the ema and the model never share storage): same per-element values
+#pragma omp simd
   for (int64_t j = 0; j < n; ++j) e[j] = e[j] * td + omd * c[j];  // v *= d; v += (1 - d) * msd[k]
 }
 

@@ -70,6 +70,31 @@ void sgd_kernel(T* p, const T* g, T* buf, bool init_buf, int64_t n, double weigh
   }
 }
 
+// The per-element Adam update (the same operations in the same order as torch/optim/adam.py's
+// single-tensor path), branch-free per instantiation so that it runs as an explicit SIMD loop:
+// vectorised sqrt and division round per lane exactly as the scalar instructions do. (It ran
+// scalar before, about 10 % of a 128-px training step.)
+template <class T, bool L2, bool Decoupled>
+void adam_loop(T* __restrict p, const T* __restrict g, T* __restrict m, T* __restrict v, int64_t n, T wd, T decay,
+               T b1, T omb1, T b2, T omb2, T c2, T e, T neg_step, int threads) {
+  (void)threads;
+#ifdef _OPENMP
+#pragma omp parallel for simd num_threads(threads) if (threads > 1 && n >= 16384) schedule(static)
+#endif
+  for (int64_t j = 0; j < n; ++j) {
+    T gj = g[j];
+    if constexpr (L2) gj = std::fma(wd, p[j], gj);  // grad = grad.add(param, alpha=weight_decay)
+    T pj = p[j];
+    if constexpr (Decoupled) pj = pj * decay;  // param.mul_(1 - lr * weight_decay)
+    const T mj = std::fma(omb1, gj, m[j] * b1);     // exp_avg.mul_(beta1).add_(grad, alpha=1 - beta1)
+    const T vj = std::fma(omb2 * gj, gj, v[j] * b2);  // exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+    m[j] = mj;
+    v[j] = vj;
+    const T denom = std::sqrt(vj) / c2 + e;  // (exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(eps)
+    p[j] = pj + neg_step * mj / denom;       // param.addcdiv_(exp_avg, denom, value=-step_size)
+  }
+}
+
 template <class T>
 void adam_kernel(T* p, const T* g, T* m, T* v, int64_t n, bool decoupled, double lr, double weight_decay,
                  double beta1, double beta2, double eps, int64_t step, int threads) {
@@ -87,22 +112,12 @@ void adam_kernel(T* p, const T* g, T* m, T* v, int64_t n, bool decoupled, double
   const T c2 = static_cast<T>(bias_correction2_sqrt);
   const T e = static_cast<T>(eps);
   const T neg_step = static_cast<T>(-step_size);
-  const bool l2 = !decoupled && weight_decay != 0;
-  (void)threads;
-#ifdef _OPENMP
-#pragma omp parallel for num_threads(threads) if (threads > 1 && n >= 16384) schedule(static)
-#endif
-  for (int64_t j = 0; j < n; ++j) {
-    T gj = g[j];
-    if (l2) gj = std::fma(wd, p[j], gj);  // grad = grad.add(param, alpha=weight_decay)
-    if (decoupled) p[j] = p[j] * decay;    // param.mul_(1 - lr * weight_decay)
-    const T mj = std::fma(omb1, gj, m[j] * b1);  // exp_avg.mul_(beta1).add_(grad, alpha=1 - beta1)
-    const T vj = std::fma(omb2 * gj, gj, v[j] * b2);  // exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-    m[j] = mj;
-    v[j] = vj;
-    const T denom = std::sqrt(vj) / c2 + e;  // (exp_avg_sq.sqrt() / bias_correction2_sqrt).add_(eps)
-    p[j] = p[j] + neg_step * mj / denom;     // param.addcdiv_(exp_avg, denom, value=-step_size)
-  }
+  if (decoupled)
+    adam_loop<T, false, true>(p, g, m, v, n, wd, decay, b1, omb1, b2, omb2, c2, e, neg_step, threads);
+  else if (weight_decay != 0)
+    adam_loop<T, true, false>(p, g, m, v, n, wd, decay, b1, omb1, b2, omb2, c2, e, neg_step, threads);
+  else
+    adam_loop<T, false, false>(p, g, m, v, n, wd, decay, b1, omb1, b2, omb2, c2, e, neg_step, threads);
 }
 
 }  // namespace
