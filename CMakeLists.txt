@@ -65,3 +65,6 @@ if(NOT AEROLITE_INFERENCE_ONLY)
     add_subdirectory(benchmarks)
   endif()
 endif()
+
+include(cmake/summary.cmake)
+aerolite_configure_summary()
