@@ -17,6 +17,7 @@ set(NN_CORE_SOURCES
   src/kernels/conv2d.cpp
   src/kernels/deform_conv2d.cpp
   src/kernels/batch_norm.cpp
+  src/io/atomic_file.cpp
   src/io/safetensors.cpp
 )
 add_library(nn_core STATIC ${NN_CORE_SOURCES})

@@ -1,6 +1,7 @@
 // Tests for nn/safetensors.h: round trips, 16-bit storage, layout compatibility with
 // tests/reference/st_io.py, validation of malformed files, and atomic writes.
 #include "nn/safetensors.h"
+#include "nn/atomic_file.h"
 
 #include <unistd.h>
 
@@ -858,4 +859,43 @@ TEST_CASE("safetensors: atomic writes", "[safetensors]") {
     REQUIRE(read_bytes(path) == before);
     REQUIRE(td.list() == Files{"model.safetensors"});
   }
+}
+
+// The one atomic-write helper (nn/atomic_file.h) that the tools use for every file they write.
+TEST_CASE("atomic file writes: whole files, writer callbacks, failures leave the target", "[atomic_file]") {
+  TempDir td;
+  using Files = std::vector<std::string>;
+  const std::string path = td.file("results.csv");
+  nn::write_file_atomic(path, "a,b\n1,2\n", "test");
+  CHECK(read_bytes(path) == "a,b\n1,2\n");
+  nn::write_file_atomic(path, "x", "test");  // replaces completely
+  CHECK(read_bytes(path) == "x");
+  CHECK(td.list() == Files{"results.csv"});
+  // a writer that creates the file itself sees a temporary name with the target's extension
+  std::string seen;
+  nn::write_file_atomic_with(td.file("plot.png"), [&](const std::string& tmp) {
+    seen = tmp;
+    write_bytes(tmp, "PNG");
+    return true;
+  });
+  CHECK(fs::path(seen).extension() == ".png");
+  CHECK(fs::path(seen).parent_path() == td.dir);
+  CHECK(read_bytes(td.file("plot.png")) == "PNG");
+  CHECK(td.list() == Files{"plot.png", "results.csv"});
+  // a failing writer, a throwing writer and an abandoned AtomicFile leave nothing behind and the target intact
+  REQUIRE_THROWS_WITH(nn::write_file_atomic_with(td.file("plot.png"), [](const std::string&) { return false; }, "plot"),
+                      Contains("plot") && Contains("plot.png") && Contains("failed"));
+  REQUIRE_THROWS_AS(nn::write_file_atomic_with(td.file("plot.png"),
+                                               [](const std::string&) -> bool { throw std::runtime_error("boom"); }),
+                    std::runtime_error);
+  {
+    nn::AtomicFile f(path, "test");
+    f.write("partial");
+  }
+  CHECK(read_bytes(td.file("plot.png")) == "PNG");
+  CHECK(read_bytes(path) == "x");
+  CHECK(td.list() == Files{"plot.png", "results.csv"});
+  // a missing directory is named with the system's reason
+  REQUIRE_THROWS_WITH(nn::write_file_atomic(td.file("nope") + "/f.txt", "x", "aerolite-train"),
+                      Contains("aerolite-train") && Contains("nope") && Contains(std::strerror(ENOENT)));
 }

@@ -16,6 +16,7 @@
 #include "aerolite/train/plots.h"
 #include "aerolite/train/validator.h"
 #include "aerolite/train_model.h"
+#include "nn/atomic_file.h"
 #include "nn/ema.h"
 #include "nn/optim.h"
 #include "nn/safetensors.h"
@@ -100,14 +101,7 @@ std::string hms(double s) {
 
 
 void write_text_atomic(const fs::path& path, const std::string& text) {
-  const fs::path tmp = path.string() + ".tmp";
-  {
-    std::ofstream o(tmp);
-    if (!o) throw nn::Error("cannot write " + tmp.string());
-    o << text;
-    if (!o) throw nn::Error("cannot write " + tmp.string());
-  }
-  fs::rename(tmp, path);
+  nn::write_file_atomic(path.string(), text, "aerolite-train");
 }
 
 struct EpochRow {
@@ -458,9 +452,13 @@ TrainSummary train(const TrainOptions& opt_in) {
     save_checkpoint(/*with_grads=*/true);
     if (improved) {
       save_weights((out / "weights" / "best.safetensors").string(), graph, ema.tensor_map());
-      fs::copy_file(out / "weights" / "last.state.safetensors", out / "weights" / "best.state.safetensors.tmp",
-                    fs::copy_options::overwrite_existing);
-      fs::rename(out / "weights" / "best.state.safetensors.tmp", out / "weights" / "best.state.safetensors");
+      nn::write_file_atomic_with(
+          (out / "weights" / "best.state.safetensors").string(),
+          [&](const std::string& tmp) {
+            fs::copy_file(out / "weights" / "last.state.safetensors", tmp, fs::copy_options::overwrite_existing);
+            return true;
+          },
+          "aerolite-train");
     }
     write_results(out, st.history, mcfg.names);
     --st.epoch;

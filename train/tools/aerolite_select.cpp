@@ -14,6 +14,7 @@
 
 #include "aerolite/data/coco.h"
 #include "aerolite/infer_model.h"
+#include "nn/atomic_file.h"
 #include "nn/omp_wait.h"
 #include "nn/safetensors.h"
 
@@ -183,13 +184,9 @@ int main(int argc, char** argv) {
       ++n;
     }
     if (!out.empty()) {
-      const std::string tmp = out + ".tmp";
-      {
-        std::ofstream o(tmp);
-        for (auto& p : picked) o << p << "\n";
-        if (!o) throw nn::Error("cannot write " + tmp);
-      }
-      fs::rename(tmp, out);
+      std::string list;
+      for (auto& p : picked) list += p + "\n";
+      nn::write_file_atomic(out, list, "aerolite-select");
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "aerolite-select: %s\n", e.what());

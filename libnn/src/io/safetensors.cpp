@@ -1,10 +1,6 @@
 #include "nn/safetensors.h"
 
-#include <fcntl.h>
-#include <unistd.h>
-
 #include <algorithm>
-#include <atomic>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -14,6 +10,8 @@
 #include <set>
 #include <nlohmann/json.hpp>
 #include <vector>
+
+#include "nn/atomic_file.h"
 
 namespace nn {
 
@@ -230,82 +228,9 @@ void read_exact(std::ifstream& f, const std::string& path, const std::string& wh
   throw Error("save_safetensors: " + squote(path) + ": " + msg);
 }
 
-[[noreturn]] void save_fail_os(const std::string& path, const std::string& what, int err) {
-  save_fail(path, what + ": " + errno_str(err));
-}
-
-// The temporary file; removed on destruction unless committed.
-class TempFile {
- public:
-  explicit TempFile(const std::string& path) : path_(path) {
-    static std::atomic<unsigned> counter{0};
-    const std::string base = path + ".tmp." + std::to_string(static_cast<long>(::getpid())) + ".";
-    for (int attempt = 0;; ++attempt) {
-      name_ = base + std::to_string(counter.fetch_add(1));
-      const int fd = ::open(name_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
-      if (fd >= 0) {
-        fp_ = ::fdopen(fd, "wb");
-        if (!fp_) {
-          const int e = errno;
-          ::close(fd);
-          ::unlink(name_.c_str());
-          save_fail_os(path_, "cannot open temporary file " + squote(name_), e);
-        }
-        return;
-      }
-      const int e = errno;
-      if (e != EEXIST || attempt >= 1000) save_fail_os(path_, "cannot create temporary file " + squote(name_), e);
-    }
-  }
-  ~TempFile() {
-    if (fp_) std::fclose(fp_);
-    if (!committed_) ::unlink(name_.c_str());
-  }
-  TempFile(const TempFile&) = delete;
-  TempFile& operator=(const TempFile&) = delete;
-
-  void write(const void* p, size_t n) {
-    if (n == 0) return;
-    errno = 0;
-    if (std::fwrite(p, 1, n, fp_) != n) save_fail_os(path_, "write to " + squote(name_) + " failed", errno);
-  }
-
-  // flush + fsync + close + rename over the target.
-  void commit() {
-    errno = 0;
-    if (std::fflush(fp_) != 0) save_fail_os(path_, "write to " + squote(name_) + " failed", errno);
-    if (::fsync(::fileno(fp_)) != 0) save_fail_os(path_, "fsync of " + squote(name_) + " failed", errno);
-    FILE* f = fp_;
-    fp_ = nullptr;
-    errno = 0;
-    if (std::fclose(f) != 0) save_fail_os(path_, "close of " + squote(name_) + " failed", errno);
-    if (std::rename(name_.c_str(), path_.c_str()) != 0)
-      save_fail_os(path_, "cannot rename " + squote(name_) + " to the target", errno);
-    committed_ = true;
-  }
-
- private:
-  std::string path_, name_;
-  FILE* fp_ = nullptr;
-  bool committed_ = false;
-};
-
-// Makes the rename durable. Best effort where the directory cannot be opened or the file system
-// does not support fsync on directories; a real I/O error is reported.
-void fsync_parent_dir(const std::string& path) {
-  std::string dir = std::filesystem::path(path).parent_path().string();
-  if (dir.empty()) dir = ".";
-  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (fd < 0) return;
-  const int rc = ::fsync(fd);
-  const int e = errno;
-  ::close(fd);
-  if (rc != 0 && e != EINVAL && e != ENOTSUP && e != EROFS && e != EBADF)
-    save_fail_os(path, "file written, but fsync of directory " + squote(dir) + " failed", e);
-}
 
 template <class S>
-void write_converted(TempFile& out, const S* src, int64_t n, FileDType dt) {
+void write_converted(AtomicFile& out, const S* src, int64_t n, FileDType dt) {
   const size_t esize = info_of(dt).size;
   std::vector<unsigned char> buf(std::min<int64_t>(n, kChunkElems) * esize);
   for (int64_t i0 = 0; i0 < n; i0 += kChunkElems) {
@@ -568,7 +493,7 @@ void save_safetensors(const std::string& path, const std::map<std::string, Tenso
   unsigned char lenb[8];
   for (int i = 0; i < 8; ++i) lenb[i] = static_cast<unsigned char>(static_cast<uint64_t>(hs.size()) >> (8 * i));
 
-  TempFile out(path);
+  AtomicFile out(path, "save_safetensors");
   out.write(lenb, 8);
   out.write(hs.data(), hs.size());
   for (const auto& it : items) {
@@ -583,7 +508,6 @@ void save_safetensors(const std::string& path, const std::map<std::string, Tenso
       write_converted(out, c.data<double>(), c.numel(), it.dt);
   }
   out.commit();
-  fsync_parent_dir(path);
 }
 
 }  // namespace nn
