@@ -112,7 +112,8 @@ TEST_CASE("resume after an interruption continues bit for bit", "[train][resume]
   o.progress = false;
   // Uninterrupted run.
   o.out_dir = (dir / "a").string();
-  REQUIRE(train(o).status == TrainStatus::Finished);
+  const TrainSummary sa = train(o);
+  REQUIRE(sa.status == TrainStatus::Finished);
   // Interrupted in the middle of epoch 2 (after its first batch, with a pending accumulated gradient).
   o.out_dir = (dir / "b").string();
   o.should_stop = [](int epoch, int batch) { return epoch == 1 && batch == 0; };
@@ -145,6 +146,24 @@ TEST_CASE("resume after an interruption continues bit for bit", "[train][resume]
     INFO("c: " << name);
     REQUIRE(wc.has(name));
     CHECK(t.to_vector() == wc.get(name).to_vector());
+  }
+  // The best fitness is stored exactly (it decides which later epoch may overwrite best.safetensors
+  // after a resume), and the resumed runs chose the same best weights as the uninterrupted one.
+  for (const nn::TensorFile* w : {&wa, &wb, &wc}) CHECK(std::stod(w->metadata.at("best_fitness")) == sa.best_fitness);
+  // (the toy run's fitness may be a short number; the text form itself, 17 significant digits
+  // instead of std::to_string's 6 decimals:)
+  const double third = 1.0 / 3.0, tiny = 1.234567890123e-9;
+  CHECK(std::stod(exact_decimal(third)) == third);
+  CHECK(std::stod(exact_decimal(tiny)) == tiny);
+  CHECK(std::stod(exact_decimal(0.1 + 0.2)) == 0.1 + 0.2);
+  for (const char* run : {"b", "c"}) {
+    nn::TensorFile ba = nn::load_safetensors((dir / "a" / "weights" / "best.safetensors").string());
+    nn::TensorFile bx = nn::load_safetensors((dir / run / "weights" / "best.safetensors").string());
+    for (auto& [name, t] : ba.tensors) {
+      INFO(run << " best: " << name);
+      REQUIRE(bx.has(name));
+      CHECK(t.to_vector() == bx.get(name).to_vector());
+    }
   }
   std::ifstream fa(dir / "a" / "results.json"), fb(dir / "b" / "results.json");
   auto ra = nlohmann::json::parse(fa)["epochs"], rb = nlohmann::json::parse(fb)["epochs"];

@@ -186,6 +186,12 @@ struct State {
 
 }  // namespace
 
+std::string exact_decimal(double v) {
+  char b[40];
+  std::snprintf(b, sizeof b, "%.17g", v);
+  return b;
+}
+
 TrainSummary train(const TrainOptions& opt_in) {
   TrainOptions opt = opt_in;
   State st;
@@ -318,7 +324,7 @@ TrainSummary train(const TrainOptions& opt_in) {
     std::map<std::string, std::string> md = {
         {"hyp", h.to_json_text()}, {"model_config", mcfg.to_json_text()}, {"data", opt.data},
         {"epoch", std::to_string(st.epoch)}, {"batch", std::to_string(st.batch)},
-        {"last_opt_step", std::to_string(st.last_opt_step)}, {"best_fitness", std::to_string(st.best_fitness)},
+        {"last_opt_step", std::to_string(st.last_opt_step)}, {"best_fitness", exact_decimal(st.best_fitness)},
         {"history", hist.dump()},
         {"sums", json({{"sums", {st.sums[0], st.sums[1], st.sums[2], st.sums[3]}}, {"seen", st.seen}}).dump()}};
     nn::save_safetensors((out / "weights" / "last.state.safetensors").string(), t, md);

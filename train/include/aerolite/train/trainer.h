@@ -44,6 +44,11 @@ struct TrainSummary {
   std::string message;
 };
 
+// A double as text that reads back as the same double (%.17g). The checkpoint stores the best
+// fitness so: it is compared with every later epoch's after a resume, and std::to_string's 6
+// decimals let a slightly worse epoch overwrite best.safetensors.
+std::string exact_decimal(double v);
+
 TrainSummary train(const TrainOptions& opt);
 
 }  // namespace aerolite
