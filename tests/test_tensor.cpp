@@ -1,4 +1,5 @@
 // Tensor layout, context, GEMM and forward values of the simple ops against direct formulas.
+#include <algorithm>
 #include <catch2/catch.hpp>
 #include <cmath>
 #include <cstring>
@@ -640,6 +641,33 @@ TEST_CASE("float32 sigmoid and SiLU match float64 within 1e-6 over the whole ran
   CHECK(worst_sg < 1e-6);
   CHECK(worst_si < 1e-6);
   CHECK(worst_dsi < 1e-6);
+}
+
+// The BCE losses' float path (log1p and exp without libm calls, so the loops vectorise) against
+// float64 over the whole range of logits, both targets: every element within 1e-6 of its larger term
+// (for t = 0 and x < 0 the two terms cancel in any float formula).
+TEST_CASE("float32 BCE with logits matches float64 over the whole range", "[loss][forward]") {
+  Context c;
+  std::vector<float> v;
+  for (double t = -100; t <= 100; t += 0.00913) v.push_back(static_cast<float>(t));
+  for (float e : {-88.75f, -87.3f, -17.0f, -1e-8f, 0.f, 1e-8f, 17.0f, 87.3f, 88.7f, 1e4f, -1e4f}) v.push_back(e);
+  const int64_t n = static_cast<int64_t>(v.size());
+  const Tensor x = Tensor::from_data({n}, v);
+  for (float target : {0.0f, 1.0f}) {
+    const Tensor t = Tensor::full({n}, target, DType::F32);
+    const Tensor l = kernels::bce_with_logits(c, x, t, Tensor(), Tensor());
+    double worst = 0;
+    for (int64_t i = 0; i < n; ++i) {
+      const double xd = v[i];
+      const double nls = std::log1p(std::exp(-std::abs(xd))) + std::max(-xd, 0.0);  // -log(sigmoid(x))
+      const double want = (1 - target) * xd + nls;
+      // relative to the larger term: (1 - t) x + nls cancels for t = 0, x < 0 in any float formula
+      const double scale = std::max({std::abs(want), std::abs((1 - target) * xd), nls, 1e-30});
+      worst = std::max(worst, std::abs(l.data<float>()[i] - want) / scale);
+    }
+    INFO("target " << target << ": worst relative error " << worst);
+    CHECK(worst < 1e-6);
+  }
 }
 
 TEST_CASE("reductions - softmax and concat forward values", "[ops][forward]") {

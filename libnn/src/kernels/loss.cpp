@@ -78,7 +78,7 @@ Tensor bce_with_logits_backward(Context& ctx, const Tensor& x_in, const Tensor& 
     for (int64_t i = 0; i < n; ++i) {
       const T lw = ppw ? (ppw[i] - T(1)) * pt[i] + T(1) : T(1);
       // d/dx [(1-t) x - lw log s(x)] = (1 - t) - lw * s(-x)
-      T d = (T(1) - pt[i]) - lw * sigmoid_t(-px[i]);
+      T d = (T(1) - pt[i]) - lw * sigmoid_fast(-px[i]);
       po[i] = pg[i] * (pww ? d * pww[i] : d);
     }
   });
@@ -99,7 +99,7 @@ Tensor focal_bce(Context& ctx, const Tensor& x_in, const Tensor& t_in, double ga
     for (int64_t i = 0; i < n; ++i) {
       const T v = px[i], tt = pt[i];
       const T bce = (T(1) - tt) * v + neg_log_sigmoid(v);
-      const T p = sigmoid_t(v);
+      const T p = sigmoid_fast(v);
       const T p_t = tt * p + (T(1) - tt) * (T(1) - p);
       const T af = tt * a + (T(1) - tt) * (T(1) - a);
       py[i] = bce * af * focal_power(T(1) - p_t, g);
@@ -121,7 +121,7 @@ Tensor focal_bce_backward(Context& ctx, const Tensor& x_in, const Tensor& t_in, 
     for (int64_t i = 0; i < n; ++i) {
       const T v = px[i], tt = pt[i];
       const T bce = (T(1) - tt) * v + neg_log_sigmoid(v);
-      const T p = sigmoid_t(v);
+      const T p = sigmoid_fast(v);
       const T q = T(1) - (tt * p + (T(1) - tt) * (T(1) - p));  // 1 - p_t
       const T af = tt * a + (T(1) - tt) * (T(1) - a);
       // d q / dx = -(2t - 1) p (1 - p);  d bce / dx = p - t

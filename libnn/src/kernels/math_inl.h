@@ -95,10 +95,35 @@ inline void silu_inplace(Context& ctx, T* y, int64_t n) {
   for (int64_t c0 = 0; c0 < n; c0 += 4096) silu_inplace(y + c0, n - c0 < 4096 ? n - c0 : 4096);
 }
 
-// log(1 + exp(-|x|)) + max(-x, 0) = -log(sigmoid(x)), stable for any x.
+// log(1 + u) for u in [0, 1] without a libm call or a branch the vectoriser cannot take: Cephes
+// logf on y = 1 + u (y/2 above sqrt 2), then the classic log1p correction u / (y - 1), which
+// gives back what the rounding of 1 + u lost. (The BCE losses' log1p was 3-4 % of a training step
+// as a scalar libm call.) Within 3e-7 relative of float64 over [0, 1] (tested).
+inline float log1p_f32(float u) {
+  const float y = 1.0f + u;
+  const bool hi = y > 1.41421356f;
+  const float m = hi ? 0.5f * y : y, e = hi ? 1.0f : 0.0f;  // y = m * 2^e, m in [0.707, 1.415)
+  const float z = m - 1.0f, z2 = z * z;
+  float p = 7.0376836292e-2f;
+  p = p * z - 1.1514610310e-1f;
+  p = p * z + 1.1676998740e-1f;
+  p = p * z - 1.2420140846e-1f;
+  p = p * z + 1.4249322787e-1f;
+  p = p * z - 1.6668057665e-1f;
+  p = p * z + 2.0000714765e-1f;
+  p = p * z - 2.4999993993e-1f;
+  p = p * z + 3.3333331174e-1f;
+  float r = z * z2 * p + e * -2.12194440e-4f - 0.5f * z2;
+  r = (z + r) + e * 0.693359375f;  // log(y)
+  const float d = y - 1.0f;
+  return d == 0.0f ? u : r * (u / d);
+}
+
+// log(1 + exp(-|x|)) + max(-x, 0) = -log(sigmoid(x)), stable for any x; float without libm calls.
 template <class T>
 inline T neg_log_sigmoid(T x) {
-  return std::log1p(std::exp(-std::abs(x))) + (x < 0 ? -x : T(0));
+  if constexpr (std::is_same_v<T, float>) return log1p_f32(exp_f32(-std::abs(x))) + (x < 0 ? -x : 0.0f);
+  else return std::log1p(std::exp(-std::abs(x))) + (x < 0 ? -x : T(0));
 }
 
 }  // namespace nn::kernels
