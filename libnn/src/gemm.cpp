@@ -29,19 +29,21 @@ template <class T>
 void gemm_panel(bool ta, bool tb, int64_t m0, int64_t mm, int64_t n0, int64_t nn, int64_t K, T alpha,
                 const T* A, int64_t lda, const T* B, int64_t ldb, T beta, T* C, int64_t ldc) {
   MMap<T> c(C + m0 * ldc + n0, mm, nn, Eigen::OuterStride<>(ldc));
-  if (beta == T(0)) c.setZero();
-  else if (beta != T(1)) c *= beta;
-  if (K == 0) return;
   // Float products with alpha 1 (all the model's) on the packed AVX-512 kernel when the CPU has
-  // it; doubles, other alphas and other CPUs on Eigen (also the tests' oracle).
+  // it (beta 0: the kernel writes C instead of zeroing it first); doubles, other alphas and other
+  // CPUs on Eigen (also the tests' oracle).
   if constexpr (std::is_same_v<T, float>) {
-    if (alpha == T(1) && detail::sgemm_avx512_available()) {
+    if (alpha == T(1) && K > 0 && detail::sgemm_avx512_available()) {
+      if (beta != T(0) && beta != T(1)) c *= beta;
       const T* a0 = ta ? A + m0 : A + m0 * lda;  // first row of the panel in op(A)
       const T* b0 = tb ? B + n0 * ldb : B + n0;  // first column of the panel in op(B)
-      detail::sgemm_avx512(ta, tb, mm, nn, K, a0, lda, b0, ldb, C + m0 * ldc + n0, ldc);
+      detail::sgemm_avx512(ta, tb, mm, nn, K, a0, lda, b0, ldb, C + m0 * ldc + n0, ldc, beta == T(0));
       return;
     }
   }
+  if (beta == T(0)) c.setZero();
+  else if (beta != T(1)) c *= beta;
+  if (K == 0) return;
   // A block: rows m0.. of op(A); B block: columns n0.. of op(B).
   if (!ta && !tb) {
     CMap<T> a(A + m0 * lda, mm, K, Eigen::OuterStride<>(lda));
@@ -122,12 +124,15 @@ void gemm_serial_packed_a_rows(const PackedGemmA& A, int64_t m0, int64_t mr, int
     gemm_panel<float>(A.ta_, false, m0, mr, 0, N, A.K_, 1.f, A.A_, A.lda_, B, ldb, beta, C, ldc);
     return;
   }
-  // beta as gemm_panel applies it, then the packed product
+  // beta as gemm_panel applies it (0: written by the kernel), then the packed product
   MMap<float> c(C + m0 * ldc, mr, N, Eigen::OuterStride<>(ldc));
-  if (beta == 0.f) c.setZero();
-  else if (beta != 1.f) c *= beta;
-  if (A.K_ == 0) return;
-  detail::sgemm_avx512_prepacked_rows(A.M_, m0, mr, N, A.K_, A.packed_, false, B, ldb, C + m0 * ldc, ldc);
+  if (A.K_ == 0) {
+    if (beta == 0.f) c.setZero();
+    else if (beta != 1.f) c *= beta;
+    return;
+  }
+  if (beta != 0.f && beta != 1.f) c *= beta;
+  detail::sgemm_avx512_prepacked_rows(A.M_, m0, mr, N, A.K_, A.packed_, false, B, ldb, C + m0 * ldc, ldc, beta == 0.f);
 }
 
 template void gemm_serial<float>(bool, bool, int64_t, int64_t, int64_t, float, const float*, int64_t, const float*,

@@ -101,8 +101,10 @@ void pack_a(bool ta, int64_t mc, int64_t kc, const float* A, int64_t lda, float*
   }
 }
 
-// C tile (MR, NR) at C (leading dimension ldc) += Ap (kc x MR) x Bp (kc x NR).
-NN_AVX512 inline void micro_kernel(int64_t kc, const float* Ap, const float* Bp, float* C, int64_t ldc) {
+// C tile (MR, NR) at C (leading dimension ldc) += Ap (kc x MR) x Bp (kc x NR); with store, C =
+// 0 + the product (C not read: the first K block of a beta-0 product).
+NN_AVX512 inline void micro_kernel(int64_t kc, const float* Ap, const float* Bp, float* C, int64_t ldc,
+                                   bool store = false) {
   __m512 c[MR][NV];
   for (int i = 0; i < MR; ++i)
     for (int v = 0; v < NV; ++v) c[i][v] = _mm512_setzero_ps();
@@ -115,9 +117,11 @@ NN_AVX512 inline void micro_kernel(int64_t kc, const float* Ap, const float* Bp,
       for (int v = 0; v < NV; ++v) c[i][v] = _mm512_fmadd_ps(ai, b[v], c[i][v]);
     }
   }
+  const __m512 zero = _mm512_setzero_ps();
   for (int i = 0; i < MR; ++i) {
     float* row = C + i * ldc;
-    for (int v = 0; v < NV; ++v) _mm512_storeu_ps(row + 16 * v, _mm512_add_ps(_mm512_loadu_ps(row + 16 * v), c[i][v]));
+    for (int v = 0; v < NV; ++v)
+      _mm512_storeu_ps(row + 16 * v, _mm512_add_ps(store ? zero : _mm512_loadu_ps(row + 16 * v), c[i][v]));
   }
 }
 
@@ -132,7 +136,7 @@ std::vector<float>& packing_buffer_b() {
 // [i0, i0+mc) and columns [k0, k0+kc) of op(A) (panel ir at offset ir * kc).
 template <class ABlock>
 NN_AVX512 inline void sgemm_blocked(int64_t M, int64_t N, int64_t K, ABlock&& a_block, bool tb, const float* B,
-                                    int64_t ldb, float* C, int64_t ldc) {
+                                    int64_t ldb, float* C, int64_t ldc, bool overwrite) {
   std::vector<float>& bufB = packing_buffer_b();
   alignas(64) float edge[MR * NR];
   for (int64_t j0 = 0; j0 < N; j0 += NC) {
@@ -146,17 +150,17 @@ NN_AVX512 inline void sgemm_blocked(int64_t M, int64_t N, int64_t K, ABlock&& a_
         for (int64_t jr = 0; jr < nc; jr += NR) {
           const int64_t nr = std::min(NR, nc - jr);
           const float* Bp = bufB.data() + jr * kc;
+          const bool store = overwrite && k0 == 0;  // the first K block writes C, the others add
           for (int64_t ir = 0; ir < mc; ir += MR) {
             const int64_t mr = std::min(MR, mc - ir);
             const float* Ap = Apanels + ir * kc;
             float* Ct = C + (i0 + ir) * ldc + j0 + jr;
             if (mr == MR && nr == NR) {
-              micro_kernel(kc, Ap, Bp, Ct, ldc);
+              micro_kernel(kc, Ap, Bp, Ct, ldc, store);
             } else {
-              std::memset(edge, 0, sizeof edge);
-              micro_kernel(kc, Ap, Bp, edge, NR);
+              micro_kernel(kc, Ap, Bp, edge, NR, /*store=*/true);
               for (int64_t i = 0; i < mr; ++i)
-                for (int64_t j = 0; j < nr; ++j) Ct[i * ldc + j] += edge[i * NR + j];
+                for (int64_t j = 0; j < nr; ++j) Ct[i * ldc + j] = (store ? 0.0f : Ct[i * ldc + j]) + edge[i * NR + j];
             }
           }
         }
@@ -170,7 +174,7 @@ int64_t padded_m(int64_t M) { return (M + MR - 1) / MR * MR; }
 }  // namespace
 
 NN_AVX512 void sgemm_avx512(bool ta, bool tb, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
-                            const float* B, int64_t ldb, float* C, int64_t ldc) {
+                            const float* B, int64_t ldb, float* C, int64_t ldc, bool overwrite) {
   if (M <= 0 || N <= 0 || K <= 0) return;
   thread_local std::vector<float> bufA;
   bufA.resize(static_cast<size_t>(padded_m(MC) * KC));
@@ -180,7 +184,7 @@ NN_AVX512 void sgemm_avx512(bool ta, bool tb, int64_t M, int64_t N, int64_t K, c
         pack_a(ta, mc, kc, ta ? A + k0 * lda + i0 : A + i0 * lda + k0, lda, bufA.data());
         return static_cast<const float*>(bufA.data());
       },
-      tb, B, ldb, C, ldc);
+      tb, B, ldb, C, ldc, overwrite);
 }
 
 // Layout of a pre-packed op(A): K block k0 (KC columns) starts at padded_m(M) * k0 and holds the
@@ -201,13 +205,14 @@ NN_AVX512 void sgemm_avx512_prepacked(int64_t M, int64_t N, int64_t K, const flo
 }
 
 NN_AVX512 void sgemm_avx512_prepacked_rows(int64_t M, int64_t m0, int64_t mr, int64_t N, int64_t K, const float* Ap,
-                                           bool tb, const float* B, int64_t ldb, float* C, int64_t ldc) {
+                                           bool tb, const float* B, int64_t ldb, float* C, int64_t ldc,
+                                           bool overwrite) {
   if (mr <= 0 || N <= 0 || K <= 0) return;
   const int64_t Mp = padded_m(M);
   // block k0 holds all Mp rows' panels (panel i at i * kc): rows m0.. start at panel m0 / MR
   sgemm_blocked(
       mr, N, K, [&](int64_t k0, int64_t kc, int64_t i0, int64_t) { return Ap + Mp * k0 + (m0 + i0) * kc; }, tb, B,
-      ldb, C, ldc);
+      ldb, C, ldc, overwrite);
 }
 
 }  // namespace nn::detail
@@ -216,12 +221,13 @@ NN_AVX512 void sgemm_avx512_prepacked_rows(int64_t M, int64_t m0, int64_t mr, in
 
 namespace nn::detail {
 bool sgemm_avx512_available() { return false; }
-void sgemm_avx512(bool, bool, int64_t, int64_t, int64_t, const float*, int64_t, const float*, int64_t, float*, int64_t) {}
+void sgemm_avx512(bool, bool, int64_t, int64_t, int64_t, const float*, int64_t, const float*, int64_t, float*, int64_t,
+                  bool) {}
 int64_t sgemm_avx512_packed_a_floats(int64_t, int64_t) { return 0; }
 void sgemm_avx512_pack_a(bool, int64_t, int64_t, const float*, int64_t, float*) {}
 void sgemm_avx512_prepacked(int64_t, int64_t, int64_t, const float*, bool, const float*, int64_t, float*, int64_t) {}
 void sgemm_avx512_prepacked_rows(int64_t, int64_t, int64_t, int64_t, int64_t, const float*, bool, const float*, int64_t,
-                                 float*, int64_t) {}
+                                 float*, int64_t, bool) {}
 }  // namespace nn::detail
 
 #endif

@@ -15,11 +15,13 @@ constexpr int64_t kSgemmPanelN = 48;
 // True on an x86-64 CPU with AVX-512F (checked once).
 bool sgemm_avx512_available();
 
-// C += op(A) x op(B) (alpha 1; the caller has applied beta to C). Single-threaded; only call it when
-// sgemm_avx512_available(). Deterministic: the order of the sums of an element of C depends on K
-// only, not on M, N or how callers split them.
+// C += op(A) x op(B) (alpha 1; the caller has applied beta to C), or with overwrite C = op(A) x
+// op(B) without reading C (beta 0 without zeroing C first; an exact-zero product is then +0 as
+// 0 + x would give, bit for bit). Single-threaded; only call it when sgemm_avx512_available().
+// Deterministic: the order of the sums of an element of C depends on K only, not on M, N or how
+// callers split them.
 void sgemm_avx512(bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, const float* A, int64_t lda,
-                  const float* B, int64_t ldb, float* C, int64_t ldc);
+                  const float* B, int64_t ldb, float* C, int64_t ldc, bool overwrite = false);
 
 // The same product with op(A) packed beforehand, for callers that multiply one A by many B (a
 // conv's weights by its column tiles): sgemm_avx512_packed_a_floats(M, K) floats at `Ap`, written by
@@ -30,6 +32,7 @@ void sgemm_avx512_prepacked(int64_t M, int64_t N, int64_t K, const float* Ap, bo
                             int64_t ldb, float* C, int64_t ldc);
 // Rows [m0, m0 + mr) of op(A) (M rows packed at Ap; m0 a multiple of 8) times op(B): C (mr, N).
 void sgemm_avx512_prepacked_rows(int64_t M, int64_t m0, int64_t mr, int64_t N, int64_t K, const float* Ap,
-                                 bool trans_b, const float* B, int64_t ldb, float* C, int64_t ldc);
+                                 bool trans_b, const float* B, int64_t ldb, float* C, int64_t ldc,
+                                 bool overwrite = false);
 
 }  // namespace nn::detail
