@@ -12,7 +12,12 @@ add_library(aerolite_synth
   src/landing.cpp
   src/qr.cpp
   src/render.cpp
-  src/scene.cpp
+  src/faces.cpp
+  src/layout.cpp
+  src/look.cpp
+  src/models.cpp
+  src/nest.cpp
+  src/preview.cpp
   src/still.cpp
   src/textures.cpp
   src/util.cpp

@@ -1,6 +1,7 @@
 #include "aerolite/synth/cli.h"
 
 #include "aerolite/synth/landing.h"
+#include "aerolite/synth/preview.h"
 #include "aerolite/synth/still.h"
 #include "aerolite/synth/util.h"
 
@@ -80,6 +81,16 @@ std::string parse_lighting_opt(const std::string& opt, const std::string& v) {
   return lighting_name(l);
 }
 
+// Runs a look.h parser, turning its std::invalid_argument into a usage error (exit status 2).
+template <class F>
+auto parse_look_arg(const std::string& opt, const std::string& v, F parse) {
+  try {
+    return parse(opt, v);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(e.what());
+  }
+}
+
 class Args {
  public:
   Args(const std::vector<std::string>& a, size_t start) : a_(a), i_(start) {}
@@ -122,8 +133,9 @@ struct Common {
   uint64_t seed = 1;
   int workers = 2;
   int width = 1280, height = 720;
-  double hfov_min = 65, hfov_max = 85;
+  double hfov_min = -1, hfov_max = -1;  // < 0: the mode's default range
   double qr_min_px = 8;
+  unsigned families = LookOptions().families;
   bool quiet = false;
   std::string lighting;
   int rain = -1, fog = -1;
@@ -141,108 +153,10 @@ bool parse_common(Args& args, const std::string& opt, Common& c) {
   else if (opt == "--lighting") c.lighting = parse_lighting_opt(opt, args.value(opt));
   else if (opt == "--rain") c.rain = parse_switch(opt, args.value(opt));
   else if (opt == "--fog") c.fog = parse_switch(opt, args.value(opt));
+  else if (opt == "--families") c.families = parse_look_arg(opt, args.value(opt), parse_families);
   else if (opt == "--quiet") { args.no_value(opt); c.quiet = true; }
   else return false;
   return true;
-}
-
-// ------------------------------------------------------------------------------------------------
-// Example gallery for docs/SYNTH.md
-
-struct GalleryItem {
-  const char* name;
-  const char* caption;
-  StillPlanItem plan;
-  StillConfig cfg;
-  uint64_t seed;
-  bool overlay;
-};
-
-std::vector<GalleryItem> gallery_items() {
-  std::vector<GalleryItem> g;
-  auto item = [&](const char* name, const char* caption, int nests, bool qr, bool roof, int houses, const char* light,
-                  double amin, double amax, uint64_t seed) {
-    GalleryItem it;
-    it.name = name;
-    it.caption = caption;
-    it.plan.nests = nests;
-    it.plan.qr = {qr, false};
-    it.plan.on_roof = roof;
-    it.plan.houses = houses;
-    it.cfg.lighting = light;
-    it.cfg.rain = 0;
-    it.cfg.fog = 0;
-    it.cfg.blur = 0;
-    it.cfg.altitude_min = amin;
-    it.cfg.altitude_max = amax;
-    it.cfg.center_sigma = 0.15;
-    it.cfg.offset_share = 0;
-    it.seed = seed;
-    it.overlay = false;
-    g.push_back(it);
-    return &g.back();
-  };
-  item("day", "Day, nest with QR code on a roof, 12 m", 1, true, true, 2, "day", 11, 13, 101);
-  item("overcast", "Overcast, nest on a ground pad, 6 m", 1, true, false, 0, "overcast", 5.5, 6.5, 102);
-  item("lowlight", "Low light (dusk), 9 m", 1, true, true, 1, "low", 8.5, 9.5, 103);
-  item("night", "Night with the spotlight on the landing area, 10 m", 1, true, false, 1, "night", 9.5, 10.5, 104);
-  item("rain", "Rain (streaks towards the nadir, wet surfaces, lens drops), 15 m", 1, true, true, 2, "overcast", 14, 16, 105)->cfg.rain = 1;
-  item("fog", "Fog, 24 m", 1, false, false, 2, "overcast", 23, 25, 106)->cfg.fog = 1;
-  item("motion_blur", "Motion blur, 5 m", 1, true, true, 1, "day", 4.5, 5.5, 107)->cfg.blur = 1;
-  item("high_altitude", "High altitude, tiny target (34 m)", 1, true, false, 3, "day", 33, 35, 108);
-  item("touchdown", "Near touchdown (0.6 m): the QR code fills the frame", 1, true, false, 0, "day", 0.55, 0.65, 109);
-  auto* d = item("distractors", "Distractors: white boxes, containers, cars, trees, roads (industrial)", 1, false, false, 1, "day", 17, 19, 113);
-  d->cfg.scene = static_cast<int>(SceneType::Industrial);
-  d->cfg.distractors = 2.5;
-  item("labels", "Labels: Nest (red), QRcode (green), House (blue) polygons", 1, true, true, 2, "day", 7, 8, 111)->overlay = true;
-  return g;
-}
-
-int run_preview(const std::string& out, int size_px, uint64_t seed_offset, const std::string& only) {
-  namespace fs = std::filesystem;
-  tune_process();
-  fs::create_directories(out);
-  Renderer ren;
-  cv::Mat img, small;
-  for (const GalleryItem& it : gallery_items()) {
-    if (!only.empty() && only != it.name) continue;
-    StillSample s = make_still(it.seed + seed_offset, it.plan, it.cfg);
-    FrameEffects fx;
-    fx.seed = it.seed;
-    fx.persistent_seed = it.seed;
-    ren.render(*s.world, s.cam, fx, img);
-    if (it.overlay)
-      for (const Instance& l : s.labels) {
-        std::vector<cv::Point> p;
-        for (const Pt& q : l.polygon) p.emplace_back(cvRound(q.x * 8), cvRound(q.y * 8));
-        const cv::Scalar c = l.cls == kNest ? cv::Scalar(0, 0, 255) : l.cls == kQr ? cv::Scalar(0, 230, 0) : cv::Scalar(255, 80, 0);
-        cv::polylines(img, p, true, c, std::max(2, img.cols / 320), cv::LINE_AA, 3);
-      }
-    const double f = static_cast<double>(size_px) / img.cols;
-    cv::resize(img, small, cv::Size(), f, f, cv::INTER_AREA);
-    // Small files for the repository: a light blur and fewer colour levels until the PNG is
-    // under 60 KB.
-    cv::GaussianBlur(small, small, cv::Size(0, 0), 0.5);
-    std::vector<uchar> png;
-    for (int bits = 8; bits >= 4; --bits) {
-      cv::Mat q = small.clone();
-      if (bits < 8) {
-        const int mask = (0xFF << (8 - bits)) & 0xFF, half = 1 << (7 - bits);
-        for (auto p = q.begin<cv::Vec3b>(); p != q.end<cv::Vec3b>(); ++p)
-          for (int c = 0; c < 3; ++c) (*p)[c] = static_cast<uchar>(std::min(255, ((*p)[c] & mask) + half));
-      }
-      cv::imencode(".png", q, png, {cv::IMWRITE_PNG_COMPRESSION, 9});
-      if (png.size() <= 60000) break;
-    }
-    const std::string path = (fs::path(out) / (std::string(it.name) + ".png")).string();
-    {
-      std::ofstream fo(path, std::ios::binary);
-      fo.write(reinterpret_cast<const char*>(png.data()), static_cast<std::streamsize>(png.size()));
-      if (!fo) throw std::runtime_error("cannot write " + path);
-    }
-    std::printf("%s  %zu bytes  %s  (labels %zu, altitude %.2f m)\n", path.c_str(), png.size(), it.caption, s.labels.size(), s.altitude);
-  }
-  return 0;
 }
 
 }  // namespace
@@ -251,7 +165,7 @@ std::string cli_usage() {
   return R"(aerolite-synth: UAV landing simulator (pinhole camera over a textured 3D scene)
 
 usage:
-  aerolite-synth still   --out DIR [--train N] [--val N] [common options]
+  aerolite-synth still   --out DIR [--train N] [--val N] [--holdout K=V] [--exclude K=V] [common options]
   aerolite-synth landing --out DIR [--videos N] [--fps F] [--delta D] [--deviate-share P]
                          [--frames] [--max-frames N] [--codec FOURCC] [common options]
   aerolite-synth preview --out DIR [--size PX] [--only NAME]
@@ -269,8 +183,11 @@ common options:
   --seed N             random seed (default 1); same seed + options = same output
   --workers N          parallel workers (default 2); output does not depend on it
   --width W --height H frame size (default 1280x720); --imgsz S sets both to S
-  --hfov DEG|MIN:MAX   horizontal field of view, fixed or drawn per image/video (default 65:85)
+  --hfov DEG|MIN:MAX   horizontal field of view, fixed or drawn per image/video (default 65:85;
+                       still with the geometry family: 55:95)
   --qr-min-px X        label a QR code when its shortest projected side is >= X px (default 8)
+  --families LIST      randomized appearance families (default all): all, none, or a comma list of
+                       nest marker house ground camera geometry; -NAME,... = all but these
   --lighting L         force day | overcast | low | night (default: random mix)
   --rain 0|1|random    force rain off/on (default random, 14%)
   --fog 0|1|random     force fog off/on (default random, 12%)
@@ -278,6 +195,11 @@ common options:
 still options:
   --train N --val N    split sizes (default 7506 / 1636)
   --blur 0|1|random    force motion blur (default random, 15%)
+  --holdout KEY=V[+V]  held-out family value: never in train, the only value in val (repeatable);
+                       keys and values: nest=box|open|pad|hangar, color=white|grey|yellow|black,
+                       marker=qr|aruco|apriltag, roof=flat|gable|hip|pitched,
+                       ground=mixed|grass|dirt|gravel|asphalt|paving|snow|water
+  --exclude KEY=V[+V]  value in neither split (an in-family val set for a holdout run)
 landing options:
   --videos N           number of landing videos (default 20)
   --fps F              frame rate (default 20; 10-30 recommended)
@@ -288,8 +210,9 @@ landing options:
   --codec FOURCC       video codec (default mp4v; MJPG writes .avi)
 preview options:
   --size PX            width of the written PNGs (default 320)
-  --only NAME          one of day overcast lowlight night rain fog motion_blur high_altitude
-                       touchdown distractors labels
+  --only NAME          one picture: day overcast lowlight night rain fog motion_blur high_altitude
+                       touchdown distractors labels family_nest family_marker family_house
+                       family_ground family_camera family_geometry
 bench options:
   --frames N           frames per worker (default 300)
 )";
@@ -319,6 +242,8 @@ int cli_main(const std::vector<std::string>& argv) {
         if (opt == "--train") o.train = static_cast<int>(parse_long(opt, args.value(opt), 0, 10000000));
         else if (opt == "--val") o.val = static_cast<int>(parse_long(opt, args.value(opt), 0, 10000000));
         else if (opt == "--blur") blur = parse_switch(opt, args.value(opt));
+        else if (opt == "--holdout") o.holdout.push_back(parse_look_arg(opt, args.value(opt), parse_look_filter));
+        else if (opt == "--exclude") o.exclude.push_back(parse_look_arg(opt, args.value(opt), parse_look_filter));
         else if (opt == "--help") { std::cout << cli_usage(); return 0; }
         else throw UsageError("still: unknown option '" + opt + "'");
       }
@@ -336,6 +261,12 @@ int cli_main(const std::vector<std::string>& argv) {
       o.cfg.rain = c.rain;
       o.cfg.fog = c.fog;
       o.cfg.blur = blur;
+      o.cfg.look.families = c.families;
+      try {  // a held-out value whose family is off, or a split left without values
+        for (bool val : {false, true}) split_look(o.cfg.look, o.holdout, o.exclude, val);
+      } catch (const std::invalid_argument& e) {
+        throw UsageError(e.what());
+      }
       std::cout << run_still(o).dump() << std::endl;
       return 0;
     }
@@ -362,8 +293,11 @@ int cli_main(const std::vector<std::string>& argv) {
       o.quiet = c.quiet;
       o.width = c.width;
       o.height = c.height;
-      o.hfov_min = c.hfov_min;
-      o.hfov_max = c.hfov_max;
+      if (c.hfov_min >= 0) {
+        o.hfov_min = c.hfov_min;
+        o.hfov_max = c.hfov_max;
+      }
+      o.look.families = c.families;
       o.labels.qr_min_px = c.qr_min_px;
       o.lighting = c.lighting;
       o.rain = c.rain;
@@ -383,7 +317,11 @@ int cli_main(const std::vector<std::string>& argv) {
         else throw UsageError("preview: unknown option '" + opt + "'");
       }
       if (c.out.empty()) throw UsageError("preview: --out DIR is required");
-      return run_preview(c.out, size, off, only);
+      try {
+        return run_preview(c.out, size, off, only);
+      } catch (const std::invalid_argument& e) {
+        throw UsageError(e.what());
+      }
     }
     if (cmd == "bench") {
       int w = 640, h = 640, workers = 2, frames = 300;

@@ -33,7 +33,28 @@ const char* scene_name(SceneType t) {
   return "urban";
 }
 
-Conditions sample_conditions(Rng& rng, const std::string& forced, int rain, int fog, int blur) {
+namespace {
+// Camera family: colour pipeline and optics errors of cheap and varied drone cameras.
+void sample_camera_family(Conditions& c, Rng& rng) {
+  const double t = rng.normal_clip(0, 0.07, -0.18, 0.18);  // colour temperature error
+  c.white_balance = cv::Vec3f(static_cast<float>(1 - t), static_cast<float>(rng.uniform(0.97, 1.03)), static_cast<float>(1 + t));
+  c.gamma = rng.uniform(0.8, 1.25);
+  c.saturation *= rng.uniform(0.7, 1.35);
+  c.vignette = rng.uniform(0.05, 0.45);
+  c.noise_read *= rng.uniform(0.6, 2.0);
+  c.noise_shot *= rng.uniform(0.6, 2.0);
+  c.jpeg_quality = rng.integer(45, 95);
+  if (rng.chance(0.15)) c.defocus_px = rng.uniform(1.0, 3.5);
+  if (rng.chance(0.15)) {
+    c.rolling_amp = rng.uniform(0.02, 0.08);
+    c.rolling_period = rng.uniform(0.05, 0.4);
+    c.rolling_phase = rng.uniform(0, 2 * kPi);
+  }
+  if (rng.chance(0.3)) c.rolling_ramp = rng.normal_clip(0, 0.08, -0.2, 0.2);
+}
+}  // namespace
+
+Conditions sample_conditions(Rng& rng, const std::string& forced, int rain, int fog, int blur, const LookOptions& look) {
   Conditions c;
   // Weather first: rain rarely comes with bright sun.
   c.rain = rain < 0 ? rng.chance(0.14) : rain == 1;
@@ -127,6 +148,7 @@ Conditions sample_conditions(Rng& rng, const std::string& forced, int rain, int 
     c.blur_angle = rng.uniform(0, kPi);
   }
   c.jitter_blur_px = c.lighting == Lighting::Night || c.lighting == Lighting::LowLight ? rng.uniform(0, 2.5) : 0;
+  if (look.on(Family::Camera)) sample_camera_family(c, rng);
   return c;
 }
 

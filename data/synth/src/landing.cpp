@@ -1,4 +1,5 @@
 #include "aerolite/synth/landing.h"
+#include "aerolite/synth/still.h"
 
 #include "aerolite/synth/util.h"
 
@@ -139,7 +140,7 @@ LandingSim simulate_landing(const LandingOptions& opt, int index, bool build_wor
   Rng r(sim.seed);
   sim.fps = opt.fps;
   const double dt = 1.0 / opt.fps;
-  const Conditions cond = sample_conditions(r, opt.lighting, opt.rain, opt.fog, 0);
+  const Conditions cond = sample_conditions(r, opt.lighting, opt.rain, opt.fog, 0, opt.look);
   const SceneType type = static_cast<SceneType>(r.weighted({0.3, 0.3, 0.2, 0.2}));
   const double p_roof = type == SceneType::Urban ? 0.75 : type == SceneType::Industrial ? 0.7
                         : type == SceneType::Suburban ? 0.4 : 0.15;
@@ -172,7 +173,7 @@ LandingSim simulate_landing(const LandingOptions& opt, int index, bool build_wor
   }
 
   // Scene.
-  WorldBuilder wb(r.next(), type, cond);
+  WorldBuilder wb(r.next(), type, cond, opt.look);
   wb.place_nests(1, on_roof, {true, false}, true);
   const NestModel nest = wb.world().nests[0];
   const double tan_half_diag = std::hypot(0.5 * opt.width, 0.5 * opt.height) / sim.K.fx;
@@ -365,7 +366,7 @@ nlohmann::ordered_json landing_json(const LandingSim& sim, const LandingOptions&
   j["deviation_frame"] = sim.deviation_time >= 0 ? nlohmann::ordered_json(std::lround(sim.deviation_time * opt.fps)) : nlohmann::ordered_json(nullptr);
   j["cause_params"] = sim.deviating ? sim.cause_params : nlohmann::ordered_json(nullptr);
   j["conditions"] = conditions_json(w.cond);
-  j["scene"] = {{"type", scene_name(w.type)}, {"nest_on", w.nest_on_roof ? "roof" : "ground"}};
+  j["scene"] = {{"type", scene_name(w.type)}, {"nest_on", w.nest_on_roof ? "roof" : "ground"}, {"look", look_json(w)}};
   nlohmann::ordered_json nj;
   nj["center"] = v3(Vec3(nest.center.x, nest.center.y, nest.base_z));
   nj["yaw_deg"] = heading_deg(nest.yaw);

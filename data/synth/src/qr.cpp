@@ -67,4 +67,28 @@ QrGrid make_qr(int version, Rng& rng) {
   return g;
 }
 
+namespace {
+// n x n modules: dark border ring, random interior (at least a quarter and at most three quarters
+// dark, like real dictionaries which avoid near-uniform codes).
+QrGrid bordered_grid(int n, Rng& rng) {
+  QrGrid g;
+  g.n = n;
+  g.dark.assign(static_cast<size_t>(n) * n, 1);
+  const int inner = (n - 2) * (n - 2);
+  for (;;) {
+    int dark = 0;
+    for (int r = 1; r < n - 1; ++r)
+      for (int c = 1; c < n - 1; ++c) dark += g.dark[static_cast<size_t>(r) * n + c] = rng.chance(0.5) ? 1 : 0;
+    if (4 * dark >= inner && 4 * dark <= 3 * inner) return g;
+  }
+}
+}  // namespace
+
+QrGrid make_aruco(int bits, Rng& rng) {
+  if (bits < 4 || bits > 6) throw std::invalid_argument("make_aruco: bits must be 4..6");
+  return bordered_grid(bits + 2, rng);
+}
+
+QrGrid make_apriltag(Rng& rng) { return bordered_grid(8, rng); }
+
 }  // namespace aerolite::synth

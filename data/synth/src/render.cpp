@@ -80,7 +80,9 @@ void Renderer::render(const World& w, const Camera& cam, const FrameEffects& fx,
   cv::Point2d blur = fx.blur;
   if (w.cond.blur_px > 0)
     blur += cv::Point2d(std::cos(w.cond.blur_angle), std::sin(w.cond.blur_angle)) * (w.cond.blur_px * cam.K.width / 1280.0);
+  if (!w.glares.empty()) apply_glare(w, cam);
   if (std::hypot(blur.x, blur.y) >= 1.0) apply_motion_blur(blur);
+  if (w.cond.defocus_px > 0) apply_defocus(w.cond.defocus_px * cam.K.width / 1280.0);
   if (w.cond.rain || w.cond.lens_drops > 0) apply_rain(w, cam, fx);
   finish(w, cam, fx, out);
 }
@@ -452,6 +454,42 @@ void Renderer::apply_motion_blur(cv::Point2d b) {
   std::swap(f32_, acc_);
 }
 
+// Sun glare on glossy lids: a soft white highlight around the projected point (before the
+// blurs, so it is smeared with the scene).
+void Renderer::apply_glare(const World& w, const Camera& cam) {
+  const int W = f32_.cols, H = f32_.rows;
+  for (const Glare& g : w.glares) {
+    Pt uv;
+    if (!cam.project(g.at, uv)) continue;
+    const double depth = cam.to_camera(g.at)[2];
+    const double sigma = std::max(0.7, 0.5 * g.radius * cam.K.fx / depth);
+    const int r = static_cast<int>(std::ceil(3 * sigma));
+    const int x0 = std::max(0, static_cast<int>(uv.x) - r), x1 = std::min(W, static_cast<int>(uv.x) + r + 1);
+    const int y0 = std::max(0, static_cast<int>(uv.y) - r), y1 = std::min(H, static_cast<int>(uv.y) + r + 1);
+    const float inv = static_cast<float>(-0.5 / (sigma * sigma));
+    for (int y = y0; y < y1; ++y) {
+      cv::Vec3f* p = f32_.ptr<cv::Vec3f>(y);
+      const float dy = static_cast<float>(y + 0.5 - uv.y);
+      for (int x = x0; x < x1; ++x) {
+        const float dx = static_cast<float>(x + 0.5 - uv.x);
+        const float k = g.strength * std::exp((dx * dx + dy * dy) * inv);
+        for (int c = 0; c < 3; ++c) p[x][c] += (275.f - p[x][c]) * k;
+      }
+    }
+  }
+}
+
+// Out-of-focus lens: a uniform disc of the given radius (pixels).
+void Renderer::apply_defocus(double radius_px) {
+  if (radius_px < 0.5) return;
+  const int r = static_cast<int>(std::ceil(radius_px));
+  cv::Mat k = cv::Mat::zeros(2 * r + 1, 2 * r + 1, CV_32F);
+  cv::circle(k, cv::Point(r, r), r, cv::Scalar(1), -1, cv::LINE_AA);
+  k /= cv::sum(k)[0];
+  cv::filter2D(f32_, acc_, -1, k, cv::Point(-1, -1), 0, cv::BORDER_REPLICATE);
+  std::swap(f32_, acc_);
+}
+
 void Renderer::apply_rain(const World& w, const Camera& cam, const FrameEffects& fx) {
   const Conditions& c = w.cond;
   const int W = cam.K.width, H = cam.K.height;
@@ -528,21 +566,29 @@ void Renderer::finish(const World& w, const Camera& cam, const FrameEffects& fx,
   const float read2 = static_cast<float>(c.noise_read * c.noise_read), shot = static_cast<float>(c.noise_shot);
   const float vig = static_cast<float>(c.vignette);
   const float cx = W / 2.f, cy = H / 2.f, inv_r2 = 1.f / (cx * cx + cy * cy);
+  const cv::Vec3f wb = c.white_balance;
   for (int y = 0; y < H; ++y) {
     const cv::Vec3f* src = f32_.ptr<cv::Vec3f>(y);
     cv::Vec3b* dst = out.ptr<cv::Vec3b>(y);
     const float dy = y + 0.5f - cy;
+    // rolling exposure: the rows are exposed one after another under a flickering / changing light
+    const float row = static_cast<float>(1.0 + c.rolling_ramp * ((y + 0.5) / H - 0.5) +
+                                         c.rolling_amp * std::sin(2 * kPi * (y + 0.5) / (c.rolling_period * H) + c.rolling_phase));
     for (int x = 0; x < W; ++x) {
       const float dx = x + 0.5f - cx;
-      const float g = 1.f - vig * (dx * dx + dy * dy) * inv_r2;
+      const float g = (1.f - vig * (dx * dx + dy * dy) * inv_r2) * row;
       for (int k = 0; k < 3; ++k) {
-        float v = src[x][k] * g;
+        float v = src[x][k] * g * wb[k];
         v = v < 0 ? 0 : v;
         const float n = nz[((y + oy[k]) & (kNoise - 1)) * kNoise + ((x + ox[k]) & (kNoise - 1))];
         v += n * std::sqrt(read2 + shot * v);
         dst[x][k] = cv::saturate_cast<uchar>(v);
       }
     }
+  }  if (std::abs(c.gamma - 1.0) > 1e-6) {  // tone curve of the camera
+    cv::Mat lut(1, 256, CV_8U);
+    for (int i = 0; i < 256; ++i) lut.at<uchar>(i) = cv::saturate_cast<uchar>(255.0 * std::pow(i / 255.0, 1.0 / c.gamma));
+    cv::LUT(out, lut, out);
   }
 }
 

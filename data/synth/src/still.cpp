@@ -26,7 +26,7 @@ ClassTargets spec_targets(const std::string& split, int n) {
   return t;
 }
 
-std::vector<StillPlanItem> make_plan(int n, const ClassTargets& t, uint64_t seed) {
+std::vector<StillPlanItem> make_plan(int n, const ClassTargets& t, uint64_t seed, bool roof_nests) {
   Rng rng(mix_seed(seed, 0x91A4));
   std::vector<StillPlanItem> plan(static_cast<size_t>(n));
   if (n == 0) return plan;
@@ -43,7 +43,7 @@ std::vector<StillPlanItem> make_plan(int n, const ClassTargets& t, uint64_t seed
   int roof = 0;
   for (auto& p : plan)
     if (p.nests > 0) {
-      p.on_roof = rng.chance(0.55);
+      p.on_roof = rng.chance(0.55) && roof_nests;
       roof += p.on_roof;
     }
   for (size_t i = 0; i < plan.size() && roof > t.house; ++i)
@@ -85,9 +85,17 @@ SceneType pick_scene(Rng& rng, const StillPlanItem& p) {
   return static_cast<SceneType>(rng.weighted(w));
 }
 
-double sample_altitude(Rng& rng, double lo, double hi) {
+// Camera geometry ranges: the original ones, and the geometry family's wider ones.
+struct GeometryRanges {
+  double top_m;             // highest camera (above the nest top)
+  double tilt_sigma_deg, tilt_max_deg;
+  double hfov_min, hfov_max;
+};
+constexpr GeometryRanges kGeometry[2] = {{35, 3, 10, 65, 85}, {40, 4.5, 15, 55, 95}};
+
+double sample_altitude(Rng& rng, double lo, double hi, double top) {
   // Time-weighted like frames sampled from landing videos: P5, P4, P3, P2.
-  const double bins[5] = {0.35, 1.0, 3.0, 10.0, 35.0};
+  const double bins[5] = {0.35, 1.0, 3.0, 10.0, top};
   for (int attempt = 0; attempt < 12; ++attempt) {
     const int b = rng.weighted({0.12, 0.22, 0.3, 0.36});
     const double h = rng.log_uniform(bins[b], bins[b + 1]);
@@ -109,23 +117,24 @@ StillSample make_still(uint64_t seed, const StillPlanItem& plan, const StillConf
     const uint64_t wseed = top.next();
     Rng r(wseed);
     const SceneType type = cfg.scene >= 0 ? static_cast<SceneType>(cfg.scene) : pick_scene(r, plan);
-    const Conditions cond = sample_conditions(r, cfg.lighting, cfg.rain, cfg.fog, cfg.blur);
+    const Conditions cond = sample_conditions(r, cfg.lighting, cfg.rain, cfg.fog, cfg.blur, cfg.look);
     for (int cam_try = 0; cam_try < 12; ++cam_try) {
-      WorldBuilder wb(r.next(), type, cond);
+      WorldBuilder wb(r.next(), type, cond, cfg.look);
       wb.place_nests(plan.nests, plan.on_roof, plan.qr, false);
       World& w = wb.world();
       // Camera.
-      const double hfov = r.uniform(cfg.hfov_min, cfg.hfov_max);
+      const GeometryRanges& g = kGeometry[cfg.look.on(Family::Geometry) ? 1 : 0];
+      const double hfov = cfg.hfov_min < 0 ? r.uniform(g.hfov_min, g.hfov_max) : r.uniform(cfg.hfov_min, cfg.hfov_max);
       Camera cam;
       cam.K = Intrinsics::from_hfov(cfg.width, cfg.height, hfov);
-      const double tilt_sigma = deg2rad(3.0);
+      const double tilt_sigma = deg2rad(g.tilt_sigma_deg), tilt_max = deg2rad(g.tilt_max_deg);
       const double yaw = r.uniform(0, 2 * kPi);
-      const double pitch = std::max(-deg2rad(10), std::min(deg2rad(10), r.normal(0, tilt_sigma)));
-      const double roll = std::max(-deg2rad(10), std::min(deg2rad(10), r.normal(0, tilt_sigma)));
+      const double pitch = std::max(-tilt_max, std::min(tilt_max, r.normal(0, tilt_sigma)));
+      const double roll = std::max(-tilt_max, std::min(tilt_max, r.normal(0, tilt_sigma)));
       cam.pose = Pose::from_ypr(Vec3(0, 0, 0), yaw, pitch, roll);
       const int extra = plan.houses - (plan.nests > 0 && plan.on_roof ? 1 : 0);
       double lo = extra > 0 ? 5.0 + 3.0 * extra : 0.35;
-      double hi = 35.0;
+      double hi = g.top_m;
       if (cfg.altitude_min >= 0) lo = std::max(lo, cfg.altitude_min);
       if (cfg.altitude_max >= 0) hi = std::min(hi, cfg.altitude_max);
       if (plan.nests == 0) lo = std::max(lo, extra > 0 ? 12.0 + 3.0 * extra : 4.0), hi = std::max(hi, lo + 1) + 10;
@@ -134,7 +143,7 @@ StillSample make_still(uint64_t seed, const StillPlanItem& plan, const StillConf
         hi = std::min(hi, cam.K.fx * n.qr_side / (cfg.labels.qr_min_px * 1.25));
       }
       if (hi < lo) hi = lo;
-      const double h = sample_altitude(r, lo, hi);
+      const double h = sample_altitude(r, lo, hi, g.top_m);
       // Aim: put the landing target at a pixel near the centre (most) or anywhere (offset images).
       Vec3 T(0, 0, 0);
       if (!w.nests.empty()) {
@@ -198,6 +207,28 @@ StillSample make_still(uint64_t seed, const StillPlanItem& plan, const StillConf
   return best;
 }
 
+// What an image shows of the discrete families (holdout checks, analysis per family value).
+nlohmann::ordered_json look_json(const World& w) {
+  nlohmann::ordered_json j;
+  if (!w.nests.empty()) {
+    const NestModel& n = w.nests[0];
+    j["nest"] = nest_design_name(n.design);
+    j["color"] = nest_color_name(n.color);
+    if (n.has_qr || (w.nests.size() > 1 && w.nests[1].has_qr)) j["marker"] = marker_kind_name(n.marker);
+  }
+  nlohmann::ordered_json roofs = nlohmann::ordered_json::array();
+  static const char* const kRoof[] = {"flat", "gable", "hip"};
+  for (int t = 0; t < 3; ++t)
+    for (const HouseModel& h : w.houses)
+      if (static_cast<int>(h.roof) == t) {
+        roofs.push_back(kRoof[t]);
+        break;
+      }
+  j["roofs"] = roofs;
+  j["ground"] = ground_kind_name(w.ground_kind);
+  return j;
+}
+
 nlohmann::ordered_json coco_header() {
   nlohmann::ordered_json j;
   j["info"] = {{"description", "AeroLite synthetic UAV landing data (aerolite-synth)"}, {"version", "1.0"}};
@@ -239,6 +270,9 @@ nlohmann::ordered_json run_still(const StillOptions& opt) {
   summary["width"] = opt.cfg.width;
   summary["height"] = opt.cfg.height;
   summary["seed"] = opt.seed;
+  summary["families"] = families_list(opt.cfg.look.families);
+  for (const LookFilter& f : opt.holdout) summary["holdout"].push_back(f.text);
+  for (const LookFilter& f : opt.exclude) summary["exclude"].push_back(f.text);
   for (int split = 0; split < 2; ++split) {
     const std::string name = split == 0 ? "train" : "val";
     const int n = split == 0 ? opt.train : opt.val;
@@ -246,7 +280,9 @@ nlohmann::ordered_json run_still(const StillOptions& opt) {
     fs::create_directories(img_dir);
     const uint64_t split_seed = mix_seed(opt.seed, split == 0 ? 0x7124 : 0x7A1);
     const ClassTargets targets = spec_targets(name, n);
-    const auto plan = make_plan(n, targets, split_seed);
+    StillConfig cfg = opt.cfg;
+    cfg.look = split_look(opt.cfg.look, opt.holdout, opt.exclude, split == 1);
+    const auto plan = make_plan(n, targets, split_seed, cfg.look.allows(LookKey::Roof, static_cast<int>(RoofType::Flat)));
     std::vector<ImageRecord> rec(static_cast<size_t>(n));
     std::atomic<int> next{0};
     Progress prog("still " + name, n, "images", opt.quiet || n == 0);
@@ -261,7 +297,7 @@ nlohmann::ordered_json run_still(const StillOptions& opt) {
         if (i >= n) break;
         try {
           const uint64_t s = mix_seed(split_seed, static_cast<uint64_t>(i) + 1);
-          StillSample smp = make_still(s, plan[i], opt.cfg);
+          StillSample smp = make_still(s, plan[i], cfg);
           FrameEffects fx;
           fx.seed = mix_seed(s, 0xF00D);
           fx.persistent_seed = fx.seed;
@@ -282,7 +318,8 @@ nlohmann::ordered_json run_still(const StillOptions& opt) {
                     {"motion_blur_px", rnd(c.blur_px * opt.cfg.width / 1280.0, 2)},
                     {"altitude_m", rnd(smp.altitude, 3)},
                     {"hfov_deg", rnd(smp.cam.K.hfov_deg(), 3)},
-                    {"yaw_deg", rnd(rad2deg(smp.cam.pose.yaw), 3)}};
+                    {"yaw_deg", rnd(rad2deg(smp.cam.pose.yaw), 3)},
+                    {"look", look_json(*smp.world)}};
           r.done = true;
         } catch (...) {
           std::lock_guard<std::mutex> lock(err_mu);

@@ -162,6 +162,52 @@ Palette scene_palette(SceneType t, Rng& rng) {
   p.tb += static_cast<float>(rng.uniform(-0.08, 0.08));
   return p;
 }
+
+// Ground family: a dominant ground material instead of the scene type's mix. Indexed by
+// GroundKind (Mixed unused); main, secondary, patches, thresholds, dry-grass tint.
+const cv::Vec3f kSnow(236, 232, 228), kSnowShade(214, 200, 190), kDirt(70, 98, 128), kMud(55, 72, 92);
+const Palette kGroundPalettes[] = {
+    {},
+    {kGrass, kGrassDark, kGrassDry, 0.55f, 0.75f, 0.25f},             // grass
+    {kDirt, kSoil, kMud, 0.5f, 0.72f, 0.08f},                          // dirt
+    {kGravel, kGravel * 0.82f, kConcrete, 0.5f, 0.74f, 0.02f},          // gravel
+    {kAsphalt, kAsphalt * 1.25f, kAsphalt * 0.8f, 0.55f, 0.76f, 0.0f},  // asphalt
+    {kPaving, kPaving * 0.88f, kConcrete, 0.55f, 0.78f, 0.02f},         // paving
+    {kSnow, kSnowShade, kSnow * 0.93f, 0.55f, 0.75f, 0.0f},             // snow
+    {kGrass, kSoil, kGrassDark, 0.58f, 0.7f, 0.2f},                     // water: banks of grass and soil
+};
+
+Palette ground_palette(const World& w, Rng& rng) {
+  if (w.ground_kind == GroundKind::Mixed) return scene_palette(w.type, rng);
+  Palette p = kGroundPalettes[static_cast<int>(w.ground_kind)];
+  p.a = jitter(p.a, rng, 0.1);
+  p.b = jitter(p.b, rng, 0.1);
+  p.c = jitter(p.c, rng, 0.1);
+  p.tb += static_cast<float>(rng.uniform(-0.08, 0.08));
+  return p;
+}
+
+// Ponds: dark green-blue water, lighter towards the bank, with faint ripples.
+void draw_water(cv::Mat& img, const std::vector<std::vector<cv::Point2d>>& ponds, double px_per_m, Rng& rng) {
+  if (ponds.empty()) return;
+  cv::Mat mask = cv::Mat::zeros(img.size(), CV_8U);
+  for (const auto& p : ponds) fill_poly(mask, p, cv::Scalar(255));
+  cv::Mat depth;
+  cv::distanceTransform(mask, depth, cv::DIST_L2, 3);
+  const cv::Vec3f deep = jitter(cv::Vec3f(70, 68, 38), rng, 0.15), shore(105, 118, 92);
+  const float shore_px = static_cast<float>(std::max(2.0, 2.5 * px_per_m));
+  cv::Mat ripples = fbm(img.size(), std::max(2.0, 1.5 * px_per_m), 3, 0.5, rng);
+  for (int y = 0; y < img.rows; ++y) {
+    cv::Vec3b* o = img.ptr<cv::Vec3b>(y);
+    const float* d = depth.ptr<float>(y);
+    const float* q = ripples.ptr<float>(y);
+    for (int x = 0; x < img.cols; ++x) {
+      if (d[x] <= 0) continue;
+      const float t = std::min(1.f, d[x] / shore_px), g = 0.94f + 0.12f * q[x];
+      for (int k = 0; k < 3; ++k) o[x][k] = cv::saturate_cast<uchar>((shore[k] + (deep[k] - shore[k]) * t) * g);
+    }
+  }
+}
 }  // namespace
 
 cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, cv::Size size, Rng& rng) {
@@ -172,7 +218,7 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
     return o;
   };
   const double px_per_m = 1.0 / mpp;
-  const Palette pal = scene_palette(w.type, rng);
+  const Palette pal = ground_palette(w, rng);
 
   // Large-scale material fields at quarter resolution, fine grain at full resolution.
   const cv::Size qs((size.width + 3) / 4, (size.height + 3) / 4);
@@ -219,6 +265,14 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
       case SceneType::Suburban: stripe = rng.uniform(0.9, 1.6); break;
       default: break;
     }
+    // A chosen ground material replaces the scene's man-made structure (no slab joints in snow);
+    // paving gets its own small joints.
+    if (w.ground_kind != GroundKind::Mixed) joint = stripe = 0;
+    if (w.ground_kind == GroundKind::Paving) {
+      joint = rng.uniform(0.3, 0.8);
+      joint_w = 0.012;
+      joint_k = 0.25;
+    }
     if (joint > 0 && joint * px_per_m >= 3.0) {
       const double half_px = 0.5 * joint_w * px_per_m + 0.5;
       for (int y = 0; y < size.height; ++y) {
@@ -261,6 +315,10 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
       }
     }
   }
+
+  std::vector<std::vector<cv::Point2d>> ponds;
+  for (const Poly& p : w.water) ponds.push_back(TP(p));
+  draw_water(img, ponds, px_per_m, rng);
 
   // Fields: rows of crops.
   for (const Field& f : w.fields) {
@@ -510,13 +568,11 @@ cv::Mat render_roof_texture(const HouseModel& h, cv::Size size, double mpp, Rng&
   return img;
 }
 
-cv::Mat render_lid_texture(cv::Size size, Rng& rng) {
-  const double b = rng.uniform(208, 236);
-  const cv::Vec3f tint(static_cast<float>(rng.uniform(0.97, 1.03)), 1.f, static_cast<float>(rng.uniform(0.97, 1.02)));
-  cv::Mat img(size, CV_8UC3, cv::Scalar(b * tint[0], b * tint[1], b * tint[2]));
-  // dirt towards the edges and in blotches
+namespace {
+// Darkens a lid towards its edges and in blotches (dirt 0.02-0.08 on a clean lid).
+void apply_dirt(cv::Mat& img, float dirt, Rng& rng) {
+  const cv::Size size = img.size();
   cv::Mat n = fbm(size, std::max(2.0, size.width / 4.0), 4, 0.55, rng);
-  const float dirt = static_cast<float>(rng.uniform(0.02, 0.08));
   for (int y = 0; y < size.height; ++y) {
     cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
     const float* q = n.ptr<float>(y);
@@ -529,6 +585,64 @@ cv::Mat render_lid_texture(cv::Size size, Rng& rng) {
                        cv::saturate_cast<uchar>(p[x][2] * g * 0.995f));
     }
   }
+}
+
+// Rain streaks running across the lid (texture y), for weathered nests.
+void add_streaks(cv::Mat& img, const cv::Scalar& base, double weathering, Rng& rng) {
+  const int n = static_cast<int>(weathering * 14);
+  for (int k = 0; k < n; ++k) {
+    const double x = rng.uniform(0, img.cols), len = rng.uniform(0.2, 0.6) * img.rows;
+    const double y0 = rng.chance(0.5) ? 0 : img.rows - len;
+    draw_line(img, P(x, y0), P(x + rng.uniform(-3, 3), y0 + len), base * rng.uniform(0.72, 0.9), rng.uniform(1.5, 6));
+  }
+}
+
+// The deck of the framed designs, drawn over the lid-coloured frame.
+void draw_deck(cv::Mat& img, const NestModel& n, double mpp, const cv::Scalar& lid, Rng& rng) {
+  const double f = n.frame / mpp, W = img.cols, H = img.rows;
+  const std::vector<cv::Point2d> deck = {P(f, f), P(W - f, f), P(W - f, H - f), P(f, H - f)};
+  switch (n.design) {
+    case NestDesign::Open: {  // dark rubber mat with a light edge
+      const double g = rng.uniform(35, 75);
+      fill_poly(img, deck, cv::Scalar(g, g, g * 1.02));
+      for (int i = 0; i < 4; ++i) draw_line(img, deck[i], deck[(i + 1) % 4], cv::Scalar(175, 175, 175), std::max(1.0, 0.01 / mpp));
+      break;
+    }
+    case NestDesign::Pad: {  // contrasting border stripe inside the pad's edge
+      const bool yellow = n.color == NestColor::Yellow;
+      const cv::Scalar c = yellow ? cv::Scalar(35, 35, 35) : (rng.chance(0.5) ? cv::Scalar(40, 190, 235) : cv::Scalar(235, 235, 235));
+      const double i = 0.5 * f;
+      const std::vector<cv::Point2d> r = {P(i, i), P(W - i, i), P(W - i, H - i), P(i, H - i)};
+      for (int k = 0; k < 4; ++k) draw_line(img, r[k], r[(k + 1) % 4], c, std::max(1.0, 0.35 * f));
+      break;
+    }
+    case NestDesign::Hangar: {  // ribbed roof halves retracted to the frame, grey landing plate
+      const double period = std::max(2.0, 0.06 / mpp);
+      for (double x = 0; x < W; x += period) draw_line(img, P(x, 0), P(x, H), lid * 0.8, std::max(0.7, 0.3 * period));
+      const double g = rng.uniform(95, 140);
+      fill_poly(img, deck, cv::Scalar(g, g, g));
+      break;
+    }
+    case NestDesign::Box: default: break;
+  }
+}
+}  // namespace
+
+cv::Mat render_lid_texture(cv::Size size, Rng& rng) {
+  const double b = rng.uniform(208, 236);
+  const cv::Vec3f tint(static_cast<float>(rng.uniform(0.97, 1.03)), 1.f, static_cast<float>(rng.uniform(0.97, 1.02)));
+  cv::Mat img(size, CV_8UC3, cv::Scalar(b * tint[0], b * tint[1], b * tint[2]));
+  apply_dirt(img, static_cast<float>(rng.uniform(0.02, 0.08)), rng);
+  return img;
+}
+
+cv::Mat render_nest_top(const NestModel& n, cv::Size size, double mpp, Rng& rng) {
+  if (n.design == NestDesign::Box && n.color == NestColor::White && n.weathering == 0) return render_lid_texture(size, rng);
+  const cv::Scalar lid(n.lid_color[0], n.lid_color[1], n.lid_color[2]);
+  cv::Mat img(size, CV_8UC3, lid);
+  draw_deck(img, n, mpp, lid, rng);
+  if (n.weathering > 0.3) add_streaks(img, lid, n.weathering, rng);
+  apply_dirt(img, static_cast<float>(rng.uniform(0.02, 0.08) + 0.25 * n.weathering), rng);
   return img;
 }
 

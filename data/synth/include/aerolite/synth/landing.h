@@ -44,6 +44,8 @@ struct LandingOptions {
   int rain = -1, fog = -1;
   LabelOptions labels;
   bool quiet = false;
+  LookOptions look;            // appearance families (the geometry family does not apply: the
+                               // descent defines the camera)
 };
 
 struct LandingFrame {

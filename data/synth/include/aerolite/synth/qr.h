@@ -21,5 +21,10 @@ struct QrGrid {
 
 // version 1..6.
 QrGrid make_qr(int version, Rng& rng);
+// Other square fiducials (marker family): an ArUco-like grid of bits x bits random cells inside a
+// one-module dark border (bits 4..6), and an AprilTag-like 6x6 data grid inside a dark border
+// (8 modules; the tag's white border is the printed quiet zone).
+QrGrid make_aruco(int bits, Rng& rng);
+QrGrid make_apriltag(Rng& rng);
 
 }  // namespace aerolite::synth

@@ -24,6 +24,8 @@ class Renderer {
   void shade_pixels(const World& w, const Camera& cam);
   void apply_rain(const World& w, const Camera& cam, const FrameEffects& fx);
   void apply_motion_blur(cv::Point2d b);
+  void apply_glare(const World& w, const Camera& cam);
+  void apply_defocus(double radius_px);
   void finish(const World& w, const Camera& cam, const FrameEffects& fx, cv::Mat& out);
   cv::Mat color_, hmap_, mat_, tmp_, mask_, shadow_, f32_, acc_;
 };

@@ -27,11 +27,14 @@ struct ClassTargets {
 // Targets of SPEC section 5 scaled to n images of a split ("train" / "val").
 ClassTargets spec_targets(const std::string& split, int n);
 // The per-image plan of a split: totals exactly `t` (when feasible), deterministic in the seed.
-std::vector<StillPlanItem> make_plan(int n, const ClassTargets& t, uint64_t seed);
+// roof_nests = false (flat roofs held out or excluded): every nest stands on the ground.
+std::vector<StillPlanItem> make_plan(int n, const ClassTargets& t, uint64_t seed, bool roof_nests = true);
 
 struct StillConfig {
   int width = 1280, height = 720;
-  double hfov_min = 65, hfov_max = 85;   // degrees, drawn per image
+  double hfov_min = -1, hfov_max = -1;   // degrees, drawn per image; < 0: 55-95 with the geometry
+                                         // family on, else 65-85
+  LookOptions look;                      // appearance families and allowed values
   LabelOptions labels;
   // Overrides (previews, tests); empty / negative = random.
   std::string lighting;                  // day / overcast / low / night
@@ -62,11 +65,17 @@ struct StillOptions {
   uint64_t seed = 1;
   int workers = 2;
   bool quiet = false;
+  // Held-out-family protocol: `holdout` values never in train, only they in val; `exclude`
+  // values in neither split.
+  std::vector<LookFilter> holdout, exclude;
 };
 
 // Writes OUT/images/{train,val}/NNNNNN.jpg and OUT/annotations/instances_{train,val}.json.
 // Returns a summary (counts per class and split, timing).
 nlohmann::ordered_json run_still(const StillOptions& opt);
+
+// The discrete family values a world shows: {nest, color, marker (when printed), roofs [...], ground}.
+nlohmann::ordered_json look_json(const World& w);
 
 // COCO JSON of a split from samples (used by run_still and the tests).
 nlohmann::ordered_json coco_header();

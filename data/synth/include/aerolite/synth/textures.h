@@ -23,8 +23,12 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
 // Roof texture for a house (one image used by all its roof planes), size in texels.
 cv::Mat render_roof_texture(const HouseModel& h, cv::Size size, double mpp, Rng& rng);
 
-// Nest lid: white, faint noise and dirt.
+// Nest lid: white, faint noise and dirt (the original look).
 cv::Mat render_lid_texture(cv::Size size, Rng& rng);
+// The top of a nest of any design / colour / weathering (size in texels of `mpp` metres; texture x
+// along the nest's length): the lid, or a deck inside a frame (open: dark mat; pad: border stripe;
+// hangar: ribbed retracted roof halves around a landing plate).
+cv::Mat render_nest_top(const NestModel& n, cv::Size size, double mpp, Rng& rng);
 
 // One solar panel (cells, busbars, frame), the long side horizontal.
 cv::Mat render_panel_texture(Rng& rng);

@@ -10,6 +10,7 @@
 
 #include "aerolite/synth/camera.h"
 #include "aerolite/synth/geometry.h"
+#include "aerolite/synth/look.h"
 #include "aerolite/synth/qr.h"
 #include "aerolite/synth/rng.h"
 
@@ -64,11 +65,19 @@ struct Conditions {
   double jitter_blur_px = 0;                      // landing: vibration blur added to motion blur
   int jpeg_quality = 92;
   int lens_drops = 0;                             // raindrops on the lens
+  // Camera family (issue 17); the defaults are neutral.
+  cv::Vec3f white_balance{1, 1, 1};               // BGR gains after lighting (colour temperature error)
+  double gamma = 1.0;                             // tone curve exponent on [0, 255]
+  double defocus_px = 0;                          // disc blur radius (pixels at 1280 px width)
+  double rolling_amp = 0, rolling_period = 0.3, rolling_phase = 0;  // row-wise exposure banding
+  double rolling_ramp = 0;                        // exposure change from the top to the bottom row
 };
 
 // Samples conditions for a scene. forced: "" or one of day/overcast/low/night.
+// With the camera family on, white balance, gamma, saturation, vignetting, noise, JPEG quality,
+// defocus and rolling exposure are randomized too (wider ranges; rain and fog a little more often).
 Conditions sample_conditions(Rng& rng, const std::string& forced_lighting, int rain /*-1 random, 0, 1*/,
-                             int fog, int blur);
+                             int fog, int blur, const LookOptions& look = LookOptions());
 
 struct Texture {
   std::vector<cv::Mat> levels;  // CV_8UC3, level 0 finest, each half the previous
@@ -94,7 +103,29 @@ struct Object {
   void update_bounds();
 };
 
+// A specular highlight (sun glare on a glossy lid), added in image space around a world point.
+struct Glare {
+  Vec3 at;
+  double radius = 0.2;          // metres
+  float strength = 0.5f;        // added share of white at the centre
+};
+
 struct NestModel {
+  // Appearance (nest family): the design decides proportions, wall bands and the top's look;
+  // every design is one box (the label is its silhouette) whose top is the marker plane.
+  NestDesign design = NestDesign::Box;
+  NestColor color = NestColor::White;
+  cv::Vec3f lid_color{216, 216, 216}, side_color{216, 216, 216};
+  double weathering = 0;        // 0 clean .. 1 stained and dirty
+  double frame = 0;             // open / hangar / pad: width of the frame around the deck (metres)
+  // Marker (marker family): kind, a light backing square `quiet` modules wide around the symbol,
+  // and what falls on it.
+  MarkerKind marker = MarkerKind::Qr;
+  int quiet = 0;                // modules of light margin printed around the symbol
+  bool marker_shadow = false;   // a shadow band (mast, railing) across part of the marker
+  double shadow_offset = 0, shadow_width = 0, shadow_angle = 0;  // band, in marker sides / radians
+  int debris = 0;               // leaves / dirt patches over the marker (labels stay amodal)
+  bool glare = false;
   Pt center;                    // centre of the box footprint
   double base_z = 0;            // height of the surface it stands on
   double yaw = 0;               // direction of the long side (radians from east)
@@ -109,6 +140,9 @@ struct NestModel {
   double top_z() const { return base_z + height; }
   std::array<Vec3, 8> corners() const;     // bottom 4 (ccw) then top 4
   std::array<Vec3, 4> qr_corners() const;  // on the lid plane, ccw
+  // Where a marker may be printed: the top minus the rim (box) or the frame (other designs).
+  double deck_length() const;
+  double deck_width() const;
   // Landing target: QR centre when the QR code is on the nest, else the lid centre (on the lid plane).
   Vec3 target() const;
 };
@@ -179,7 +213,17 @@ struct Road {
   bool center_line = true;
 };
 
-struct Pad {  // concrete landing pad under a ground nest
+// A flat item on a pitched roof plane (house family): solar panels, a roof window or the ridge
+// tiles. (u0, u1) along the eave, (v0, v1) up the slope, as fractions of the plane (bilinear in its
+// corners eave, eave, ridge, ridge), so it always lies inside the roof outline.
+enum class SlopeKind { Panel, Window, RidgeCap };
+struct SlopeItem {
+  int house = 0, plane = 0;
+  double u0 = 0, u1 = 0, v0 = 0, v1 = 0;
+  SlopeKind kind = SlopeKind::Panel;
+};
+
+struct Pad {  // concrete landing pad under a ground nest, or a decoy pad without one (hard negative)
   Poly rect;
   int marking = 0;  // 0 none, 1 yellow border, 2 circle + H
   Pt center;
@@ -223,6 +267,11 @@ struct World {
   std::vector<ParkingLot> lots;
   std::vector<Field> fields;
   std::vector<Light> lights;
+  std::vector<SlopeItem> slope_items;
+  std::vector<Poly> water;       // ponds drawn into the ground texture (ground family, "water")
+  std::vector<Glare> glares;
+  GroundKind ground_kind = GroundKind::Mixed;  // ground family: dominant ground material
+  LookOptions look;
   SceneType type = SceneType::Urban;
   double grid_yaw = 0;  // orientation of the street grid
   bool nest_on_roof = false;
@@ -248,7 +297,7 @@ struct PopulateOptions {
 
 class WorldBuilder {
  public:
-  WorldBuilder(uint64_t seed, SceneType type, const Conditions& cond);
+  WorldBuilder(uint64_t seed, SceneType type, const Conditions& cond, const LookOptions& look = LookOptions());
   // n_nests: 0, 1 or 2. qr_printed per nest.
   void place_nests(int n_nests, bool on_roof, const std::array<bool, 2>& qr_printed, bool landing);
   // Returns false when the constraints could not be met (the caller retries with another camera).
@@ -263,7 +312,7 @@ class WorldBuilder {
  private:
   struct Occ { Poly poly; double top; int kind; };
   // Occupancy kinds (bit mask for free_xy).
-  enum : int { kOHouse = 1, kORoad = 2, kOPad = 4, kONest = 8, kOCar = 16, kOTree = 32, kOBox = 64, kORoof = 128, kOLot = 256 };
+  enum : int { kOHouse = 1, kORoad = 2, kOPad = 4, kONest = 8, kOCar = 16, kOTree = 32, kOBox = 64, kORoof = 128, kOLot = 256, kOWater = 512 };
   bool free_xy(const Poly& p, int blocking_kinds) const;
   void add_occ(const Poly& p, double top, int kind) { occ_.push_back({p, top, kind}); }
   bool height_ok(const Poly& p, double top, const PopulateOptions& opt, bool support = false) const;
@@ -272,6 +321,9 @@ class WorldBuilder {
   void add_roof_items(size_t house_index, const PopulateOptions& opt);
   void add_ground_items(const PopulateOptions& opt, const Poly& area, double area_m2);
   void add_lights(const PopulateOptions& opt, const Poly& area);
+  void add_slope_items(size_t house_index);
+  void add_decoy_pads(const Pt& center, const cv::Rect2d& bounds);
+  void add_water(const Pt& center, const cv::Rect2d& bounds);
   std::unique_ptr<World> w_;
   Rng rng_;
   double grid_yaw_ = 0;

@@ -1,0 +1,297 @@
+#include "aerolite/synth/preview.h"
+
+#include "aerolite/synth/landing.h"
+#include "aerolite/synth/still.h"
+#include "aerolite/synth/util.h"
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include <cstdio>
+#include <filesystem>
+#include <functional>
+#include <stdexcept>
+
+namespace aerolite::synth {
+
+namespace {
+
+// One rendered still: what it must contain, the generator settings, and optional hooks.
+struct Shot {
+  const char* label = "";
+  StillPlanItem plan;
+  StillConfig cfg;
+  uint64_t seed = 0;
+  bool overlay = false;                              // draw the label polygons
+  std::function<bool(const World&)> want;            // retry other seeds until true (up to 64)
+  std::function<void(Conditions&)> tweak;            // camera effects forced for the picture
+};
+
+// A picture: one shot, or a 2x2 mosaic of shots (family previews).
+struct Picture {
+  const char* name;
+  const char* caption;
+  std::vector<Shot> shots;
+};
+
+Shot shot(const char* label, int nests, bool qr, bool roof, int houses, const char* light, double amin, double amax, uint64_t seed) {
+  Shot s;
+  s.label = label;
+  s.plan.nests = nests;
+  s.plan.qr = {qr, false};
+  s.plan.on_roof = roof;
+  s.plan.houses = houses;
+  s.cfg.lighting = light;
+  s.cfg.rain = s.cfg.fog = s.cfg.blur = 0;
+  s.cfg.altitude_min = amin;
+  s.cfg.altitude_max = amax;
+  s.cfg.center_sigma = 0.15;
+  s.cfg.offset_share = 0;
+  s.seed = seed;
+  return s;
+}
+
+// Restricts a key of the shot's look to one value.
+Shot only(Shot s, LookKey key, int value) {
+  s.cfg.look.allowed[static_cast<int>(key)] = 1u << value;
+  return s;
+}
+
+// The condition gallery: the original look (families off), so the pictures show the conditions.
+std::vector<Picture> condition_pictures() {
+  auto one = [](const char* name, const char* caption, Shot s) {
+    s.cfg.look.families = 0;
+    return Picture{name, caption, {s}};
+  };
+  std::vector<Picture> g;
+  g.push_back(one("day", "Day, nest with QR code on a roof, 12 m", shot("", 1, true, true, 2, "day", 11, 13, 101)));
+  g.push_back(one("overcast", "Overcast, nest on a ground pad, 6 m", shot("", 1, true, false, 0, "overcast", 5.5, 6.5, 102)));
+  g.push_back(one("lowlight", "Low light (dusk), 9 m", shot("", 1, true, true, 1, "low", 8.5, 9.5, 103)));
+  g.push_back(one("night", "Night with the spotlight on the landing area, 10 m", shot("", 1, true, false, 1, "night", 9.5, 10.5, 104)));
+  Shot rain = shot("", 1, true, true, 2, "overcast", 14, 16, 105);
+  rain.cfg.rain = 1;
+  g.push_back(one("rain", "Rain (streaks towards the nadir, wet surfaces, lens drops), 15 m", rain));
+  Shot fog = shot("", 1, false, false, 2, "overcast", 23, 25, 106);
+  fog.cfg.fog = 1;
+  g.push_back(one("fog", "Fog, 24 m", fog));
+  Shot blur = shot("", 1, true, true, 1, "day", 4.5, 5.5, 107);
+  blur.cfg.blur = 1;
+  g.push_back(one("motion_blur", "Motion blur, 5 m", blur));
+  g.push_back(one("high_altitude", "High altitude, tiny target (34 m)", shot("", 1, true, false, 3, "day", 33, 35, 108)));
+  g.push_back(one("touchdown", "Near touchdown (0.6 m): the QR code fills the frame", shot("", 1, true, false, 0, "day", 0.55, 0.65, 109)));
+  Shot d = shot("", 1, false, false, 1, "day", 17, 19, 113);
+  d.cfg.scene = static_cast<int>(SceneType::Industrial);
+  d.cfg.distractors = 2.5;
+  g.push_back(one("distractors", "Distractors: white boxes, containers, cars, trees, roads (industrial)", d));
+  Shot lab = shot("", 1, true, true, 2, "day", 7, 8, 111);
+  lab.overlay = true;
+  g.push_back(one("labels", "Labels: Nest (red), QRcode (green), House (blue) polygons", lab));
+  return g;
+}
+
+Picture nest_picture() {
+  const Shot b = shot("", 1, true, false, 0, "day", 2.6, 3.2, 201);
+  Shot box = only(only(b, LookKey::Nest, static_cast<int>(NestDesign::Box)), LookKey::Color, static_cast<int>(NestColor::Yellow));
+  box.label = "closed box, yellow";
+  Shot open = only(b, LookKey::Nest, static_cast<int>(NestDesign::Open));
+  open.label = "open lid";
+  open.seed = 202;
+  Shot pad = only(only(b, LookKey::Nest, static_cast<int>(NestDesign::Pad)), LookKey::Color, static_cast<int>(NestColor::Black));
+  pad.label = "pad on a base, black";
+  pad.seed = 203;
+  Shot hangar = only(only(b, LookKey::Nest, static_cast<int>(NestDesign::Hangar)), LookKey::Color, static_cast<int>(NestColor::Grey));
+  hangar.label = "hangar, grey";
+  hangar.seed = 204;
+  hangar.cfg.altitude_min = 3.0;
+  hangar.cfg.altitude_max = 3.4;
+  return {"family_nest", "Nest family: designs, colours, sizes, weathering", {box, open, pad, hangar}};
+}
+
+Picture marker_picture() {
+  const Shot b = only(only(shot("", 1, true, false, 0, "day", 1.3, 1.8, 211), LookKey::Nest, 0), LookKey::Color, 0);
+  Shot qr = only(b, LookKey::Marker, static_cast<int>(MarkerKind::Qr));
+  qr.label = "QR code";
+  Shot aruco = only(b, LookKey::Marker, static_cast<int>(MarkerKind::Aruco));
+  aruco.label = "ArUco-like";
+  aruco.seed = 212;
+  Shot tag = only(b, LookKey::Marker, static_cast<int>(MarkerKind::AprilTag));
+  tag.label = "AprilTag-like";
+  tag.seed = 213;
+  Shot shade = b;
+  shade.label = "shadow band / debris";
+  shade.seed = 214;
+  shade.want = [](const World& w) { return w.nests[0].marker_shadow || w.nests[0].debris > 0; };
+  return {"family_marker", "Marker family: QR / ArUco / AprilTag-like, 15-70 % of the deck, shadow, debris, glare", {qr, aruco, tag, shade}};
+}
+
+Picture house_picture() {
+  Shot b = shot("", 0, false, false, 3, "day", 22, 28, 221);
+  b.cfg.scene = static_cast<int>(SceneType::Suburban);
+  Shot flat = only(b, LookKey::Roof, static_cast<int>(RoofType::Flat));
+  flat.label = "flat roofs, parapets";
+  Shot gable = only(b, LookKey::Roof, static_cast<int>(RoofType::Gable));
+  gable.label = "gable roofs";
+  gable.seed = 222;
+  Shot hip = only(b, LookKey::Roof, static_cast<int>(RoofType::Hip));
+  hip.label = "hip roofs";
+  hip.seed = 223;
+  Shot items = b;
+  items.cfg.look.allowed[static_cast<int>(LookKey::Roof)] = 0b110u;
+  items.label = "panels / windows on slopes";
+  items.seed = 224;
+  items.want = [](const World& w) {
+    for (const SlopeItem& s : w.slope_items)
+      if (s.kind == SlopeKind::Panel) return true;
+    return false;
+  };
+  return {"family_house", "House family: flat, gable and hip roofs, materials, colours, roof furniture", {flat, gable, hip, items}};
+}
+
+Picture ground_picture() {
+  const Shot b = shot("", 1, false, false, 1, "day", 14, 18, 231);
+  Shot grass = only(b, LookKey::Ground, static_cast<int>(GroundKind::Grass));
+  grass.label = "grass";
+  Shot snow = only(b, LookKey::Ground, static_cast<int>(GroundKind::Snow));
+  snow.label = "snow";
+  snow.seed = 232;
+  Shot water = only(b, LookKey::Ground, static_cast<int>(GroundKind::Water));
+  water.label = "water";
+  water.seed = 233;
+  water.want = [](const World& w) { return !w.water.empty(); };
+  Shot neg = only(shot("", 0, false, false, 0, "day", 12, 16, 234), LookKey::Ground, static_cast<int>(GroundKind::Gravel));
+  neg.label = "gravel, decoy pads (no label)";
+  neg.want = [](const World& w) { return !w.pads.empty(); };
+  return {"family_ground", "Ground family: materials, water, hard negatives", {grass, snow, water, neg}};
+}
+
+Picture camera_picture() {
+  const Shot b = shot("", 1, true, true, 1, "day", 8, 10, 241);
+  auto with = [&](const char* label, std::function<void(Conditions&)> f) {
+    Shot s = b;
+    s.label = label;
+    s.tweak = std::move(f);
+    return s;
+  };
+  return {"family_camera", "Camera family: white balance, gamma, defocus, rolling exposure, noise, vignetting",
+          {with("white balance, gamma", [](Conditions& c) { c.white_balance = cv::Vec3f(0.84f, 1.f, 1.16f); c.gamma = 1.25; }),
+           with("defocus", [](Conditions& c) { c.defocus_px = 3.5; }),
+           with("rolling exposure", [](Conditions& c) { c.rolling_amp = 0.08; c.rolling_period = 0.12; c.rolling_ramp = 0.15; }),
+           with("noise, vignetting", [](Conditions& c) { c.noise_read = 9; c.noise_shot = 0.25; c.vignette = 0.45; })}};
+}
+
+Picture geometry_picture() {
+  Shot low = shot("2 m", 1, true, false, 0, "day", 2, 2.2, 251);
+  Shot high = shot("40 m", 1, false, false, 2, "day", 38, 40, 252);
+  Shot narrow = shot("hfov 55, 10 m", 1, true, true, 1, "day", 10, 10.5, 253);
+  narrow.cfg.hfov_min = narrow.cfg.hfov_max = 55;
+  Shot wide = narrow;
+  wide.label = "hfov 95, 10 m";
+  wide.cfg.hfov_min = wide.cfg.hfov_max = 95;
+  return {"family_geometry", "Geometry family: altitude 0.35-40 m, yaw, tilt up to 15 deg, field of view 55-95 deg", {low, high, narrow, wide}};
+}
+
+std::vector<Picture> all_pictures() {
+  std::vector<Picture> p = condition_pictures();
+  for (Picture f : {nest_picture(), marker_picture(), house_picture(), ground_picture(), camera_picture(), geometry_picture()})
+    p.push_back(f);
+  return p;
+}
+
+cv::Mat render_shot(const Shot& s, uint64_t seed_offset) {
+  uint64_t seed = s.seed + seed_offset;
+  StillSample smp = make_still(seed, s.plan, s.cfg);
+  for (int k = 1; s.want && !s.want(*smp.world) && k < 64; ++k) smp = make_still(seed = s.seed + seed_offset + 1000 * k, s.plan, s.cfg);
+  if (s.tweak) s.tweak(smp.world->cond);
+  Renderer ren;
+  FrameEffects fx;
+  fx.seed = fx.persistent_seed = seed;
+  cv::Mat img;
+  ren.render(*smp.world, smp.cam, fx, img);
+  if (s.overlay)
+    for (const Instance& l : smp.labels) {
+      std::vector<cv::Point> p;
+      for (const Pt& q : l.polygon) p.emplace_back(cvRound(q.x * 8), cvRound(q.y * 8));
+      const cv::Scalar c = l.cls == kNest ? cv::Scalar(0, 0, 255) : l.cls == kQr ? cv::Scalar(0, 230, 0) : cv::Scalar(255, 80, 0);
+      cv::polylines(img, p, true, c, std::max(2, img.cols / 320), cv::LINE_AA, 3);
+    }
+  return img;
+}
+
+void put_label(cv::Mat& img, const char* text) {
+  if (!*text) return;
+  int base = 0;
+  const double scale = img.cols / 420.0;
+  const cv::Size ts = cv::getTextSize(text, cv::FONT_HERSHEY_SIMPLEX, scale, 1, &base);
+  cv::rectangle(img, cv::Rect(0, 0, ts.width + 8, ts.height + base + 6), cv::Scalar(30, 30, 30), -1);
+  cv::putText(img, text, cv::Point(4, ts.height + 3), cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
+}
+
+// A picture at `width` px: one shot downscaled, or 2x2 tiles of width / 2 with their labels.
+cv::Mat compose(const Picture& p, int width, uint64_t seed_offset) {
+  const int per_row = p.shots.size() > 1 ? 2 : 1;
+  const int tw = width / per_row;
+  std::vector<cv::Mat> tiles;
+  for (const Shot& s : p.shots) {
+    cv::Mat img = render_shot(s, seed_offset), small;
+    const double f = static_cast<double>(tw) / img.cols;
+    cv::resize(img, small, cv::Size(), f, f, cv::INTER_AREA);
+    put_label(small, s.label);
+    tiles.push_back(small);
+  }
+  if (tiles.size() == 1) return tiles[0];
+  cv::Mat top, bottom, all;
+  cv::hconcat(tiles[0], tiles[1], top);
+  cv::hconcat(tiles[2], tiles[3], bottom);
+  cv::vconcat(top, bottom, all);
+  return all;
+}
+
+// Small files for the repository: a light blur and fewer colour levels until the PNG is under 60 KB.
+std::vector<uchar> small_png(cv::Mat img) {
+  cv::GaussianBlur(img, img, cv::Size(0, 0), 0.5);
+  std::vector<uchar> png;
+  for (int bits = 8; bits >= 3; --bits) {
+    cv::Mat q = img.clone();
+    if (bits < 8) {
+      const int mask = (0xFF << (8 - bits)) & 0xFF, half = 1 << (7 - bits);
+      for (auto p = q.begin<cv::Vec3b>(); p != q.end<cv::Vec3b>(); ++p)
+        for (int c = 0; c < 3; ++c) (*p)[c] = static_cast<uchar>(std::min(255, ((*p)[c] & mask) + half));
+    }
+    cv::imencode(".png", q, png, {cv::IMWRITE_PNG_COMPRESSION, 9});
+    if (png.size() <= 60000) break;
+  }
+  return png;
+}
+
+}  // namespace
+
+std::vector<std::string> preview_names() {
+  std::vector<std::string> n;
+  for (const Picture& p : all_pictures()) n.push_back(p.name);
+  return n;
+}
+
+int run_preview(const std::string& out, int size_px, uint64_t seed_offset, const std::string& only_name) {
+  namespace fs = std::filesystem;
+  const auto pictures = all_pictures();
+  bool found = only_name.empty();
+  for (const Picture& p : pictures) found = found || only_name == p.name;
+  if (!found) {
+    std::string valid;
+    for (const Picture& p : pictures) valid += std::string(valid.empty() ? "" : ", ") + p.name;
+    throw std::invalid_argument("--only: unknown preview '" + only_name + "'; valid: " + valid);
+  }
+  tune_process();
+  fs::create_directories(out);
+  for (const Picture& p : pictures) {
+    if (!only_name.empty() && only_name != p.name) continue;
+    // mosaics: 1.25 x the width so that each tile stays legible
+    const auto png = small_png(compose(p, p.shots.size() > 1 ? size_px * 5 / 4 : size_px, seed_offset));
+    const std::string path = (fs::path(out) / (std::string(p.name) + ".png")).string();
+    write_file_atomic(path, std::string(png.begin(), png.end()));
+    std::printf("%s  %zu bytes  %s\n", path.c_str(), png.size(), p.caption);
+  }
+  return 0;
+}
+
+}  // namespace aerolite::synth
