@@ -23,7 +23,7 @@ struct Shot {
   StillConfig cfg;
   uint64_t seed = 0;
   bool overlay = false;                              // draw the label polygons
-  std::function<bool(const World&)> want;            // retry other seeds until true (up to 64)
+  std::function<bool(const StillSample&)> want;      // retry other seeds until true (up to 64)
   std::function<void(Conditions&)> tweak;            // camera effects forced for the picture
 };
 
@@ -120,13 +120,21 @@ Picture marker_picture() {
   Shot shade = b;
   shade.label = "shadow band / debris";
   shade.seed = 214;
-  shade.want = [](const World& w) { return w.nests[0].marker_shadow || w.nests[0].debris > 0; };
+  shade.want = [](const StillSample& s) { return s.world->nests[0].marker_shadow || s.world->nests[0].debris > 0; };
   return {"family_marker", "Marker family: QR / ArUco / AprilTag-like, 15-70 % of the deck, shadow, debris, glare", {qr, aruco, tag, shade}};
 }
 
+// Share of the frame covered by House labels (previews that should show the roofs).
+double house_share(const StillSample& s) {
+  double a = 0;
+  for (const Instance& l : s.labels) a += l.cls == kHouse ? l.area : 0;
+  return a / (static_cast<double>(s.cam.K.width) * s.cam.K.height);
+}
+
 Picture house_picture() {
-  Shot b = shot("", 0, false, false, 3, "day", 22, 28, 221);
+  Shot b = shot("", 0, false, false, 1, "day", 12, 16, 221);
   b.cfg.scene = static_cast<int>(SceneType::Suburban);
+  b.want = [](const StillSample& s) { return house_share(s) > 0.3; };
   Shot flat = only(b, LookKey::Roof, static_cast<int>(RoofType::Flat));
   flat.label = "flat roofs, parapets";
   Shot gable = only(b, LookKey::Roof, static_cast<int>(RoofType::Gable));
@@ -139,9 +147,9 @@ Picture house_picture() {
   items.cfg.look.allowed[static_cast<int>(LookKey::Roof)] = 0b110u;
   items.label = "panels / windows on slopes";
   items.seed = 224;
-  items.want = [](const World& w) {
-    for (const SlopeItem& s : w.slope_items)
-      if (s.kind == SlopeKind::Panel) return true;
+  items.want = [](const StillSample& s) {
+    for (const SlopeItem& it : s.world->slope_items)
+      if (it.kind == SlopeKind::Panel) return house_share(s) > 0.3;
     return false;
   };
   return {"family_house", "House family: flat, gable and hip roofs, materials, colours, roof furniture", {flat, gable, hip, items}};
@@ -157,10 +165,10 @@ Picture ground_picture() {
   Shot water = only(b, LookKey::Ground, static_cast<int>(GroundKind::Water));
   water.label = "water";
   water.seed = 233;
-  water.want = [](const World& w) { return !w.water.empty(); };
+  water.want = [](const StillSample& s) { return !s.world->water.empty(); };
   Shot neg = only(shot("", 0, false, false, 0, "day", 12, 16, 234), LookKey::Ground, static_cast<int>(GroundKind::Gravel));
   neg.label = "gravel, decoy pads (no label)";
-  neg.want = [](const World& w) { return !w.pads.empty(); };
+  neg.want = [](const StillSample& s) { return !s.world->pads.empty(); };
   return {"family_ground", "Ground family: materials, water, hard negatives", {grass, snow, water, neg}};
 }
 
@@ -200,7 +208,7 @@ std::vector<Picture> all_pictures() {
 cv::Mat render_shot(const Shot& s, uint64_t seed_offset) {
   uint64_t seed = s.seed + seed_offset;
   StillSample smp = make_still(seed, s.plan, s.cfg);
-  for (int k = 1; s.want && !s.want(*smp.world) && k < 64; ++k) smp = make_still(seed = s.seed + seed_offset + 1000 * k, s.plan, s.cfg);
+  for (int k = 1; s.want && !s.want(smp) && k < 64; ++k) smp = make_still(seed = s.seed + seed_offset + 1000 * k, s.plan, s.cfg);
   if (s.tweak) s.tweak(smp.world->cond);
   Renderer ren;
   FrameEffects fx;

@@ -5,12 +5,14 @@
 
 #include "aerolite/synth/cli.h"
 #include "aerolite/synth/landing.h"
+#include "aerolite/synth/look.h"
 #include "aerolite/synth/qr.h"
 #include "aerolite/synth/still.h"
 #include "aerolite/synth/util.h"
 
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
 #include <algorithm>
@@ -787,3 +789,393 @@ TEST_CASE("still: dataset reads back through aerolite::load_coco with identical 
   }
 }
 #endif
+
+// ------------------------------------------------------------------------------------------------
+// Appearance families (issue 17)
+
+namespace {
+
+// The test's own projection of a world point with a library camera (R camera->world, pinhole).
+bool project_point(const Camera& cam, const Vec3& p, P2& uv) {
+  Cam c;
+  c.fx = cam.K.fx;
+  c.fy = cam.K.fy;
+  c.cx = cam.K.cx;
+  c.cy = cam.K.cy;
+  c.W = cam.K.width;
+  c.H = cam.K.height;
+  for (int i = 0; i < 9; ++i) c.R[i] = cam.pose.R(i / 3, i % 3);
+  c.C = {cam.pose.C[0], cam.pose.C[1], cam.pose.C[2]};
+  return c.project({p[0], p[1], p[2]}, uv.first, uv.second);
+}
+
+// Signed-area test: q inside (or within `tol` px of) the convex polygon p.
+bool inside_convex(const std::vector<P2>& p, P2 q, double tol) {
+  double sign = 0;
+  for (size_t i = 0; i < p.size(); ++i) {
+    const P2 a = p[i], b = p[(i + 1) % p.size()];
+    const double L = std::hypot(b.first - a.first, b.second - a.second);
+    if (L < 1e-12) continue;
+    const double cr = ((b.first - a.first) * (q.second - a.second) - (b.second - a.second) * (q.first - a.first)) / L;
+    if (sign == 0 && std::abs(cr) > tol) sign = cr > 0 ? 1 : -1;
+    if (sign != 0 && cr * sign < -tol) return false;
+  }
+  return true;
+}
+
+std::vector<P2> to_pairs(const Poly& p) {
+  std::vector<P2> o;
+  for (const Pt& q : p) o.push_back({q.x, q.y});
+  return o;
+}
+
+// The nest coordinates (along the length, along the width) of a world point.
+P2 nest_frame(const NestModel& n, const Vec3& p) {
+  const double dx = p[0] - n.center.x, dy = p[1] - n.center.y;
+  return {dx * std::cos(n.yaw) + dy * std::sin(n.yaw), -dx * std::sin(n.yaw) + dy * std::cos(n.yaw)};
+}
+
+StillConfig look_cfg(LookKey key, int value) {
+  StillConfig cfg;
+  cfg.width = 320;
+  cfg.height = 240;
+  cfg.lighting = "day";
+  cfg.rain = cfg.fog = cfg.blur = 0;
+  cfg.look.allowed[static_cast<int>(key)] = 1u << value;
+  return cfg;
+}
+
+bool is_nest_object(const Object& o) {
+  for (const Face& f : o.faces)
+    if (f.material == kMatNest || f.material == kMatQr) return true;
+  return false;
+}
+
+}  // namespace
+
+TEST_CASE("look: families and held-out values are parsed with clear errors", "[synth][look]") {
+  CHECK(parse_families("--families", "all") == 63u);
+  CHECK(parse_families("--families", "none") == 0u);
+  const unsigned nm = parse_families("--families", "nest,marker");
+  LookOptions o;
+  o.families = nm;
+  CHECK(o.on(Family::Nest));
+  CHECK(o.on(Family::Marker));
+  CHECK_FALSE(o.on(Family::Camera));
+  o.families = parse_families("--families", "-camera,-geometry");
+  CHECK(o.on(Family::House));
+  CHECK_FALSE(o.on(Family::Camera));
+  CHECK_FALSE(o.on(Family::Geometry));
+  CHECK(families_list(nm) == "nest,marker");
+  try {
+    parse_families("--families", "nest,lights");
+    FAIL("no error for an unknown family");
+  } catch (const std::invalid_argument& e) {
+    const std::string m = e.what();
+    CHECK(m.find("--families") != std::string::npos);
+    CHECK(m.find("'lights'") != std::string::npos);
+    CHECK(m.find("nest, marker, house, ground, camera, geometry") != std::string::npos);
+  }
+  const LookFilter pitched = parse_look_filter("--holdout", "roof=pitched");
+  CHECK(pitched.key == LookKey::Roof);
+  CHECK(pitched.mask == ((1u << static_cast<int>(RoofType::Gable)) | (1u << static_cast<int>(RoofType::Hip))));
+  CHECK(parse_look_filter("--holdout", "marker=aruco+apriltag").mask == 0b110u);
+  try {
+    parse_look_filter("--holdout", "nest=tent");
+    FAIL("no error for an unknown value");
+  } catch (const std::invalid_argument& e) {
+    const std::string m = e.what();
+    CHECK(m.find("--holdout") != std::string::npos);
+    CHECK(m.find("box, open, pad, hangar") != std::string::npos);
+  }
+  CHECK_THROWS_AS(parse_look_filter("--holdout", "roof"), std::invalid_argument);
+  CHECK_THROWS_AS(parse_look_filter("--holdout", "sky=blue"), std::invalid_argument);
+  // split looks: train never draws the held-out values, val only them; excluded values neither
+  const LookOptions base;
+  const LookFilter hangar = parse_look_filter("--holdout", "nest=hangar");
+  const LookFilter snow = parse_look_filter("--exclude", "ground=snow");
+  const LookOptions tr = split_look(base, {hangar}, {snow}, false), va = split_look(base, {hangar}, {snow}, true);
+  for (int d = 0; d < static_cast<int>(NestDesign::kCount); ++d) {
+    CHECK(tr.allows(LookKey::Nest, d) == (d != static_cast<int>(NestDesign::Hangar)));
+    CHECK(va.allows(LookKey::Nest, d) == (d == static_cast<int>(NestDesign::Hangar)));
+  }
+  CHECK_FALSE(tr.allows(LookKey::Ground, static_cast<int>(GroundKind::Snow)));
+  CHECK_FALSE(va.allows(LookKey::Ground, static_cast<int>(GroundKind::Snow)));
+  CHECK(va.allows(LookKey::Ground, static_cast<int>(GroundKind::Grass)));
+  LookOptions no_nest;
+  no_nest.families = parse_families("--families", "-nest");
+  CHECK_THROWS_AS(split_look(no_nest, {hangar}, {}, false), std::invalid_argument);
+  CHECK_THROWS_AS(split_look(base, {hangar}, {hangar}, true), std::invalid_argument);  // val left empty
+  Rng r(3);
+  for (int i = 0; i < 200; ++i) CHECK(va.pick(LookKey::Nest, {0.4, 0.2, 0.2, 0.2}, r) == static_cast<int>(NestDesign::Hangar));
+}
+
+TEST_CASE("markers: ArUco- and AprilTag-like grids have a dark border and a mixed interior", "[synth][qr]") {
+  for (int bits = 4; bits <= 6; ++bits) {
+    Rng r(bits);
+    const QrGrid a = make_aruco(bits, r);
+    REQUIRE(a.n == bits + 2);
+    int dark = 0;
+    for (int y = 0; y < a.n; ++y)
+      for (int x = 0; x < a.n; ++x) {
+        const bool border = y == 0 || x == 0 || y == a.n - 1 || x == a.n - 1;
+        if (border) CHECK(a.at(y, x));
+        else dark += a.at(y, x);
+      }
+    CHECK(4 * dark >= bits * bits);
+    CHECK(4 * dark <= 3 * bits * bits);
+  }
+  Rng r(9);
+  const QrGrid t = make_apriltag(r);
+  CHECK(t.n == 8);
+  for (int i = 0; i < 8; ++i) CHECK((t.at(0, i) && t.at(7, i) && t.at(i, 0) && t.at(i, 7)));
+  CHECK_THROWS_AS(make_aruco(3, r), std::invalid_argument);
+}
+
+// Every nest design with every marker kind: the marker (with its printed quiet zone) lies on the
+// deck, the QRcode box inside the Nest polygon, the Nest polygon is the hull of the projected box,
+// and rendering the nest changes the image only inside that polygon.
+TEST_CASE("nests: every design and marker gives labels consistent with the rendering", "[synth][look][truth]") {
+  StillPlanItem plan;
+  plan.nests = 1;
+  plan.qr = {true, false};
+  int checked = 0, shadowed = 0;
+  for (int d = 0; d < static_cast<int>(NestDesign::kCount); ++d)
+    for (int k = 0; k < static_cast<int>(MarkerKind::kCount); ++k)
+      for (int seed = 0; seed < 2; ++seed) {
+        StillConfig cfg = look_cfg(LookKey::Nest, d);
+        cfg.look.allowed[static_cast<int>(LookKey::Marker)] = 1u << k;
+        cfg.look.families &= ~(1u << static_cast<int>(Family::Camera));  // no defocus / rolling bands
+        cfg.altitude_min = 1.5 + seed;
+        cfg.altitude_max = 3 + 2 * seed;
+        plan.on_roof = seed == 1;
+        plan.houses = plan.on_roof ? 1 : 0;
+        INFO("design " << nest_design_name(static_cast<NestDesign>(d)) << ", marker " << marker_kind_name(static_cast<MarkerKind>(k))
+                       << ", seed " << seed);
+        StillSample s = make_still(1000 + 10 * d + k + 100 * seed, plan, cfg);
+        REQUIRE(s.world->nests.size() == 1);
+        const NestModel& n = s.world->nests[0];
+        CHECK(static_cast<int>(n.design) == d);
+        CHECK(static_cast<int>(n.marker) == k);
+        CHECK(n.length >= 0.6 - 1e-9);
+        CHECK(n.length <= 2.5 + 1e-9);
+        shadowed += n.marker_shadow;
+        // marker plate inside the deck, symbol 15-70 % of the deck's short side
+        const double m = n.qr_side / n.qr.n, plate = n.qr_side + 2 * n.quiet * m;
+        const Poly pc = rect_corners(n.qr_center, plate, plate, n.qr_yaw);
+        for (const Pt& p : pc) {
+          const P2 f = nest_frame(n, Vec3(p.x, p.y, 0));
+          CHECK(std::abs(f.first) <= 0.5 * n.deck_length() + 1e-9);
+          CHECK(std::abs(f.second) <= 0.5 * n.deck_width() + 1e-9);
+        }
+        CHECK(n.qr_side <= 0.70 * std::min(n.deck_length(), n.deck_width()) + 1e-9);
+        CHECK(n.qr_side >= 0.15 * std::min(n.deck_length(), n.deck_width()) * 0.5);  // clamped by the plate only
+        // labels
+        const Instance* nest = nullptr;
+        const Instance* qr = nullptr;
+        for (const Instance& l : s.labels) {
+          if (l.cls == kNest) nest = &l;
+          if (l.cls == kQr) qr = &l;
+        }
+        REQUIRE(nest != nullptr);
+        REQUIRE(qr != nullptr);
+        const auto np = to_pairs(nest->polygon);
+        for (const P2& q : to_pairs(qr->polygon)) CHECK(inside_convex(np, q, 0.02));
+        std::vector<P2> proj;
+        for (const Vec3& c : n.corners()) {
+          P2 uv;
+          REQUIRE(project_point(s.cam, c, uv));
+          proj.push_back(uv);
+        }
+        const auto expect = clip_to(hull(proj), s.cam.K.width, s.cam.K.height);
+        CHECK(area_of(np) == Approx(area_of(expect)).epsilon(1e-3).margin(0.5));
+        // rendering with the nest's faces darkened (same geometry, so the same per-pixel detail and
+        // exposure; no shadows, no glare): the image changes only inside the Nest polygon
+        World with = *s.world;
+        with.cond.shadow_strength = 0;
+        with.glares.clear();
+        World without = with;
+        int darkened = 0;
+        for (Object& o : without.objects)
+          if (is_nest_object(o))
+            for (Face& f : o.faces) {
+              f.color *= 0.4f;
+              f.shade *= 0.4f;
+              ++darkened;
+            }
+        REQUIRE(darkened > 0);
+        Renderer ren;
+        FrameEffects fx;
+        fx.seed = 5;
+        cv::Mat a, b, diff;
+        ren.render(with, s.cam, fx, a);
+        ren.render(without, s.cam, fx, b);
+        cv::absdiff(a, b, diff);
+        cv::Mat changed;
+        cv::cvtColor(diff, changed, cv::COLOR_BGR2GRAY);
+        changed = changed > 12;
+        cv::Mat inside = cv::Mat::zeros(a.size(), CV_8U);
+        std::vector<cv::Point> pts;
+        for (const P2& q : np) pts.emplace_back(cvRound(q.first), cvRound(q.second));
+        cv::fillConvexPoly(inside, pts, cv::Scalar(255));
+        cv::dilate(inside, inside, cv::Mat(), cv::Point(-1, -1), 3);  // optics blur (< 1 px sigma)
+        const double changed_in = cv::countNonZero(changed & inside), changed_out = cv::countNonZero(changed & ~inside);
+        CHECK(changed_out <= 0.002 * nest->area + 2);
+        CHECK(changed_in >= 0.5 * nest->area);  // the nest is drawn where its label is
+        ++checked;
+      }
+  CHECK(checked == 24);
+  CHECK(shadowed > 0);
+}
+
+// Every roof type: the House label is the hull of the projected roof planes, and the flush items
+// on pitched roofs (panels, windows, ridge tiles) lie inside it.
+TEST_CASE("houses: every roof type gives labels consistent with the roof geometry", "[synth][look][truth]") {
+  StillPlanItem plan;
+  plan.houses = 2;
+  int slope_items = 0;
+  for (int t = 0; t < 3; ++t)
+    for (int seed = 0; seed < 4; ++seed) {
+      StillConfig cfg = look_cfg(LookKey::Roof, t);
+      StillSample s = make_still(2000 + 10 * t + seed, plan, cfg);
+      INFO("roof type " << t << ", seed " << seed);
+      const World& w = *s.world;
+      int houses = 0;
+      for (const Instance& l : s.labels) {
+        if (l.cls != kHouse) continue;
+        ++houses;
+        const HouseModel& h = w.houses[static_cast<size_t>(l.ref)];
+        CHECK(static_cast<int>(h.roof) == t);
+        if (t != 0) CHECK(h.ridge_z > h.eave_z);
+        std::vector<P2> proj;
+        bool front = true;
+        for (const auto& f : h.roof_faces())
+          for (const Vec3& p : f) {
+            P2 uv;
+            front = front && project_point(s.cam, p, uv);
+            proj.push_back(uv);
+          }
+        if (!front) continue;
+        const auto lp = to_pairs(l.polygon);
+        CHECK(area_of(lp) == Approx(area_of(clip_to(hull(proj), s.cam.K.width, s.cam.K.height))).epsilon(1e-3).margin(0.5));
+        const auto full = hull(proj);
+        for (const SlopeItem& it : w.slope_items) {
+          if (it.house != l.ref) continue;
+          ++slope_items;
+          const auto planes = h.roof_faces();
+          const auto& p = planes[static_cast<size_t>(it.plane)];
+          const Vec3 top0 = p.size() > 3 ? p[3] : p[2];
+          for (double u : {it.u0, it.u1})
+            for (double v : {it.v0, it.v1}) {
+              const Vec3 a = p[0] + u * (p[1] - p[0]), b = top0 + u * (p[2] - top0);
+              P2 uv;
+              REQUIRE(project_point(s.cam, a + v * (b - a), uv));
+              CHECK(inside_convex(full, uv, 0.05));
+            }
+        }
+      }
+      CHECK(houses == 2);
+    }
+  CHECK(slope_items > 0);
+}
+
+// Hard negatives (decoy pads, white boxes) and ground materials never produce labels.
+TEST_CASE("ground: hard negatives never get labels", "[synth][look][truth]") {
+  StillPlanItem plan;  // no nest, no house
+  int decoys = 0, kinds = 0;
+  for (int g = 1; g < static_cast<int>(GroundKind::kCount); ++g)
+    for (int seed = 0; seed < 3; ++seed) {
+      StillConfig cfg = look_cfg(LookKey::Ground, g);
+      StillSample s = make_still(3000 + 10 * g + seed, plan, cfg);
+      const World& w = *s.world;
+      CHECK(static_cast<int>(w.ground_kind) == g);
+      kinds += static_cast<int>(w.ground_kind) == g;
+      CHECK(w.nests.empty());
+      decoys += static_cast<int>(w.pads.size());
+      CHECK(s.labels.empty());
+      if (g == static_cast<int>(GroundKind::Water)) CHECK(!w.water.empty());
+    }
+  CHECK(kinds == 21);
+  CHECK(decoys > 0);
+}
+
+TEST_CASE("holdout: train never shows the held-out value, val shows only it", "[synth][look][holdout]") {
+  auto run = [](const std::string& name, const std::string& filter) {
+    const fs::path out = temp_dir(name);
+    StillOptions o;
+    o.out = out.string();
+    o.train = 14;
+    o.val = 8;
+    o.cfg.width = 320;
+    o.cfg.height = 240;
+    o.quiet = true;
+    o.seed = 11;
+    o.holdout.push_back(parse_look_filter("--holdout", filter));
+    const auto summary = run_still(o);
+    CHECK(summary["holdout"][0] == filter);
+    return out;
+  };
+  {
+    const fs::path out = run("hold_roof", "roof=pitched");
+    int val_roofs = 0;
+    for (const std::string split : {"train", "val"}) {
+      const json j = read_json(out / "annotations" / ("instances_" + split + ".json"));
+      for (const json& im : j["images"])
+        for (const json& roof : im["synth"]["look"]["roofs"]) {
+          if (split == "train") CHECK(roof == "flat");
+          else CHECK(roof != "flat");
+          val_roofs += split == "val";
+        }
+      if (split == "val")
+        for (const json& im : j["images"]) CHECK(im["synth"]["nest_on"] != "roof");  // nests need a flat roof
+    }
+    CHECK(val_roofs > 0);
+  }
+  {
+    const fs::path out = run("hold_nest", "nest=hangar");
+    int val_nests = 0, train_nests = 0;
+    for (const std::string split : {"train", "val"}) {
+      const json j = read_json(out / "annotations" / ("instances_" + split + ".json"));
+      for (const json& im : j["images"]) {
+        const json& look = im["synth"]["look"];
+        if (!look.contains("nest")) continue;
+        if (split == "train") {
+          CHECK(look["nest"] != "hangar");
+          ++train_nests;
+        } else {
+          CHECK(look["nest"] == "hangar");
+          ++val_nests;
+        }
+      }
+    }
+    CHECK(train_nests > 0);
+    CHECK(val_nests > 0);
+  }
+}
+
+TEST_CASE("cli: bad family options are reported with their name and the valid values", "[synth][cli][look]") {
+  auto run = [](std::vector<std::string> args, std::string& err) {
+    std::stringstream es, os;
+    auto* eold = std::cerr.rdbuf(es.rdbuf());
+    auto* oold = std::cout.rdbuf(os.rdbuf());
+    args.insert(args.begin(), "aerolite-synth");
+    const int rc = cli_main(args);
+    std::cerr.rdbuf(eold);
+    std::cout.rdbuf(oold);
+    err = es.str();
+    return rc;
+  };
+  std::string err;
+  CHECK(run({"still", "--out", "/tmp/x", "--families", "nest,sky"}, err) == 2);
+  CHECK(err.find("--families: unknown family 'sky'") != std::string::npos);
+  CHECK(err.find("geometry") != std::string::npos);
+  CHECK(run({"still", "--out", "/tmp/x", "--holdout", "roof=round"}, err) == 2);
+  CHECK(err.find("--holdout") != std::string::npos);
+  CHECK(err.find("pitched") != std::string::npos);
+  CHECK(run({"still", "--out", "/tmp/x", "--families", "-house", "--holdout", "roof=flat"}, err) == 2);
+  CHECK(err.find("'house' family") != std::string::npos);
+  CHECK(run({"landing", "--out", "/tmp/x", "--families", "bogus"}, err) == 2);
+  CHECK(err.find("--families") != std::string::npos);
+  CHECK(run({"preview", "--out", "/tmp/x", "--only", "family_sky"}, err) == 2);
+  CHECK(err.find("family_nest") != std::string::npos);
+}
