@@ -1,0 +1,91 @@
+#!/usr/bin/env bash
+# Held-out-family protocol (issue 17): how much of its accuracy a model trained on aerolite-synth
+# keeps on a look it has never seen.
+#   scripts/sim2real.sh --holdout KEY=VALUE [--train N] [--val N] [--frame PX] [--seed N] [--out DIR]
+#                       [--cfg MODEL.json] [aerolite-train options, e.g. --epochs 30 --imgsz 320 --batch 8]
+#   KEY=VALUE as aerolite-synth --holdout: roof=pitched, nest=hangar, marker=aruco+apriltag, ground=snow...
+# 1. OUT/heldout: aerolite-synth still --holdout KEY=VALUE (train split without the value, val split
+#    with only it);
+# 2. OUT/infamily: aerolite-synth still --exclude KEY=VALUE --train 0 (a val split of the training look,
+#    another seed);
+# 3. trains on OUT/heldout's train split (model selection on the in-family val split, so the held-out
+#    one is never looked at), validates the best weights on both val splits with aerolite-val;
+# 4. prints mAP50 and mIoU on both and the share kept (held-out / in-family), also in OUT/sim2real.json.
+# Defaults: 2000 train / 400 val images, frames of --imgsz px (default 320), 30 epochs. A run or a
+# dataset that exists already is reused.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+HOLDOUT="" NTRAIN=2000 NVAL=400 FRAME="" SEED=1 OUT="" CFG="models/aerolite-mdnet.json" BUILD="${BUILD_DIR:-build}"
+IMGSZ=320 EPOCHS=30
+EXTRA=()
+while (($#)); do
+  case "$1" in
+    --holdout) HOLDOUT="$2"; shift 2 ;;
+    --train) NTRAIN="$2"; shift 2 ;;
+    --val) NVAL="$2"; shift 2 ;;
+    --frame) FRAME="$2"; shift 2 ;;
+    --seed) SEED="$2"; shift 2 ;;
+    --out) OUT="$2"; shift 2 ;;
+    --cfg) CFG="$2"; shift 2 ;;
+    --imgsz) IMGSZ="$2"; shift 2 ;;
+    --epochs) EPOCHS="$2"; shift 2 ;;
+    -h|--help) sed -n 2,17p "$0"; exit 0 ;;
+    *) EXTRA+=("$1"); shift ;;
+  esac
+done
+[[ -n "$HOLDOUT" ]] || { echo "sim2real.sh: --holdout KEY=VALUE is required (e.g. roof=pitched)" >&2; exit 2; }
+FRAME="${FRAME:-$IMGSZ}"
+OUT="${OUT:-runs/sim2real/${HOLDOUT//[=+]/_}}"
+SYNTH="$BUILD/data/synth/aerolite-synth" TRAIN="$BUILD/train/aerolite-train" VAL="$BUILD/train/aerolite-val"
+for t in "$SYNTH" "$TRAIN" "$VAL"; do
+  [[ -x "$t" ]] || { echo "sim2real.sh: $t not built (cmake --build $BUILD --target aerolite-synth aerolite-train aerolite-val)" >&2; exit 2; }
+done
+mkdir -p "$OUT"
+
+# $1 directory, then aerolite-synth still options; skipped when the annotations exist already.
+generate() {
+  local dir="$1"; shift
+  if [[ -f "$dir/annotations/instances_val.json" && -f "$dir/annotations/instances_train.json" ]]; then
+    echo "== $dir: generated already"; return
+  fi
+  echo "== generating $dir"
+  "$SYNTH" still --out "$dir" --imgsz "$FRAME" --quiet "$@" > "$dir.summary.json"
+}
+generate "$OUT/heldout" --holdout "$HOLDOUT" --train "$NTRAIN" --val "$NVAL" --seed "$SEED"
+generate "$OUT/infamily" --exclude "$HOLDOUT" --train 0 --val "$NVAL" --seed "$((SEED + 1000))"
+
+# paths relative to the JSON file (aerolite-train's rule)
+cat > "$OUT/data.json" <<EOF
+{"train": {"annotations": "heldout/annotations/instances_train.json", "images": "heldout/images/train"},
+ "val": {"annotations": "infamily/annotations/instances_val.json", "images": "infamily/images/val"}}
+EOF
+RUN="$OUT/train"
+if [[ -f "$RUN/weights/best.safetensors" && -f "$RUN/results.json" ]]; then
+  echo "== $RUN: trained already"
+else
+  echo "== training $RUN"
+  "$TRAIN" --data "$OUT/data.json" --cfg "$CFG" --imgsz "$IMGSZ" --epochs "$EPOCHS" --out "$RUN" --no-progress "${EXTRA[@]}"
+fi
+
+for split in infamily heldout; do
+  echo "== validating on the $split val split"
+  "$VAL" --weights "$RUN/weights/best.safetensors" --coco "$OUT/$split/annotations/instances_val.json" \
+    --images "$OUT/$split/images/val" --imgsz "$IMGSZ" --out "$OUT/val_$split"
+done
+
+python3 - "$OUT" "$HOLDOUT" <<'PY'
+import json, sys
+out, holdout = sys.argv[1], sys.argv[2]
+m = {s: json.load(open(f"{out}/val_{s}/metrics.json")) for s in ("infamily", "heldout")}
+def kept(key):
+    a, b = m["infamily"][key], m["heldout"][key]
+    return b / a if a > 0 else float("nan")
+res = {"holdout": holdout,
+       "infamily": {"mAP50": m["infamily"]["mAP50"], "mIoU": m["infamily"]["mIoU"], "images": m["infamily"]["images"]},
+       "heldout": {"mAP50": m["heldout"]["mAP50"], "mIoU": m["heldout"]["mIoU"], "images": m["heldout"]["images"]},
+       "kept": {"mAP50": kept("mAP50"), "mIoU": kept("mIoU")}}
+json.dump(res, open(f"{out}/sim2real.json", "w"), indent=1)
+print(f"sim2real {holdout}:  in-family mAP50 {res['infamily']['mAP50']:.3f} mIoU {res['infamily']['mIoU']:.3f}  |  "
+      f"held-out mAP50 {res['heldout']['mAP50']:.3f} mIoU {res['heldout']['mIoU']:.3f}  |  "
+      f"kept mAP50 {100 * res['kept']['mAP50']:.1f} %  mIoU {100 * res['kept']['mIoU']:.1f} %")
+PY
