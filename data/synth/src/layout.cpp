@@ -11,6 +11,19 @@ namespace {
 const std::vector<double> kGroundWeights = {0.4, 0.1, 0.1, 0.08, 0.08, 0.1, 0.07, 0.07};
 // Pitched roofs: chances of a solar array / a roof window per long roof plane, and of ridge tiles.
 constexpr double kPSlopePanel = 0.3, kPSlopeWindow = 0.3, kPRidgeCap = 0.6;
+
+// White box distractors (hard negatives): sizes and the darkest white.
+struct WhiteBoxSpec {
+  double len_lo, len_hi, h_lo, h_hi, gray_lo;
+};
+// Square-ish or elongated, never 1:2 like a nest; a lid seam on some.
+void white_box(BoxModel& b, Rng& r, const WhiteBoxSpec& s) {
+  b.length = r.uniform(s.len_lo, s.len_hi);
+  b.width = b.length * (r.chance(0.6) ? r.uniform(0.75, 1.0) : r.uniform(0.25, 0.38));
+  b.height = r.uniform(s.h_lo, s.h_hi);
+  b.top_color = gray(r.uniform(s.gray_lo, 245));
+  b.decoration = r.chance(0.3) ? 3 : 0;
+}
 }  // namespace
 
 WorldBuilder::WorldBuilder(uint64_t seed, SceneType type, const Conditions& cond, const LookOptions& look)
@@ -389,12 +402,8 @@ void WorldBuilder::add_roof_items(size_t hi, const PopulateOptions& opt) {
       } else if (type == 2) {  // skylight
         b.length = r.uniform(0.9, 2.5); b.width = b.length * r.uniform(0.5, 1.0); b.height = r.uniform(0.12, 0.3);
         b.top_color = bgr(r.uniform(120, 150), r.uniform(115, 135), r.uniform(100, 120)); b.material = kMatPanel;
-      } else {  // white box distractor: square-ish or elongated (never 1:2 like a nest)
-        b.length = r.uniform(0.7, 1.8);
-        b.width = b.length * (r.chance(0.6) ? r.uniform(0.75, 1.0) : r.uniform(0.25, 0.38));
-        b.height = r.uniform(0.4, 1.2);
-        b.top_color = gray(r.uniform(215, 245));
-        b.decoration = r.chance(0.3) ? 3 : 0;
+      } else {
+        white_box(b, r, {0.7, 1.8, 0.4, 1.2, 215});
       }
       b.side_color = b.top_color * 0.92f;
       const Poly fp = rect_corners(c, b.length, b.width, yaw);
@@ -552,11 +561,7 @@ void WorldBuilder::add_ground_items(const PopulateOptions& opt, const Poly& area
         b.top_color = vary(cc[r.integer(0, 4)], r, 0.06);
         b.decoration = 2;
       } else {
-        b.length = r.uniform(0.8, 2.6);
-        b.width = b.length * (r.chance(0.6) ? r.uniform(0.75, 1.0) : r.uniform(0.25, 0.38));
-        b.height = r.uniform(0.5, 1.6);
-        b.top_color = gray(r.uniform(210, 245));
-        b.decoration = r.chance(0.3) ? 3 : 0;
+        white_box(b, r, {0.8, 2.6, 0.5, 1.6, 210});
       }
       b.side_color = b.top_color * 0.93f;
       const Poly fp = rect_corners(b.center, b.length, b.width, b.yaw);

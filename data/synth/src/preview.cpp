@@ -51,6 +51,13 @@ Shot shot(const char* label, int nests, bool qr, bool roof, int houses, const ch
   return s;
 }
 
+// A variant of a shot: its tile label and seed.
+Shot named(Shot s, const char* label, uint64_t seed) {
+  s.label = label;
+  s.seed = seed;
+  return s;
+}
+
 // Restricts a key of the shot's look to one value.
 Shot only(Shot s, LookKey key, int value) {
   s.cfg.look.allowed[static_cast<int>(key)] = 1u << value;
@@ -90,38 +97,25 @@ std::vector<Picture> condition_pictures() {
 }
 
 Picture nest_picture() {
-  const Shot b = shot("", 1, true, false, 0, "day", 2.6, 3.2, 201);
-  Shot box = only(only(b, LookKey::Nest, static_cast<int>(NestDesign::Box)), LookKey::Color, static_cast<int>(NestColor::Yellow));
-  box.label = "closed box, yellow";
-  Shot open = only(b, LookKey::Nest, static_cast<int>(NestDesign::Open));
-  open.label = "open lid";
-  open.seed = 202;
-  Shot pad = only(only(b, LookKey::Nest, static_cast<int>(NestDesign::Pad)), LookKey::Color, static_cast<int>(NestColor::Black));
-  pad.label = "pad on a base, black";
-  pad.seed = 203;
-  Shot hangar = only(only(b, LookKey::Nest, static_cast<int>(NestDesign::Hangar)), LookKey::Color, static_cast<int>(NestColor::Grey));
-  hangar.label = "hangar, grey";
-  hangar.seed = 204;
+  const Shot b = shot("", 1, true, false, 0, "day", 2.6, 3.2, 0);
+  auto nest = [&](NestDesign d, NestColor c) { return only(only(b, LookKey::Nest, static_cast<int>(d)), LookKey::Color, static_cast<int>(c)); };
+  Shot hangar = named(nest(NestDesign::Hangar, NestColor::Grey), "hangar, grey", 204);
   hangar.cfg.altitude_min = 3.0;
   hangar.cfg.altitude_max = 3.4;
-  return {"family_nest", "Nest family: designs, colours, sizes, weathering", {box, open, pad, hangar}};
+  return {"family_nest", "Nest family: designs, colours, sizes, weathering",
+          {named(nest(NestDesign::Box, NestColor::Yellow), "closed box, yellow", 201),
+           named(only(b, LookKey::Nest, static_cast<int>(NestDesign::Open)), "open lid", 202),
+           named(nest(NestDesign::Pad, NestColor::Black), "pad on a base, black", 203), hangar}};
 }
 
 Picture marker_picture() {
-  const Shot b = only(only(shot("", 1, true, false, 0, "day", 1.3, 1.8, 211), LookKey::Nest, 0), LookKey::Color, 0);
-  Shot qr = only(b, LookKey::Marker, static_cast<int>(MarkerKind::Qr));
-  qr.label = "QR code";
-  Shot aruco = only(b, LookKey::Marker, static_cast<int>(MarkerKind::Aruco));
-  aruco.label = "ArUco-like";
-  aruco.seed = 212;
-  Shot tag = only(b, LookKey::Marker, static_cast<int>(MarkerKind::AprilTag));
-  tag.label = "AprilTag-like";
-  tag.seed = 213;
-  Shot shade = b;
-  shade.label = "shadow band / debris";
-  shade.seed = 214;
+  const Shot b = only(only(shot("", 1, true, false, 0, "day", 1.3, 1.8, 0), LookKey::Nest, 0), LookKey::Color, 0);
+  auto marker = [&](MarkerKind k) { return only(b, LookKey::Marker, static_cast<int>(k)); };
+  Shot shade = named(b, "shadow band / debris", 214);
   shade.want = [](const StillSample& s) { return s.world->nests[0].marker_shadow || s.world->nests[0].debris > 0; };
-  return {"family_marker", "Marker family: QR / ArUco / AprilTag-like, 15-70 % of the deck, shadow, debris, glare", {qr, aruco, tag, shade}};
+  return {"family_marker", "Marker family: QR / ArUco / AprilTag-like, 15-70 % of the deck, shadow, debris, glare",
+          {named(marker(MarkerKind::Qr), "QR code", 211), named(marker(MarkerKind::Aruco), "ArUco-like", 212),
+           named(marker(MarkerKind::AprilTag), "AprilTag-like", 213), shade}};
 }
 
 // Share of the frame covered by House labels (previews that should show the roofs).
@@ -132,44 +126,31 @@ double house_share(const StillSample& s) {
 }
 
 Picture house_picture() {
-  Shot b = shot("", 0, false, false, 1, "day", 12, 16, 221);
+  Shot b = shot("", 0, false, false, 1, "day", 12, 16, 0);
   b.cfg.scene = static_cast<int>(SceneType::Suburban);
   b.want = [](const StillSample& s) { return house_share(s) > 0.3; };
-  Shot flat = only(b, LookKey::Roof, static_cast<int>(RoofType::Flat));
-  flat.label = "flat roofs, parapets";
-  Shot gable = only(b, LookKey::Roof, static_cast<int>(RoofType::Gable));
-  gable.label = "gable roofs";
-  gable.seed = 222;
-  Shot hip = only(b, LookKey::Roof, static_cast<int>(RoofType::Hip));
-  hip.label = "hip roofs";
-  hip.seed = 223;
-  Shot items = b;
+  auto roof = [&](RoofType t) { return only(b, LookKey::Roof, static_cast<int>(t)); };
+  Shot items = named(b, "panels / windows on slopes", 224);
   items.cfg.look.allowed[static_cast<int>(LookKey::Roof)] = 0b110u;
-  items.label = "panels / windows on slopes";
-  items.seed = 224;
   items.want = [](const StillSample& s) {
     for (const SlopeItem& it : s.world->slope_items)
       if (it.kind == SlopeKind::Panel) return house_share(s) > 0.3;
     return false;
   };
-  return {"family_house", "House family: flat, gable and hip roofs, materials, colours, roof furniture", {flat, gable, hip, items}};
+  return {"family_house", "House family: flat, gable and hip roofs, materials, colours, roof furniture",
+          {named(roof(RoofType::Flat), "flat roofs, parapets", 221), named(roof(RoofType::Gable), "gable roofs", 222),
+           named(roof(RoofType::Hip), "hip roofs", 223), items}};
 }
 
 Picture ground_picture() {
-  const Shot b = shot("", 1, false, false, 1, "day", 14, 18, 231);
-  Shot grass = only(b, LookKey::Ground, static_cast<int>(GroundKind::Grass));
-  grass.label = "grass";
-  Shot snow = only(b, LookKey::Ground, static_cast<int>(GroundKind::Snow));
-  snow.label = "snow";
-  snow.seed = 232;
-  Shot water = only(b, LookKey::Ground, static_cast<int>(GroundKind::Water));
-  water.label = "water";
-  water.seed = 233;
+  const Shot b = shot("", 1, false, false, 1, "day", 14, 18, 0);
+  auto ground = [&](const Shot& s, GroundKind g) { return only(s, LookKey::Ground, static_cast<int>(g)); };
+  Shot water = named(ground(b, GroundKind::Water), "water", 233);
   water.want = [](const StillSample& s) { return !s.world->water.empty(); };
-  Shot neg = only(shot("", 0, false, false, 0, "day", 12, 16, 234), LookKey::Ground, static_cast<int>(GroundKind::Gravel));
-  neg.label = "gravel, decoy pads (no label)";
+  Shot neg = named(ground(shot("", 0, false, false, 0, "day", 12, 16, 0), GroundKind::Gravel), "gravel, decoy pads (no label)", 234);
   neg.want = [](const StillSample& s) { return !s.world->pads.empty(); };
-  return {"family_ground", "Ground family: materials, water, hard negatives", {grass, snow, water, neg}};
+  return {"family_ground", "Ground family: materials, water, hard negatives",
+          {named(ground(b, GroundKind::Grass), "grass", 231), named(ground(b, GroundKind::Snow), "snow", 232), water, neg}};
 }
 
 Picture camera_picture() {

@@ -219,6 +219,32 @@ void check_polygon_matches(const json& inst, const std::vector<P2>& expected, do
   }
 }
 
+// A small quiet still dataset of 320x240 frames.
+StillOptions small_still(const fs::path& out, int train, int val, uint64_t seed) {
+  StillOptions o;
+  o.out = out.string();
+  o.train = train;
+  o.val = val;
+  o.cfg.width = 320;
+  o.cfg.height = 240;
+  o.quiet = true;
+  o.seed = seed;
+  return o;
+}
+
+// Runs the CLI with stdout / stderr captured; returns the exit code, stderr in `err`.
+int run_cli(std::vector<std::string> args, std::string& err) {
+  std::stringstream es, os;
+  auto* eold = std::cerr.rdbuf(es.rdbuf());
+  auto* oold = std::cout.rdbuf(os.rdbuf());
+  args.insert(args.begin(), "aerolite-synth");
+  const int rc = cli_main(args);
+  std::cerr.rdbuf(eold);
+  std::cout.rdbuf(oold);
+  err = es.str();
+  return rc;
+}
+
 }  // namespace
 
 // ------------------------------------------------------------------------------------------------
@@ -442,15 +468,8 @@ TEST_CASE("still: COCO output is valid and matches the plan", "[synth][still]") 
 TEST_CASE("still: same seed gives identical files for any number of workers", "[synth][still][determinism]") {
   auto gen = [](const std::string& name, int workers) {
     const fs::path out = temp_dir(name);
-    StillOptions o;
-    o.out = out.string();
-    o.train = 5;
-    o.val = 2;
-    o.cfg.width = 320;
-    o.cfg.height = 240;
+    StillOptions o = small_still(out, 5, 2, 77);
     o.workers = workers;
-    o.quiet = true;
-    o.seed = 77;
     run_still(o);
     return out;
   };
@@ -698,17 +717,7 @@ TEST_CASE("render: conditions change the image as expected", "[synth][render]") 
 }
 
 TEST_CASE("cli: bad options are reported with their name", "[synth][cli]") {
-  auto run = [](std::vector<std::string> args, std::string& err) {
-    std::stringstream es, os;
-    auto* eold = std::cerr.rdbuf(es.rdbuf());
-    auto* oold = std::cout.rdbuf(os.rdbuf());
-    args.insert(args.begin(), "aerolite-synth");
-    const int rc = cli_main(args);
-    std::cerr.rdbuf(eold);
-    std::cout.rdbuf(oold);
-    err = es.str();
-    return rc;
-  };
+  const auto run = run_cli;
   std::string err;
   CHECK(run({"still", "--out", "/tmp/x", "--train", "abc"}, err) == 2);
   CHECK(err.find("--train") != std::string::npos);
@@ -1102,14 +1111,7 @@ TEST_CASE("ground: hard negatives never get labels", "[synth][look][truth]") {
 TEST_CASE("holdout: train never shows the held-out value, val shows only it", "[synth][look][holdout]") {
   auto run = [](const std::string& name, const std::string& filter) {
     const fs::path out = temp_dir(name);
-    StillOptions o;
-    o.out = out.string();
-    o.train = 14;
-    o.val = 8;
-    o.cfg.width = 320;
-    o.cfg.height = 240;
-    o.quiet = true;
-    o.seed = 11;
+    StillOptions o = small_still(out, 14, 8, 11);
     o.holdout.push_back(parse_look_filter("--holdout", filter));
     const auto summary = run_still(o);
     CHECK(summary["holdout"][0] == filter);
@@ -1154,28 +1156,21 @@ TEST_CASE("holdout: train never shows the held-out value, val shows only it", "[
 }
 
 TEST_CASE("cli: bad family options are reported with their name and the valid values", "[synth][cli][look]") {
-  auto run = [](std::vector<std::string> args, std::string& err) {
-    std::stringstream es, os;
-    auto* eold = std::cerr.rdbuf(es.rdbuf());
-    auto* oold = std::cout.rdbuf(os.rdbuf());
-    args.insert(args.begin(), "aerolite-synth");
-    const int rc = cli_main(args);
-    std::cerr.rdbuf(eold);
-    std::cout.rdbuf(oold);
-    err = es.str();
-    return rc;
+  struct Case {
+    std::vector<std::string> args;
+    std::vector<std::string> message;  // parts the error must contain
   };
-  std::string err;
-  CHECK(run({"still", "--out", "/tmp/x", "--families", "nest,sky"}, err) == 2);
-  CHECK(err.find("--families: unknown family 'sky'") != std::string::npos);
-  CHECK(err.find("geometry") != std::string::npos);
-  CHECK(run({"still", "--out", "/tmp/x", "--holdout", "roof=round"}, err) == 2);
-  CHECK(err.find("--holdout") != std::string::npos);
-  CHECK(err.find("pitched") != std::string::npos);
-  CHECK(run({"still", "--out", "/tmp/x", "--families", "-house", "--holdout", "roof=flat"}, err) == 2);
-  CHECK(err.find("'house' family") != std::string::npos);
-  CHECK(run({"landing", "--out", "/tmp/x", "--families", "bogus"}, err) == 2);
-  CHECK(err.find("--families") != std::string::npos);
-  CHECK(run({"preview", "--out", "/tmp/x", "--only", "family_sky"}, err) == 2);
-  CHECK(err.find("family_nest") != std::string::npos);
+  const Case cases[] = {
+      {{"still", "--out", "/tmp/x", "--families", "nest,sky"}, {"--families: unknown family 'sky'", "geometry"}},
+      {{"still", "--out", "/tmp/x", "--holdout", "roof=round"}, {"--holdout", "pitched"}},
+      {{"still", "--out", "/tmp/x", "--families", "-house", "--holdout", "roof=flat"}, {"'house' family"}},
+      {{"landing", "--out", "/tmp/x", "--families", "bogus"}, {"--families"}},
+      {{"preview", "--out", "/tmp/x", "--only", "family_sky"}, {"family_nest"}},
+  };
+  for (const Case& c : cases) {
+    std::string err;
+    INFO(c.args[3] << " " << c.args[4]);
+    CHECK(run_cli(c.args, err) == 2);
+    for (const std::string& m : c.message) CHECK(err.find(m) != std::string::npos);
+  }
 }
