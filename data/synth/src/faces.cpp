@@ -46,13 +46,40 @@ void add_slope_item(Object& o, const SlopeItem& it, const HouseModel& h, const F
   }
 }
 
-}  // namespace
+// Turns the models of a world into objects of faces, in painter's order, with their shadows.
+class FaceBuilder {
+ public:
+  FaceBuilder(World& w, Rng& r, double detail_mpp) : w(w), r(r), detail_mpp(detail_mpp), roof_shadow_obj(w.houses.size(), -1) {
+    setup_factory(w.cond);
+    ground_shadows.sort_z = 0.0005;
+  }
+  void ground(double x0, double y0, double x1, double y1, double ground_mpp);
+  void houses();
+  void nests();
+  void boxes();
+  void tanks();
+  void panels();
+  void cars();
+  void trees();
+  void finish();
 
-std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, double y1, double ground_mpp, double detail_mpp) {
-  World& w = *w_;
-  Rng& r = rng_;
-  const Conditions& c = w.cond;
+ private:
+  void setup_factory(const Conditions& c);
+  // Where the shadow of something standing at height base_z at `at` falls: the ground, or the
+  // shadow object of the flat roof it stands on (with that house, to clip to the roof).
+  std::pair<Object*, const HouseModel*> shadow_target(double base_z, Pt at);
+  void cast(double base_z, Pt at, const Poly& base, const std::vector<Vec3>& top);
+
+  World& w;
+  Rng& r;
+  double detail_mpp;
   FaceFactory F;
+  Object ground_shadows;
+  std::vector<Object> objs;
+  std::vector<int> roof_shadow_obj;  // per house: index of its roof shadow object in objs, or -1
+};
+
+void FaceBuilder::setup_factory(const Conditions& c) {
   F.sun = Vec3(std::cos(c.sun_elevation) * std::cos(c.sun_azimuth), std::cos(c.sun_elevation) * std::sin(c.sun_azimuth),
                std::sin(c.sun_elevation));
   switch (c.lighting) {
@@ -64,7 +91,9 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
   F.dif = 1.0 - F.amb;
   F.shadow_strength = c.shadow_strength;
   F.shadows = c.shadow_strength > 0.01;
+}
 
+void FaceBuilder::ground(double x0, double y0, double x1, double y1, double ground_mpp) {
   // Ground texture.
   double mpp = ground_mpp;
   int tw = round16((x1 - x0) / mpp), th = round16((y1 - y0) / mpp);
@@ -76,13 +105,9 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
   w.gx0 = x0;
   w.gy1 = y1;
   w.ground = make_texture(render_ground_texture(w, x0, y1, mpp, cv::Size(tw, th), r), mpp);
+}
 
-  Object ground_shadows;
-  ground_shadows.sort_z = 0.0005;
-  std::vector<Object> objs;
-
-  // Houses.
-  std::vector<int> roof_shadow_obj(w.houses.size(), -1);
+void FaceBuilder::houses() {
   for (size_t hi = 0; hi < w.houses.size(); ++hi) {
     const HouseModel& h = w.houses[hi];
     Object o;
@@ -165,33 +190,39 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
       objs.push_back(std::move(rs));
     }
   }
-  auto shadow_target = [&](double base_z, Pt at) -> std::pair<Object*, const HouseModel*> {
-    if (base_z < 0.01) return {&ground_shadows, nullptr};
-    for (size_t hi = 0; hi < w.houses.size(); ++hi) {
-      const HouseModel& h = w.houses[hi];
-      if (roof_shadow_obj[hi] >= 0 && std::abs(h.eave_z - base_z) < 1e-6 && point_in_polygon(h.footprint(), at))
-        return {&objs[roof_shadow_obj[hi]], &h};
-    }
-    return {nullptr, nullptr};
-  };
-  auto cast = [&](double base_z, Pt at, const Poly& base, const std::vector<Vec3>& top) {
-    auto [obj, house] = shadow_target(base_z, at);
-    if (!obj) return;
-    if (house) {
-      const Poly in = rect_corners(house->center, house->length - 2 * house->parapet_w, house->width - 2 * house->parapet_w, house->yaw);
-      F.shadow(*obj, base, top, base_z, &in);
-    } else {
-      F.shadow(*obj, base, top, base_z);
-    }
-  };
+}
 
+std::pair<Object*, const HouseModel*> FaceBuilder::shadow_target(double base_z, Pt at) {
+  if (base_z < 0.01) return {&ground_shadows, nullptr};
+  for (size_t hi = 0; hi < w.houses.size(); ++hi) {
+    const HouseModel& h = w.houses[hi];
+    if (roof_shadow_obj[hi] >= 0 && std::abs(h.eave_z - base_z) < 1e-6 && point_in_polygon(h.footprint(), at))
+      return {&objs[roof_shadow_obj[hi]], &h};
+  }
+  return {nullptr, nullptr};
+}
+
+void FaceBuilder::cast(double base_z, Pt at, const Poly& base, const std::vector<Vec3>& top) {
+  auto [obj, house] = shadow_target(base_z, at);
+  if (!obj) return;
+  if (house) {
+    const Poly in = rect_corners(house->center, house->length - 2 * house->parapet_w, house->width - 2 * house->parapet_w, house->yaw);
+    F.shadow(*obj, base, top, base_z, &in);
+  } else {
+    F.shadow(*obj, base, top, base_z);
+  }
+}
+
+void FaceBuilder::nests() {
   // Nests.
   for (const NestModel& n : w.nests) {
     add_nest_faces(n, F, w, r, objs);
     const auto cr = n.corners();
     cast(n.base_z, n.center, rect_corners(n.center, n.length, n.width, n.yaw), {cr[4], cr[5], cr[6], cr[7]});
   }
+}
 
+void FaceBuilder::boxes() {
   // Boxes.
   for (const BoxModel& b : w.boxes) {
     Object o;
@@ -228,7 +259,9 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
     objs.push_back(std::move(o));
     cast(b.base_z, b.center, fp, top);
   }
+}
 
+void FaceBuilder::tanks() {
   // Tanks.
   for (const TankModel& t : w.tanks) {
     Object o;
@@ -245,7 +278,9 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
     objs.push_back(std::move(o));
     cast(t.base_z, t.center, rim, top);
   }
+}
 
+void FaceBuilder::panels() {
   // Solar panels.
   if (!w.panels.empty()) {
     w.textures.push_back(make_texture(render_panel_texture(r), 0.01, 4));
@@ -279,7 +314,9 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
       }
     }
   }
+}
 
+void FaceBuilder::cars() {
   // Cars.
   for (const CarModel& car : w.cars) {
     Object o;
@@ -318,7 +355,9 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
     F.shadow(ground_shadows, body, st, 0);
     (void)ay;
   }
+}
 
+void FaceBuilder::trees() {
   // Trees: a dark crown with many small leaf clumps on top, lit from the sun side.
   for (const TreeModel& t : w.trees) {
     Object o;
@@ -367,7 +406,9 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
     objs.push_back(std::move(o));
     F.shadow(ground_shadows, Poly{}, shadow_pts, 0);
   }
+}
 
+void FaceBuilder::finish() {
   ground_shadows.update_bounds();
   for (Object& o : objs) o.update_bounds();
   w.objects.clear();
@@ -375,6 +416,21 @@ std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, doub
   for (Object& o : objs)
     if (!o.faces.empty()) w.objects.push_back(std::move(o));
   std::stable_sort(w.objects.begin(), w.objects.end(), [](const Object& a, const Object& b) { return a.sort_z < b.sort_z; });
+}
+
+}  // namespace
+
+std::unique_ptr<World> WorldBuilder::build(double x0, double y0, double x1, double y1, double ground_mpp, double detail_mpp) {
+  FaceBuilder b(*w_, rng_, detail_mpp);
+  b.ground(x0, y0, x1, y1, ground_mpp);
+  b.houses();
+  b.nests();
+  b.boxes();
+  b.tanks();
+  b.panels();
+  b.cars();
+  b.trees();
+  b.finish();
   return std::move(w_);
 }
 
