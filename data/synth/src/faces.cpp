@@ -65,6 +65,8 @@ class FaceBuilder {
 
  private:
   void setup_factory(const Conditions& c);
+  void flat_house(Object& o, const HouseModel& h, int tex, double rmpp);
+  void pitched_house(Object& o, size_t hi, int tex, double rmpp);
   // Where the shadow of something standing at height base_z at `at` falls: the ground, or the
   // shadow object of the flat roof it stands on (with that house, to clip to the roof).
   std::pair<Object*, const HouseModel*> shadow_target(double base_z, Pt at);
@@ -112,75 +114,14 @@ void FaceBuilder::houses() {
     const HouseModel& h = w.houses[hi];
     Object o;
     o.sort_z = h.eave_z;
-    const Poly fp = h.footprint();
-    const Pt ax = axis_x(h.yaw), ay = axis_y(h.yaw);
+    // one roof texture for all planes, at the detail resolution (capped at ~1024 texels)
     const double rmpp = std::max(detail_mpp, std::max(h.length, h.width) * 1.2 / 1024.0);
     const double tex_l = h.length + 2 * h.overhang + 0.5, tex_w = std::max(h.width + 2 * h.overhang + 0.5, tex_l);
     const cv::Size ts(round16(tex_l / rmpp), round16((h.roof == RoofType::Flat ? h.width + 0.5 : tex_w) / rmpp));
     w.textures.push_back(make_texture(render_roof_texture(h, ts, rmpp, r), rmpp));
     const int tex = static_cast<int>(w.textures.size()) - 1;
-    if (h.roof == RoofType::Flat) {
-      const double zt = h.eave_z + h.parapet;
-      F.walls(o, fp, 0, zt, h.wall_color, kMatWall);
-      const Vec3 O = V(fp[0], h.eave_z);
-      if (h.parapet > 0) {
-        const Poly in = rect_corners(h.center, h.length - 2 * h.parapet_w, h.width - 2 * h.parapet_w, h.yaw);
-        F.textured(o, {V(in[0], h.eave_z), V(in[1], h.eave_z), V(in[2], h.eave_z), V(in[3], h.eave_z)}, tex, O,
-                   V(ax * rmpp, 0), V(ay * rmpp, 0), kMatRoof);
-        // inner parapet walls face inwards: reverse the footprint order
-        Poly rin(in.rbegin(), in.rend());
-        F.walls(o, rin, h.eave_z, zt, h.wall_color * 0.95f, kMatWall);
-        const cv::Vec3f rim = h.wall_color * 1.08f;
-        for (int i = 0; i < 4; ++i)
-          F.flat(o, {V(fp[i], zt), V(fp[(i + 1) % 4], zt), V(in[(i + 1) % 4], zt), V(in[i], zt)}, rim, kMatWall);
-      } else {
-        F.textured(o, {V(fp[0], h.eave_z), V(fp[1], h.eave_z), V(fp[2], h.eave_z), V(fp[3], h.eave_z)}, tex, O,
-                   V(ax * rmpp, 0), V(ay * rmpp, 0), kMatRoof);
-      }
-      F.shadow(ground_shadows, fp, {V(fp[0], zt), V(fp[1], zt), V(fp[2], zt), V(fp[3], zt)}, 0);
-    } else {
-      const double hl = h.length / 2, hw = h.width / 2;
-      if (h.roof == RoofType::Gable) {
-        // long walls to the eaves, gable ends up to the ridge
-        const Vec3 g0 = V(h.center - hl * ax, h.ridge_z), g1 = V(h.center + hl * ax, h.ridge_z);
-        std::vector<Face> tmp;
-        Object wl;
-        F.walls(wl, fp, 0, h.eave_z, h.wall_color, kMatWall);
-        // fp order: 0 (-l,-w), 1 (+l,-w), 2 (+l,+w), 3 (-l,+w); edges 1-2 and 3-0 are the gable ends
-        for (int i = 0; i < 4; ++i) {
-          Face f = wl.faces[i];
-          if (i == 1) f.pts = {V(fp[1], 0), V(fp[2], 0), V(fp[2], h.eave_z), g1, V(fp[1], h.eave_z)};
-          if (i == 3) f.pts = {V(fp[3], 0), V(fp[0], 0), V(fp[0], h.eave_z), g0, V(fp[3], h.eave_z)};
-          o.faces.push_back(f);
-        }
-      } else {
-        F.walls(o, fp, 0, h.eave_z, h.wall_color, kMatWall);
-      }
-      const auto planes = h.roof_faces();
-      for (size_t pi = 0; pi < planes.size(); ++pi) {
-        const auto& p = planes[pi];
-        // texture x along the eave edge, y up the slope
-        const Vec3 e = p[1] - p[0];
-        const Vec3 ex = e / cv::norm(e);
-        Vec3 up = FaceFactory::normal_of(p).cross(ex);
-        if (up[2] < 0) up = -up;
-        // origin: eave corner p[0] moved so that the whole face has positive texture coordinates
-        Vec3 O = p[0];
-        double smin = 0;
-        for (const Vec3& q : p) smin = std::min(smin, (q - p[0]).dot(ex));
-        O += smin * ex;
-        const double fl = 0.6 * hl * (pi % 2);  // decorrelate the planes a little
-        O -= fl * ex;
-        F.textured(o, p, tex, O, ex * rmpp, up * rmpp, kMatRoof, true);
-      }
-      for (const SlopeItem& it : w.slope_items)
-        if (it.house == static_cast<int>(hi)) add_slope_item(o, it, h, F);
-      std::vector<Vec3> top;
-      for (const auto& p : planes)
-        for (const Vec3& q : p) top.push_back(q);
-      F.shadow(ground_shadows, fp, top, 0);
-      (void)hw;
-    }
+    if (h.roof == RoofType::Flat) flat_house(o, h, tex, rmpp);
+    else pitched_house(o, hi, tex, rmpp);
     o.update_bounds();
     objs.push_back(std::move(o));
     if (h.roof == RoofType::Flat) {
@@ -190,6 +131,76 @@ void FaceBuilder::houses() {
       objs.push_back(std::move(rs));
     }
   }
+}
+
+// Walls to the parapet top, the roof surface, inner parapet walls and their rim.
+void FaceBuilder::flat_house(Object& o, const HouseModel& h, int tex, double rmpp) {
+  const Poly fp = h.footprint();
+  const Pt ax = axis_x(h.yaw), ay = axis_y(h.yaw);
+  const double zt = h.eave_z + h.parapet;
+  F.walls(o, fp, 0, zt, h.wall_color, kMatWall);
+  const Vec3 O = V(fp[0], h.eave_z);
+  if (h.parapet > 0) {
+    const Poly in = rect_corners(h.center, h.length - 2 * h.parapet_w, h.width - 2 * h.parapet_w, h.yaw);
+    F.textured(o, {V(in[0], h.eave_z), V(in[1], h.eave_z), V(in[2], h.eave_z), V(in[3], h.eave_z)}, tex, O,
+               V(ax * rmpp, 0), V(ay * rmpp, 0), kMatRoof);
+    // inner parapet walls face inwards: reverse the footprint order
+    Poly rin(in.rbegin(), in.rend());
+    F.walls(o, rin, h.eave_z, zt, h.wall_color * 0.95f, kMatWall);
+    const cv::Vec3f rim = h.wall_color * 1.08f;
+    for (int i = 0; i < 4; ++i)
+      F.flat(o, {V(fp[i], zt), V(fp[(i + 1) % 4], zt), V(in[(i + 1) % 4], zt), V(in[i], zt)}, rim, kMatWall);
+  } else {
+    F.textured(o, {V(fp[0], h.eave_z), V(fp[1], h.eave_z), V(fp[2], h.eave_z), V(fp[3], h.eave_z)}, tex, O,
+               V(ax * rmpp, 0), V(ay * rmpp, 0), kMatRoof);
+  }
+  F.shadow(ground_shadows, fp, {V(fp[0], zt), V(fp[1], zt), V(fp[2], zt), V(fp[3], zt)}, 0);
+}
+
+// Walls (gable ends up to the ridge), textured roof planes, flush slope items.
+void FaceBuilder::pitched_house(Object& o, size_t hi, int tex, double rmpp) {
+  const HouseModel& h = w.houses[hi];
+  const Poly fp = h.footprint();
+  const Pt ax = axis_x(h.yaw);
+  const double hl = h.length / 2;
+  if (h.roof == RoofType::Gable) {
+    // long walls to the eaves, gable ends up to the ridge
+    const Vec3 g0 = V(h.center - hl * ax, h.ridge_z), g1 = V(h.center + hl * ax, h.ridge_z);
+    Object wl;
+    F.walls(wl, fp, 0, h.eave_z, h.wall_color, kMatWall);
+    // fp order: 0 (-l,-w), 1 (+l,-w), 2 (+l,+w), 3 (-l,+w); edges 1-2 and 3-0 are the gable ends
+    for (int i = 0; i < 4; ++i) {
+      Face f = wl.faces[i];
+      if (i == 1) f.pts = {V(fp[1], 0), V(fp[2], 0), V(fp[2], h.eave_z), g1, V(fp[1], h.eave_z)};
+      if (i == 3) f.pts = {V(fp[3], 0), V(fp[0], 0), V(fp[0], h.eave_z), g0, V(fp[3], h.eave_z)};
+      o.faces.push_back(f);
+    }
+  } else {
+    F.walls(o, fp, 0, h.eave_z, h.wall_color, kMatWall);
+  }
+  const auto planes = h.roof_faces();
+  for (size_t pi = 0; pi < planes.size(); ++pi) {
+    const auto& p = planes[pi];
+    // texture x along the eave edge, y up the slope
+    const Vec3 e = p[1] - p[0];
+    const Vec3 ex = e / cv::norm(e);
+    Vec3 up = FaceFactory::normal_of(p).cross(ex);
+    if (up[2] < 0) up = -up;
+    // origin: eave corner p[0] moved so that the whole face has positive texture coordinates
+    Vec3 O = p[0];
+    double smin = 0;
+    for (const Vec3& q : p) smin = std::min(smin, (q - p[0]).dot(ex));
+    O += smin * ex;
+    const double fl = 0.6 * hl * (pi % 2);  // decorrelate the planes a little
+    O -= fl * ex;
+    F.textured(o, p, tex, O, ex * rmpp, up * rmpp, kMatRoof, true);
+  }
+  for (const SlopeItem& it : w.slope_items)
+    if (it.house == static_cast<int>(hi)) add_slope_item(o, it, h, F);
+  std::vector<Vec3> top;
+  for (const auto& p : planes)
+    for (const Vec3& q : p) top.push_back(q);
+  F.shadow(ground_shadows, fp, top, 0);
 }
 
 std::pair<Object*, const HouseModel*> FaceBuilder::shadow_target(double base_z, Pt at) {
