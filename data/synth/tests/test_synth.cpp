@@ -19,6 +19,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <iostream>
 #include <map>
 #include <set>
@@ -978,7 +979,7 @@ TEST_CASE("nests: every design and marker gives labels consistent with the rende
           CHECK(std::abs(f.second) <= 0.5 * n.deck_width() + 1e-9);
         }
         CHECK(n.qr_side <= 0.70 * std::min(n.deck_length(), n.deck_width()) + 1e-9);
-        CHECK(n.qr_side >= 0.15 * std::min(n.deck_length(), n.deck_width()) * 0.5);  // clamped by the plate only
+        CHECK(n.qr_side >= 0.15 * std::min(n.deck_length(), n.deck_width()) - 1e-9);
         // labels
         const Instance* nest = nullptr;
         const Instance* qr = nullptr;
@@ -1106,6 +1107,62 @@ TEST_CASE("ground: hard negatives never get labels", "[synth][look][truth]") {
     }
   CHECK(kinds == 21);
   CHECK(decoys > 0);
+}
+
+// Camera family: each effect moves the image the way it should, against the same frame without it.
+TEST_CASE("render: camera family effects change the image as expected", "[synth][render][look]") {
+  StillPlanItem plan;
+  plan.nests = 1;
+  plan.qr = {true, false};
+  StillConfig cfg = look_cfg(LookKey::Nest, 0);
+  cfg.altitude_min = 6;
+  cfg.altitude_max = 8;
+  StillSample s = make_still(77, plan, cfg);
+  auto render = [&](const std::function<void(Conditions&)>& tweak) {
+    World w = *s.world;
+    w.cond.white_balance = cv::Vec3f(1, 1, 1);
+    w.cond.gamma = 1;
+    w.cond.defocus_px = w.cond.rolling_amp = w.cond.rolling_ramp = 0;
+    w.cond.noise_read = w.cond.noise_shot = 0;  // sensor noise would dominate the sharpness measure
+    w.glares.clear();
+    tweak(w.cond);
+    Renderer ren;
+    FrameEffects fx;
+    fx.seed = 3;
+    cv::Mat img;
+    ren.render(w, s.cam, fx, img);
+    return img;
+  };
+  auto sharpness = [](const cv::Mat& img) {
+    cv::Mat g, lap;
+    cv::cvtColor(img, g, cv::COLOR_BGR2GRAY);
+    cv::Laplacian(g, lap, CV_32F);
+    cv::Scalar m, sd;
+    cv::meanStdDev(lap, m, sd);
+    return sd[0];
+  };
+  // spread of the row means of img / base (exposure banding)
+  auto row_spread = [](const cv::Mat& img, const cv::Mat& base) {
+    cv::Mat a, b, ra, rb;
+    img.convertTo(a, CV_32FC3);
+    base.convertTo(b, CV_32FC3);
+    cv::reduce(a.reshape(1, a.rows), ra, 1, cv::REDUCE_AVG);
+    cv::reduce(b.reshape(1, b.rows), rb, 1, cv::REDUCE_AVG);
+    cv::Mat q = (ra + 1) / (rb + 1);
+    cv::Scalar m, sd;
+    cv::meanStdDev(q, m, sd);
+    return sd[0];
+  };
+  const cv::Mat base = render([](Conditions&) {});
+  const cv::Scalar mb = cv::mean(base);
+  const cv::Scalar warm = cv::mean(render([](Conditions& c) { c.white_balance = cv::Vec3f(0.8f, 1.f, 1.2f); }));
+  CHECK(warm[2] / warm[0] > 1.2 * mb[2] / mb[0]);  // more red than blue
+  const cv::Scalar bright = cv::mean(render([](Conditions& c) { c.gamma = 1.25; }));
+  CHECK(bright[1] > mb[1] + 5);  // gamma > 1 lifts the mid-tones
+  CHECK(sharpness(render([](Conditions& c) { c.defocus_px = 3; })) < 0.7 * sharpness(base));
+  const cv::Mat banded = render([](Conditions& c) { c.rolling_amp = 0.08; c.rolling_period = 0.1; });
+  CHECK(row_spread(banded, base) > 0.03);
+  CHECK(row_spread(base, base) < 1e-6);
 }
 
 TEST_CASE("holdout: train never shows the held-out value, val shows only it", "[synth][look][holdout]") {
