@@ -90,8 +90,9 @@ void place_marker(NestModel& n, Rng& r) {
   const double rot = r.chance(kPTilted) ? r.uniform(0, kPi / 2) : 0;
   const double ext = std::abs(std::cos(rot)) + std::abs(std::sin(rot));  // rotated square's extent / side
   const double plate = static_cast<double>(n.qr.n + 2 * n.quiet) / n.qr.n;
-  const double m = std::min(rl, rw);
-  n.qr_side = std::min(0.96 * m / (plate * ext), m * r.uniform(kMarkerShareLo, kMarkerShareHi));
+  // share of the deck's short side, smaller when the plate would not fit into the region
+  const double deck = std::min(n.deck_length(), n.deck_width());
+  n.qr_side = std::min(0.96 * std::min(rl, rw) / (plate * ext), deck * r.uniform(kMarkerShareLo, kMarkerShareHi));
   const double hp = 0.5 * n.qr_side * plate * ext;
   const Pt ax = axis_x(n.yaw), ay = axis_y(n.yaw);
   n.qr_center = n.center + (along0 + r.uniform(-1, 1) * std::max(0.0, 0.5 * rl - hp)) * ax +
