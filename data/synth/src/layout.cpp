@@ -10,7 +10,7 @@ namespace {
 // Ground family: how often each GroundKind is drawn (the scene's own mix most often).
 const std::vector<double> kGroundWeights = {0.4, 0.1, 0.1, 0.08, 0.08, 0.1, 0.07, 0.07};
 // Pitched roofs: chances of a solar array / a roof window per long roof plane, and of ridge tiles.
-constexpr double kPSlopePanel = 0.3, kPSlopeWindow = 0.3, kPRidgeCap = 0.6;
+constexpr double kPSlopePanel = 0.3, kPSlopeWindow = 0.3, kPRidgeCap = 0.8;
 
 // White box distractors (hard negatives): sizes and the darkest white.
 struct WhiteBoxSpec {
