@@ -201,26 +201,51 @@ void WorldBuilder::place_nests(int n_nests, bool on_roof, const std::array<bool,
 bool WorldBuilder::populate(const PopulateOptions& opt) {
   World& w = *w_;
   Rng& r = rng_;
-  const bool landing = opt.view == nullptr;
-  // Area to fill.
-  Poly area;
-  if (landing) {
-    area = rect_corners(opt.region_center, 2 * opt.region_half, 2 * opt.region_half, 0);
+  Area area;
+  if (!view_area(opt, area)) return false;
+  add_roads(area);
+  if (!add_houses(opt, area)) return false;
+  // Ground family: the dominant ground material (fields belong to the scene's own mix).
+  if (w.look.on(Family::Ground)) w.ground_kind = static_cast<GroundKind>(w.look.pick(LookKey::Ground, kGroundWeights, r));
+  if (w.ground_kind == GroundKind::Mixed) add_fields(area);
+  // Roof items on flat roofs, flush items on pitched ones.
+  for (size_t i = 0; i < w.houses.size(); ++i) {
+    add_roof_items(i, opt);
+    if (w.look.on(Family::House)) add_slope_items(i);
+  }
+  if (w.look.on(Family::Ground)) {
+    if (w.ground_kind == GroundKind::Water) add_water(area.c, area.box);
+    add_decoy_pads(area.c, area.box);
+  }
+  add_ground_items(opt, area.poly, area.m2);
+  add_lights(opt, area.poly);
+  return true;
+}
+
+// Still mode: the ground footprint of the view; landing mode: the region to fill.
+bool WorldBuilder::view_area(const PopulateOptions& opt, Area& a) const {
+  if (!opt.view) {
+    a.poly = rect_corners(opt.region_center, 2 * opt.region_half, 2 * opt.region_half, 0);
   } else {
     std::vector<Vec3> fp;
     if (!opt.view->footprint(0, fp)) return false;
-    for (const Vec3& p : fp) area.push_back(Pt(p[0], p[1]));
-    area = convex_hull(area);
+    for (const Vec3& p : fp) a.poly.push_back(Pt(p[0], p[1]));
+    a.poly = convex_hull(a.poly);
   }
-  const cv::Rect2d ab = polygon_bounds(area);
-  const double area_m2 = polygon_area(area);
-  const Pt ac(ab.x + ab.width / 2, ab.y + ab.height / 2);
-  const double half = 0.5 * std::max(ab.width, ab.height);
-  auto random_in_area = [&](double grow) {
-    return Pt(ac.x + r.uniform(-0.5, 0.5) * ab.width * grow, ac.y + r.uniform(-0.5, 0.5) * ab.height * grow);
-  };
+  a.box = polygon_bounds(a.poly);
+  a.m2 = polygon_area(a.poly);
+  a.c = Pt(a.box.x + a.box.width / 2, a.box.y + a.box.height / 2);
+  a.half = 0.5 * std::max(a.box.width, a.box.height);
+  return true;
+}
 
-  // Roads.
+Pt WorldBuilder::random_in(const Area& a, double grow) {
+  return Pt(a.c.x + rng_.uniform(-0.5, 0.5) * a.box.width * grow, a.c.y + rng_.uniform(-0.5, 0.5) * a.box.height * grow);
+}
+
+void WorldBuilder::add_roads(const Area& area) {
+  World& w = *w_;
+  Rng& r = rng_;
   int n_roads = 0;
   switch (w.type) {
     case SceneType::Urban: n_roads = r.integer(1, 3); break;
@@ -233,8 +258,8 @@ bool WorldBuilder::populate(const PopulateOptions& opt) {
       Road rd;
       const double dir = grid_yaw_ + (r.chance(0.5) ? 0 : kPi / 2);
       const Pt d = axis_x(dir), nrm = axis_y(dir);
-      const double off = r.uniform(-0.8, 0.8) * half;
-      const Pt c0 = ac + off * nrm;
+      const double off = r.uniform(-0.8, 0.8) * area.half;
+      const Pt c0 = area.c + off * nrm;
       switch (w.type) {
         case SceneType::Urban: rd.width = r.uniform(7, 12); rd.sidewalk = r.uniform(1.5, 3.0); break;
         case SceneType::Suburban: rd.width = r.uniform(5, 7); rd.sidewalk = r.chance(0.5) ? r.uniform(1.2, 2) : 0; break;
@@ -242,18 +267,24 @@ bool WorldBuilder::populate(const PopulateOptions& opt) {
         case SceneType::Rural: rd.width = r.uniform(3, 6); rd.dirt = r.chance(0.65); break;
       }
       rd.center_line = !rd.dirt && rd.width > 5.5;
-      rd.a = c0 - 1.6 * half * d;
-      rd.b = c0 + 1.6 * half * d;
-      const Poly strip = rect_corners(c0, 3.2 * half, rd.width + 2 * rd.sidewalk, dir);
-      const Poly grown = rect_corners(c0, 3.2 * half, rd.width + 2 * rd.sidewalk + 2.0, dir);
+      rd.a = c0 - 1.6 * area.half * d;
+      rd.b = c0 + 1.6 * area.half * d;
+      const Poly strip = rect_corners(c0, 3.2 * area.half, rd.width + 2 * rd.sidewalk, dir);
+      const Poly grown = rect_corners(c0, 3.2 * area.half, rd.width + 2 * rd.sidewalk + 2.0, dir);
       if (!free_xy(grown, kOHouse | kOPad | kONest)) continue;
       w.roads.push_back(rd);
       add_occ(strip, 0, kORoad);
       break;
     }
   }
+}
 
-  // Houses.
+// Still mode: exactly the planned number of visible houses (false when they cannot be placed);
+// landing mode: a neighbourhood.
+bool WorldBuilder::add_houses(const PopulateOptions& opt, const Area& area) {
+  World& w = *w_;
+  Rng& r = rng_;
+  const bool landing = opt.view == nullptr;
   const double gap = landing ? 4.0 : (w.type == SceneType::Urban ? 2.0 : 3.0);
   auto try_house = [&](Pt c, double yaw) -> bool {
     HouseModel h = random_house(c, yaw, false, landing);
@@ -285,7 +316,7 @@ bool WorldBuilder::populate(const PopulateOptions& opt) {
     if (need < 0) return false;
     for (int k = 0; k < need; ++k) {
       bool ok = false;
-      for (int attempt = 0; attempt < 80 && !ok; ++attempt) ok = try_house(random_in_area(1.15), house_yaw());
+      for (int attempt = 0; attempt < 80 && !ok; ++attempt) ok = try_house(random_in(area, 1.15), house_yaw());
       if (!ok) return false;
     }
   } else {
@@ -293,23 +324,26 @@ bool WorldBuilder::populate(const PopulateOptions& opt) {
     if (n < 0) {
       const double per = w.type == SceneType::Urban ? 700 : w.type == SceneType::Suburban ? 800
                         : w.type == SceneType::Industrial ? 1800 : 3500;
-      n = static_cast<int>(area_m2 / per * r.uniform(0.6, 1.3));
+      n = static_cast<int>(area.m2 / per * r.uniform(0.6, 1.3));
     }
     for (int k = 0; k < n; ++k)
       for (int attempt = 0; attempt < 40; ++attempt)
-        if (try_house(random_in_area(1.0), house_yaw())) break;
+        if (try_house(random_in(area, 1.0), house_yaw())) break;
   }
+  return true;
+}
 
-  // Ground family: the dominant ground material (fields belong to the scene's own mix).
-  if (w.look.on(Family::Ground)) w.ground_kind = static_cast<GroundKind>(w.look.pick(LookKey::Ground, kGroundWeights, r));
-  // Fields (rural / some suburban): drawn into the ground texture.
-  if (w.ground_kind == GroundKind::Mixed && (w.type == SceneType::Rural || (w.type == SceneType::Suburban && r.chance(0.2)))) {
+// Crop fields (rural / some suburban), drawn into the ground texture.
+void WorldBuilder::add_fields(const Area& area) {
+  World& w = *w_;
+  Rng& r = rng_;
+  if (w.type == SceneType::Rural || (w.type == SceneType::Suburban && r.chance(0.2))) {
     const int nf = r.integer(2, 5);
     static const cv::Vec3f crops[] = {bgr(60, 125, 85), bgr(75, 140, 118), bgr(90, 158, 182), bgr(68, 88, 110), bgr(58, 76, 96)};
     for (int i = 0; i < nf; ++i) {
       Field f;
       const double yaw = grid_yaw_ + (r.chance(0.5) ? 0 : kPi / 2);
-      f.rect = rect_corners(random_in_area(1.2), r.uniform(20, 60), r.uniform(15, 40), yaw);
+      f.rect = rect_corners(random_in(area, 1.2), r.uniform(20, 60), r.uniform(15, 40), yaw);
       f.row_dir = yaw + (r.chance(0.5) ? 0 : kPi / 2);
       f.row_spacing = r.uniform(0.6, 1.2);
       f.c1 = vary(crops[r.integer(0, 4)], r, 0.1);
@@ -317,19 +351,6 @@ bool WorldBuilder::populate(const PopulateOptions& opt) {
       w.fields.push_back(f);
     }
   }
-
-  // Roof items on flat roofs, flush items on pitched ones.
-  for (size_t i = 0; i < w.houses.size(); ++i) {
-    add_roof_items(i, opt);
-    if (w.look.on(Family::House)) add_slope_items(i);
-  }
-  if (w.look.on(Family::Ground)) {
-    if (w.ground_kind == GroundKind::Water) add_water(ac, ab);
-    add_decoy_pads(ac, ab);
-  }
-  add_ground_items(opt, area, area_m2);
-  add_lights(opt, area);
-  return true;
 }
 
 void WorldBuilder::add_roof_items(size_t hi, const PopulateOptions& opt) {

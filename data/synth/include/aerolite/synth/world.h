@@ -311,6 +311,12 @@ class WorldBuilder {
 
  private:
   struct Occ { Poly poly; double top; int kind; };
+  struct Area {          // what populate() fills
+    Poly poly;
+    cv::Rect2d box;
+    double m2 = 0, half = 0;  // area, half the larger side of `box`
+    Pt c;                     // centre of `box`
+  };
   // Occupancy kinds (bit mask for free_xy).
   enum : int { kOHouse = 1, kORoad = 2, kOPad = 4, kONest = 8, kOCar = 16, kOTree = 32, kOBox = 64, kORoof = 128, kOLot = 256, kOWater = 512 };
   bool free_xy(const Poly& p, int blocking_kinds) const;
@@ -318,6 +324,11 @@ class WorldBuilder {
   bool height_ok(const Poly& p, double top, const PopulateOptions& opt, bool support = false) const;
   bool view_clear(const std::vector<Vec3>& pts, const PopulateOptions& opt, bool check_houses) const;
   HouseModel random_house(Pt center, double yaw, bool force_flat, bool landing);
+  bool view_area(const PopulateOptions& opt, Area& a) const;
+  Pt random_in(const Area& a, double grow);
+  void add_roads(const Area& area);
+  bool add_houses(const PopulateOptions& opt, const Area& area);
+  void add_fields(const Area& area);
   void add_roof_items(size_t house_index, const PopulateOptions& opt);
   void add_ground_items(const PopulateOptions& opt, const Poly& area, double area_m2);
   void add_lights(const PopulateOptions& opt, const Poly& area);
