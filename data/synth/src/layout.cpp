@@ -217,7 +217,7 @@ bool WorldBuilder::populate(const PopulateOptions& opt) {
     if (w.ground_kind == GroundKind::Water) add_water(area.c, area.box);
     add_decoy_pads(area.c, area.box);
   }
-  add_ground_items(opt, area.poly, area.m2);
+  add_ground_items(opt, area);
   add_lights(opt, area.poly);
   return true;
 }
@@ -498,33 +498,43 @@ void WorldBuilder::add_decoy_pads(const Pt& c, const cv::Rect2d& ab) {
     }
 }
 
-void WorldBuilder::add_ground_items(const PopulateOptions& opt, const Poly& area, double area_m2) {
+// Cars, parking lots, white boxes / containers and trees on the ground.
+void WorldBuilder::add_ground_items(const PopulateOptions& opt, const Area& area) {
+  add_parking_lot(opt, area);
+  add_road_cars(opt, area);
+  add_ground_boxes(opt, area);
+  add_trees(opt, area);
+}
+
+void WorldBuilder::add_car(const PopulateOptions& opt, Pt c, double yaw) {
   World& w = *w_;
   Rng& r = rng_;
-  const bool landing = opt.view == nullptr;
-  const cv::Rect2d ab = polygon_bounds(area);
-  const Pt ac(ab.x + ab.width / 2, ab.y + ab.height / 2);
   static const cv::Vec3f car_colors[] = {gray(228), gray(215), gray(180), gray(120), gray(38), bgr(95, 55, 30),
                                          bgr(40, 40, 170), bgr(150, 165, 175), bgr(60, 90, 60), gray(150)};
-  auto add_car = [&](Pt c, double yaw) {
-    CarModel car;
-    car.center = c;
-    car.yaw = yaw;
-    car.length = r.uniform(4.0, 5.0);
-    car.width = r.uniform(1.72, 1.95);
-    if (r.chance(0.08)) { car.length = r.uniform(5.5, 7); car.width = 2.1; }  // van
-    car.color = vary(car_colors[r.weighted({0.2, 0.12, 0.14, 0.12, 0.16, 0.07, 0.06, 0.05, 0.03, 0.05})], r, 0.06);
-    const Poly fp = rect_corners(c, car.length, car.width, yaw);
-    const double top = car.length > 5.2 ? 2.2 : 1.5;
-    if (!height_ok(fp, top, opt)) return;
-    if (!free_xy(rect_corners(c, car.length + 0.4, car.width + 0.3, yaw), kOHouse | kOPad | kONest | kOCar | kOBox | kOWater)) return;
-    if (!free_xy(rect_corners(c, car.length + 3, car.width + 3, yaw), kONest | kOPad)) return;
-    std::vector<Vec3> pts;
-    for (const Pt& p : fp) pts.push_back(V(p, top));
-    if (!view_clear(pts, opt, false)) return;
-    w.cars.push_back(car);
-    add_occ(fp, top, kOCar);
-  };
+  CarModel car;
+  car.center = c;
+  car.yaw = yaw;
+  car.length = r.uniform(4.0, 5.0);
+  car.width = r.uniform(1.72, 1.95);
+  if (r.chance(0.08)) { car.length = r.uniform(5.5, 7); car.width = 2.1; }  // van
+  car.color = vary(car_colors[r.weighted({0.2, 0.12, 0.14, 0.12, 0.16, 0.07, 0.06, 0.05, 0.03, 0.05})], r, 0.06);
+  const Poly fp = rect_corners(c, car.length, car.width, yaw);
+  const double top = car.length > 5.2 ? 2.2 : 1.5;
+  if (!height_ok(fp, top, opt)) return;
+  if (!free_xy(rect_corners(c, car.length + 0.4, car.width + 0.3, yaw), kOHouse | kOPad | kONest | kOCar | kOBox | kOWater)) return;
+  if (!free_xy(rect_corners(c, car.length + 3, car.width + 3, yaw), kONest | kOPad)) return;
+  std::vector<Vec3> pts;
+  for (const Pt& p : fp) pts.push_back(V(p, top));
+  if (!view_clear(pts, opt, false)) return;
+  w.cars.push_back(car);
+  add_occ(fp, top, kOCar);
+}
+
+void WorldBuilder::add_parking_lot(const PopulateOptions& opt, const Area& area) {
+  World& w = *w_;
+  Rng& r = rng_;
+  const cv::Rect2d ab = area.box;
+  const Pt ac = area.c;
   // Parking lot with cars.
   const double p_lot = w.type == SceneType::Industrial ? 0.6 : w.type == SceneType::Urban ? 0.35 : 0.08;
   if (r.chance(p_lot)) {
@@ -543,11 +553,18 @@ void WorldBuilder::add_ground_items(const PopulateOptions& opt, const Poly& area
       for (int side = -1; side <= 1; side += 2)
         for (double s = -lot.length / 2 + 1.6; s <= lot.length / 2 - 1.3; s += 2.6)
           if (r.chance(occ))
-            add_car(lot.center + s * ax + side * (lot.width / 2 - 2.6 + r.uniform(-0.2, 0.2)) * ay,
+            add_car(opt, lot.center + s * ax + side * (lot.width / 2 - 2.6 + r.uniform(-0.2, 0.2)) * ay,
                     lot.yaw + kPi / 2 + (r.chance(0.5) ? kPi : 0) + deg2rad(r.normal(0, 2)));
       break;
     }
   }
+}
+
+void WorldBuilder::add_road_cars(const PopulateOptions& opt, const Area& area) {
+  World& w = *w_;
+  Rng& r = rng_;
+  const cv::Rect2d ab = area.box;
+  const Pt ac = area.c;
   // Cars on roads.
   for (const Road& rd : w.roads) {
     if (rd.dirt && r.chance(0.7)) continue;
@@ -560,9 +577,16 @@ void WorldBuilder::add_ground_items(const PopulateOptions& opt, const Poly& area
       const bool parked = w.type == SceneType::Urban && r.chance(0.5) && rd.width > 8;
       const int lane = r.chance(0.5) ? 1 : -1;
       const double off = parked ? lane * (rd.width / 2 - 1.2) : lane * rd.width / 4;
-      add_car(c + off * n, std::atan2(d.y, d.x) + (lane > 0 ? kPi : 0) + deg2rad(r.normal(0, 1.5)));
+      add_car(opt, c + off * n, std::atan2(d.y, d.x) + (lane > 0 ? kPi : 0) + deg2rad(r.normal(0, 1.5)));
     }
   }
+}
+
+void WorldBuilder::add_ground_boxes(const PopulateOptions& opt, const Area& area) {
+  World& w = *w_;
+  Rng& r = rng_;
+  const cv::Rect2d ab = area.box;
+  const Pt ac = area.c;
   // Ground boxes (white boxes, containers).
   int nb = 0;
   switch (w.type) {
@@ -570,7 +594,7 @@ void WorldBuilder::add_ground_items(const PopulateOptions& opt, const Poly& area
     case SceneType::Urban: nb = r.integer(0, 2); break;
     default: nb = r.integer(0, 2); break;
   }
-  nb = static_cast<int>(std::lround(nb * opt.distractor_density * std::min(2.0, area_m2 / 1500.0 + 0.3)));
+  nb = static_cast<int>(std::lround(nb * opt.distractor_density * std::min(2.0, area.m2 / 1500.0 + 0.3)));
   for (int k = 0; k < nb; ++k) {
     for (int attempt = 0; attempt < 12; ++attempt) {
       BoxModel b;
@@ -596,6 +620,14 @@ void WorldBuilder::add_ground_items(const PopulateOptions& opt, const Poly& area
       break;
     }
   }
+}
+
+void WorldBuilder::add_trees(const PopulateOptions& opt, const Area& area) {
+  World& w = *w_;
+  Rng& r = rng_;
+  const cv::Rect2d ab = area.box;
+  const Pt ac = area.c;
+  const bool landing = opt.view == nullptr;
   // Trees.
   double density = 0;
   switch (w.type) {
@@ -604,7 +636,7 @@ void WorldBuilder::add_ground_items(const PopulateOptions& opt, const Poly& area
     case SceneType::Industrial: density = 0.0007; break;
     case SceneType::Rural: density = 0.003; break;
   }
-  const int nt = std::min(landing ? 250 : 60, static_cast<int>(area_m2 * density * r.uniform(0.3, 1.6) * opt.distractor_density));
+  const int nt = std::min(landing ? 250 : 60, static_cast<int>(area.m2 * density * r.uniform(0.3, 1.6) * opt.distractor_density));
   std::vector<Pt> clusters;
   for (int i = 0; i < 4; ++i) clusters.push_back(Pt(ac.x + r.uniform(-0.6, 0.6) * ab.width, ac.y + r.uniform(-0.6, 0.6) * ab.height));
   static const cv::Vec3f tree_colors[] = {bgr(48, 88, 52), bgr(55, 105, 70), bgr(40, 75, 50), bgr(62, 112, 88), bgr(45, 100, 140)};

@@ -330,7 +330,12 @@ class WorldBuilder {
   bool add_houses(const PopulateOptions& opt, const Area& area);
   void add_fields(const Area& area);
   void add_roof_items(size_t house_index, const PopulateOptions& opt);
-  void add_ground_items(const PopulateOptions& opt, const Poly& area, double area_m2);
+  void add_ground_items(const PopulateOptions& opt, const Area& area);
+  void add_car(const PopulateOptions& opt, Pt c, double yaw);
+  void add_parking_lot(const PopulateOptions& opt, const Area& area);
+  void add_road_cars(const PopulateOptions& opt, const Area& area);
+  void add_ground_boxes(const PopulateOptions& opt, const Area& area);
+  void add_trees(const PopulateOptions& opt, const Area& area);
   void add_lights(const PopulateOptions& opt, const Poly& area);
   void add_slope_items(size_t house_index);
   void add_decoy_pads(const Pt& center, const cv::Rect2d& bounds);
