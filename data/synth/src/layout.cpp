@@ -530,12 +530,10 @@ void WorldBuilder::add_car(const PopulateOptions& opt, Pt c, double yaw) {
   add_occ(fp, top, kOCar);
 }
 
+// A parking lot with cars (industrial / urban mostly).
 void WorldBuilder::add_parking_lot(const PopulateOptions& opt, const Area& area) {
   World& w = *w_;
   Rng& r = rng_;
-  const cv::Rect2d ab = area.box;
-  const Pt ac = area.c;
-  // Parking lot with cars.
   const double p_lot = w.type == SceneType::Industrial ? 0.6 : w.type == SceneType::Urban ? 0.35 : 0.08;
   if (r.chance(p_lot)) {
     for (int attempt = 0; attempt < 10; ++attempt) {
@@ -543,7 +541,7 @@ void WorldBuilder::add_parking_lot(const PopulateOptions& opt, const Area& area)
       lot.yaw = grid_yaw_ + (r.chance(0.5) ? 0 : kPi / 2);
       lot.length = r.uniform(15, 40);
       lot.width = r.uniform(13, 17);
-      lot.center = Pt(ac.x + r.uniform(-0.5, 0.5) * ab.width, ac.y + r.uniform(-0.5, 0.5) * ab.height);
+      lot.center = Pt(area.c.x + r.uniform(-0.5, 0.5) * area.box.width, area.c.y + r.uniform(-0.5, 0.5) * area.box.height);
       const Poly fp = rect_corners(lot.center, lot.length, lot.width, lot.yaw);
       if (!free_xy(rect_corners(lot.center, lot.length + 2, lot.width + 2, lot.yaw), kOHouse | kORoad | kOPad | kONest | kOWater)) continue;
       w.lots.push_back(lot);
@@ -560,12 +558,10 @@ void WorldBuilder::add_parking_lot(const PopulateOptions& opt, const Area& area)
   }
 }
 
+// Cars driving or parked on the roads.
 void WorldBuilder::add_road_cars(const PopulateOptions& opt, const Area& area) {
   World& w = *w_;
   Rng& r = rng_;
-  const cv::Rect2d ab = area.box;
-  const Pt ac = area.c;
-  // Cars on roads.
   for (const Road& rd : w.roads) {
     if (rd.dirt && r.chance(0.7)) continue;
     const double len = std::hypot(rd.b.x - rd.a.x, rd.b.y - rd.a.y);
@@ -573,7 +569,7 @@ void WorldBuilder::add_road_cars(const PopulateOptions& opt, const Area& area) {
     const double spacing = (w.type == SceneType::Urban ? 14 : 30) / std::max(0.2, opt.distractor_density);
     for (double t = r.uniform(0, spacing); t < len; t += r.uniform(0.5, 1.5) * spacing) {
       const Pt c = rd.a + t * d;
-      if (!point_in_polygon(rect_corners(ac, ab.width * 1.3, ab.height * 1.3, 0), c)) continue;
+      if (!point_in_polygon(rect_corners(area.c, area.box.width * 1.3, area.box.height * 1.3, 0), c)) continue;
       const bool parked = w.type == SceneType::Urban && r.chance(0.5) && rd.width > 8;
       const int lane = r.chance(0.5) ? 1 : -1;
       const double off = parked ? lane * (rd.width / 2 - 1.2) : lane * rd.width / 4;
@@ -582,12 +578,10 @@ void WorldBuilder::add_road_cars(const PopulateOptions& opt, const Area& area) {
   }
 }
 
+// White boxes (hard negatives) and shipping containers on the ground.
 void WorldBuilder::add_ground_boxes(const PopulateOptions& opt, const Area& area) {
   World& w = *w_;
   Rng& r = rng_;
-  const cv::Rect2d ab = area.box;
-  const Pt ac = area.c;
-  // Ground boxes (white boxes, containers).
   int nb = 0;
   switch (w.type) {
     case SceneType::Industrial: nb = r.integer(1, 6); break;
@@ -598,7 +592,7 @@ void WorldBuilder::add_ground_boxes(const PopulateOptions& opt, const Area& area
   for (int k = 0; k < nb; ++k) {
     for (int attempt = 0; attempt < 12; ++attempt) {
       BoxModel b;
-      b.center = Pt(ac.x + r.uniform(-0.55, 0.55) * ab.width, ac.y + r.uniform(-0.55, 0.55) * ab.height);
+      b.center = Pt(area.c.x + r.uniform(-0.55, 0.55) * area.box.width, area.c.y + r.uniform(-0.55, 0.55) * area.box.height);
       b.yaw = r.chance(0.7) ? grid_yaw_ + (r.chance(0.5) ? 0 : kPi / 2) : r.uniform(0, kPi);
       if (w.type == SceneType::Industrial && r.chance(0.45)) {  // shipping container
         b.length = r.chance(0.5) ? 6.06 : 12.2; b.width = 2.44; b.height = 2.6;
@@ -622,13 +616,11 @@ void WorldBuilder::add_ground_boxes(const PopulateOptions& opt, const Area& area
   }
 }
 
+// Trees, partly in clusters.
 void WorldBuilder::add_trees(const PopulateOptions& opt, const Area& area) {
   World& w = *w_;
   Rng& r = rng_;
-  const cv::Rect2d ab = area.box;
-  const Pt ac = area.c;
   const bool landing = opt.view == nullptr;
-  // Trees.
   double density = 0;
   switch (w.type) {
     case SceneType::Urban: density = 0.0015; break;
@@ -638,13 +630,13 @@ void WorldBuilder::add_trees(const PopulateOptions& opt, const Area& area) {
   }
   const int nt = std::min(landing ? 250 : 60, static_cast<int>(area.m2 * density * r.uniform(0.3, 1.6) * opt.distractor_density));
   std::vector<Pt> clusters;
-  for (int i = 0; i < 4; ++i) clusters.push_back(Pt(ac.x + r.uniform(-0.6, 0.6) * ab.width, ac.y + r.uniform(-0.6, 0.6) * ab.height));
+  for (int i = 0; i < 4; ++i) clusters.push_back(Pt(area.c.x + r.uniform(-0.6, 0.6) * area.box.width, area.c.y + r.uniform(-0.6, 0.6) * area.box.height));
   static const cv::Vec3f tree_colors[] = {bgr(48, 88, 52), bgr(55, 105, 70), bgr(40, 75, 50), bgr(62, 112, 88), bgr(45, 100, 140)};
   for (int k = 0; k < nt; ++k) {
     for (int attempt = 0; attempt < 6; ++attempt) {
       TreeModel t;
       t.center = r.chance(0.5) ? clusters[r.integer(0, 3)] + Pt(r.normal(0, 8), r.normal(0, 8))
-                               : Pt(ac.x + r.uniform(-0.6, 0.6) * ab.width, ac.y + r.uniform(-0.6, 0.6) * ab.height);
+                               : Pt(area.c.x + r.uniform(-0.6, 0.6) * area.box.width, area.c.y + r.uniform(-0.6, 0.6) * area.box.height);
       t.radius = r.uniform(1.2, 4.0);
       t.height = std::max(t.radius * 1.3, r.uniform(3, 12));
       t.color = vary(tree_colors[r.weighted({0.3, 0.25, 0.25, 0.15, 0.05})], r, 0.1);
