@@ -210,16 +210,52 @@ void draw_water(cv::Mat& img, const std::vector<std::vector<cv::Point2d>>& ponds
 }
 }  // namespace
 
-cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, cv::Size size, Rng& rng) {
-  auto T = [&](Pt p) { return cv::Point2d((p.x - x0) / mpp, (y1 - p.y) / mpp); };
-  auto TP = [&](const Poly& poly) {
+namespace {
+// Paints the ground texture of a world in layers (texel (s, t) <-> world (x0 + s*mpp, y1 - t*mpp)).
+class GroundPainter {
+ public:
+  GroundPainter(const World& w, double x0, double y1, double mpp, cv::Size size, Rng& rng)
+      : w(w), x0(x0), y1(y1), mpp(mpp), px_per_m(1.0 / mpp), size(size), rng(rng) {}
+  cv::Mat paint() {
+    base(ground_palette(w, rng));
+    structure();
+    water();
+    fields();
+    lots();
+    roads();
+    pads();
+    stains();
+    occlusion();
+    grain();
+    return img;
+  }
+
+ private:
+  cv::Point2d T(Pt p) const { return cv::Point2d((p.x - x0) / mpp, (y1 - p.y) / mpp); }
+  std::vector<cv::Point2d> TP(const Poly& poly) const {
     std::vector<cv::Point2d> o;
     for (const Pt& p : poly) o.push_back(T(p));
     return o;
-  };
-  const double px_per_m = 1.0 / mpp;
-  const Palette pal = ground_palette(w, rng);
+  }
+  void base(const Palette& pal);
+  void structure();
+  void water();
+  void fields();
+  void lots();
+  void roads();
+  void pads();
+  void stains();
+  void occlusion();
+  void grain();
 
+  const World& w;
+  const double x0, y1, mpp, px_per_m;
+  const cv::Size size;
+  Rng& rng;
+  cv::Mat img;
+};
+
+void GroundPainter::base(const Palette& pal) {
   // Large-scale material fields at quarter resolution, fine grain at full resolution.
   const cv::Size qs((size.width + 3) / 4, (size.height + 3) / 4);
   cv::Mat m1 = fbm(qs, 22.0 * px_per_m / 4, 5, 0.55, rng);
@@ -229,7 +265,7 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
   cv::resize(m1, M1, size, 0, 0, cv::INTER_LINEAR);
   cv::resize(m2, M2, size, 0, 0, cv::INTER_LINEAR);
   cv::resize(m3, M3, size, 0, 0, cv::INTER_LINEAR);
-  cv::Mat img(size, CV_8UC3);
+  img.create(size, CV_8UC3);
   const cv::Vec3f yellowish(70, 150, 165);
   const float A[3] = {pal.a[0], pal.a[1], pal.a[2]}, B[3] = {pal.b[0], pal.b[1], pal.b[2]}, Cc[3] = {pal.c[0], pal.c[1], pal.c[2]};
   const float Y[3] = {yellowish[0], yellowish[1], yellowish[2]};
@@ -252,74 +288,78 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
       }
     }
   }
+}
 
+void GroundPainter::structure() {
   // Man-made structure of the open ground: paving / slab joints (urban, industrial), mowing
   // stripes (suburban lawns), grass verges and garden beds.
-  {
-    const double gy = w.grid_yaw;
-    const double ca = std::cos(gy), sa = std::sin(gy);
-    double joint = 0, joint_w = 0, joint_k = 0, stripe = 0;
-    switch (w.type) {
-      case SceneType::Urban: joint = rng.uniform(0.5, 1.2); joint_w = 0.015; joint_k = 0.22; break;
-      case SceneType::Industrial: joint = rng.uniform(4.0, 6.0); joint_w = 0.03; joint_k = 0.35; break;
-      case SceneType::Suburban: stripe = rng.uniform(0.9, 1.6); break;
-      default: break;
-    }
-    // A chosen ground material replaces the scene's man-made structure (no slab joints in snow);
-    // paving gets its own small joints.
-    if (w.ground_kind != GroundKind::Mixed) joint = stripe = 0;
-    if (w.ground_kind == GroundKind::Paving) {
-      joint = rng.uniform(0.3, 0.8);
-      joint_w = 0.012;
-      joint_k = 0.25;
-    }
-    if (joint > 0 && joint * px_per_m >= 3.0) {
-      const double half_px = 0.5 * joint_w * px_per_m + 0.5;
-      for (int y = 0; y < size.height; ++y) {
-        cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
-        const double wy = y1 - (y + 0.5) * mpp;
-        for (int x = 0; x < size.width; ++x) {
-          const double wx = x0 + (x + 0.5) * mpp;
-          const double u = (wx * ca + wy * sa) / joint, v = (-wx * sa + wy * ca) / joint;
-          const double du = std::abs(u - std::round(u)) * joint * px_per_m, dv = std::abs(v - std::round(v)) * joint * px_per_m;
-          const double d = std::min(du, dv);
-          if (d >= half_px) continue;
-          const float g = 1.f - static_cast<float>(joint_k * (1.0 - d / half_px));
-          for (int c = 0; c < 3; ++c) p[x][c] = cv::saturate_cast<uchar>(p[x][c] * g);
-        }
-      }
-    }
-    if (stripe > 0) {
-      for (int y = 0; y < size.height; ++y) {
-        cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
-        const double wy = y1 - (y + 0.5) * mpp;
-        for (int x = 0; x < size.width; ++x) {
-          const double wx = x0 + (x + 0.5) * mpp;
-          const double u = (wx * ca + wy * sa) / stripe;
-          const float g = (static_cast<long>(std::floor(u)) & 1) ? 0.945f : 1.055f;
-          for (int c = 0; c < 3; ++c) p[x][c] = cv::saturate_cast<uchar>(p[x][c] * g);
-        }
-      }
-    }
-    const cv::Rect2d ext(x0, y1 - size.height * mpp, size.width * mpp, size.height * mpp);
-    const Pt ec(ext.x + ext.width / 2, ext.y + ext.height / 2);
-    const int n_beds = w.type == SceneType::Urban ? rng.integer(0, 4) : (w.type == SceneType::Suburban ? rng.integer(1, 5) : 0);
-    for (int i = 0; i < n_beds; ++i) {
-      const Pt c(ec.x + rng.uniform(-0.5, 0.5) * ext.width, ec.y + rng.uniform(-0.5, 0.5) * ext.height);
-      const double L = rng.uniform(3, 14), Wd = rng.uniform(1.5, 6);
-      if (w.type == SceneType::Urban) {  // grass verge with a curb
-        fill_poly(img, TP(rect_corners(c, L + 0.3, Wd + 0.3, gy)), cv::Scalar(kConcrete[0], kConcrete[1], kConcrete[2]) * 1.05);
-        fill_poly(img, TP(rect_corners(c, L, Wd, gy)), cv::Scalar(kGrass[0], kGrass[1], kGrass[2]) * rng.uniform(0.85, 1.15));
-      } else {  // garden bed
-        fill_poly(img, TP(rect_corners(c, L * 0.5, Wd * 0.6, gy)), cv::Scalar(kSoil[0], kSoil[1], kSoil[2]) * rng.uniform(0.7, 0.9));
+  const double gy = w.grid_yaw;
+  const double ca = std::cos(gy), sa = std::sin(gy);
+  double joint = 0, joint_w = 0, joint_k = 0, stripe = 0;
+  switch (w.type) {
+    case SceneType::Urban: joint = rng.uniform(0.5, 1.2); joint_w = 0.015; joint_k = 0.22; break;
+    case SceneType::Industrial: joint = rng.uniform(4.0, 6.0); joint_w = 0.03; joint_k = 0.35; break;
+    case SceneType::Suburban: stripe = rng.uniform(0.9, 1.6); break;
+    default: break;
+  }
+  // A chosen ground material replaces the scene's man-made structure (no slab joints in snow);
+  // paving gets its own small joints.
+  if (w.ground_kind != GroundKind::Mixed) joint = stripe = 0;
+  if (w.ground_kind == GroundKind::Paving) {
+    joint = rng.uniform(0.3, 0.8);
+    joint_w = 0.012;
+    joint_k = 0.25;
+  }
+  if (joint > 0 && joint * px_per_m >= 3.0) {
+    const double half_px = 0.5 * joint_w * px_per_m + 0.5;
+    for (int y = 0; y < size.height; ++y) {
+      cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
+      const double wy = y1 - (y + 0.5) * mpp;
+      for (int x = 0; x < size.width; ++x) {
+        const double wx = x0 + (x + 0.5) * mpp;
+        const double u = (wx * ca + wy * sa) / joint, v = (-wx * sa + wy * ca) / joint;
+        const double du = std::abs(u - std::round(u)) * joint * px_per_m, dv = std::abs(v - std::round(v)) * joint * px_per_m;
+        const double d = std::min(du, dv);
+        if (d >= half_px) continue;
+        const float g = 1.f - static_cast<float>(joint_k * (1.0 - d / half_px));
+        for (int c = 0; c < 3; ++c) p[x][c] = cv::saturate_cast<uchar>(p[x][c] * g);
       }
     }
   }
+  if (stripe > 0) {
+    for (int y = 0; y < size.height; ++y) {
+      cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
+      const double wy = y1 - (y + 0.5) * mpp;
+      for (int x = 0; x < size.width; ++x) {
+        const double wx = x0 + (x + 0.5) * mpp;
+        const double u = (wx * ca + wy * sa) / stripe;
+        const float g = (static_cast<long>(std::floor(u)) & 1) ? 0.945f : 1.055f;
+        for (int c = 0; c < 3; ++c) p[x][c] = cv::saturate_cast<uchar>(p[x][c] * g);
+      }
+    }
+  }
+  const cv::Rect2d ext(x0, y1 - size.height * mpp, size.width * mpp, size.height * mpp);
+  const Pt ec(ext.x + ext.width / 2, ext.y + ext.height / 2);
+  const int n_beds = w.type == SceneType::Urban ? rng.integer(0, 4) : (w.type == SceneType::Suburban ? rng.integer(1, 5) : 0);
+  for (int i = 0; i < n_beds; ++i) {
+    const Pt c(ec.x + rng.uniform(-0.5, 0.5) * ext.width, ec.y + rng.uniform(-0.5, 0.5) * ext.height);
+    const double L = rng.uniform(3, 14), Wd = rng.uniform(1.5, 6);
+    if (w.type == SceneType::Urban) {  // grass verge with a curb
+      fill_poly(img, TP(rect_corners(c, L + 0.3, Wd + 0.3, gy)), cv::Scalar(kConcrete[0], kConcrete[1], kConcrete[2]) * 1.05);
+      fill_poly(img, TP(rect_corners(c, L, Wd, gy)), cv::Scalar(kGrass[0], kGrass[1], kGrass[2]) * rng.uniform(0.85, 1.15));
+    } else {  // garden bed
+      fill_poly(img, TP(rect_corners(c, L * 0.5, Wd * 0.6, gy)), cv::Scalar(kSoil[0], kSoil[1], kSoil[2]) * rng.uniform(0.7, 0.9));
+    }
+  }
+}
 
+void GroundPainter::water() {
   std::vector<std::vector<cv::Point2d>> ponds;
   for (const Poly& p : w.water) ponds.push_back(TP(p));
   draw_water(img, ponds, px_per_m, rng);
+}
 
+void GroundPainter::fields() {
   // Fields: rows of crops.
   for (const Field& f : w.fields) {
     const auto poly = TP(f.rect);
@@ -339,7 +379,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
     fill_poly(mask, poly, cv::Scalar(255), false);
     layer.copyTo(img, mask);
   }
+}
 
+void GroundPainter::lots() {
   // Parking lots.
   for (const ParkingLot& lot : w.lots) {
     fill_poly(img, TP(rect_corners(lot.center, lot.length, lot.width, lot.yaw)), cv::Scalar(kAsphalt[0], kAsphalt[1], kAsphalt[2]) * rng.uniform(0.9, 1.2));
@@ -354,7 +396,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
       }
     }
   }
+}
 
+void GroundPainter::roads() {
   // Roads (sidewalk, asphalt, markings).
   for (const Road& r : w.roads) {
     const Pt d = (r.b - r.a) * (1.0 / std::max(1e-9, std::hypot(r.b.x - r.a.x, r.b.y - r.a.y)));
@@ -393,7 +437,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
                  cv::Scalar(55, 55, 58), -1, cv::LINE_AA, 4);
     }
   }
+}
 
+void GroundPainter::pads() {
   // Landing pads.
   for (const Pad& pad : w.pads) {
     fill_poly(img, TP(pad.rect), cv::Scalar(182, 186, 188) * rng.uniform(0.92, 1.08));
@@ -407,7 +453,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
                  cv::Scalar(215, 215, 215), std::max(1, cvRound(lw * 1.5)), cv::LINE_AA, 4);
     }
   }
+}
 
+void GroundPainter::stains() {
   // Stains and dark blotches.
   const double area_m2 = size.area() * mpp * mpp;
   const int n_stains = std::min(80, static_cast<int>(area_m2 / 60.0));
@@ -431,55 +479,61 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
       }
     }
   }
+}
 
+void GroundPainter::occlusion() {
   // Ambient occlusion around buildings and under trees (blurred at reduced resolution).
-  {
-    const double sigma = std::max(1.0, 0.7 * px_per_m);
-    const double f = std::max(1.0, sigma / 3.0);
-    const cv::Size as(std::max(1, static_cast<int>(size.width / f)), std::max(1, static_cast<int>(size.height / f)));
-    auto TA = [&](const Poly& poly) {
-      std::vector<cv::Point2d> o;
-      for (const Pt& p : poly) o.push_back(T(p) * (1.0 / f));
-      return o;
-    };
-    cv::Mat ao = cv::Mat::zeros(as, CV_8U);
-    bool any = false;
-    for (const HouseModel& h : w.houses) {
-      fill_poly(ao, TA(rect_corners(h.center, h.length + 1.2, h.width + 1.2, h.yaw)), cv::Scalar(255), false);
+  const double sigma = std::max(1.0, 0.7 * px_per_m);
+  const double f = std::max(1.0, sigma / 3.0);
+  const cv::Size as(std::max(1, static_cast<int>(size.width / f)), std::max(1, static_cast<int>(size.height / f)));
+  auto TA = [&](const Poly& poly) {
+    std::vector<cv::Point2d> o;
+    for (const Pt& p : poly) o.push_back(T(p) * (1.0 / f));
+    return o;
+  };
+  cv::Mat ao = cv::Mat::zeros(as, CV_8U);
+  bool any = false;
+  for (const HouseModel& h : w.houses) {
+    fill_poly(ao, TA(rect_corners(h.center, h.length + 1.2, h.width + 1.2, h.yaw)), cv::Scalar(255), false);
+    any = true;
+  }
+  for (const BoxModel& b : w.boxes)
+    if (b.base_z < 0.01) {
+      fill_poly(ao, TA(rect_corners(b.center, b.length + 0.3, b.width + 0.3, b.yaw)), cv::Scalar(200), false);
       any = true;
     }
-    for (const BoxModel& b : w.boxes)
-      if (b.base_z < 0.01) {
-        fill_poly(ao, TA(rect_corners(b.center, b.length + 0.3, b.width + 0.3, b.yaw)), cv::Scalar(200), false);
-        any = true;
-      }
-    for (const TreeModel& t : w.trees) {
-      const cv::Point2d c = T(t.center) * (1.0 / f);
-      cv::circle(ao, cv::Point(cvRound(c.x), cvRound(c.y)), std::max(1, cvRound(t.radius * 0.8 * px_per_m / f)), cv::Scalar(150), -1);
-      any = true;
-    }
-    if (any) {
-      cv::GaussianBlur(ao, ao, cv::Size(0, 0), sigma / f);
-      cv::Mat big;
-      cv::resize(ao, big, size, 0, 0, cv::INTER_LINEAR);
-      for (int y = 0; y < size.height; ++y) {
-        cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
-        const uchar* a = big.ptr<uchar>(y);
-        for (int x = 0; x < size.width; ++x) {
-          if (!a[x]) continue;
-          const float g = 1 - 0.28f * a[x] / 255.f;
-          for (int ch = 0; ch < 3; ++ch) p[x][ch] = cv::saturate_cast<uchar>(p[x][ch] * g);
-        }
+  for (const TreeModel& t : w.trees) {
+    const cv::Point2d c = T(t.center) * (1.0 / f);
+    cv::circle(ao, cv::Point(cvRound(c.x), cvRound(c.y)), std::max(1, cvRound(t.radius * 0.8 * px_per_m / f)), cv::Scalar(150), -1);
+    any = true;
+  }
+  if (any) {
+    cv::GaussianBlur(ao, ao, cv::Size(0, 0), sigma / f);
+    cv::Mat big;
+    cv::resize(ao, big, size, 0, 0, cv::INTER_LINEAR);
+    for (int y = 0; y < size.height; ++y) {
+      cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
+      const uchar* a = big.ptr<uchar>(y);
+      for (int x = 0; x < size.width; ++x) {
+        if (!a[x]) continue;
+        const float g = 1 - 0.28f * a[x] / 255.f;
+        for (int ch = 0; ch < 3; ++ch) p[x][ch] = cv::saturate_cast<uchar>(p[x][ch] * g);
       }
     }
   }
+}
 
+void GroundPainter::grain() {
   // Fine grain over everything.
   cv::Mat mid = fbm(size, std::max(2.0, 1.5 * px_per_m), 3, 0.6, rng);
   cv::Mat fine = fbm(size, std::max(1.5, 0.25 * px_per_m), 2, 0.6, rng);
   cv::addWeighted(mid, 0.07 / 0.16, fine, 0.09 / 0.16, 0.5 - 0.5 * (0.07 + 0.09) / 0.16, mid);  // same as both modulations
   modulate(img, mid, 0.16);
-  return img;
+}
+}  // namespace
+
+cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, cv::Size size, Rng& rng) {
+  return GroundPainter(w, x0, y1, mpp, size, rng).paint();
 }
 
 // ---------------------------------------------------------------------------------------------
