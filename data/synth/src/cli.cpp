@@ -159,6 +159,127 @@ bool parse_common(Args& args, const std::string& opt, Common& c) {
   return true;
 }
 
+// still mode: options, then the dataset.
+int cmd_still(Args& args) {
+  std::string opt;
+  Common c;
+  StillOptions o;
+  int blur = -1;
+  while (args.next(opt)) {
+    if (parse_common(args, opt, c)) continue;
+    if (opt == "--train") o.train = static_cast<int>(parse_long(opt, args.value(opt), 0, 10000000));
+    else if (opt == "--val") o.val = static_cast<int>(parse_long(opt, args.value(opt), 0, 10000000));
+    else if (opt == "--blur") blur = parse_switch(opt, args.value(opt));
+    else if (opt == "--holdout") o.holdout.push_back(parse_look_arg(opt, args.value(opt), parse_look_filter));
+    else if (opt == "--exclude") o.exclude.push_back(parse_look_arg(opt, args.value(opt), parse_look_filter));
+    else if (opt == "--help") { std::cout << cli_usage(); return 0; }
+    else throw UsageError("still: unknown option '" + opt + "'");
+  }
+  if (c.out.empty()) throw UsageError("still: --out DIR is required");
+  o.out = c.out;
+  o.seed = c.seed;
+  o.workers = c.workers;
+  o.quiet = c.quiet;
+  o.cfg.width = c.width;
+  o.cfg.height = c.height;
+  o.cfg.hfov_min = c.hfov_min;
+  o.cfg.hfov_max = c.hfov_max;
+  o.cfg.labels.qr_min_px = c.qr_min_px;
+  o.cfg.lighting = c.lighting;
+  o.cfg.rain = c.rain;
+  o.cfg.fog = c.fog;
+  o.cfg.blur = blur;
+  o.cfg.look.families = c.families;
+  try {  // a held-out value whose family is off, or a split left without values
+    for (bool val : {false, true}) split_look(o.cfg.look, o.holdout, o.exclude, val);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(e.what());
+  }
+  std::cout << run_still(o).dump() << std::endl;
+  return 0;
+}
+
+// landing mode: options, then the videos.
+int cmd_landing(Args& args) {
+  std::string opt;
+  Common c;
+  LandingOptions o;
+  while (args.next(opt)) {
+    if (parse_common(args, opt, c)) continue;
+    if (opt == "--videos") o.videos = static_cast<int>(parse_long(opt, args.value(opt), 0, 100000));
+    else if (opt == "--fps") o.fps = parse_double(opt, args.value(opt), 1, 120);
+    else if (opt == "--delta") o.delta = parse_double(opt, args.value(opt), 0, 100, true);
+    else if (opt == "--deviate-share") o.deviate_share = parse_double(opt, args.value(opt), 0, 1);
+    else if (opt == "--frames") { args.no_value(opt); o.frames = true; }
+    else if (opt == "--max-frames") o.max_frames = static_cast<int>(parse_long(opt, args.value(opt), 1, 100000000));
+    else if (opt == "--codec") {
+      o.codec = args.value(opt);
+      if (o.codec.size() != 4) throw UsageError("--codec: expected a four-character code such as mp4v or MJPG, got '" + o.codec + "'");
+    } else if (opt == "--help") { std::cout << cli_usage(); return 0; }
+    else throw UsageError("landing: unknown option '" + opt + "'");
+  }
+  if (c.out.empty()) throw UsageError("landing: --out DIR is required");
+  o.out = c.out;
+  o.seed = c.seed;
+  o.workers = c.workers;
+  o.quiet = c.quiet;
+  o.width = c.width;
+  o.height = c.height;
+  if (c.hfov_min >= 0) {
+    o.hfov_min = c.hfov_min;
+    o.hfov_max = c.hfov_max;
+  }
+  o.look.families = c.families;
+  o.labels.qr_min_px = c.qr_min_px;
+  o.lighting = c.lighting;
+  o.rain = c.rain;
+  o.fog = c.fog;
+  std::cout << run_landing(o).dump() << std::endl;
+  return 0;
+}
+
+// the documentation pictures.
+int cmd_preview(Args& args) {
+  std::string opt;
+  Common c;
+  int size = 320;
+  std::string only;
+  uint64_t off = 0;
+  while (args.next(opt)) {
+    if (opt == "--out") c.out = args.value(opt);
+    else if (opt == "--size") size = static_cast<int>(parse_long(opt, args.value(opt), 32, 8192));
+    else if (opt == "--only") only = args.value(opt);
+    else if (opt == "--seed") off = parse_seed(opt, args.value(opt));
+    else throw UsageError("preview: unknown option '" + opt + "'");
+  }
+  if (c.out.empty()) throw UsageError("preview: --out DIR is required");
+  try {
+    return run_preview(c.out, size, off, only);
+  } catch (const std::invalid_argument& e) {
+    throw UsageError(e.what());
+  }
+}
+
+// generation speed (landing videos) as one JSON line.
+int cmd_bench(Args& args) {
+  std::string opt;
+  int w = 640, h = 640, workers = 2, frames = 300;
+  while (args.next(opt)) {
+    if (opt == "--width") w = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
+    else if (opt == "--height") h = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
+    else if (opt == "--imgsz") w = h = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
+    else if (opt == "--workers") workers = static_cast<int>(parse_long(opt, args.value(opt), 1, 256));
+    else if (opt == "--frames") frames = static_cast<int>(parse_long(opt, args.value(opt), 1, 1000000));
+    else throw UsageError("bench: unknown option '" + opt + "'");
+  }
+  const auto tmp = std::filesystem::temp_directory_path() / ("aerolite-synth-bench-" + std::to_string(::getpid()));
+  const auto j = run_benchmark(w, h, workers, frames, tmp.string());
+  std::error_code ec;
+  std::filesystem::remove_all(tmp, ec);
+  std::cout << j.dump() << std::endl;
+  return 0;
+}
+
 }  // namespace
 
 std::string cli_usage() {
@@ -225,121 +346,16 @@ int cli_main(const std::vector<std::string>& argv) {
       return argv.size() < 2 ? 2 : 0;
     }
     std::string cmd = argv[1];
-    size_t start = 2;
     if (cmd == "--benchmark") {
       cmd = "bench";
     } else if (cmd.rfind("--", 0) == 0) {
       throw UsageError("expected a mode (still, landing, preview, bench) before '" + cmd + "'");
     }
-    Args args(argv, start);
-    std::string opt;
-    Common c;
-    if (cmd == "still") {
-      StillOptions o;
-      int blur = -1;
-      while (args.next(opt)) {
-        if (parse_common(args, opt, c)) continue;
-        if (opt == "--train") o.train = static_cast<int>(parse_long(opt, args.value(opt), 0, 10000000));
-        else if (opt == "--val") o.val = static_cast<int>(parse_long(opt, args.value(opt), 0, 10000000));
-        else if (opt == "--blur") blur = parse_switch(opt, args.value(opt));
-        else if (opt == "--holdout") o.holdout.push_back(parse_look_arg(opt, args.value(opt), parse_look_filter));
-        else if (opt == "--exclude") o.exclude.push_back(parse_look_arg(opt, args.value(opt), parse_look_filter));
-        else if (opt == "--help") { std::cout << cli_usage(); return 0; }
-        else throw UsageError("still: unknown option '" + opt + "'");
-      }
-      if (c.out.empty()) throw UsageError("still: --out DIR is required");
-      o.out = c.out;
-      o.seed = c.seed;
-      o.workers = c.workers;
-      o.quiet = c.quiet;
-      o.cfg.width = c.width;
-      o.cfg.height = c.height;
-      o.cfg.hfov_min = c.hfov_min;
-      o.cfg.hfov_max = c.hfov_max;
-      o.cfg.labels.qr_min_px = c.qr_min_px;
-      o.cfg.lighting = c.lighting;
-      o.cfg.rain = c.rain;
-      o.cfg.fog = c.fog;
-      o.cfg.blur = blur;
-      o.cfg.look.families = c.families;
-      try {  // a held-out value whose family is off, or a split left without values
-        for (bool val : {false, true}) split_look(o.cfg.look, o.holdout, o.exclude, val);
-      } catch (const std::invalid_argument& e) {
-        throw UsageError(e.what());
-      }
-      std::cout << run_still(o).dump() << std::endl;
-      return 0;
-    }
-    if (cmd == "landing") {
-      LandingOptions o;
-      while (args.next(opt)) {
-        if (parse_common(args, opt, c)) continue;
-        if (opt == "--videos") o.videos = static_cast<int>(parse_long(opt, args.value(opt), 0, 100000));
-        else if (opt == "--fps") o.fps = parse_double(opt, args.value(opt), 1, 120);
-        else if (opt == "--delta") o.delta = parse_double(opt, args.value(opt), 0, 100, true);
-        else if (opt == "--deviate-share") o.deviate_share = parse_double(opt, args.value(opt), 0, 1);
-        else if (opt == "--frames") { args.no_value(opt); o.frames = true; }
-        else if (opt == "--max-frames") o.max_frames = static_cast<int>(parse_long(opt, args.value(opt), 1, 100000000));
-        else if (opt == "--codec") {
-          o.codec = args.value(opt);
-          if (o.codec.size() != 4) throw UsageError("--codec: expected a four-character code such as mp4v or MJPG, got '" + o.codec + "'");
-        } else if (opt == "--help") { std::cout << cli_usage(); return 0; }
-        else throw UsageError("landing: unknown option '" + opt + "'");
-      }
-      if (c.out.empty()) throw UsageError("landing: --out DIR is required");
-      o.out = c.out;
-      o.seed = c.seed;
-      o.workers = c.workers;
-      o.quiet = c.quiet;
-      o.width = c.width;
-      o.height = c.height;
-      if (c.hfov_min >= 0) {
-        o.hfov_min = c.hfov_min;
-        o.hfov_max = c.hfov_max;
-      }
-      o.look.families = c.families;
-      o.labels.qr_min_px = c.qr_min_px;
-      o.lighting = c.lighting;
-      o.rain = c.rain;
-      o.fog = c.fog;
-      std::cout << run_landing(o).dump() << std::endl;
-      return 0;
-    }
-    if (cmd == "preview") {
-      int size = 320;
-      std::string only;
-      uint64_t off = 0;
-      while (args.next(opt)) {
-        if (opt == "--out") c.out = args.value(opt);
-        else if (opt == "--size") size = static_cast<int>(parse_long(opt, args.value(opt), 32, 8192));
-        else if (opt == "--only") only = args.value(opt);
-        else if (opt == "--seed") off = parse_seed(opt, args.value(opt));
-        else throw UsageError("preview: unknown option '" + opt + "'");
-      }
-      if (c.out.empty()) throw UsageError("preview: --out DIR is required");
-      try {
-        return run_preview(c.out, size, off, only);
-      } catch (const std::invalid_argument& e) {
-        throw UsageError(e.what());
-      }
-    }
-    if (cmd == "bench") {
-      int w = 640, h = 640, workers = 2, frames = 300;
-      while (args.next(opt)) {
-        if (opt == "--width") w = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-        else if (opt == "--height") h = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-        else if (opt == "--imgsz") w = h = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-        else if (opt == "--workers") workers = static_cast<int>(parse_long(opt, args.value(opt), 1, 256));
-        else if (opt == "--frames") frames = static_cast<int>(parse_long(opt, args.value(opt), 1, 1000000));
-        else throw UsageError("bench: unknown option '" + opt + "'");
-      }
-      const auto tmp = std::filesystem::temp_directory_path() / ("aerolite-synth-bench-" + std::to_string(::getpid()));
-      const auto j = run_benchmark(w, h, workers, frames, tmp.string());
-      std::error_code ec;
-      std::filesystem::remove_all(tmp, ec);
-      std::cout << j.dump() << std::endl;
-      return 0;
-    }
+    Args args(argv, 2);
+    if (cmd == "still") return cmd_still(args);
+    if (cmd == "landing") return cmd_landing(args);
+    if (cmd == "preview") return cmd_preview(args);
+    if (cmd == "bench") return cmd_bench(args);
     throw UsageError("unknown mode '" + cmd + "' (expected still, landing, preview or bench)");
   } catch (const UsageError& e) {
     std::cerr << "aerolite-synth: " << e.what() << "\n(see aerolite-synth --help)\n";
