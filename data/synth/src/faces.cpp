@@ -31,7 +31,7 @@ void add_slope_item(Object& o, const SlopeItem& it, const HouseModel& h, const F
   };
   switch (it.kind) {
     case SlopeKind::RidgeCap:
-      F.flat(o, quad(it.u0, it.u1, it.v0, it.v1, 0.01), h.roof_color * 0.72f, kMatRoof, true);
+      F.flat(o, quad(it.u0, it.u1, it.v0, it.v1, 0.01), h.roof_color * 0.6f, kMatRoof, true);
       break;
     case SlopeKind::Panel:
       F.flat(o, quad(it.u0, it.u1, it.v0, it.v1, 0.03), bgr(175, 175, 178), kMatPanel, true);

@@ -125,21 +125,39 @@ double house_share(const StillSample& s) {
   return a / (static_cast<double>(s.cam.K.width) * s.cam.K.height);
 }
 
+// True when a labelled house carries a slope item of this kind on a plane facing the camera, in
+// the middle of the frame.
+bool house_has(const StillSample& s, SlopeKind kind) {
+  for (const Instance& l : s.labels)
+    for (const SlopeItem& it : s.world->slope_items) {
+      if (l.cls != kHouse || it.house != l.ref || it.kind != kind) continue;
+      const auto p = s.world->houses[static_cast<size_t>(l.ref)].roof_faces()[static_cast<size_t>(it.plane)];
+      Vec3 n = (p[1] - p[0]).cross(p[2] - p[0]);
+      if (n[2] < 0) n = -n;
+      // the item's centre well inside the frame (bilinear in the plane's corners)
+      const Vec3 top0 = p.size() > 3 ? p[3] : p[2];
+      const double u = 0.5 * (it.u0 + it.u1), v = 0.5 * (it.v0 + it.v1);
+      const Vec3 a = p[0] + u * (p[1] - p[0]), b = top0 + u * (p[2] - top0);
+      Pt uv;
+      const bool in_view = s.cam.project(a + v * (b - a), uv) && uv.x > 0.15 * s.cam.K.width && uv.x < 0.85 * s.cam.K.width &&
+                           uv.y > 0.25 * s.cam.K.height && uv.y < 0.85 * s.cam.K.height;
+      if ((s.cam.pose.C - p[0]).dot(n) > 0 && in_view) return true;
+    }
+  return false;
+}
+
 Picture house_picture() {
   Shot b = shot("", 0, false, false, 1, "day", 12, 16, 0);
   b.cfg.scene = static_cast<int>(SceneType::Suburban);
   b.want = [](const StillSample& s) { return house_share(s) > 0.3; };
   auto roof = [&](RoofType t) { return only(b, LookKey::Roof, static_cast<int>(t)); };
-  Shot items = named(b, "panels / windows on slopes", 224);
+  Shot gable = named(roof(RoofType::Gable), "gable roofs, ridge tiles", 222);
+  gable.want = [](const StillSample& s) { return house_share(s) > 0.3 && house_has(s, SlopeKind::RidgeCap); };
+  Shot items = named(b, "solar panels on a slope", 224);
   items.cfg.look.allowed[static_cast<int>(LookKey::Roof)] = 0b110u;
-  items.want = [](const StillSample& s) {
-    for (const SlopeItem& it : s.world->slope_items)
-      if (it.kind == SlopeKind::Panel) return house_share(s) > 0.3;
-    return false;
-  };
+  items.want = [](const StillSample& s) { return house_share(s) > 0.2 && house_has(s, SlopeKind::Panel); };
   return {"family_house", "House family: flat, gable and hip roofs, materials, colours, roof furniture",
-          {named(roof(RoofType::Flat), "flat roofs, parapets", 221), named(roof(RoofType::Gable), "gable roofs", 222),
-           named(roof(RoofType::Hip), "hip roofs", 223), items}};
+          {named(roof(RoofType::Flat), "flat roofs, parapets", 221), gable, named(roof(RoofType::Hip), "hip roofs", 223), items}};
 }
 
 Picture ground_picture() {
