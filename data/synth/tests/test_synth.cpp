@@ -861,6 +861,46 @@ bool is_nest_object(const Object& o) {
   return false;
 }
 
+// Renders the world twice, the second time with the faces `pick` selects darkened (same geometry,
+// so the same per-pixel detail and exposure; no shadows, no glare), and counts the pixels that
+// change inside and outside `label` (dilated by 3 px for the optics blur, sigma < 1 px).
+struct ChangeCount {
+  double in = 0, out = 0;
+  int faces = 0;
+};
+ChangeCount darkened_change(const World& world, const Camera& cam, const std::function<bool(const Object&, const Face&)>& pick,
+                            const Poly& label) {
+  World with = world;
+  with.cond.shadow_strength = 0;
+  with.glares.clear();
+  World without = with;
+  ChangeCount n;
+  for (Object& o : without.objects)
+    for (Face& f : o.faces)
+      if (pick(o, f)) {
+        f.color *= 0.4f;
+        f.shade *= 0.4f;
+        ++n.faces;
+      }
+  Renderer ren;
+  FrameEffects fx;
+  fx.seed = 5;
+  cv::Mat a, b, diff, changed;
+  ren.render(with, cam, fx, a);
+  ren.render(without, cam, fx, b);
+  cv::absdiff(a, b, diff);
+  cv::cvtColor(diff, changed, cv::COLOR_BGR2GRAY);
+  changed = changed > 12;
+  cv::Mat inside = cv::Mat::zeros(a.size(), CV_8U);
+  std::vector<cv::Point> pts;
+  for (const Pt& q : label) pts.emplace_back(cvRound(q.x), cvRound(q.y));
+  cv::fillConvexPoly(inside, pts, cv::Scalar(255));
+  cv::dilate(inside, inside, cv::Mat(), cv::Point(-1, -1), 3);
+  n.in = cv::countNonZero(changed & inside);
+  n.out = cv::countNonZero(changed & ~inside);
+  return n;
+}
+
 }  // namespace
 
 TEST_CASE("look: families and held-out values are parsed with clear errors", "[synth][look]") {
@@ -999,37 +1039,9 @@ TEST_CASE("nests: every design and marker gives labels consistent with the rende
         }
         const auto expect = clip_to(hull(proj), s.cam.K.width, s.cam.K.height);
         CHECK(area_of(np) == Approx(area_of(expect)).epsilon(1e-3).margin(0.5));
-        // rendering with the nest's faces darkened (same geometry, so the same per-pixel detail and
-        // exposure; no shadows, no glare): the image changes only inside the Nest polygon
-        World with = *s.world;
-        with.cond.shadow_strength = 0;
-        with.glares.clear();
-        World without = with;
-        int darkened = 0;
-        for (Object& o : without.objects)
-          if (is_nest_object(o))
-            for (Face& f : o.faces) {
-              f.color *= 0.4f;
-              f.shade *= 0.4f;
-              ++darkened;
-            }
-        REQUIRE(darkened > 0);
-        Renderer ren;
-        FrameEffects fx;
-        fx.seed = 5;
-        cv::Mat a, b, diff;
-        ren.render(with, s.cam, fx, a);
-        ren.render(without, s.cam, fx, b);
-        cv::absdiff(a, b, diff);
-        cv::Mat changed;
-        cv::cvtColor(diff, changed, cv::COLOR_BGR2GRAY);
-        changed = changed > 12;
-        cv::Mat inside = cv::Mat::zeros(a.size(), CV_8U);
-        std::vector<cv::Point> pts;
-        for (const P2& q : np) pts.emplace_back(cvRound(q.first), cvRound(q.second));
-        cv::fillConvexPoly(inside, pts, cv::Scalar(255));
-        cv::dilate(inside, inside, cv::Mat(), cv::Point(-1, -1), 3);  // optics blur (< 1 px sigma)
-        const double changed_in = cv::countNonZero(changed & inside), changed_out = cv::countNonZero(changed & ~inside);
+        const ChangeCount ch = darkened_change(*s.world, s.cam, [](const Object& o, const Face&) { return is_nest_object(o); }, nest->polygon);
+        REQUIRE(ch.faces > 0);
+        const double changed_in = ch.in, changed_out = ch.out;
         CHECK(changed_out <= 0.002 * nest->area + 2);
         CHECK(changed_in >= 0.5 * nest->area);  // the nest is drawn where its label is
         ++checked;
@@ -1038,8 +1050,8 @@ TEST_CASE("nests: every design and marker gives labels consistent with the rende
   CHECK(shadowed > 0);
 }
 
-// Every roof type: the House label is the hull of the projected roof planes, and the flush items
-// on pitched roofs (panels, windows, ridge tiles) lie inside it.
+// Every roof type: the House label is the hull of the projected roof planes, the roof is drawn
+// only inside it, and the flush items on pitched roofs (panels, windows, ridge tiles) lie inside it.
 TEST_CASE("houses: every roof type gives labels consistent with the roof geometry", "[synth][look][truth]") {
   StillPlanItem plan;
   plan.houses = 2;
@@ -1069,6 +1081,18 @@ TEST_CASE("houses: every roof type gives labels consistent with the roof geometr
         const auto lp = to_pairs(l.polygon);
         CHECK(area_of(lp) == Approx(area_of(clip_to(hull(proj), s.cam.K.width, s.cam.K.height))).epsilon(1e-3).margin(0.5));
         const auto full = hull(proj);
+        // darkening this house's roof surfaces changes the image only inside its House polygon
+        const Poly grown = rect_corners(h.center, h.length + 2 * h.overhang + 0.02, h.width + 2 * h.overhang + 0.02, h.yaw);
+        auto on_roof = [&](const Object&, const Face& f) {
+          if (f.material != kMatRoof) return false;
+          for (const Vec3& p : f.pts)
+            if (!point_in_polygon(grown, Pt(p[0], p[1]))) return false;
+          return true;
+        };
+        const ChangeCount ch = darkened_change(w, s.cam, on_roof, l.polygon);
+        REQUIRE(ch.faces > 0);
+        CHECK(ch.out <= 0.002 * l.area + 2);
+        CHECK(ch.in >= 0.5 * l.area);  // roof items and parapets cover the rest
         for (const SlopeItem& it : w.slope_items) {
           if (it.house != l.ref) continue;
           ++slope_items;
