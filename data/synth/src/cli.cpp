@@ -159,6 +159,16 @@ bool parse_common(Args& args, const std::string& opt, Common& c) {
   return true;
 }
 
+// The options every run mode has (still, landing); --out is required.
+template <class Options>
+void set_run_options(const Common& c, const char* mode, Options& o) {
+  if (c.out.empty()) throw UsageError(std::string(mode) + ": --out DIR is required");
+  o.out = c.out;
+  o.seed = c.seed;
+  o.workers = c.workers;
+  o.quiet = c.quiet;
+}
+
 // still mode: options, then the dataset.
 int cmd_still(Args& args) {
   std::string opt;
@@ -175,11 +185,7 @@ int cmd_still(Args& args) {
     else if (opt == "--help") { std::cout << cli_usage(); return 0; }
     else throw UsageError("still: unknown option '" + opt + "'");
   }
-  if (c.out.empty()) throw UsageError("still: --out DIR is required");
-  o.out = c.out;
-  o.seed = c.seed;
-  o.workers = c.workers;
-  o.quiet = c.quiet;
+  set_run_options(c, "still", o);
   o.cfg.width = c.width;
   o.cfg.height = c.height;
   o.cfg.hfov_min = c.hfov_min;
@@ -218,11 +224,7 @@ int cmd_landing(Args& args) {
     } else if (opt == "--help") { std::cout << cli_usage(); return 0; }
     else throw UsageError("landing: unknown option '" + opt + "'");
   }
-  if (c.out.empty()) throw UsageError("landing: --out DIR is required");
-  o.out = c.out;
-  o.seed = c.seed;
-  o.workers = c.workers;
-  o.quiet = c.quiet;
+  set_run_options(c, "landing", o);
   o.width = c.width;
   o.height = c.height;
   if (c.hfov_min >= 0) {
