@@ -102,7 +102,7 @@ HouseModel WorldBuilder::random_house(Pt center, double yaw, bool force_flat, bo
   if (force_flat) {
     h.roof = RoofType::Flat;
   } else if (varied) {  // the scene's mix restricted to the allowed roof types (held-out protocol)
-    h.roof = static_cast<RoofType>(w_->look.pick(LookKey::Roof, {p_flat, p_gable, 1 - p_flat - p_gable}, r));
+    h.roof = static_cast<RoofType>(w_->look.pick(LookKey::Roof, {p_flat, p_gable, std::max(0.0, 1 - p_flat - p_gable)}, r));
   } else {
     const double u = r.uniform();
     h.roof = u < p_flat ? RoofType::Flat : (u < p_flat + p_gable ? RoofType::Gable : RoofType::Hip);
