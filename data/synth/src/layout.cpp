@@ -139,7 +139,7 @@ void WorldBuilder::place_nests(int n_nests, bool on_roof, const std::array<bool,
   World& w = *w_;
   Rng& r = rng_;
   if (n_nests <= 0) return;
-  NestModel n = sample_nest(r, w.look, grid_yaw_);
+  NestModel n = sample_nest(r, w.look, grid_yaw_, landing);
   n.has_qr = qr_printed[0];
   w.nests.push_back(n);
   if (n_nests >= 2) {
@@ -195,7 +195,7 @@ void WorldBuilder::place_nests(int n_nests, bool on_roof, const std::array<bool,
     w.pads.push_back(pad);
     add_occ(pad.rect, 0, kOPad);
   }
-  for (const NestModel& m : w.nests) add_occ(rect_corners(m.center, m.length, m.width, m.yaw), m.top_z(), kONest);
+  for (const NestModel& m : w.nests) add_occ(rect_corners(m.center, m.length, m.width, m.yaw), m.top_z() + m.lid_raise, kONest);
 }
 
 bool WorldBuilder::populate(const PopulateOptions& opt) {

@@ -23,7 +23,7 @@ struct DesignSpec {
 // Indexed by NestDesign. Sizes span the 0.6-2.5 m.
 const DesignSpec kDesigns[] = {
     {0.6, 1.9, 0.46, 0.75, 0.30, 0.60, 0.00, 0.00, 1.00},  // box: closed box with lids
-    {0.8, 2.0, 0.55, 0.90, 0.35, 0.75, 0.08, 0.15, 0.45},  // open: lid halves folded down the long walls
+    {0.8, 2.0, 0.55, 0.90, 0.35, 0.75, 0.08, 0.15, 1.00},  // open: lid halves standing up along the long edges
     {0.6, 2.2, 0.85, 1.00, 0.08, 0.25, 0.04, 0.10, 0.60},  // pad: flat pad on a dark base
     {1.4, 2.5, 0.55, 0.85, 0.70, 1.30, 0.12, 0.22, 0.85},  // hangar: tall shelter, roof halves retracted
 };
@@ -37,8 +37,11 @@ const std::vector<double> kQrVersionWeights = {0.15, 0.45, 0.3, 0.1};
 // Marker family: side as a share of the deck's short side, and the chances of what falls on it.
 constexpr double kMarkerShareLo = 0.15, kMarkerShareHi = 0.70;
 constexpr double kPShadow = 0.25, kPDebris = 0.15, kPGlare = 0.2, kPTilted = 0.2;
+// Open design: the raised lid halves are half the width tall, at most this high; in landing videos
+// lower than the touchdown height (0.22 m above the top), so the camera never enters them.
+constexpr double kLidRaiseMax = 0.4, kLidRaiseMaxLanding = 0.18;
 
-void sample_body(NestModel& n, Rng& r, const LookOptions& look) {
+void sample_body(NestModel& n, Rng& r, const LookOptions& look, bool landing) {
   if (!look.on(Family::Nest)) {  // the original white closed box
     n.length = r.uniform(1.0, 1.7);
     n.width = n.length * r.uniform(0.46, 0.58);
@@ -53,6 +56,7 @@ void sample_body(NestModel& n, Rng& r, const LookOptions& look) {
   n.width = n.length * r.uniform(d.ratio_lo, d.ratio_hi);
   n.height = r.uniform(d.h_lo, d.h_hi);
   n.frame = n.width * r.uniform(d.frame_lo, d.frame_hi);
+  if (n.design == NestDesign::Open) n.lid_raise = std::min(0.5 * n.width, landing ? kLidRaiseMaxLanding : kLidRaiseMax);
   n.color = static_cast<NestColor>(look.pick(LookKey::Color, kColorWeights, r));
   n.lid_color = vary(kNestColors[static_cast<int>(n.color)], r, 0.06);
   n.side_color = n.lid_color * static_cast<float>(r.uniform(0.88, 1.0));
@@ -116,7 +120,7 @@ std::array<Vec3, 8> NestModel::corners() const {
   std::array<Vec3, 8> c;
   for (int i = 0; i < 4; ++i) {
     c[i] = V(r[i], base_z);
-    c[i + 4] = V(r[i], top_z());
+    c[i + 4] = V(r[i], top_z() + lid_raise);
   }
   return c;
 }
@@ -134,9 +138,9 @@ double NestModel::deck_width() const { return width - 2 * (design == NestDesign:
 // ------------------------------------------------------------------------------------------------
 // Layout
 
-NestModel scene::sample_nest(Rng& r, const LookOptions& look, double grid_yaw) {
+NestModel scene::sample_nest(Rng& r, const LookOptions& look, double grid_yaw, bool landing) {
   NestModel n;
-  sample_body(n, r, look);
+  sample_body(n, r, look, landing);
   n.yaw = r.chance(0.65) ? grid_yaw + r.integer(0, 3) * kPi / 2 + deg2rad(r.normal(0, 2)) : r.uniform(0, 2 * kPi);
   n.lid_seam = n.design == NestDesign::Box && r.chance(0.5);
   n.qr_version = r.weighted(kQrVersionWeights) + 1;
@@ -222,12 +226,27 @@ void add_marker_shadow(std::vector<Object>& objs, const NestModel& n) {
   objs.push_back(std::move(o));
 }
 
+// Open design: the two lid halves standing up along the long edges (seen from both sides; their
+// top edges are the silhouette box's top, so the Nest label stays the hull of corners()). Drawn
+// after the deck, its marker and the marker's shadow band.
+void add_raised_lids(std::vector<Object>& objs, const NestModel& n, const FaceFactory& F) {
+  Object o;
+  o.sort_z = n.top_z() + n.lid_raise;
+  const Poly fp = rect_corners(n.center, n.length, n.width, n.yaw);
+  const double z0 = n.top_z(), z1 = z0 + n.lid_raise;
+  for (int e : {0, 2}) {  // fp edges 0-1 and 2-3 are the long sides
+    const Pt a = fp[e], b = fp[e + 1];
+    F.flat(o, {V(a, z0), V(b, z0), V(b, z1), V(a, z1)}, n.lid_color * 0.97f, kMatNest);
+  }
+  o.update_bounds();
+  objs.push_back(std::move(o));
+}
+
 }  // namespace
 
 void scene::add_nest_faces(const NestModel& n, const FaceFactory& F, World& w, Rng& r, std::vector<Object>& objs) {
   Object o;
   o.sort_z = n.top_z();
-  const auto cr = n.corners();
   const Poly fp = rect_corners(n.center, n.length, n.width, n.yaw);
   const DesignSpec& d = kDesigns[static_cast<int>(n.design)];
   const double zb = n.base_z + d.lower_band * n.height;
@@ -238,13 +257,16 @@ void scene::add_nest_faces(const NestModel& n, const FaceFactory& F, World& w, R
   const cv::Size ls(round16(n.length / lmpp), round16(n.width / lmpp));
   w.textures.push_back(make_texture(render_nest_top(n, ls, lmpp, r), lmpp));
   const Pt ax = axis_x(n.yaw), ay = axis_y(n.yaw);
-  F.textured(o, {cr[4], cr[5], cr[6], cr[7]}, static_cast<int>(w.textures.size()) - 1, cr[4], V(ax * lmpp, 0), V(ay * lmpp, 0), kMatNest);
+  const double zt = n.top_z();
+  const std::vector<Vec3> top = {V(fp[0], zt), V(fp[1], zt), V(fp[2], zt), V(fp[3], zt)};
+  F.textured(o, top, static_cast<int>(w.textures.size()) - 1, top[0], V(ax * lmpp, 0), V(ay * lmpp, 0), kMatNest);
   add_top_prints(o, n, F);
   if (n.has_qr) add_marker(o, n, F, r);
   o.update_bounds();
   objs.push_back(std::move(o));
+  if (n.has_qr && n.marker_shadow && F.shadows) add_marker_shadow(objs, n);
+  if (n.lid_raise > 0) add_raised_lids(objs, n, F);
   if (!n.has_qr) return;
-  if (n.marker_shadow && F.shadows) add_marker_shadow(objs, n);
   if (n.glare && w.cond.lighting != Lighting::Night) {
     const Pt at = n.qr_center + r.uniform(-0.5, 0.5) * n.qr_side * ax + r.uniform(-0.5, 0.5) * n.qr_side * ay;
     w.glares.push_back({V(at, n.top_z()), n.qr_side * r.uniform(0.25, 0.6), static_cast<float>(r.uniform(0.3, 0.7))});

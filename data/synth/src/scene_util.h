@@ -118,7 +118,7 @@ struct FaceFactory {
 
 // nest.cpp: draws a nest's body, design, colour and marker (on the lid, centre at the origin);
 // a second nest of a pair gets its own marker pattern; the nest's faces and glare.
-NestModel sample_nest(Rng& r, const LookOptions& look, double grid_yaw);
+NestModel sample_nest(Rng& r, const LookOptions& look, double grid_yaw, bool landing);
 void regenerate_marker(NestModel& n, Rng& r);
 void add_nest_faces(const NestModel& n, const FaceFactory& F, World& w, Rng& r, std::vector<Object>& objs);
 

@@ -118,6 +118,8 @@ struct NestModel {
   cv::Vec3f lid_color{216, 216, 216}, side_color{216, 216, 216};
   double weathering = 0;        // 0 clean .. 1 stained and dirty
   double frame = 0;             // open / hangar / pad: width of the frame around the deck (metres)
+  double lid_raise = 0;         // open: the lid halves stand up along the long edges this high above
+                                // the top (the silhouette box is this much taller than the top)
   // Marker (marker family): kind, a light backing square `quiet` modules wide around the symbol,
   // and what falls on it.
   MarkerKind marker = MarkerKind::Qr;
@@ -138,7 +140,7 @@ struct NestModel {
   int qr_version = 2;
   QrGrid qr;
   double top_z() const { return base_z + height; }
-  std::array<Vec3, 8> corners() const;     // bottom 4 (ccw) then top 4
+  std::array<Vec3, 8> corners() const;     // bottom 4 (ccw) then top 4 (at top_z() + lid_raise)
   std::array<Vec3, 4> qr_corners() const;  // on the lid plane, ccw
   // Where a marker may be printed: the top minus the rim (box) or the frame (other designs).
   double deck_length() const;
