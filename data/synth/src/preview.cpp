@@ -165,8 +165,16 @@ Picture ground_picture() {
   auto ground = [&](const Shot& s, GroundKind g) { return only(s, LookKey::Ground, static_cast<int>(g)); };
   Shot water = named(ground(b, GroundKind::Water), "water", 233);
   water.want = [](const StillSample& s) { return !s.world->water.empty(); };
-  Shot neg = named(ground(shot("", 0, false, false, 0, "day", 12, 16, 0), GroundKind::Gravel), "gravel, decoy pads (no label)", 234);
-  neg.want = [](const StillSample& s) { return !s.world->pads.empty(); };
+  Shot neg = named(ground(shot("", 0, false, false, 0, "day", 8, 11, 0), GroundKind::Gravel), "gravel, decoy pad", 234);
+  neg.want = [](const StillSample& s) {  // a decoy pad (no label) in the middle of the frame
+    for (const Pad& p : s.world->pads) {
+      Pt uv;
+      if (s.cam.project(Vec3(p.center.x, p.center.y, 0), uv) && std::abs(uv.x / s.cam.K.width - 0.5) < 0.3 &&
+          std::abs(uv.y / s.cam.K.height - 0.55) < 0.25)
+        return true;
+    }
+    return false;
+  };
   return {"family_ground", "Ground family: materials, water, hard negatives",
           {named(ground(b, GroundKind::Grass), "grass", 231), named(ground(b, GroundKind::Snow), "snow", 232), water, neg}};
 }
