@@ -10,6 +10,12 @@ using namespace scene;
 
 namespace {
 
+// Snow lying on a roof (ground family "snow"): the roof's texture shows through faintly.
+void cover_with_snow(cv::Mat& roof) {
+  cv::Mat snow(roof.size(), roof.type(), cv::Scalar(236, 232, 228));
+  cv::addWeighted(roof, 0.3, snow, 0.7, 0, roof);
+}
+
 // Point (u, v) of a roof plane: bilinear between the eave edge p0 -> p1 and the ridge edge
 // p3 -> p2 (a hip end triangle has p3 == p2), so 0 <= u, v <= 1 stays inside the plane.
 Vec3 plane_point(const std::vector<Vec3>& p, double u, double v) {
@@ -118,7 +124,9 @@ void FaceBuilder::houses() {
     const double rmpp = std::max(detail_mpp, std::max(h.length, h.width) * 1.2 / 1024.0);
     const double tex_l = h.length + 2 * h.overhang + 0.5, tex_w = std::max(h.width + 2 * h.overhang + 0.5, tex_l);
     const cv::Size ts(round16(tex_l / rmpp), round16((h.roof == RoofType::Flat ? h.width + 0.5 : tex_w) / rmpp));
-    w.textures.push_back(make_texture(render_roof_texture(h, ts, rmpp, r), rmpp));
+    cv::Mat roof = render_roof_texture(h, ts, rmpp, r);
+    if (w.ground_kind == GroundKind::Snow) cover_with_snow(roof);
+    w.textures.push_back(make_texture(roof, rmpp));
     const int tex = static_cast<int>(w.textures.size()) - 1;
     if (h.roof == RoofType::Flat) flat_house(o, h, tex, rmpp);
     else pitched_house(o, hi, tex, rmpp);
