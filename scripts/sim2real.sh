@@ -77,15 +77,17 @@ python3 - "$OUT" "$HOLDOUT" <<'PY'
 import json, sys
 out, holdout = sys.argv[1], sys.argv[2]
 m = {s: json.load(open(f"{out}/val_{s}/metrics.json")) for s in ("infamily", "heldout")}
-def kept(key):
+def kept(key):  # None (JSON null, printed n/a) when the in-family value is 0
     a, b = m["infamily"][key], m["heldout"][key]
-    return b / a if a > 0 else float("nan")
+    return b / a if a > 0 else None
 res = {"holdout": holdout,
        "infamily": {"mAP50": m["infamily"]["mAP50"], "mIoU": m["infamily"]["mIoU"], "images": m["infamily"]["images"]},
        "heldout": {"mAP50": m["heldout"]["mAP50"], "mIoU": m["heldout"]["mIoU"], "images": m["heldout"]["images"]},
        "kept": {"mAP50": kept("mAP50"), "mIoU": kept("mIoU")}}
 json.dump(res, open(f"{out}/sim2real.json", "w"), indent=1)
+def pct(x):
+    return "n/a" if x is None else f"{100 * x:.1f} %"
 print(f"sim2real {holdout}:  in-family mAP50 {res['infamily']['mAP50']:.3f} mIoU {res['infamily']['mIoU']:.3f}  |  "
       f"held-out mAP50 {res['heldout']['mAP50']:.3f} mIoU {res['heldout']['mIoU']:.3f}  |  "
-      f"kept mAP50 {100 * res['kept']['mAP50']:.1f} %  mIoU {100 * res['kept']['mIoU']:.1f} %")
+      f"kept mAP50 {pct(res['kept']['mAP50'])}  mIoU {pct(res['kept']['mIoU'])}")
 PY
