@@ -457,6 +457,7 @@ void Renderer::apply_motion_blur(cv::Point2d b) {
 // Sun glare on glossy lids: a soft white highlight around the projected point (before the
 // blurs, so it is smeared with the scene).
 void Renderer::apply_glare(const World& w, const Camera& cam) {
+  constexpr float kGlareWhite = 275.f;  // a little above white: the centre of a strong glare clips
   const int W = f32_.cols, H = f32_.rows;
   for (const Glare& g : w.glares) {
     Pt uv;
@@ -473,7 +474,7 @@ void Renderer::apply_glare(const World& w, const Camera& cam) {
       for (int x = x0; x < x1; ++x) {
         const float dx = static_cast<float>(x + 0.5 - uv.x);
         const float k = g.strength * std::exp((dx * dx + dy * dy) * inv);
-        for (int c = 0; c < 3; ++c) p[x][c] += (275.f - p[x][c]) * k;
+        for (int c = 0; c < 3; ++c) p[x][c] += (kGlareWhite - p[x][c]) * k;
       }
     }
   }
@@ -585,7 +586,8 @@ void Renderer::finish(const World& w, const Camera& cam, const FrameEffects& fx,
         dst[x][k] = cv::saturate_cast<uchar>(v);
       }
     }
-  }  if (std::abs(c.gamma - 1.0) > 1e-6) {  // tone curve of the camera
+  }
+  if (std::abs(c.gamma - 1.0) > 1e-6) {  // tone curve of the camera
     cv::Mat lut(1, 256, CV_8U);
     for (int i = 0; i < 256; ++i) lut.at<uchar>(i) = cv::saturate_cast<uchar>(255.0 * std::pow(i / 255.0, 1.0 / c.gamma));
     cv::LUT(out, lut, out);

@@ -5,7 +5,8 @@
 //
 // A family that is switched off renders its one original look (white closed box, QR code of
 // 68-86 % of the lid width, the scene type's roof and ground mix, the original camera and
-// geometry ranges), so `--families none` reproduces the simulator before issue 17.
+// geometry ranges), so `--families none` draws from the distribution of the simulator before
+// issue 17 (not the same images: the random draws come in another order).
 #pragma once
 
 #include <cstdint>
