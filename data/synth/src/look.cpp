@@ -71,6 +71,7 @@ const char* marker_kind_name(MarkerKind k) { return kMarkerNames[static_cast<int
 const char* ground_kind_name(GroundKind g) { return kGroundNames[static_cast<int>(g)]; }
 const char* look_key_name(LookKey k) { return kKeyNames[static_cast<int>(k)]; }
 Family look_key_family(LookKey k) { return kKeys[static_cast<int>(k)].family; }
+const char* look_value_name(LookKey k, int value) { return kKeys[static_cast<int>(k)].names[value]; }
 
 LookOptions::LookOptions() {
   for (int k = 0; k < static_cast<int>(LookKey::kCount); ++k) allowed[k] = (1u << kKeys[k].count) - 1;

@@ -217,11 +217,10 @@ nlohmann::ordered_json look_json(const World& w) {
     if (n.has_qr || (w.nests.size() > 1 && w.nests[1].has_qr)) j["marker"] = marker_kind_name(n.marker);
   }
   nlohmann::ordered_json roofs = nlohmann::ordered_json::array();
-  static const char* const kRoof[] = {"flat", "gable", "hip"};
   for (int t = 0; t < 3; ++t)
     for (const HouseModel& h : w.houses)
       if (static_cast<int>(h.roof) == t) {
-        roofs.push_back(kRoof[t]);
+        roofs.push_back(look_value_name(LookKey::Roof, t));
         break;
       }
   j["roofs"] = roofs;

@@ -32,6 +32,8 @@ const char* nest_color_name(NestColor c);
 const char* marker_kind_name(MarkerKind k);
 const char* ground_kind_name(GroundKind g);
 const char* look_key_name(LookKey k);
+// Name of value `value` of `key` (roof: RoofType order flat, gable, hip).
+const char* look_value_name(LookKey k, int value);
 // The family a key belongs to (a held-out value needs its family on).
 Family look_key_family(LookKey k);
 
