@@ -148,7 +148,13 @@ Conditions sample_conditions(Rng& rng, const std::string& forced, int rain, int 
     c.blur_angle = rng.uniform(0, kPi);
   }
   c.jitter_blur_px = c.lighting == Lighting::Night || c.lighting == Lighting::LowLight ? rng.uniform(0, 2.5) : 0;
-  if (look.on(Family::Camera)) sample_camera_family(c, rng);
+  if (look.on(Family::Camera)) {
+    // Own stream, forked without advancing `rng`: switching the camera family leaves the scene,
+    // the trajectory and everything else drawn from `rng` unchanged.
+    Rng fork = rng;
+    Rng cam(mix_seed(fork.next(), 0xCA3E7A));
+    sample_camera_family(c, cam);
+  }
   return c;
 }
 
