@@ -459,14 +459,15 @@ void WorldBuilder::add_slope_items(size_t hi) {
   }
 }
 
-// Ponds (ground "water"): irregular convex blobs away from houses, roads, the pad and the nests.
+// Ponds (ground "water"): irregular convex blobs away from houses, roads, lots, the pad and the nests.
 void WorldBuilder::add_water(const Pt& c, const cv::Rect2d& ab) {
   Rng& r = rng_;
   const int n = r.integer(1, 2);
   for (int k = 0; k < n; ++k)
     for (int attempt = 0; attempt < 10; ++attempt) {
       const Pt at(c.x + r.uniform(-0.5, 0.5) * ab.width, c.y + r.uniform(-0.5, 0.5) * ab.height);
-      const double rad = r.uniform(0.15, 0.4) * std::max(ab.width, ab.height);
+      // smaller on every retry, so that a pond fits between roads and lots
+      const double rad = r.uniform(0.15, 0.4) * std::pow(0.75, attempt) * std::max(ab.width, ab.height);
       Poly p;
       for (int i = 0; i < 14; ++i)
         p.push_back(at + rad * r.uniform(0.75, 1.0) * Pt(std::cos(2 * kPi * i / 14), std::sin(2 * kPi * i / 14)));

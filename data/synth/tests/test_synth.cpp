@@ -697,6 +697,7 @@ TEST_CASE("render: conditions change the image as expected", "[synth][render]") 
   cfg.rain = cfg.fog = cfg.blur = 0;
   cfg.altitude_min = 8;
   cfg.altitude_max = 9;
+  cfg.look.families &= ~(1u << static_cast<int>(Family::Camera));  // lighting only (gamma etc. tested below)
   auto mean_of = [&](const std::string& light) {
     cfg.lighting = light;
     StillSample s = make_still(42, plan, cfg);
@@ -1055,7 +1056,7 @@ TEST_CASE("nests: every design and marker gives labels consistent with the rende
 TEST_CASE("houses: every roof type gives labels consistent with the roof geometry", "[synth][look][truth]") {
   StillPlanItem plan;
   plan.houses = 2;
-  int slope_items = 0;
+  int slope_items = 0, fronts = 0;
   for (int t = 0; t < 3; ++t)
     for (int seed = 0; seed < 4; ++seed) {
       StillConfig cfg = look_cfg(LookKey::Roof, t);
@@ -1092,7 +1093,26 @@ TEST_CASE("houses: every roof type gives labels consistent with the roof geometr
         const ChangeCount ch = darkened_change(w, s.cam, on_roof, l.polygon);
         REQUIRE(ch.faces > 0);
         CHECK(ch.out <= 0.002 * l.area + 2);
-        CHECK(ch.in >= 0.5 * l.area);  // roof items and parapets cover the rest
+        // The label is the convex hull of the roof: seen from a gable end it also covers the gable
+        // wall under the ridge. When the projected planes fill their hull, the roof fills the
+        // polygon (roof items and parapets cover the rest).
+        double planes_area = 0;
+        bool all_front = true;  // a plane facing away is hidden by the others (and overlaps them)
+        for (const auto& f : h.roof_faces()) {
+          Vec3 nrm = (f[1] - f[0]).cross(f[2] - f[0]);
+          if (nrm[2] < 0) nrm = -nrm;
+          all_front = all_front && (s.cam.pose.C - f[0]).dot(nrm) > 0;
+          std::vector<P2> q;
+          for (const Vec3& p : f) {
+            P2 uv;
+            project_point(s.cam, p, uv);
+            q.push_back(uv);
+          }
+          planes_area += area_of(q);
+        }
+        const bool convex = all_front && planes_area >= 0.97 * area_of(full);
+        if (convex) CHECK(ch.in >= 0.5 * l.area);
+        fronts += convex;
         for (const SlopeItem& it : w.slope_items) {
           if (it.house != l.ref) continue;
           ++slope_items;
@@ -1111,12 +1131,13 @@ TEST_CASE("houses: every roof type gives labels consistent with the roof geometr
       CHECK(houses == 2);
     }
   CHECK(slope_items > 0);
+  CHECK(fronts >= 18);  // most of the 24 houses are seen with all planes facing the camera
 }
 
 // Hard negatives (decoy pads, white boxes) and ground materials never produce labels.
 TEST_CASE("ground: hard negatives never get labels", "[synth][look][truth]") {
   StillPlanItem plan;  // no nest, no house
-  int decoys = 0, kinds = 0;
+  int decoys = 0, kinds = 0, ponds = 0;
   for (int g = 1; g < static_cast<int>(GroundKind::kCount); ++g)
     for (int seed = 0; seed < 3; ++seed) {
       StillConfig cfg = look_cfg(LookKey::Ground, g);
@@ -1127,10 +1148,11 @@ TEST_CASE("ground: hard negatives never get labels", "[synth][look][truth]") {
       CHECK(w.nests.empty());
       decoys += static_cast<int>(w.pads.size());
       CHECK(s.labels.empty());
-      if (g == static_cast<int>(GroundKind::Water)) CHECK(!w.water.empty());
+      if (g == static_cast<int>(GroundKind::Water)) ponds += !w.water.empty();  // (none when a road fills the view)
     }
   CHECK(kinds == 21);
   CHECK(decoys > 0);
+  CHECK(ponds > 0);
 }
 
 // Camera family: each effect moves the image the way it should, against the same frame without it.
