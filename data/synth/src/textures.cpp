@@ -162,18 +162,100 @@ Palette scene_palette(SceneType t, Rng& rng) {
   p.tb += static_cast<float>(rng.uniform(-0.08, 0.08));
   return p;
 }
+
+// Ground family: a dominant ground material instead of the scene type's mix. Indexed by
+// GroundKind (Mixed unused); main, secondary, patches, thresholds, dry-grass tint.
+const cv::Vec3f kSnow(236, 232, 228), kSnowShade(214, 200, 190), kDirt(70, 98, 128), kMud(55, 72, 92);
+const Palette kGroundPalettes[] = {
+    {},
+    {kGrass, kGrassDark, kGrassDry, 0.55f, 0.75f, 0.25f},             // grass
+    {kDirt, kSoil, kMud, 0.5f, 0.72f, 0.08f},                          // dirt
+    {kGravel, kGravel * 0.82f, kConcrete, 0.5f, 0.74f, 0.02f},          // gravel
+    {kAsphalt, kAsphalt * 1.25f, kAsphalt * 0.8f, 0.55f, 0.76f, 0.0f},  // asphalt
+    {kPaving, kPaving * 0.88f, kConcrete, 0.55f, 0.78f, 0.02f},         // paving
+    {kSnow, kSnowShade, kSnow * 0.93f, 0.55f, 0.75f, 0.0f},             // snow
+    {kGrass, kSoil, kGrassDark, 0.58f, 0.7f, 0.2f},                     // water: banks of grass and soil
+};
+
+Palette ground_palette(const World& w, Rng& rng) {
+  if (w.ground_kind == GroundKind::Mixed) return scene_palette(w.type, rng);
+  Palette p = kGroundPalettes[static_cast<int>(w.ground_kind)];
+  p.a = jitter(p.a, rng, 0.1);
+  p.b = jitter(p.b, rng, 0.1);
+  p.c = jitter(p.c, rng, 0.1);
+  p.tb += static_cast<float>(rng.uniform(-0.08, 0.08));
+  return p;
+}
+
+// Ponds: dark green-blue water, lighter towards the bank, with faint ripples.
+void draw_water(cv::Mat& img, const std::vector<std::vector<cv::Point2d>>& ponds, double px_per_m, Rng& rng) {
+  if (ponds.empty()) return;
+  cv::Mat mask = cv::Mat::zeros(img.size(), CV_8U);
+  for (const auto& p : ponds) fill_poly(mask, p, cv::Scalar(255));
+  cv::Mat depth;
+  cv::distanceTransform(mask, depth, cv::DIST_L2, 3);
+  const cv::Vec3f deep = jitter(cv::Vec3f(70, 68, 38), rng, 0.15), shore(105, 118, 92);
+  const float shore_px = static_cast<float>(std::max(2.0, 2.5 * px_per_m));
+  cv::Mat ripples = fbm(img.size(), std::max(2.0, 1.5 * px_per_m), 3, 0.5, rng);
+  for (int y = 0; y < img.rows; ++y) {
+    cv::Vec3b* o = img.ptr<cv::Vec3b>(y);
+    const float* d = depth.ptr<float>(y);
+    const float* q = ripples.ptr<float>(y);
+    for (int x = 0; x < img.cols; ++x) {
+      if (d[x] <= 0) continue;
+      const float t = std::min(1.f, d[x] / shore_px), g = 0.94f + 0.12f * q[x];
+      for (int k = 0; k < 3; ++k) o[x][k] = cv::saturate_cast<uchar>((shore[k] + (deep[k] - shore[k]) * t) * g);
+    }
+  }
+}
 }  // namespace
 
-cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, cv::Size size, Rng& rng) {
-  auto T = [&](Pt p) { return cv::Point2d((p.x - x0) / mpp, (y1 - p.y) / mpp); };
-  auto TP = [&](const Poly& poly) {
+namespace {
+// Paints the ground texture of a world in layers (texel (s, t) <-> world (x0 + s*mpp, y1 - t*mpp)).
+class GroundPainter {
+ public:
+  GroundPainter(const World& w, double x0, double y1, double mpp, cv::Size size, Rng& rng)
+      : w(w), x0(x0), y1(y1), mpp(mpp), px_per_m(1.0 / mpp), size(size), rng(rng) {}
+  cv::Mat paint() {
+    base(ground_palette(w, rng));
+    structure();
+    water();
+    fields();
+    lots();
+    roads();
+    pads();
+    stains();
+    occlusion();
+    grain();
+    return img;
+  }
+
+ private:
+  cv::Point2d T(Pt p) const { return cv::Point2d((p.x - x0) / mpp, (y1 - p.y) / mpp); }
+  std::vector<cv::Point2d> TP(const Poly& poly) const {
     std::vector<cv::Point2d> o;
     for (const Pt& p : poly) o.push_back(T(p));
     return o;
-  };
-  const double px_per_m = 1.0 / mpp;
-  const Palette pal = scene_palette(w.type, rng);
+  }
+  void base(const Palette& pal);
+  void structure();
+  void water();
+  void fields();
+  void lots();
+  void roads();
+  void pads();
+  void stains();
+  void occlusion();
+  void grain();
 
+  const World& w;
+  const double x0, y1, mpp, px_per_m;
+  const cv::Size size;
+  Rng& rng;
+  cv::Mat img;
+};
+
+void GroundPainter::base(const Palette& pal) {
   // Large-scale material fields at quarter resolution, fine grain at full resolution.
   const cv::Size qs((size.width + 3) / 4, (size.height + 3) / 4);
   cv::Mat m1 = fbm(qs, 22.0 * px_per_m / 4, 5, 0.55, rng);
@@ -183,7 +265,7 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
   cv::resize(m1, M1, size, 0, 0, cv::INTER_LINEAR);
   cv::resize(m2, M2, size, 0, 0, cv::INTER_LINEAR);
   cv::resize(m3, M3, size, 0, 0, cv::INTER_LINEAR);
-  cv::Mat img(size, CV_8UC3);
+  img.create(size, CV_8UC3);
   const cv::Vec3f yellowish(70, 150, 165);
   const float A[3] = {pal.a[0], pal.a[1], pal.a[2]}, B[3] = {pal.b[0], pal.b[1], pal.b[2]}, Cc[3] = {pal.c[0], pal.c[1], pal.c[2]};
   const float Y[3] = {yellowish[0], yellowish[1], yellowish[2]};
@@ -206,62 +288,78 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
       }
     }
   }
+}
 
+void GroundPainter::structure() {
   // Man-made structure of the open ground: paving / slab joints (urban, industrial), mowing
   // stripes (suburban lawns), grass verges and garden beds.
-  {
-    const double gy = w.grid_yaw;
-    const double ca = std::cos(gy), sa = std::sin(gy);
-    double joint = 0, joint_w = 0, joint_k = 0, stripe = 0;
-    switch (w.type) {
-      case SceneType::Urban: joint = rng.uniform(0.5, 1.2); joint_w = 0.015; joint_k = 0.22; break;
-      case SceneType::Industrial: joint = rng.uniform(4.0, 6.0); joint_w = 0.03; joint_k = 0.35; break;
-      case SceneType::Suburban: stripe = rng.uniform(0.9, 1.6); break;
-      default: break;
-    }
-    if (joint > 0 && joint * px_per_m >= 3.0) {
-      const double half_px = 0.5 * joint_w * px_per_m + 0.5;
-      for (int y = 0; y < size.height; ++y) {
-        cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
-        const double wy = y1 - (y + 0.5) * mpp;
-        for (int x = 0; x < size.width; ++x) {
-          const double wx = x0 + (x + 0.5) * mpp;
-          const double u = (wx * ca + wy * sa) / joint, v = (-wx * sa + wy * ca) / joint;
-          const double du = std::abs(u - std::round(u)) * joint * px_per_m, dv = std::abs(v - std::round(v)) * joint * px_per_m;
-          const double d = std::min(du, dv);
-          if (d >= half_px) continue;
-          const float g = 1.f - static_cast<float>(joint_k * (1.0 - d / half_px));
-          for (int c = 0; c < 3; ++c) p[x][c] = cv::saturate_cast<uchar>(p[x][c] * g);
-        }
-      }
-    }
-    if (stripe > 0) {
-      for (int y = 0; y < size.height; ++y) {
-        cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
-        const double wy = y1 - (y + 0.5) * mpp;
-        for (int x = 0; x < size.width; ++x) {
-          const double wx = x0 + (x + 0.5) * mpp;
-          const double u = (wx * ca + wy * sa) / stripe;
-          const float g = (static_cast<long>(std::floor(u)) & 1) ? 0.945f : 1.055f;
-          for (int c = 0; c < 3; ++c) p[x][c] = cv::saturate_cast<uchar>(p[x][c] * g);
-        }
-      }
-    }
-    const cv::Rect2d ext(x0, y1 - size.height * mpp, size.width * mpp, size.height * mpp);
-    const Pt ec(ext.x + ext.width / 2, ext.y + ext.height / 2);
-    const int n_beds = w.type == SceneType::Urban ? rng.integer(0, 4) : (w.type == SceneType::Suburban ? rng.integer(1, 5) : 0);
-    for (int i = 0; i < n_beds; ++i) {
-      const Pt c(ec.x + rng.uniform(-0.5, 0.5) * ext.width, ec.y + rng.uniform(-0.5, 0.5) * ext.height);
-      const double L = rng.uniform(3, 14), Wd = rng.uniform(1.5, 6);
-      if (w.type == SceneType::Urban) {  // grass verge with a curb
-        fill_poly(img, TP(rect_corners(c, L + 0.3, Wd + 0.3, gy)), cv::Scalar(kConcrete[0], kConcrete[1], kConcrete[2]) * 1.05);
-        fill_poly(img, TP(rect_corners(c, L, Wd, gy)), cv::Scalar(kGrass[0], kGrass[1], kGrass[2]) * rng.uniform(0.85, 1.15));
-      } else {  // garden bed
-        fill_poly(img, TP(rect_corners(c, L * 0.5, Wd * 0.6, gy)), cv::Scalar(kSoil[0], kSoil[1], kSoil[2]) * rng.uniform(0.7, 0.9));
+  const double gy = w.grid_yaw;
+  const double ca = std::cos(gy), sa = std::sin(gy);
+  double joint = 0, joint_w = 0, joint_k = 0, stripe = 0;
+  switch (w.type) {
+    case SceneType::Urban: joint = rng.uniform(0.5, 1.2); joint_w = 0.015; joint_k = 0.22; break;
+    case SceneType::Industrial: joint = rng.uniform(4.0, 6.0); joint_w = 0.03; joint_k = 0.35; break;
+    case SceneType::Suburban: stripe = rng.uniform(0.9, 1.6); break;
+    default: break;
+  }
+  // A chosen ground material replaces the scene's man-made structure (no slab joints in snow);
+  // paving gets its own small joints.
+  if (w.ground_kind != GroundKind::Mixed) joint = stripe = 0;
+  if (w.ground_kind == GroundKind::Paving) {
+    joint = rng.uniform(0.3, 0.8);
+    joint_w = 0.012;
+    joint_k = 0.25;
+  }
+  if (joint > 0 && joint * px_per_m >= 3.0) {
+    const double half_px = 0.5 * joint_w * px_per_m + 0.5;
+    for (int y = 0; y < size.height; ++y) {
+      cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
+      const double wy = y1 - (y + 0.5) * mpp;
+      for (int x = 0; x < size.width; ++x) {
+        const double wx = x0 + (x + 0.5) * mpp;
+        const double u = (wx * ca + wy * sa) / joint, v = (-wx * sa + wy * ca) / joint;
+        const double du = std::abs(u - std::round(u)) * joint * px_per_m, dv = std::abs(v - std::round(v)) * joint * px_per_m;
+        const double d = std::min(du, dv);
+        if (d >= half_px) continue;
+        const float g = 1.f - static_cast<float>(joint_k * (1.0 - d / half_px));
+        for (int c = 0; c < 3; ++c) p[x][c] = cv::saturate_cast<uchar>(p[x][c] * g);
       }
     }
   }
+  if (stripe > 0) {
+    for (int y = 0; y < size.height; ++y) {
+      cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
+      const double wy = y1 - (y + 0.5) * mpp;
+      for (int x = 0; x < size.width; ++x) {
+        const double wx = x0 + (x + 0.5) * mpp;
+        const double u = (wx * ca + wy * sa) / stripe;
+        const float g = (static_cast<long>(std::floor(u)) & 1) ? 0.945f : 1.055f;
+        for (int c = 0; c < 3; ++c) p[x][c] = cv::saturate_cast<uchar>(p[x][c] * g);
+      }
+    }
+  }
+  const cv::Rect2d ext(x0, y1 - size.height * mpp, size.width * mpp, size.height * mpp);
+  const Pt ec(ext.x + ext.width / 2, ext.y + ext.height / 2);
+  const int n_beds = w.type == SceneType::Urban ? rng.integer(0, 4) : (w.type == SceneType::Suburban ? rng.integer(1, 5) : 0);
+  for (int i = 0; i < n_beds; ++i) {
+    const Pt c(ec.x + rng.uniform(-0.5, 0.5) * ext.width, ec.y + rng.uniform(-0.5, 0.5) * ext.height);
+    const double L = rng.uniform(3, 14), Wd = rng.uniform(1.5, 6);
+    if (w.type == SceneType::Urban) {  // grass verge with a curb
+      fill_poly(img, TP(rect_corners(c, L + 0.3, Wd + 0.3, gy)), cv::Scalar(kConcrete[0], kConcrete[1], kConcrete[2]) * 1.05);
+      fill_poly(img, TP(rect_corners(c, L, Wd, gy)), cv::Scalar(kGrass[0], kGrass[1], kGrass[2]) * rng.uniform(0.85, 1.15));
+    } else {  // garden bed
+      fill_poly(img, TP(rect_corners(c, L * 0.5, Wd * 0.6, gy)), cv::Scalar(kSoil[0], kSoil[1], kSoil[2]) * rng.uniform(0.7, 0.9));
+    }
+  }
+}
 
+void GroundPainter::water() {
+  std::vector<std::vector<cv::Point2d>> ponds;
+  for (const Poly& p : w.water) ponds.push_back(TP(p));
+  draw_water(img, ponds, px_per_m, rng);
+}
+
+void GroundPainter::fields() {
   // Fields: rows of crops.
   for (const Field& f : w.fields) {
     const auto poly = TP(f.rect);
@@ -281,7 +379,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
     fill_poly(mask, poly, cv::Scalar(255), false);
     layer.copyTo(img, mask);
   }
+}
 
+void GroundPainter::lots() {
   // Parking lots.
   for (const ParkingLot& lot : w.lots) {
     fill_poly(img, TP(rect_corners(lot.center, lot.length, lot.width, lot.yaw)), cv::Scalar(kAsphalt[0], kAsphalt[1], kAsphalt[2]) * rng.uniform(0.9, 1.2));
@@ -296,7 +396,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
       }
     }
   }
+}
 
+void GroundPainter::roads() {
   // Roads (sidewalk, asphalt, markings).
   for (const Road& r : w.roads) {
     const Pt d = (r.b - r.a) * (1.0 / std::max(1e-9, std::hypot(r.b.x - r.a.x, r.b.y - r.a.y)));
@@ -335,7 +437,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
                  cv::Scalar(55, 55, 58), -1, cv::LINE_AA, 4);
     }
   }
+}
 
+void GroundPainter::pads() {
   // Landing pads.
   for (const Pad& pad : w.pads) {
     fill_poly(img, TP(pad.rect), cv::Scalar(182, 186, 188) * rng.uniform(0.92, 1.08));
@@ -349,7 +453,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
                  cv::Scalar(215, 215, 215), std::max(1, cvRound(lw * 1.5)), cv::LINE_AA, 4);
     }
   }
+}
 
+void GroundPainter::stains() {
   // Stains and dark blotches.
   const double area_m2 = size.area() * mpp * mpp;
   const int n_stains = std::min(80, static_cast<int>(area_m2 / 60.0));
@@ -373,55 +479,61 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
       }
     }
   }
+}
 
+void GroundPainter::occlusion() {
   // Ambient occlusion around buildings and under trees (blurred at reduced resolution).
-  {
-    const double sigma = std::max(1.0, 0.7 * px_per_m);
-    const double f = std::max(1.0, sigma / 3.0);
-    const cv::Size as(std::max(1, static_cast<int>(size.width / f)), std::max(1, static_cast<int>(size.height / f)));
-    auto TA = [&](const Poly& poly) {
-      std::vector<cv::Point2d> o;
-      for (const Pt& p : poly) o.push_back(T(p) * (1.0 / f));
-      return o;
-    };
-    cv::Mat ao = cv::Mat::zeros(as, CV_8U);
-    bool any = false;
-    for (const HouseModel& h : w.houses) {
-      fill_poly(ao, TA(rect_corners(h.center, h.length + 1.2, h.width + 1.2, h.yaw)), cv::Scalar(255), false);
+  const double sigma = std::max(1.0, 0.7 * px_per_m);
+  const double f = std::max(1.0, sigma / 3.0);
+  const cv::Size as(std::max(1, static_cast<int>(size.width / f)), std::max(1, static_cast<int>(size.height / f)));
+  auto TA = [&](const Poly& poly) {
+    std::vector<cv::Point2d> o;
+    for (const Pt& p : poly) o.push_back(T(p) * (1.0 / f));
+    return o;
+  };
+  cv::Mat ao = cv::Mat::zeros(as, CV_8U);
+  bool any = false;
+  for (const HouseModel& h : w.houses) {
+    fill_poly(ao, TA(rect_corners(h.center, h.length + 1.2, h.width + 1.2, h.yaw)), cv::Scalar(255), false);
+    any = true;
+  }
+  for (const BoxModel& b : w.boxes)
+    if (b.base_z < 0.01) {
+      fill_poly(ao, TA(rect_corners(b.center, b.length + 0.3, b.width + 0.3, b.yaw)), cv::Scalar(200), false);
       any = true;
     }
-    for (const BoxModel& b : w.boxes)
-      if (b.base_z < 0.01) {
-        fill_poly(ao, TA(rect_corners(b.center, b.length + 0.3, b.width + 0.3, b.yaw)), cv::Scalar(200), false);
-        any = true;
-      }
-    for (const TreeModel& t : w.trees) {
-      const cv::Point2d c = T(t.center) * (1.0 / f);
-      cv::circle(ao, cv::Point(cvRound(c.x), cvRound(c.y)), std::max(1, cvRound(t.radius * 0.8 * px_per_m / f)), cv::Scalar(150), -1);
-      any = true;
-    }
-    if (any) {
-      cv::GaussianBlur(ao, ao, cv::Size(0, 0), sigma / f);
-      cv::Mat big;
-      cv::resize(ao, big, size, 0, 0, cv::INTER_LINEAR);
-      for (int y = 0; y < size.height; ++y) {
-        cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
-        const uchar* a = big.ptr<uchar>(y);
-        for (int x = 0; x < size.width; ++x) {
-          if (!a[x]) continue;
-          const float g = 1 - 0.28f * a[x] / 255.f;
-          for (int ch = 0; ch < 3; ++ch) p[x][ch] = cv::saturate_cast<uchar>(p[x][ch] * g);
-        }
+  for (const TreeModel& t : w.trees) {
+    const cv::Point2d c = T(t.center) * (1.0 / f);
+    cv::circle(ao, cv::Point(cvRound(c.x), cvRound(c.y)), std::max(1, cvRound(t.radius * 0.8 * px_per_m / f)), cv::Scalar(150), -1);
+    any = true;
+  }
+  if (any) {
+    cv::GaussianBlur(ao, ao, cv::Size(0, 0), sigma / f);
+    cv::Mat big;
+    cv::resize(ao, big, size, 0, 0, cv::INTER_LINEAR);
+    for (int y = 0; y < size.height; ++y) {
+      cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
+      const uchar* a = big.ptr<uchar>(y);
+      for (int x = 0; x < size.width; ++x) {
+        if (!a[x]) continue;
+        const float g = 1 - 0.28f * a[x] / 255.f;
+        for (int ch = 0; ch < 3; ++ch) p[x][ch] = cv::saturate_cast<uchar>(p[x][ch] * g);
       }
     }
   }
+}
 
+void GroundPainter::grain() {
   // Fine grain over everything.
   cv::Mat mid = fbm(size, std::max(2.0, 1.5 * px_per_m), 3, 0.6, rng);
   cv::Mat fine = fbm(size, std::max(1.5, 0.25 * px_per_m), 2, 0.6, rng);
   cv::addWeighted(mid, 0.07 / 0.16, fine, 0.09 / 0.16, 0.5 - 0.5 * (0.07 + 0.09) / 0.16, mid);  // same as both modulations
   modulate(img, mid, 0.16);
-  return img;
+}
+}  // namespace
+
+cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, cv::Size size, Rng& rng) {
+  return GroundPainter(w, x0, y1, mpp, size, rng).paint();
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -510,13 +622,11 @@ cv::Mat render_roof_texture(const HouseModel& h, cv::Size size, double mpp, Rng&
   return img;
 }
 
-cv::Mat render_lid_texture(cv::Size size, Rng& rng) {
-  const double b = rng.uniform(208, 236);
-  const cv::Vec3f tint(static_cast<float>(rng.uniform(0.97, 1.03)), 1.f, static_cast<float>(rng.uniform(0.97, 1.02)));
-  cv::Mat img(size, CV_8UC3, cv::Scalar(b * tint[0], b * tint[1], b * tint[2]));
-  // dirt towards the edges and in blotches
+namespace {
+// Darkens a lid towards its edges and in blotches (dirt 0.02-0.08 on a clean lid).
+void apply_dirt(cv::Mat& img, float dirt, Rng& rng) {
+  const cv::Size size = img.size();
   cv::Mat n = fbm(size, std::max(2.0, size.width / 4.0), 4, 0.55, rng);
-  const float dirt = static_cast<float>(rng.uniform(0.02, 0.08));
   for (int y = 0; y < size.height; ++y) {
     cv::Vec3b* p = img.ptr<cv::Vec3b>(y);
     const float* q = n.ptr<float>(y);
@@ -529,6 +639,64 @@ cv::Mat render_lid_texture(cv::Size size, Rng& rng) {
                        cv::saturate_cast<uchar>(p[x][2] * g * 0.995f));
     }
   }
+}
+
+// Rain streaks running across the lid (texture y), for weathered nests.
+void add_streaks(cv::Mat& img, const cv::Scalar& base, double weathering, Rng& rng) {
+  const int n = static_cast<int>(weathering * 14);
+  for (int k = 0; k < n; ++k) {
+    const double x = rng.uniform(0, img.cols), len = rng.uniform(0.2, 0.6) * img.rows;
+    const double y0 = rng.chance(0.5) ? 0 : img.rows - len;
+    draw_line(img, P(x, y0), P(x + rng.uniform(-3, 3), y0 + len), base * rng.uniform(0.72, 0.9), rng.uniform(1.5, 6));
+  }
+}
+
+// The deck of the framed designs, drawn over the lid-coloured frame.
+void draw_deck(cv::Mat& img, const NestModel& n, double mpp, const cv::Scalar& lid, Rng& rng) {
+  const double f = n.frame / mpp, W = img.cols, H = img.rows;
+  const std::vector<cv::Point2d> deck = {P(f, f), P(W - f, f), P(W - f, H - f), P(f, H - f)};
+  switch (n.design) {
+    case NestDesign::Open: {  // dark rubber mat with a light edge
+      const double g = rng.uniform(35, 75);
+      fill_poly(img, deck, cv::Scalar(g, g, g * 1.02));
+      for (int i = 0; i < 4; ++i) draw_line(img, deck[i], deck[(i + 1) % 4], cv::Scalar(175, 175, 175), std::max(1.0, 0.01 / mpp));
+      break;
+    }
+    case NestDesign::Pad: {  // contrasting border stripe inside the pad's edge
+      const bool yellow = n.color == NestColor::Yellow;
+      const cv::Scalar c = yellow ? cv::Scalar(35, 35, 35) : (rng.chance(0.5) ? cv::Scalar(40, 190, 235) : cv::Scalar(235, 235, 235));
+      const double i = 0.5 * f;
+      const std::vector<cv::Point2d> r = {P(i, i), P(W - i, i), P(W - i, H - i), P(i, H - i)};
+      for (int k = 0; k < 4; ++k) draw_line(img, r[k], r[(k + 1) % 4], c, std::max(1.0, 0.35 * f));
+      break;
+    }
+    case NestDesign::Hangar: {  // ribbed roof halves retracted to the frame, grey landing plate
+      const double period = std::max(2.0, 0.06 / mpp);
+      for (double x = 0; x < W; x += period) draw_line(img, P(x, 0), P(x, H), lid * 0.8, std::max(0.7, 0.3 * period));
+      const double g = rng.uniform(95, 140);
+      fill_poly(img, deck, cv::Scalar(g, g, g));
+      break;
+    }
+    case NestDesign::Box: default: break;
+  }
+}
+}  // namespace
+
+cv::Mat render_lid_texture(cv::Size size, Rng& rng) {
+  const double b = rng.uniform(208, 236);
+  const cv::Vec3f tint(static_cast<float>(rng.uniform(0.97, 1.03)), 1.f, static_cast<float>(rng.uniform(0.97, 1.02)));
+  cv::Mat img(size, CV_8UC3, cv::Scalar(b * tint[0], b * tint[1], b * tint[2]));
+  apply_dirt(img, static_cast<float>(rng.uniform(0.02, 0.08)), rng);
+  return img;
+}
+
+cv::Mat render_nest_top(const NestModel& n, cv::Size size, double mpp, Rng& rng) {
+  if (n.design == NestDesign::Box && n.color == NestColor::White && n.weathering == 0) return render_lid_texture(size, rng);
+  const cv::Scalar lid(n.lid_color[0], n.lid_color[1], n.lid_color[2]);
+  cv::Mat img(size, CV_8UC3, lid);
+  draw_deck(img, n, mpp, lid, rng);
+  if (n.weathering > 0.3) add_streaks(img, lid, n.weathering, rng);
+  apply_dirt(img, static_cast<float>(rng.uniform(0.02, 0.08) + 0.25 * n.weathering), rng);
   return img;
 }
 

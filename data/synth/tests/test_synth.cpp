@@ -5,18 +5,21 @@
 
 #include "aerolite/synth/cli.h"
 #include "aerolite/synth/landing.h"
+#include "aerolite/synth/look.h"
 #include "aerolite/synth/qr.h"
 #include "aerolite/synth/still.h"
 #include "aerolite/synth/util.h"
 
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <iostream>
 #include <map>
 #include <set>
@@ -215,6 +218,32 @@ void check_polygon_matches(const json& inst, const std::vector<P2>& expected, do
       WARN(m << " class " << inst["class"] << " scale " << scale);
     }
   }
+}
+
+// A small quiet still dataset of 320x240 frames.
+StillOptions small_still(const fs::path& out, int train, int val, uint64_t seed) {
+  StillOptions o;
+  o.out = out.string();
+  o.train = train;
+  o.val = val;
+  o.cfg.width = 320;
+  o.cfg.height = 240;
+  o.quiet = true;
+  o.seed = seed;
+  return o;
+}
+
+// Runs the CLI with stdout / stderr captured; returns the exit code, stderr in `err`.
+int run_cli(std::vector<std::string> args, std::string& err) {
+  std::stringstream es, os;
+  auto* eold = std::cerr.rdbuf(es.rdbuf());
+  auto* oold = std::cout.rdbuf(os.rdbuf());
+  args.insert(args.begin(), "aerolite-synth");
+  const int rc = cli_main(args);
+  std::cerr.rdbuf(eold);
+  std::cout.rdbuf(oold);
+  err = es.str();
+  return rc;
 }
 
 }  // namespace
@@ -440,15 +469,8 @@ TEST_CASE("still: COCO output is valid and matches the plan", "[synth][still]") 
 TEST_CASE("still: same seed gives identical files for any number of workers", "[synth][still][determinism]") {
   auto gen = [](const std::string& name, int workers) {
     const fs::path out = temp_dir(name);
-    StillOptions o;
-    o.out = out.string();
-    o.train = 5;
-    o.val = 2;
-    o.cfg.width = 320;
-    o.cfg.height = 240;
+    StillOptions o = small_still(out, 5, 2, 77);
     o.workers = workers;
-    o.quiet = true;
-    o.seed = 77;
     run_still(o);
     return out;
   };
@@ -675,6 +697,7 @@ TEST_CASE("render: conditions change the image as expected", "[synth][render]") 
   cfg.rain = cfg.fog = cfg.blur = 0;
   cfg.altitude_min = 8;
   cfg.altitude_max = 9;
+  cfg.look.families &= ~(1u << static_cast<int>(Family::Camera));  // lighting only (gamma etc. tested below)
   auto mean_of = [&](const std::string& light) {
     cfg.lighting = light;
     StillSample s = make_still(42, plan, cfg);
@@ -696,17 +719,7 @@ TEST_CASE("render: conditions change the image as expected", "[synth][render]") 
 }
 
 TEST_CASE("cli: bad options are reported with their name", "[synth][cli]") {
-  auto run = [](std::vector<std::string> args, std::string& err) {
-    std::stringstream es, os;
-    auto* eold = std::cerr.rdbuf(es.rdbuf());
-    auto* oold = std::cout.rdbuf(os.rdbuf());
-    args.insert(args.begin(), "aerolite-synth");
-    const int rc = cli_main(args);
-    std::cerr.rdbuf(eold);
-    std::cout.rdbuf(oold);
-    err = es.str();
-    return rc;
-  };
+  const auto run = run_cli;
   std::string err;
   CHECK(run({"still", "--out", "/tmp/x", "--train", "abc"}, err) == 2);
   CHECK(err.find("--train") != std::string::npos);
@@ -787,3 +800,480 @@ TEST_CASE("still: dataset reads back through aerolite::load_coco with identical 
   }
 }
 #endif
+
+// ------------------------------------------------------------------------------------------------
+// Appearance families (issue 17)
+
+namespace {
+
+// The test's own projection of a world point with a library camera (R camera->world, pinhole).
+bool project_point(const Camera& cam, const Vec3& p, P2& uv) {
+  Cam c;
+  c.fx = cam.K.fx;
+  c.fy = cam.K.fy;
+  c.cx = cam.K.cx;
+  c.cy = cam.K.cy;
+  c.W = cam.K.width;
+  c.H = cam.K.height;
+  for (int i = 0; i < 9; ++i) c.R[i] = cam.pose.R(i / 3, i % 3);
+  c.C = {cam.pose.C[0], cam.pose.C[1], cam.pose.C[2]};
+  return c.project({p[0], p[1], p[2]}, uv.first, uv.second);
+}
+
+// Signed-area test: q inside (or within `tol` px of) the convex polygon p.
+bool inside_convex(const std::vector<P2>& p, P2 q, double tol) {
+  double sign = 0;
+  for (size_t i = 0; i < p.size(); ++i) {
+    const P2 a = p[i], b = p[(i + 1) % p.size()];
+    const double L = std::hypot(b.first - a.first, b.second - a.second);
+    if (L < 1e-12) continue;
+    const double cr = ((b.first - a.first) * (q.second - a.second) - (b.second - a.second) * (q.first - a.first)) / L;
+    if (sign == 0 && std::abs(cr) > tol) sign = cr > 0 ? 1 : -1;
+    if (sign != 0 && cr * sign < -tol) return false;
+  }
+  return true;
+}
+
+std::vector<P2> to_pairs(const Poly& p) {
+  std::vector<P2> o;
+  for (const Pt& q : p) o.push_back({q.x, q.y});
+  return o;
+}
+
+// The nest coordinates (along the length, along the width) of a world point.
+P2 nest_frame(const NestModel& n, const Vec3& p) {
+  const double dx = p[0] - n.center.x, dy = p[1] - n.center.y;
+  return {dx * std::cos(n.yaw) + dy * std::sin(n.yaw), -dx * std::sin(n.yaw) + dy * std::cos(n.yaw)};
+}
+
+StillConfig look_cfg(LookKey key, int value) {
+  StillConfig cfg;
+  cfg.width = 320;
+  cfg.height = 240;
+  cfg.lighting = "day";
+  cfg.rain = cfg.fog = cfg.blur = 0;
+  cfg.look.allowed[static_cast<int>(key)] = 1u << value;
+  return cfg;
+}
+
+bool is_nest_object(const Object& o) {
+  for (const Face& f : o.faces)
+    if (f.material == kMatNest || f.material == kMatQr) return true;
+  return false;
+}
+
+// Renders the world twice, the second time with the faces `pick` selects darkened (same geometry,
+// so the same per-pixel detail and exposure; no shadows, no glare), and counts the pixels that
+// change inside and outside `label` (dilated by 3 px for the optics blur, sigma < 1 px).
+struct ChangeCount {
+  double in = 0, out = 0;
+  int faces = 0;
+};
+ChangeCount darkened_change(const World& world, const Camera& cam, const std::function<bool(const Object&, const Face&)>& pick,
+                            const Poly& label) {
+  World with = world;
+  with.cond.shadow_strength = 0;
+  with.glares.clear();
+  World without = with;
+  ChangeCount n;
+  for (Object& o : without.objects)
+    for (Face& f : o.faces)
+      if (pick(o, f)) {
+        f.color *= 0.4f;
+        f.shade *= 0.4f;
+        ++n.faces;
+      }
+  Renderer ren;
+  FrameEffects fx;
+  fx.seed = 5;
+  cv::Mat a, b, diff, changed;
+  ren.render(with, cam, fx, a);
+  ren.render(without, cam, fx, b);
+  cv::absdiff(a, b, diff);
+  cv::cvtColor(diff, changed, cv::COLOR_BGR2GRAY);
+  changed = changed > 12;
+  cv::Mat inside = cv::Mat::zeros(a.size(), CV_8U);
+  std::vector<cv::Point> pts;
+  for (const Pt& q : label) pts.emplace_back(cvRound(q.x), cvRound(q.y));
+  cv::fillConvexPoly(inside, pts, cv::Scalar(255));
+  cv::dilate(inside, inside, cv::Mat(), cv::Point(-1, -1), 3);
+  n.in = cv::countNonZero(changed & inside);
+  n.out = cv::countNonZero(changed & ~inside);
+  return n;
+}
+
+}  // namespace
+
+TEST_CASE("look: families and held-out values are parsed with clear errors", "[synth][look]") {
+  CHECK(parse_families("--families", "all") == 63u);
+  CHECK(parse_families("--families", "none") == 0u);
+  const unsigned nm = parse_families("--families", "nest,marker");
+  LookOptions o;
+  o.families = nm;
+  CHECK(o.on(Family::Nest));
+  CHECK(o.on(Family::Marker));
+  CHECK_FALSE(o.on(Family::Camera));
+  o.families = parse_families("--families", "-camera,-geometry");
+  CHECK(o.on(Family::House));
+  CHECK_FALSE(o.on(Family::Camera));
+  CHECK_FALSE(o.on(Family::Geometry));
+  CHECK(families_list(nm) == "nest,marker");
+  try {
+    parse_families("--families", "nest,lights");
+    FAIL("no error for an unknown family");
+  } catch (const std::invalid_argument& e) {
+    const std::string m = e.what();
+    CHECK(m.find("--families") != std::string::npos);
+    CHECK(m.find("'lights'") != std::string::npos);
+    CHECK(m.find("nest, marker, house, ground, camera, geometry") != std::string::npos);
+  }
+  const LookFilter pitched = parse_look_filter("--holdout", "roof=pitched");
+  CHECK(pitched.key == LookKey::Roof);
+  CHECK(pitched.mask == ((1u << static_cast<int>(RoofType::Gable)) | (1u << static_cast<int>(RoofType::Hip))));
+  CHECK(parse_look_filter("--holdout", "marker=aruco+apriltag").mask == 0b110u);
+  try {
+    parse_look_filter("--holdout", "nest=tent");
+    FAIL("no error for an unknown value");
+  } catch (const std::invalid_argument& e) {
+    const std::string m = e.what();
+    CHECK(m.find("--holdout") != std::string::npos);
+    CHECK(m.find("box, open, pad, hangar") != std::string::npos);
+  }
+  CHECK_THROWS_AS(parse_look_filter("--holdout", "roof"), std::invalid_argument);
+  CHECK_THROWS_AS(parse_look_filter("--holdout", "sky=blue"), std::invalid_argument);
+  // split looks: train never draws the held-out values, val only them; excluded values neither
+  const LookOptions base;
+  const LookFilter hangar = parse_look_filter("--holdout", "nest=hangar");
+  const LookFilter snow = parse_look_filter("--exclude", "ground=snow");
+  const LookOptions tr = split_look(base, {hangar}, {snow}, false), va = split_look(base, {hangar}, {snow}, true);
+  for (int d = 0; d < static_cast<int>(NestDesign::kCount); ++d) {
+    CHECK(tr.allows(LookKey::Nest, d) == (d != static_cast<int>(NestDesign::Hangar)));
+    CHECK(va.allows(LookKey::Nest, d) == (d == static_cast<int>(NestDesign::Hangar)));
+  }
+  CHECK_FALSE(tr.allows(LookKey::Ground, static_cast<int>(GroundKind::Snow)));
+  CHECK_FALSE(va.allows(LookKey::Ground, static_cast<int>(GroundKind::Snow)));
+  CHECK(va.allows(LookKey::Ground, static_cast<int>(GroundKind::Grass)));
+  LookOptions no_nest;
+  no_nest.families = parse_families("--families", "-nest");
+  CHECK_THROWS_AS(split_look(no_nest, {hangar}, {}, false), std::invalid_argument);
+  CHECK_THROWS_AS(split_look(base, {hangar}, {hangar}, true), std::invalid_argument);  // val left empty
+  Rng r(3);
+  for (int i = 0; i < 200; ++i) CHECK(va.pick(LookKey::Nest, {0.4, 0.2, 0.2, 0.2}, r) == static_cast<int>(NestDesign::Hangar));
+}
+
+TEST_CASE("markers: ArUco- and AprilTag-like grids have a dark border and a mixed interior", "[synth][qr]") {
+  for (int bits = 4; bits <= 6; ++bits) {
+    Rng r(bits);
+    const QrGrid a = make_aruco(bits, r);
+    REQUIRE(a.n == bits + 2);
+    int dark = 0;
+    for (int y = 0; y < a.n; ++y)
+      for (int x = 0; x < a.n; ++x) {
+        const bool border = y == 0 || x == 0 || y == a.n - 1 || x == a.n - 1;
+        if (border) CHECK(a.at(y, x));
+        else dark += a.at(y, x);
+      }
+    CHECK(4 * dark >= bits * bits);
+    CHECK(4 * dark <= 3 * bits * bits);
+  }
+  Rng r(9);
+  const QrGrid t = make_apriltag(r);
+  CHECK(t.n == 8);
+  for (int i = 0; i < 8; ++i) CHECK((t.at(0, i) && t.at(7, i) && t.at(i, 0) && t.at(i, 7)));
+  CHECK_THROWS_AS(make_aruco(3, r), std::invalid_argument);
+}
+
+// Every nest design with every marker kind: the marker (with its printed quiet zone) lies on the
+// deck, the QRcode box inside the Nest polygon, the Nest polygon is the hull of the projected box,
+// and rendering the nest changes the image only inside that polygon.
+TEST_CASE("nests: every design and marker gives labels consistent with the rendering", "[synth][look][truth]") {
+  StillPlanItem plan;
+  plan.nests = 1;
+  plan.qr = {true, false};
+  int checked = 0, shadowed = 0;
+  for (int d = 0; d < static_cast<int>(NestDesign::kCount); ++d)
+    for (int k = 0; k < static_cast<int>(MarkerKind::kCount); ++k)
+      for (int seed = 0; seed < 2; ++seed) {
+        StillConfig cfg = look_cfg(LookKey::Nest, d);
+        cfg.look.allowed[static_cast<int>(LookKey::Marker)] = 1u << k;
+        cfg.look.families &= ~(1u << static_cast<int>(Family::Camera));  // no defocus / rolling bands
+        cfg.altitude_min = 1.5 + seed;
+        cfg.altitude_max = 3 + 2 * seed;
+        plan.on_roof = seed == 1;
+        plan.houses = plan.on_roof ? 1 : 0;
+        INFO("design " << nest_design_name(static_cast<NestDesign>(d)) << ", marker " << marker_kind_name(static_cast<MarkerKind>(k))
+                       << ", seed " << seed);
+        StillSample s = make_still(1000 + 10 * d + k + 100 * seed, plan, cfg);
+        REQUIRE(s.world->nests.size() == 1);
+        const NestModel& n = s.world->nests[0];
+        CHECK(static_cast<int>(n.design) == d);
+        CHECK(static_cast<int>(n.marker) == k);
+        CHECK(n.length >= 0.6 - 1e-9);
+        CHECK(n.length <= 2.5 + 1e-9);
+        shadowed += n.marker_shadow;
+        // marker plate inside the deck, symbol 15-70 % of the deck's short side
+        const double m = n.qr_side / n.qr.n, plate = n.qr_side + 2 * n.quiet * m;
+        const Poly pc = rect_corners(n.qr_center, plate, plate, n.qr_yaw);
+        for (const Pt& p : pc) {
+          const P2 f = nest_frame(n, Vec3(p.x, p.y, 0));
+          CHECK(std::abs(f.first) <= 0.5 * n.deck_length() + 1e-9);
+          CHECK(std::abs(f.second) <= 0.5 * n.deck_width() + 1e-9);
+        }
+        CHECK(n.qr_side <= 0.70 * std::min(n.deck_length(), n.deck_width()) + 1e-9);
+        CHECK(n.qr_side >= 0.15 * std::min(n.deck_length(), n.deck_width()) - 1e-9);
+        // labels
+        const Instance* nest = nullptr;
+        const Instance* qr = nullptr;
+        for (const Instance& l : s.labels) {
+          if (l.cls == kNest) nest = &l;
+          if (l.cls == kQr) qr = &l;
+        }
+        REQUIRE(nest != nullptr);
+        REQUIRE(qr != nullptr);
+        const auto np = to_pairs(nest->polygon);
+        for (const P2& q : to_pairs(qr->polygon)) CHECK(inside_convex(np, q, 0.02));
+        std::vector<P2> proj;
+        for (const Vec3& c : n.corners()) {
+          P2 uv;
+          REQUIRE(project_point(s.cam, c, uv));
+          proj.push_back(uv);
+        }
+        const auto expect = clip_to(hull(proj), s.cam.K.width, s.cam.K.height);
+        CHECK(area_of(np) == Approx(area_of(expect)).epsilon(1e-3).margin(0.5));
+        const ChangeCount ch = darkened_change(*s.world, s.cam, [](const Object& o, const Face&) { return is_nest_object(o); }, nest->polygon);
+        REQUIRE(ch.faces > 0);
+        const double changed_in = ch.in, changed_out = ch.out;
+        CHECK(changed_out <= 0.002 * nest->area + 2);
+        CHECK(changed_in >= 0.5 * nest->area);  // the nest is drawn where its label is
+        ++checked;
+      }
+  CHECK(checked == 24);
+  CHECK(shadowed > 0);
+}
+
+// Every roof type: the House label is the hull of the projected roof planes, the roof is drawn
+// only inside it, and the flush items on pitched roofs (panels, windows, ridge tiles) lie inside it.
+TEST_CASE("houses: every roof type gives labels consistent with the roof geometry", "[synth][look][truth]") {
+  StillPlanItem plan;
+  plan.houses = 2;
+  int slope_items = 0, fronts = 0;
+  for (int t = 0; t < 3; ++t)
+    for (int seed = 0; seed < 4; ++seed) {
+      StillConfig cfg = look_cfg(LookKey::Roof, t);
+      StillSample s = make_still(2000 + 10 * t + seed, plan, cfg);
+      INFO("roof type " << t << ", seed " << seed);
+      const World& w = *s.world;
+      int houses = 0;
+      for (const Instance& l : s.labels) {
+        if (l.cls != kHouse) continue;
+        ++houses;
+        const HouseModel& h = w.houses[static_cast<size_t>(l.ref)];
+        CHECK(static_cast<int>(h.roof) == t);
+        if (t != 0) CHECK(h.ridge_z > h.eave_z);
+        std::vector<P2> proj;
+        bool front = true;
+        for (const auto& f : h.roof_faces())
+          for (const Vec3& p : f) {
+            P2 uv;
+            front = front && project_point(s.cam, p, uv);
+            proj.push_back(uv);
+          }
+        if (!front) continue;
+        const auto lp = to_pairs(l.polygon);
+        CHECK(area_of(lp) == Approx(area_of(clip_to(hull(proj), s.cam.K.width, s.cam.K.height))).epsilon(1e-3).margin(0.5));
+        const auto full = hull(proj);
+        // darkening this house's roof surfaces changes the image only inside its House polygon
+        const Poly grown = rect_corners(h.center, h.length + 2 * h.overhang + 0.02, h.width + 2 * h.overhang + 0.02, h.yaw);
+        auto on_roof = [&](const Object&, const Face& f) {
+          if (f.material != kMatRoof) return false;
+          for (const Vec3& p : f.pts)
+            if (!point_in_polygon(grown, Pt(p[0], p[1]))) return false;
+          return true;
+        };
+        const ChangeCount ch = darkened_change(w, s.cam, on_roof, l.polygon);
+        REQUIRE(ch.faces > 0);
+        CHECK(ch.out <= 0.002 * l.area + 2);
+        // The label is the convex hull of the roof: seen from a gable end it also covers the gable
+        // wall under the ridge. When the projected planes fill their hull, the roof fills the
+        // polygon (roof items and parapets cover the rest).
+        double planes_area = 0;
+        bool all_front = true;  // a plane facing away is hidden by the others (and overlaps them)
+        for (const auto& f : h.roof_faces()) {
+          Vec3 nrm = (f[1] - f[0]).cross(f[2] - f[0]);
+          if (nrm[2] < 0) nrm = -nrm;
+          all_front = all_front && (s.cam.pose.C - f[0]).dot(nrm) > 0;
+          std::vector<P2> q;
+          for (const Vec3& p : f) {
+            P2 uv;
+            project_point(s.cam, p, uv);
+            q.push_back(uv);
+          }
+          planes_area += area_of(q);
+        }
+        const bool convex = all_front && planes_area >= 0.97 * area_of(full);
+        if (convex) CHECK(ch.in >= 0.5 * l.area);
+        fronts += convex;
+        for (const SlopeItem& it : w.slope_items) {
+          if (it.house != l.ref) continue;
+          ++slope_items;
+          const auto planes = h.roof_faces();
+          const auto& p = planes[static_cast<size_t>(it.plane)];
+          const Vec3 top0 = p.size() > 3 ? p[3] : p[2];
+          for (double u : {it.u0, it.u1})
+            for (double v : {it.v0, it.v1}) {
+              const Vec3 a = p[0] + u * (p[1] - p[0]), b = top0 + u * (p[2] - top0);
+              P2 uv;
+              REQUIRE(project_point(s.cam, a + v * (b - a), uv));
+              CHECK(inside_convex(full, uv, 0.05));
+            }
+        }
+      }
+      CHECK(houses == 2);
+    }
+  CHECK(slope_items > 0);
+  CHECK(fronts >= 18);  // most of the 24 houses are seen with all planes facing the camera
+}
+
+// Hard negatives (decoy pads, white boxes) and ground materials never produce labels.
+TEST_CASE("ground: hard negatives never get labels", "[synth][look][truth]") {
+  StillPlanItem plan;  // no nest, no house
+  int decoys = 0, kinds = 0, ponds = 0;
+  for (int g = 1; g < static_cast<int>(GroundKind::kCount); ++g)
+    for (int seed = 0; seed < 3; ++seed) {
+      StillConfig cfg = look_cfg(LookKey::Ground, g);
+      StillSample s = make_still(3000 + 10 * g + seed, plan, cfg);
+      const World& w = *s.world;
+      CHECK(static_cast<int>(w.ground_kind) == g);
+      kinds += static_cast<int>(w.ground_kind) == g;
+      CHECK(w.nests.empty());
+      decoys += static_cast<int>(w.pads.size());
+      CHECK(s.labels.empty());
+      if (g == static_cast<int>(GroundKind::Water)) ponds += !w.water.empty();  // (none when a road fills the view)
+    }
+  CHECK(kinds == 21);
+  CHECK(decoys > 0);
+  CHECK(ponds > 0);
+}
+
+// Camera family: each effect moves the image the way it should, against the same frame without it.
+TEST_CASE("render: camera family effects change the image as expected", "[synth][render][look]") {
+  StillPlanItem plan;
+  plan.nests = 1;
+  plan.qr = {true, false};
+  StillConfig cfg = look_cfg(LookKey::Nest, 0);
+  cfg.altitude_min = 6;
+  cfg.altitude_max = 8;
+  StillSample s = make_still(77, plan, cfg);
+  auto render = [&](const std::function<void(Conditions&)>& tweak) {
+    World w = *s.world;
+    w.cond.white_balance = cv::Vec3f(1, 1, 1);
+    w.cond.gamma = 1;
+    w.cond.defocus_px = w.cond.rolling_amp = w.cond.rolling_ramp = 0;
+    w.cond.noise_read = w.cond.noise_shot = 0;  // sensor noise would dominate the sharpness measure
+    w.glares.clear();
+    tweak(w.cond);
+    Renderer ren;
+    FrameEffects fx;
+    fx.seed = 3;
+    cv::Mat img;
+    ren.render(w, s.cam, fx, img);
+    return img;
+  };
+  auto sharpness = [](const cv::Mat& img) {
+    cv::Mat g, lap;
+    cv::cvtColor(img, g, cv::COLOR_BGR2GRAY);
+    cv::Laplacian(g, lap, CV_32F);
+    cv::Scalar m, sd;
+    cv::meanStdDev(lap, m, sd);
+    return sd[0];
+  };
+  // spread of the row means of img / base (exposure banding)
+  auto row_spread = [](const cv::Mat& img, const cv::Mat& base) {
+    cv::Mat a, b, ra, rb;
+    img.convertTo(a, CV_32FC3);
+    base.convertTo(b, CV_32FC3);
+    cv::reduce(a.reshape(1, a.rows), ra, 1, cv::REDUCE_AVG);
+    cv::reduce(b.reshape(1, b.rows), rb, 1, cv::REDUCE_AVG);
+    cv::Mat q = (ra + 1) / (rb + 1);
+    cv::Scalar m, sd;
+    cv::meanStdDev(q, m, sd);
+    return sd[0];
+  };
+  const cv::Mat base = render([](Conditions&) {});
+  const cv::Scalar mb = cv::mean(base);
+  const cv::Scalar warm = cv::mean(render([](Conditions& c) { c.white_balance = cv::Vec3f(0.8f, 1.f, 1.2f); }));
+  CHECK(warm[2] / warm[0] > 1.2 * mb[2] / mb[0]);  // more red than blue
+  const cv::Scalar bright = cv::mean(render([](Conditions& c) { c.gamma = 1.25; }));
+  CHECK(bright[1] > mb[1] + 5);  // gamma > 1 lifts the mid-tones
+  CHECK(sharpness(render([](Conditions& c) { c.defocus_px = 3; })) < 0.7 * sharpness(base));
+  const cv::Mat banded = render([](Conditions& c) { c.rolling_amp = 0.08; c.rolling_period = 0.1; });
+  CHECK(row_spread(banded, base) > 0.03);
+  CHECK(row_spread(base, base) < 1e-6);
+}
+
+TEST_CASE("holdout: train never shows the held-out value, val shows only it", "[synth][look][holdout]") {
+  auto run = [](const std::string& name, const std::string& filter) {
+    const fs::path out = temp_dir(name);
+    StillOptions o = small_still(out, 14, 8, 11);
+    o.holdout.push_back(parse_look_filter("--holdout", filter));
+    const auto summary = run_still(o);
+    CHECK(summary["holdout"][0] == filter);
+    return out;
+  };
+  {
+    const fs::path out = run("hold_roof", "roof=pitched");
+    int val_roofs = 0;
+    for (const std::string split : {"train", "val"}) {
+      const json j = read_json(out / "annotations" / ("instances_" + split + ".json"));
+      for (const json& im : j["images"])
+        for (const json& roof : im["synth"]["look"]["roofs"]) {
+          if (split == "train") CHECK(roof == "flat");
+          else CHECK(roof != "flat");
+          val_roofs += split == "val";
+        }
+      if (split == "val")
+        for (const json& im : j["images"]) CHECK(im["synth"]["nest_on"] != "roof");  // nests need a flat roof
+    }
+    CHECK(val_roofs > 0);
+  }
+  {
+    const fs::path out = run("hold_nest", "nest=hangar");
+    int val_nests = 0, train_nests = 0;
+    for (const std::string split : {"train", "val"}) {
+      const json j = read_json(out / "annotations" / ("instances_" + split + ".json"));
+      for (const json& im : j["images"]) {
+        const json& look = im["synth"]["look"];
+        if (!look.contains("nest")) continue;
+        if (split == "train") {
+          CHECK(look["nest"] != "hangar");
+          ++train_nests;
+        } else {
+          CHECK(look["nest"] == "hangar");
+          ++val_nests;
+        }
+      }
+    }
+    CHECK(train_nests > 0);
+    CHECK(val_nests > 0);
+  }
+}
+
+TEST_CASE("cli: bad family options are reported with their name and the valid values", "[synth][cli][look]") {
+  struct Case {
+    std::vector<std::string> args;
+    std::vector<std::string> message;  // parts the error must contain
+  };
+  const Case cases[] = {
+      {{"still", "--out", "/tmp/x", "--families", "nest,sky"}, {"--families: unknown family 'sky'", "geometry"}},
+      {{"still", "--out", "/tmp/x", "--holdout", "roof=round"}, {"--holdout", "pitched"}},
+      {{"still", "--out", "/tmp/x", "--families", "-house", "--holdout", "roof=flat"}, {"'house' family"}},
+      {{"landing", "--out", "/tmp/x", "--families", "bogus"}, {"--families"}},
+      {{"preview", "--out", "/tmp/x", "--only", "family_sky"}, {"family_nest"}},
+  };
+  for (const Case& c : cases) {
+    std::string err;
+    INFO(c.args[3] << " " << c.args[4]);
+    CHECK(run_cli(c.args, err) == 2);
+    for (const std::string& m : c.message) CHECK(err.find(m) != std::string::npos);
+  }
+}
