@@ -37,7 +37,7 @@ endif()
 # Landing deviation decision, alert confirmation and warning metrics (SPEC section 4; docs/WARNING.md).
 # Decision code is standard-library only; nlohmann-json is used privately by the JSON writer.
 find_package(nlohmann_json 3 REQUIRED)
-target_sources(aerolite_infer PRIVATE src/deviation.cpp src/warning_metrics.cpp)
+target_sources(aerolite_infer PRIVATE src/deviation.cpp src/landing_memory.cpp src/warning_metrics.cpp)
 target_link_libraries(aerolite_infer PRIVATE nlohmann_json::nlohmann_json)
 
 # Alert delivery: webhook (libcurl) and MQTT (libmosquitto) sinks behind a non-blocking dispatcher (docs/ALERTS.md).

@@ -338,6 +338,21 @@ TEST_CASE("alerts: post returns at once while the sink blocks", "[alerts]") {
   CHECK(log.contains("slow: dropped 2 undelivered alerts (no spool file configured)"));
 }
 
+TEST_CASE("alerts: sink_names lists only the sinks added, and stats accepts exactly those", "[alerts]") {
+  // aerolite-infer --mqtt alone asked for stats("webhook") and exited 1; it now asks sink_names().
+  AlertDispatcher d(fast_retry(), "");
+  CHECK(d.sink_names().empty());
+  d.add_sink(fake("mqtt", script()));
+  CHECK(d.sink_names() == std::vector<std::string>{"mqtt"});
+  d.post(alert(1));
+  d.add_sink(fake("webhook", script()));
+  CHECK(d.sink_names() == std::vector<std::string>{"mqtt", "webhook"});
+  d.shutdown(1);
+  for (const auto& n : d.sink_names()) CHECK_NOTHROW(d.stats(n));
+  CHECK(d.stats("mqtt").posted == 1);
+  CHECK_THROWS_AS(d.stats("nope"), std::invalid_argument);
+}
+
 TEST_CASE("alerts: a slow sink does not delay another sink", "[alerts]") {
   auto slow = script(0, 1.0), quick = script();
   AlertDispatcher d(fast_retry(), "", [](const std::string&) {});

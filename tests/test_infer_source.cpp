@@ -90,6 +90,41 @@ TEST_CASE("aerolite-infer --source writes one JSON line per frame and an annotat
   fs::remove_all(dir);
 }
 
+#ifdef AEROLITE_INFER_HAS_ALERTS
+TEST_CASE("aerolite-infer with only --mqtt or only --webhook delivers (or spools) and exits 0", "[infer][cli][alerts]") {
+  // Used to exit 1 after the run ("no sink named 'webhook'"): the summary asked for both sinks' stats.
+  const fs::path dir = fs::temp_directory_path() / "aerolite_infer_one_sink";
+  fs::remove_all(dir);
+  fs::create_directories(dir / "frames");
+  ModelConfig cfg;
+  cfg.width_multiple = 0.0625;
+  cfg.imgsz = 64;
+  Graph g = build_graph(cfg);
+  nn::Context ctx(1, 9);
+  save_weights((dir / "w.safetensors").string(), g, init_weights(g, ctx));
+  for (int i = 0; i < 3; ++i) cv::imwrite((dir / "frames" / (std::to_string(i) + ".png")).string(), cv::Mat(64, 64, CV_8UC3, cv::Scalar(90, 90, 90)));
+  // Nothing listens on port 9 of 127.0.0.1: delivery fails at once and the alert stays spooled.
+  for (const std::string sink : {"--mqtt mqtt://127.0.0.1:9/aerolite", "--webhook http://127.0.0.1:9/hook"}) {
+    INFO(sink);
+    const fs::path spool = dir / "spool.jsonl", err = dir / "err.txt";
+    fs::remove(spool);
+    const std::string cmd = std::string(AEROLITE_INFER_BIN) + " --weights " + (dir / "w.safetensors").string() + " --source " +
+                            (dir / "frames").string() + " --crop 64 --confirm 2 --threads 1 --json-lines " +
+                            (dir / "out.jsonl").string() + " " + sink + " --alert-spool " + spool.string() +
+                            " --alert-drain 0 > /dev/null 2> " + err.string();
+    const int rc = std::system(cmd.c_str());
+    std::ifstream e(err);
+    const std::string msg((std::istreambuf_iterator<char>(e)), std::istreambuf_iterator<char>());
+    INFO(msg);
+    CHECK(rc == 0);
+    CHECK(msg.find("no sink named") == std::string::npos);
+    CHECK(msg.find("1 posted") != std::string::npos);  // the one alert (untrained weights: "nothing", confirm 2)
+    CHECK(fs::exists(spool));                         // undelivered, kept for the next run
+  }
+  fs::remove_all(dir);
+}
+#endif
+
 TEST_CASE("center crop for frames larger and smaller than the model input", "[infer]") {
   cv::Mat big(720, 1280, CV_8UC3, cv::Scalar(0, 0, 0));
   big.at<cv::Vec3b>(360, 640) = cv::Vec3b(255, 255, 255);  // the frame's center pixel

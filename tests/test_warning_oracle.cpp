@@ -1,11 +1,14 @@
 // Algorithm 1 on the simulator's own ground truth (perfect perception): the decision made from the
 // labelled nest / QR / house instances in the 640x640 center crop must agree with the simulator's
 // geometric deviating flag (offset / nest length > delta, from the camera and nest poses) on most
-// frames. This ties the warning metrics to the ground truth they are measured against.
+// frames. This ties the warning metrics to the ground truth they are measured against. The decision
+// with memory of the landing (LandingMemory) must agree on all but a few frames, including those
+// where the paper's rule is blind: the nest gone from view while the camera is over a roof.
 #include <catch2/catch.hpp>
 #include <sstream>
 
 #include "aerolite/deviation.h"
+#include "aerolite/landing_memory.h"
 #include "aerolite/synth/landing.h"
 
 using namespace aerolite;
@@ -21,11 +24,13 @@ TEST_CASE("Algorithm 1 on ground-truth instances agrees with the simulator's dev
   dc.delta = opt.delta;
   int64_t frames = 0, agree = 0, in_crop = 0, agree_in_crop = 0;
   int64_t other[3][5][2] = {};  // [rule][stage][agrees] for frames not decided by the nest rule
+  int64_t memory_agree = 0, blind = 0, blind_memory_agree = 0;
   for (int v = 0; v < opt.videos; ++v) {
     synth::LandingSim sim = synth::simulate_landing(opt, v, /*build_world=*/true);
     const nlohmann::ordered_json j = synth::landing_json(sim, opt, "oracle");
     const int W = j["width"], H = j["height"];
     const float ox = (W - 640) / 2.0f, oy = (H - 640) / 2.0f;
+    LandingMemory memory(dc);  // one landing
     for (const auto& f : j["frames"]) {
       std::vector<GtInstance> gt;
       for (const auto& in : f["instances"]) {
@@ -47,10 +52,17 @@ TEST_CASE("Algorithm 1 on ground-truth instances agrees with the simulator's dev
         g.polygons.push_back(poly);
         gt.push_back(g);
       }
-      const Decision d = decide(observe_ground_truth(gt, 640, 640, ox, oy), dc);
+      const FrameObservation obs = observe_ground_truth(gt, 640, 640, ox, oy);
+      const Decision d = decide(obs, dc);
+      const Decision m = memory.decide(obs, f["t"].get<double>());
       const bool truth = f["deviating"];
       ++frames;
       agree += d.deviating == truth;
+      memory_agree += m.deviating == truth;
+      if (truth && d.rule == Decision::Case::HousesOnly && !d.deviating) {  // the blind spot
+        ++blind;
+        blind_memory_agree += m.deviating;
+      }
       // Frames whose target is inside the crop: the nest-based rule applies.
       if (f["target_in_image"].get<bool>() && d.rule == Decision::Case::NestOrQr) {
         ++in_crop;
@@ -78,4 +90,10 @@ TEST_CASE("Algorithm 1 on ground-truth instances agrees with the simulator's dev
   // rule says "not deviating" (and near touchdown in P5 the same happens over the nest's own roof).
   // A drop below 0.85 means the simulator or the decision changed, not the rule.
   CHECK(all >= 0.85);
+  // With memory: a lost nest is a deviation whatever roof the camera is over.
+  INFO("memory rule: agreement " << static_cast<double>(memory_agree) / frames << "; " << blind
+                                 << " blind-spot frames of the paper's rule, memory right on " << blind_memory_agree);
+  CHECK(blind > 100);  // these landings do include the roof case
+  CHECK(static_cast<double>(memory_agree) / frames >= 0.995);
+  CHECK(blind_memory_agree == blind);
 }

@@ -691,4 +691,11 @@ AlertDispatcher::Stats AlertDispatcher::stats(const std::string& sink_name) cons
   return s;
 }
 
+std::vector<std::string> AlertDispatcher::sink_names() const {
+  std::lock_guard<std::mutex> lock(impl_->m);
+  std::vector<std::string> names;
+  for (const auto& ch : impl_->channels) names.push_back(ch->name);
+  return names;
+}
+
 }  // namespace aerolite

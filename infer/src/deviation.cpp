@@ -325,6 +325,17 @@ Decision decide(const FrameObservation& obs, const DeviationConfig& cfg) {
   return D;
 }
 
+const char* case_name(Decision::Case c) {
+  switch (c) {
+    case Decision::Case::NestOrQr: return "nest_or_qr";
+    case Decision::Case::HousesOnly: return "houses_only";
+    case Decision::Case::Nothing: return "nothing";
+    case Decision::Case::Coasting: return "coasting";
+    case Decision::Case::TargetLost: return "target_lost";
+  }
+  return "nothing";
+}
+
 AlertConfirmer::AlertConfirmer(int confirm_frames) : n_(confirm_frames) {
   if (confirm_frames < 1) throw std::invalid_argument("AlertConfirmer: confirm_frames must be >= 1");
 }

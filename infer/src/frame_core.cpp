@@ -188,7 +188,7 @@ std::vector<uint8_t> resize_area_rgb(const uint8_t* src, int sw, int sh, int dw,
 
 FrameCore::FrameCore(const InferModel& model, NmsConfig nms, DeviationConfig dc, int imgsz, int threads, int crop)
     : model_(model), nms_(nms), dc_(dc), imgsz_(imgsz), crop_(crop > 0 ? crop : imgsz), ctx_(threads),
-      confirm_(dc.confirm_frames) {}
+      memory_(dc), confirm_(dc.confirm_frames) {}
 
 FrameOutput FrameCore::process(const uint8_t* rgb, int64_t index, double time_s) {
   const auto t0 = std::chrono::steady_clock::now();
@@ -219,7 +219,7 @@ FrameOutput FrameCore::process(const uint8_t* rgb, int64_t index, double time_s)
     }
   }
   r.obs = observe_predictions(r.dets, S, S, prob.empty() ? nullptr : prob.data(), nc);
-  r.decision = decide(r.obs, dc_);
+  r.decision = memory_.decide(r.obs, time_s);
   r.alert = confirm_.update(r.decision.deviating);
   r.alert_active = confirm_.alert_active();
   r.latency_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
@@ -251,7 +251,7 @@ std::string frame_json(const FrameOutput& r, const std::vector<std::string>& nam
     dets.push_back(o);
   }
   const Decision& d = r.decision;
-  const char* rule = d.rule == Decision::Case::NestOrQr ? "nest_or_qr" : d.rule == Decision::Case::HousesOnly ? "houses_only" : "nothing";
+  const char* rule = case_name(d.rule);
   nlohmann::json j = {{"type", "frame"},
                       {"source", source},
                       {"frame", r.index},
@@ -259,7 +259,7 @@ std::string frame_json(const FrameOutput& r, const std::vector<std::string>& nam
                       {"detections", dets},
                       {"deviating", d.deviating},
                       {"rule", rule},
-                      {"d_over_l", d.rule == Decision::Case::NestOrQr ? nlohmann::json(d.ratio) : nlohmann::json(nullptr)},
+                      {"d_over_l", has_ratio(d) ? nlohmann::json(d.ratio) : nlohmann::json(nullptr)},
                       {"target", {px(d.target[0]), px(d.target[1])}},
                       {"crop", static_cast<int>(std::lround(s * r.input_size))},
                       {"dropped", r.dropped},

@@ -68,19 +68,21 @@ cv::Mat annotate(const FrameResult& r, const std::vector<std::string>& names) {
   const cv::Point c(img.cols / 2, img.rows / 2);
   cv::line(img, c - cv::Point(20, 0), c + cv::Point(20, 0), {255, 255, 255}, 2);
   cv::line(img, c - cv::Point(0, 20), c + cv::Point(0, 20), {255, 255, 255}, 2);
-  if (r.decision.rule == Decision::Case::NestOrQr) {
+  if (has_ratio(r.decision)) {
     const cv::Point t(static_cast<int>(r.decision.target[0]), static_cast<int>(r.decision.target[1]));
     cv::circle(img, t, 6, {0, 0, 255}, 2, cv::LINE_AA);
     cv::line(img, c, t, {0, 0, 255}, 1, cv::LINE_AA);
   }
   const cv::Scalar state = r.decision.deviating ? cv::Scalar(0, 0, 255) : cv::Scalar(0, 200, 0);
   char s[128];
-  if (r.decision.rule == Decision::Case::NestOrQr)
-    std::snprintf(s, sizeof s, "%s  d/l %.2f%s", r.decision.deviating ? "DEVIATING" : "ON TARGET", r.decision.ratio,
-                  r.alert_active ? "  ALERT" : "");
+  const Decision::Case rule = r.decision.rule;
+  if (has_ratio(r.decision))
+    std::snprintf(s, sizeof s, "%s  d/l %.2f%s%s", r.decision.deviating ? "DEVIATING" : "ON TARGET", r.decision.ratio,
+                  rule == Decision::Case::Coasting ? " (coasting)" : "", r.alert_active ? "  ALERT" : "");
   else
     std::snprintf(s, sizeof s, "%s (%s)%s", r.decision.deviating ? "DEVIATING" : "ON TARGET",
-                  r.decision.rule == Decision::Case::HousesOnly ? "houses only" : "nothing found", r.alert_active ? "  ALERT" : "");
+                  rule == Decision::Case::HousesOnly ? "houses only" : rule == Decision::Case::TargetLost ? "target lost" : "nothing found",
+                  r.alert_active ? "  ALERT" : "");
   cv::rectangle(img, cv::Rect(0, 0, img.cols, 28), {0, 0, 0}, cv::FILLED);
   cv::putText(img, s, {8, 20}, cv::FONT_HERSHEY_SIMPLEX, 0.6, state, 2, cv::LINE_AA);
   return img;

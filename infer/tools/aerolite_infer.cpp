@@ -3,7 +3,7 @@
 //                  [--config CFG.json] [--threads T] [--no-fuse-bn]
 //   aerolite-infer --weights W.safetensors --source IMAGE|FOLDER|VIDEO|CAMERA_INDEX|URL
 //                  [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--crop 640] [--imgsz N] [--delta D]
-//                  [--confirm N] [--conf C] [--iou I] [--realtime] [--webhook URL] [--mqtt URL] ...
+//                  [--confirm N] [--conf C] [--iou I] [--rule memory|paper] [--realtime] [--webhook URL] ...
 //                  (the landing deviation warning on every frame; see usage()). The minimal build
 //                  (no OpenCV, e.g. the embedded preset; docs/EMBEDDED.md) takes images and folders
 //                  of images only, decoded with stb_image, with the same crop, model, decision and JSON.
@@ -71,12 +71,17 @@ void usage(std::FILE* f) {
                "       aerolite-infer --weights W.safetensors --source IMAGE|FOLDER|VIDEO|CAMERA_INDEX|URL\n"
                "                      [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--crop 640] [--imgsz N]\n"
                "                      [--delta 0.5] [--confirm 3] [--conf 0.25] [--iou 0.45] [--threads T]\n"
+               "                      [--rule memory|paper] [--coast 0.5] [--landing-reset-after 30]\n"
                "                      [--realtime] [--stall-timeout 5] [--give-up 60]\n"
                "                      [--webhook URL] [--mqtt mqtt://[user:pass@]host[:port]/topic]\n"
                "                      [--alert-spool aerolite-undelivered-alerts.jsonl] [--alert-drain 5]\n"
                "  Center-crops every frame (--crop, the paper's 640; resized to the model's --imgsz when it\n"
                "  differs; default: the size the weights were trained at), detects and segments nest / QR code / houses, decides whether the landing deviates\n"
-               "  (paper Algorithm 1) and writes one JSON line per frame (default: stdout). Cameras and streams\n"
+               "  (paper Algorithm 1) and writes one JSON line per frame (default: stdout). --rule memory (the\n"
+               "  default) remembers the landing: once the nest or its QR code was seen, a frame without it is\n"
+               "  coasted on the target's track for up to --coast s, then the target is lost (a deviation); the\n"
+               "  memory is forgotten after --landing-reset-after s without the target (0 = never) and at the\n"
+               "  start of every source. --rule paper: Algorithm 1 frame by frame. Cameras and streams\n"
                "  (and video files with --realtime) run in real time: the newest frame is processed, stale ones\n"
                "  are dropped and counted; a stalled stream is reopened until --give-up seconds pass without a\n"
                "  frame. Alerts go to stderr, to stdout as JSON (when frames go to a file), and to the webhook\n"
@@ -112,10 +117,9 @@ std::string utc_now_iso() {
 // The alert event sent to stdout, the webhook and MQTT (docs/ALERTS.md).
 std::string alert_json(const char* type, const FrameOutput& r, const std::string& source) {
   const Decision& d = r.decision;
-  const char* rule = d.rule == Decision::Case::NestOrQr ? "nest_or_qr" : d.rule == Decision::Case::HousesOnly ? "houses_only" : "nothing";
   nlohmann::json j = {{"type", type},         {"source", source},   {"frame", r.index},
-                      {"time", r.time_s},     {"wall_time", utc_now_iso()}, {"rule", rule},
-                      {"d_over_l", d.rule == Decision::Case::NestOrQr && std::isfinite(d.ratio) ? nlohmann::json(d.ratio) : nlohmann::json(nullptr)},
+                      {"time", r.time_s},     {"wall_time", utc_now_iso()}, {"rule", case_name(d.rule)},
+                      {"d_over_l", has_ratio(d) && std::isfinite(d.ratio) ? nlohmann::json(d.ratio) : nlohmann::json(nullptr)},
                       {"reason", d.reason},   {"latency_ms", std::round(r.latency_ms * 10) / 10}};
   return j.dump();
 }
@@ -132,6 +136,8 @@ struct SourceArgs {
   int imgsz = 0, crop = 640;  // imgsz 0: the model config's (the training size)
   double delta = 0.5, conf = 0.25, iou = 0.45;
   int confirm = 3, threads = 2;
+  WarningRule rule = WarningRule::Memory;
+  double coast_s = 0.5, landing_reset_after_s = 30;
   bool realtime = false;
   double stall_timeout_s = 5, give_up_s = 60;
   std::string webhook, mqtt;  // "" = off
@@ -156,6 +162,12 @@ SourceSetup source_setup(const ModelConfig& cfg, const SourceArgs& a) {
   s.dc.delta = a.delta;
   s.dc.confirm_frames = a.confirm;
   s.dc.min_score = static_cast<float>(a.conf);  // one threshold: what NMS keeps is what the rule sees
+  if (a.coast_s < 0) throw nn::Error("--coast " + std::to_string(a.coast_s) + ": must be >= 0 seconds");
+  if (a.landing_reset_after_s < 0)
+    throw nn::Error("--landing-reset-after " + std::to_string(a.landing_reset_after_s) + ": must be >= 0 seconds (0 = never)");
+  s.dc.rule = a.rule;
+  s.dc.coast_s = a.coast_s;
+  s.dc.landing_reset_after_s = a.landing_reset_after_s;
   std::signal(SIGINT, on_signal);
   std::signal(SIGTERM, on_signal);
   return s;
@@ -202,9 +214,9 @@ int run_source_images(const InferModel& model, const ModelConfig& cfg, const Sou
   FrameCore core(model, setup.nms, setup.dc, imgsz, a.threads, a.crop);
   JsonLinesOut lines(a.json_out);
   std::ostream& out = lines.stream();
-  std::fprintf(stderr, "aerolite-infer: %s %s (every frame; minimal build, stb_image), crop %d -> model %d, delta %.2f, confirm %d frames\n",
+  std::fprintf(stderr, "aerolite-infer: %s %s (every frame; minimal build, stb_image), crop %d -> model %d, delta %.2f, confirm %d frames, rule %s\n",
                images.size() == 1 && !std::filesystem::is_directory(a.source) ? "image" : "folder", a.source.c_str(), a.crop,
-               imgsz, a.delta, a.confirm);
+               imgsz, a.delta, a.confirm, warning_rule_name(a.rule));
   int64_t n = 0, alerts_fired = 0;
   std::vector<double> lat;
   bool was_active = false;
@@ -273,9 +285,9 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
   int64_t n = 0, alerts_fired = 0;
   std::vector<double> lat;
   bool was_active = false;
-  std::fprintf(stderr, "aerolite-infer: %s %s (%s), crop %d -> model %d, delta %.2f, confirm %d frames%s\n",
+  std::fprintf(stderr, "aerolite-infer: %s %s (%s), crop %d -> model %d, delta %.2f, confirm %d frames, rule %s%s\n",
                source_kind_name(src.kind()), a.source.c_str(), src.realtime() ? "real time: newest frame, stale ones dropped" : "every frame",
-               a.crop, imgsz, a.delta, a.confirm, !a.webhook.empty() || !a.mqtt.empty() ? ", alerts to webhook/MQTT" : "");
+               a.crop, imgsz, a.delta, a.confirm, warning_rule_name(a.rule), !a.webhook.empty() || !a.mqtt.empty() ? ", alerts to webhook/MQTT" : "");
   while (src.next(cf, g_stop)) {
     FrameResult r = pipe.process(cf.bgr, cf.index, cf.time_s);
     r.dropped = cf.dropped;
@@ -310,9 +322,10 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
 #ifdef AEROLITE_WITH_ALERTS
   if (alerts) {
     alerts->shutdown(a.alert_drain_s);
-    for (const char* s : {"webhook", "mqtt"}) {
+    // Only the sinks that were configured: stats() throws for the others (--mqtt alone used to exit 1 here).
+    for (const std::string& s : alerts->sink_names()) {
       const auto st = alerts->stats(s);
-      if (st.posted) std::fprintf(stderr, "aerolite-infer: alerts via %s: %lld posted, %lld delivered, %lld failed attempts, %lld spooled to %s\n", s,
+      if (st.posted) std::fprintf(stderr, "aerolite-infer: alerts via %s: %lld posted, %lld delivered, %lld failed attempts, %lld spooled to %s\n", s.c_str(),
                                   static_cast<long long>(st.posted), static_cast<long long>(st.delivered),
                                   static_cast<long long>(st.failed_attempts), static_cast<long long>(st.spooled), a.spool.c_str());
     }
@@ -370,6 +383,15 @@ int main(int argc, char** argv) {
     else if (a == "--confirm") sa.confirm = std::atoi(next().c_str());
     else if (a == "--conf") sa.conf = std::stod(next());
     else if (a == "--iou") sa.iou = std::stod(next());
+    else if (a == "--rule") {
+      try {
+        sa.rule = parse_warning_rule(next());
+      } catch (const std::invalid_argument& e) {
+        std::fprintf(stderr, "aerolite-infer: %s\n", e.what());
+        return 2;
+      }
+    } else if (a == "--coast") sa.coast_s = std::stod(next());
+    else if (a == "--landing-reset-after") sa.landing_reset_after_s = std::stod(next());
     else if (a == "--realtime") sa.realtime = true;
     else if (a == "--stall-timeout") sa.stall_timeout_s = std::stod(next());
     else if (a == "--give-up") sa.give_up_s = std::stod(next());

@@ -2,7 +2,7 @@
 // (aerolite-synth landing), scored as in the paper: AWD, ACC and FPR overall and per stage P1-P5.
 //   aerolite-warn-eval --landings DIR (--weights W.safetensors | --oracle) [--out DIR] [--realtime [--latency-ms X]]
 //                      [--crop 640] [--imgsz N] [--delta 0.5] [--confirm 3] [--conf 0.25] [--iou 0.45]
-//                      [--threads 2] [--save-videos] [--max-landings N]
+//                      [--threads 2] [--save-videos] [--max-landings N] [--rule memory|paper] [--coast 0.5]
 // Writes OUT/warning.md, OUT/warning.json, OUT/stage_compare.png, OUT/timelines.png (and with
 // --save-videos OUT/<landing>.annotated.mp4); prints each alert as it fires and the table.
 #include <nlohmann/json.hpp>
@@ -20,6 +20,7 @@
 #include "aerolite/deviation.h"
 #include "aerolite/frame_pipeline.h"
 #include "aerolite/infer_model.h"
+#include "aerolite/landing_memory.h"
 #include "aerolite/warning_metrics.h"
 #include "aerolite/warning_plots.h"
 #include "aerolite/weights.h"
@@ -40,14 +41,17 @@ void usage(std::FILE* f) {
                "usage: aerolite-warn-eval --landings DIR (--weights W.safetensors | --oracle) [--out runs/warn]\n"
                "                          [--realtime [--latency-ms X]] [--crop 640] [--imgsz N] [--delta 0.5]\n"
                "                          [--confirm 3] [--conf 0.25] [--iou 0.45] [--threads 2] [--save-videos]\n"
-               "                          [--max-landings N] [--quiet]\n"
+               "                          [--max-landings N] [--rule memory|paper] [--coast 0.5] [--quiet]\n"
                "  Runs the warning system on every frame of the landing videos of DIR (aerolite-synth landing:\n"
                "  landings.json, landing_NNN.mp4, landing_NNN.json) and scores it against their ground truth:\n"
                "  AWD, ACC, FPR overall and per stage P1-P5 (warning.md, warning.json, stage_compare.png,\n"
                "  timelines.png in --out). --realtime also scores the real-time protocol: a frame is processed only\n"
                "  when the model is free, with the measured per-frame latency (or --latency-ms, e.g. a slower board).\n"
                "  --oracle decides on the ground-truth instances instead of the model (Algorithm 1 with perfect\n"
-               "  perception: the ceiling the model is measured against).\n");
+               "  perception: the ceiling the model is measured against).\n"
+               "  --rule memory (default): the decision remembers the landing's target (a lost nest is a deviation,\n"
+               "  brief misses are coasted on its track for up to --coast seconds); --rule paper: Algorithm 1 as\n"
+               "  published, frame by frame. The memory is reset at the start of every landing.\n");
 }
 
 struct Args {
@@ -55,7 +59,8 @@ struct Args {
   bool oracle = false, realtime = false, save_videos = false, quiet = false;
   double latency_ms = -1;
   int crop = 640, imgsz = 0, confirm = 3, threads = 2, max_landings = 0;
-  double delta = 0.5, conf = 0.25, iou = 0.45;
+  double delta = 0.5, conf = 0.25, iou = 0.45, coast_s = 0.5;
+  WarningRule rule = WarningRule::Memory;
 };
 
 int stage_index(const std::string& s, const std::string& where) {
@@ -99,7 +104,7 @@ json read_json(const fs::path& p) {
 
 struct Evaluated {
   LandingRecord record;
-  std::vector<bool> deviating;  // per frame, the decision on that frame
+  std::vector<FrameObservation> obs;  // per frame, what the decision saw (the real-time replay decides again)
   std::vector<double> latency_ms;
 };
 
@@ -133,6 +138,15 @@ int main(int argc, char** argv) {
     else if (s == "--threads") a.threads = std::atoi(next().c_str());
     else if (s == "--save-videos") a.save_videos = true;
     else if (s == "--max-landings") a.max_landings = std::atoi(next().c_str());
+    else if (s == "--rule") {
+      try {
+        a.rule = parse_warning_rule(next());
+      } catch (const std::invalid_argument& e) {
+        std::fprintf(stderr, "aerolite-warn-eval: %s\n", e.what());
+        return 2;
+      }
+    }
+    else if (s == "--coast") a.coast_s = std::stod(next());
     else if (s == "--quiet") a.quiet = true;
     else if (s == "-h" || s == "--help") {
       usage(stdout);
@@ -163,6 +177,10 @@ int main(int argc, char** argv) {
     dc.delta = a.delta;
     dc.confirm_frames = a.confirm;
     dc.min_score = static_cast<float>(a.conf);  // one threshold: what NMS keeps is what the rule sees
+    dc.rule = a.rule;
+    dc.coast_s = a.coast_s;
+    dc.landing_reset_after_s = 0;  // each landing is reset explicitly
+    if (a.coast_s < 0) throw nn::Error("--coast " + std::to_string(a.coast_s) + ": must be >= 0 seconds");
     if (!a.oracle) {
       nn::TensorFile wf = nn::load_safetensors(a.weights);
       if (!wf.metadata.count("config")) throw nn::Error(a.weights + ": no model config in the file's metadata");
@@ -198,9 +216,10 @@ int main(int argc, char** argv) {
       if (!a.oracle) {
         const fs::path vp = dir / entry.at("video").get<std::string>();
         if (!cap.open(vp.string())) throw nn::Error(vp.string() + ": cannot open the video");
-        pipe->reset_alerts();
+        pipe->reset_landing();
       }
       cv::VideoWriter writer;
+      LandingMemory oracle_memory(dc);  // a new landing: nothing seen yet
       AlertConfirmer oracle_confirm(a.confirm);
       std::fprintf(stderr, "[%zu/%zu] %s: %zu frames, %s%s\n", li + 1, n_land, name.c_str(), frames.size(),
                    ev.record.onset_s ? "deviates at " : "does not deviate",
@@ -215,10 +234,11 @@ int main(int argc, char** argv) {
         bool dev, fired;
         double lat = 0;
         std::string reason;
+        FrameObservation obs;
         if (a.oracle) {
-          const Decision d = decide(observe_ground_truth(gt_instances(f, {"nest", "qrcode", "house"}, where), a.crop, a.crop,
-                                                         (W - a.crop) / 2.0f, (H - a.crop) / 2.0f),
-                                    dc);
+          obs = observe_ground_truth(gt_instances(f, {"nest", "qrcode", "house"}, where), a.crop, a.crop,
+                                     (W - a.crop) / 2.0f, (H - a.crop) / 2.0f);
+          const Decision d = oracle_memory.decide(obs, rec.time_s);
           dev = d.deviating;
           fired = oracle_confirm.update(dev);
           reason = d.reason;
@@ -229,6 +249,7 @@ int main(int argc, char** argv) {
           FrameResult r = pipe->process(bgr, static_cast<int64_t>(fi), rec.time_s);
           dev = r.decision.deviating;
           fired = r.alert;
+          obs = r.obs;
           lat = r.latency_ms;
           reason = r.decision.reason;
           if (a.save_videos) {
@@ -246,7 +267,7 @@ int main(int argc, char** argv) {
                       ev.record.onset_s ? (std::to_string(*ev.record.onset_s).substr(0, 5) + " s").c_str() : "none", reason.c_str());
         std::fflush(stdout);
         ev.record.frames.push_back(rec);
-        ev.deviating.push_back(dev);
+        ev.obs.push_back(std::move(obs));
         ev.latency_ms.push_back(lat);
         if (!a.quiet && !a.oracle && (fi + 1) % 100 == 0)
           std::fprintf(stderr, "  %s %zu/%zu frames, %.0f ms/frame\n", name.c_str(), fi + 1, frames.size(), lat);
@@ -266,9 +287,11 @@ int main(int argc, char** argv) {
       for (double v : e.latency_ms) lat_sum += v, ++lat_n;
     }
     const WarningMetrics m = compute_warning_metrics(offline);
-    const std::string mode = a.oracle ? "oracle (ground-truth instances)" : "model " + a.weights;
+    const std::string mode = std::string(a.oracle ? "oracle (ground-truth instances)" : "model " + a.weights) + ", rule " +
+                             warning_rule_name(a.rule);
     std::string md = "# Warning metrics: " + mode + "\n\nEvery frame processed (offline).\n\n" + warning_metrics_markdown(m);
-    json js = {{"mode", a.oracle ? "oracle" : "model"}, {"weights", a.weights}, {"landings_dir", a.landings},
+    json js = {{"mode", a.oracle ? "oracle" : "model"}, {"rule", warning_rule_name(a.rule)}, {"coast_s", a.coast_s},
+               {"weights", a.weights}, {"landings_dir", a.landings},
                {"delta", a.delta}, {"confirm_frames", a.confirm}, {"crop", a.crop},
                {"mean_latency_ms", lat_n ? lat_sum / lat_n : 0.0}, {"offline", json::parse(warning_metrics_json(m))}};
     plot_stage_compare((fs::path(a.out) / "stage_compare.png").string(), m, "Warning metrics per stage, " + std::string(a.oracle ? "oracle" : "model") + ", every frame");
@@ -282,7 +305,10 @@ int main(int argc, char** argv) {
           return a.latency_ms >= 0 ? a.latency_ms : e.latency_ms[frame];
         });
         LandingRecord r = e.record;
-        apply_realtime(s, [&](int frame) { return static_cast<bool>(e.deviating[frame]); }, a.confirm, r.frames);
+        // The memory sees only the processed frames (in order), as it would on the board.
+        LandingMemory memory(dc);
+        apply_realtime(s, [&](int frame) { return memory.decide(e.obs[frame], e.record.frames[frame].time_s).deviating; },
+                       a.confirm, r.frames);
         rt.push_back(std::move(r));
       }
       const WarningMetrics mr = compute_warning_metrics(rt);

@@ -94,6 +94,8 @@ class AlertDispatcher {
     int64_t posted = 0, delivered = 0, failed_attempts = 0, pending = 0, spooled = 0, restored = 0;
   };
   Stats stats(const std::string& sink_name) const;
+  // The names of the sinks added so far, in the order they were added (what stats() accepts).
+  std::vector<std::string> sink_names() const;
 
  private:
   struct Impl;

@@ -97,23 +97,36 @@ FrameObservation observe_ground_truth(const std::vector<GtInstance>& gt, int wid
 // ---------------------------------------------------------------------------------------------
 // Decision (SPEC section 4)
 
+// Which decision the warning system makes per frame: the paper's memoryless Algorithm 1 (decide())
+// or the same rule with memory of the landing (LandingMemory, landing_memory.h; the default).
+enum class WarningRule { Paper, Memory };
+
 struct DeviationConfig {
   double delta = 0.5;          // threshold on d / l
   int confirm_frames = 3;      // AlertConfirmer: consecutive deviating decisions before an alert
   double nest_qr_ratio = 4.0;  // nest length / QR side, for frames with only a QR code
   float min_score = 0.25f;     // objects below this score are ignored
+  // LandingMemory only (landing_memory.h, docs/WARNING.md "Decision with memory"):
+  WarningRule rule = WarningRule::Memory;
+  double coast_s = 0.5;                 // a lost target is coasted on its track for at most this long
+  double landing_reset_after_s = 30.0;  // forget the landing after this long without the target; 0 = never
+  double gate_l = 1.0;                  // a sighting farther than this many nest lengths from the track is an outlier
 };
 
 struct Decision {
   bool deviating = true;
-  enum class Case { NestOrQr, HousesOnly, Nothing } rule = Case::Nothing;
+  // Coasting and TargetLost come from LandingMemory only: the target was seen earlier in the landing.
+  enum class Case { NestOrQr, HousesOnly, Nothing, Coasting, TargetLost } rule = Case::Nothing;
   double d = 0;      // |vision center - target| in pixels
-  double l = 0;      // nest length in pixels (NestOrQr only)
-  double ratio = 0;  // d / l (NestOrQr only)
-  float target[2] = {0, 0};  // NestOrQr: landing target; HousesOnly: center of the chosen house box; Nothing: vision center
+  double l = 0;      // nest length in pixels (NestOrQr; Coasting: the track's)
+  double ratio = 0;  // d / l (NestOrQr and Coasting only)
+  // NestOrQr: landing target; Coasting: its predicted position; TargetLost: its last track position;
+  // HousesOnly: center of the chosen house box; Nothing: vision center.
+  float target[2] = {0, 0};
   bool center_in_house = false;
   int nest = -1, qr = -1, house = -1;  // indices into FrameObservation::objects of the objects used (-1: none)
   bool qr_in_nest = false;
+  double since_seen_s = -1;  // Coasting / TargetLost: seconds since the target was last seen (else -1)
   std::string reason;  // one line for logs and overlays
 };
 
@@ -130,7 +143,12 @@ struct Decision {
 // (2) else, any house: not deviating iff the vision center lies inside some house polygon (box
 //     without one); boundary counts as inside.
 // (3) else: deviating (the target left the crop).
+// Memoryless: cfg.rule is not looked at (LandingMemory selects).
 Decision decide(const FrameObservation& obs, const DeviationConfig& cfg);
+// "nest_or_qr", "houses_only", "nothing", "coasting", "target_lost" (JSON lines and alerts).
+const char* case_name(Decision::Case c);
+// The decision rests on a d / l ratio (a target seen, or coasted on its track).
+inline bool has_ratio(const Decision& d) { return d.rule == Decision::Case::NestOrQr || d.rule == Decision::Case::Coasting; }
 
 // ---------------------------------------------------------------------------------------------
 // Alert confirmation with hysteresis.

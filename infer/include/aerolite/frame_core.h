@@ -3,8 +3,9 @@
 //
 //   RGB8 frame -> center_crop_or_pad_rgb (crop x crop, 114 padding) -> resize_area_rgb (to imgsz
 //   when it differs) -> FrameCore::process: float tensor, InferModel::run, postprocess (YOLOv5
-//   decode + NMS), sigmoid of the seg logits, observe_predictions, decide (Algorithm 1),
-//   AlertConfirmer -> FrameOutput -> frame_json (one JSON line).
+//   decode + NMS), sigmoid of the seg logits, observe_predictions, LandingMemory::decide
+//   (Algorithm 1, with memory of the landing unless dc.rule is Paper), AlertConfirmer ->
+//   FrameOutput -> frame_json (one JSON line).
 //
 // Plain buffers only (interleaved 8-bit, 3 channels, rows without padding). The OpenCV pipeline
 // (frame_pipeline.h) crops and resizes with OpenCV and calls FrameCore::process, so both builds
@@ -19,6 +20,7 @@
 
 #include "aerolite/deviation.h"
 #include "aerolite/infer_model.h"
+#include "aerolite/landing_memory.h"
 #include "aerolite/postprocess.h"
 
 namespace aerolite {
@@ -64,7 +66,11 @@ class FrameCore {
   FrameOutput process_frame(const uint8_t* rgb, int width, int height, int64_t index, double time_s);
 
   void set_keep_class_masks(bool on) { keep_masks_ = on; }
-  void reset_alerts() { confirm_.reset(); }
+  // A new landing: forgets the target (LandingMemory) and the alert state.
+  void reset_landing() {
+    memory_.reset();
+    confirm_.reset();
+  }
   int imgsz() const { return imgsz_; }
   int crop() const { return crop_; }
 
@@ -74,6 +80,7 @@ class FrameCore {
   DeviationConfig dc_;
   int imgsz_, crop_;
   nn::Context ctx_;
+  LandingMemory memory_;  // dc.rule Paper: decide() as is
   AlertConfirmer confirm_;
   bool keep_masks_ = false;
 };

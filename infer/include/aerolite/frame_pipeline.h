@@ -28,7 +28,7 @@ class FramePipeline {
   FramePipeline(const InferModel& model, NmsConfig nms, DeviationConfig dc, int imgsz, int threads, int crop = 0);
   // frame_bgr: any size (OpenCV BGR). Center crop of crop x crop (padding 114 where smaller).
   FrameResult process(const cv::Mat& frame_bgr, int64_t index, double time_s);
-  void reset_alerts() { core_.reset_alerts(); }
+  void reset_landing() { core_.reset_landing(); }
   int imgsz() const { return core_.imgsz(); }
   int crop() const { return core_.crop(); }
 
