@@ -244,4 +244,10 @@ TEST_CASE("training hyperparameters: the recipe file, overrides, and refusals", 
                       Contains("h.json") && Contains("fl_alpha"));
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_gamma": -1})", "h.json"), Contains("fl_gamma"));
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_alfa": 0.3})", "h.json"), Contains("fl_alfa"));
+  // --crop N (aerolite-train's shortcut for crop=N): 0 by default, the side of the crop resized to imgsz.
+  CHECK(c.crop == 0);
+  c.set("crop=640");
+  CHECK(c.crop == 640);
+  CHECK(TrainConfig::from_json_text(c.to_json_text(), "hyp.json").crop == 640);  // a resumed run keeps it
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"crop": -1})", "h.json"), Contains("h.json") && Contains("crop"));
 }

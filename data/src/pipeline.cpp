@@ -233,18 +233,20 @@ void hsv_apply(cv::Mat& rgb, double gain_h, double gain_s, double gain_v) {
   cv::cvtColor(hsv, rgb, cv::COLOR_HSV2RGB);
 }
 
-Work warp_affine(const Work& w, const cv::Matx23d& m, cv::Size size, int pad, bool filter, double scale,
-                 const PipelineConfig& cfg) {
-  Work out;
-  out.image_id = w.image_id;
-  out.path = w.path;
-  cv::warpAffine(w.image, out.image, cv::Mat(m), size, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar::all(pad));
+namespace {
+
+// The instances moved by the 2x3 matrix m (pixel centers at integers) onto a canvas of `size`: masks
+// warped bilinearly (0/1 in, 0/1 out), boxes from the moved masks; box-only instances move their
+// corners. With `filter`, the box candidate rule of warp_affine.
+std::vector<SampleInstance> warp_instances(const std::vector<SampleInstance>& in, const cv::Matx23d& m, cv::Size size,
+                                           bool filter, double scale, const PipelineConfig& cfg) {
+  std::vector<SampleInstance> out;
   const cv::Rect canvas(0, 0, size.width, size.height);
   auto apply = [&](double x, double y) {
     return cv::Point2d(m(0, 0) * x + m(0, 1) * y + m(0, 2), m(1, 0) * x + m(1, 1) * y + m(1, 2));
   };
-  out.instances.reserve(w.instances.size());
-  for (const auto& si : w.instances) {
+  out.reserve(in.size());
+  for (const auto& si : in) {
     SampleInstance o = si;
     float before[4];
     if (si.has_mask) {
@@ -296,9 +298,44 @@ Work warp_affine(const Work& w, const cv::Matx23d& m, cv::Size size, int pad, bo
       const bool ok = w2 > cfg.wh_thr && h2 > cfg.wh_thr && w2 * h2 / (w1 * h1 + eps) > cfg.area_thr && ar < cfg.ar_thr;
       if (!ok) o.is_target = false;
     }
-    out.instances.push_back(std::move(o));
+    out.push_back(std::move(o));
   }
   return out;
+}
+
+}  // namespace
+
+Work warp_affine(const Work& w, const cv::Matx23d& m, cv::Size size, int pad, bool filter, double scale,
+                 const PipelineConfig& cfg) {
+  Work out;
+  out.image_id = w.image_id;
+  out.path = w.path;
+  cv::warpAffine(w.image, out.image, cv::Mat(m), size, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar::all(pad));
+  out.instances = warp_instances(w.instances, m, size, filter, scale, cfg);
+  return out;
+}
+
+Work resize_area(const Work& w, cv::Size size) {
+  if (size == w.image.size()) return w;
+  Work out;
+  out.image_id = w.image_id;
+  out.path = w.path;
+  // The call the warning system makes (FramePipeline; resize_area_rgb reproduces it bit for bit).
+  cv::resize(w.image, out.image, size, 0, 0, cv::INTER_AREA);
+  // Pixel edges scale by s: center x maps to (x + 0.5) * s - 0.5.
+  const double sx = double(size.width) / w.image.cols, sy = double(size.height) / w.image.rows;
+  const cv::Matx23d m(sx, 0, 0.5 * sx - 0.5, 0, sy, 0.5 * sy - 0.5);
+  out.instances = warp_instances(w.instances, m, size, /*filter=*/false, 1.0, PipelineConfig{});
+  return out;
+}
+
+Work crop_resize(const Work& w, int crop, int imgsz, bool letterbox, int pad) {
+  const int side = crop > 0 ? crop : imgsz;
+  Work c = center_crop(w, side, letterbox, pad);
+  if (side == imgsz) return c;
+  // Without letterbox a side shorter than the crop stays short: it is scaled by the same factor.
+  const auto scaled = [&](int n) { return std::max(1, static_cast<int>(std::lround(double(n) * imgsz / side))); };
+  return resize_area(c, cv::Size(scaled(c.image.cols), scaled(c.image.rows)));
 }
 
 Work mosaic4(const std::array<Work, 4>& tiles, int s, int xc, int yc, int pad) {
@@ -394,15 +431,16 @@ cv::Matx23d random_affine(Rng& rng, const PipelineConfig& cfg, cv::Size in, cv::
 Pipeline::Pipeline(std::shared_ptr<const CocoDataset> dataset, PipelineConfig cfg) : ds_(std::move(dataset)), cfg_(cfg) {
   if (!ds_) throw DataError("Pipeline: no dataset");
   if (cfg_.imgsz <= 0 || cfg_.imgsz % 2 != 0) throw DataError("Pipeline: imgsz must be a positive even number, got " + std::to_string(cfg_.imgsz));
+  if (cfg_.crop < 0) throw DataError("Pipeline: crop must be 0 (= imgsz) or positive, got " + std::to_string(cfg_.crop));
   if (cfg_.scale < 0 || cfg_.scale >= 1) throw DataError("Pipeline: scale must be in [0, 1), got " + std::to_string(cfg_.scale));
 }
 
 Work Pipeline::load_cropped(size_t index) const {
-  return center_crop(load_work(ds_->images.at(index)), cfg_.imgsz, /*letterbox=*/false, cfg_.pad_value);
+  return crop_resize(load_work(ds_->images.at(index)), cfg_.crop, cfg_.imgsz, /*letterbox=*/false, cfg_.pad_value);
 }
 
 Work Pipeline::single_work(Rng& rng, size_t index) const {
-  Work w = center_crop(load_work(ds_->images.at(index)), cfg_.imgsz, /*letterbox=*/true, cfg_.pad_value);
+  Work w = crop_resize(load_work(ds_->images.at(index)), cfg_.crop, cfg_.imgsz, /*letterbox=*/true, cfg_.pad_value);
   const cv::Size sz(cfg_.imgsz, cfg_.imgsz);
   double scale = 1;
   const cv::Matx23d m = random_affine(rng, cfg_, sz, sz, &scale);
@@ -450,7 +488,7 @@ Sample Pipeline::train_sample(uint64_t seed, int64_t epoch, size_t index) const 
 
 Sample Pipeline::val_sample(size_t index) const {
   if (index >= size()) throw DataError("Pipeline: sample index " + std::to_string(index) + " out of range (" + std::to_string(size()) + " images)");
-  Work w = center_crop(load_work(ds_->images[index]), cfg_.imgsz, /*letterbox=*/true, cfg_.pad_value);
+  Work w = crop_resize(load_work(ds_->images[index]), cfg_.crop, cfg_.imgsz, /*letterbox=*/true, cfg_.pad_value);
   return finish(std::move(w), num_classes());
 }
 

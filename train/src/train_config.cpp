@@ -36,7 +36,7 @@ Field field(T TrainConfig::*m) {
 const std::map<std::string, Field>& fields() {
   static const std::map<std::string, Field> f = {
       {"epochs", field(&TrainConfig::epochs)}, {"batch", field(&TrainConfig::batch)},
-      {"imgsz", field(&TrainConfig::imgsz)}, {"workers", field(&TrainConfig::workers)},
+      {"imgsz", field(&TrainConfig::imgsz)}, {"crop", field(&TrainConfig::crop)}, {"workers", field(&TrainConfig::workers)},
       {"threads", field(&TrainConfig::threads)}, {"seed", field(&TrainConfig::seed)},
       {"lr0", field(&TrainConfig::lr0)}, {"lrf", field(&TrainConfig::lrf)},
       {"momentum", field(&TrainConfig::momentum)}, {"beta2", field(&TrainConfig::beta2)},
@@ -70,6 +70,7 @@ void validate(const TrainConfig& c, const std::string& src) {
   if (c.epochs < 1) bad("epochs", "must be at least 1");
   if (c.batch < 1) bad("batch", "must be at least 1");
   if (c.imgsz < 32 || c.imgsz % 32) bad("imgsz", "must be a positive multiple of 32, got " + std::to_string(c.imgsz));
+  if (c.crop < 0) bad("crop", "must be 0 (center crop to imgsz) or a positive crop side, got " + std::to_string(c.crop));
   if (c.workers < 1) bad("workers", "must be at least 1");
   if (c.threads < 1) bad("threads", "must be at least 1");
   if (!(c.lr0 > 0)) bad("lr0", "must be positive");

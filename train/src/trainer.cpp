@@ -242,6 +242,7 @@ TrainSummary train(const TrainOptions& opt_in) {
   NN_CHECK(!train_ds->images.empty(), dp.train_annotations + ": no training images");
   data::PipelineConfig pc;
   pc.imgsz = h.imgsz;
+  pc.crop = h.crop;
   pc.hsv_h = h.hsv_h, pc.hsv_s = h.hsv_s, pc.hsv_v = h.hsv_v, pc.degrees = h.degrees, pc.translate = h.translate;
   pc.scale = h.scale, pc.flipud = h.flipud, pc.fliplr = h.fliplr, pc.mosaic = h.mosaic, pc.mixup = h.mixup;
   auto train_pipe = std::make_shared<const data::Pipeline>(train_ds, pc);

@@ -25,6 +25,8 @@ void usage(std::FILE* f) {
                "  --cfg MODEL.json  model config (models/aerolite-mdnet.json; ablations: sca/ca/seg/dcn)\n"
                "  --hyp HYP.json    hyperparameters (default: train/hyp.scratch.json values)\n"
                "  --epochs N --batch N --imgsz N --workers N --threads N --seed N   shortcuts for --set\n"
+               "  --crop N          center crop to N, then resize to --imgsz (the warning system's --crop 640\n"
+               "                    --imgsz 256; shortcut for --set crop=N); default: center crop to --imgsz\n"
                "  --set KEY=VALUE   override any hyperparameter (repeatable), e.g. --set lr0=0.002\n"
                "  --out DIR         run directory (default runs/train): results.csv/json, plots, weights/\n"
                "  --weights W       start from these weights instead of random initialisation\n"
@@ -54,7 +56,8 @@ int main(int argc, char** argv) {
     else if (a == "--cfg") opt.model_cfg = next();
     else if (a == "--hyp") hyp_path = next();
     else if (a == "--set") sets.push_back(next());
-    else if (a == "--epochs" || a == "--batch" || a == "--imgsz" || a == "--workers" || a == "--threads" || a == "--seed")
+    else if (a == "--epochs" || a == "--batch" || a == "--imgsz" || a == "--crop" || a == "--workers" || a == "--threads" ||
+             a == "--seed")
       sets.push_back(a.substr(2) + "=" + next());
     else if (a == "--out") opt.out_dir = next();
     else if (a == "--resume") opt.resume = next();

@@ -25,6 +25,8 @@ void usage(std::FILE* f) {
                "  --data DATA     dataset folder or JSON (as aerolite-train; its val split is used)\n"
                "  --coco/--images a COCO annotation file and its image folder\n"
                "  --imgsz N       input size (default 640)   --batch N (default 8)   --threads T (default 2)\n"
+               "  --crop N        center crop to N, then resize to --imgsz, as the warning system does (e.g.\n"
+               "                  --crop 640 --imgsz 256); default: center crop to --imgsz\n"
                "  --conf C        confidence threshold (default 0.001)   --iou I  NMS IoU (default 0.6)\n"
                "  --out DIR       writes metrics.json, predictions.json (COCO results) and plots (default runs/val)\n");
 }
@@ -34,7 +36,7 @@ int main(int argc, char** argv) {
   nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
   std::string weights, data, coco, images, out = "runs/val";
-  int imgsz = 640, batch = 8, threads = 2;
+  int imgsz = 640, crop = 0, batch = 8, threads = 2;
   float conf = 0.001f, iou = 0.6f;
   for (int i = 1; i < argc; ++i) {
     std::string a = argv[i];
@@ -50,6 +52,7 @@ int main(int argc, char** argv) {
     else if (a == "--coco") coco = next();
     else if (a == "--images") images = next();
     else if (a == "--imgsz") imgsz = std::atoi(next().c_str());
+    else if (a == "--crop") crop = std::atoi(next().c_str());
     else if (a == "--batch") batch = std::atoi(next().c_str());
     else if (a == "--threads") threads = std::atoi(next().c_str());
     else if (a == "--conf") conf = std::stof(next());
@@ -70,6 +73,7 @@ int main(int argc, char** argv) {
   }
   try {
     if (imgsz <= 0 || imgsz % 32) throw nn::Error("--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
+    if (crop < 0) throw nn::Error("--crop " + std::to_string(crop) + ": must be a positive crop side (or 0: --imgsz)");
     nn::TensorFile wf = nn::load_safetensors(weights);
     if (!wf.metadata.count("config")) throw nn::Error(weights + ": no model config in the metadata");
     const ModelConfig cfg = ModelConfig::from_json_text(wf.metadata.at("config"), weights);
@@ -85,6 +89,7 @@ int main(int argc, char** argv) {
     for (const auto& m : ds->warnings) std::fprintf(stderr, "warning: %s\n", m.c_str());
     data::PipelineConfig pc;
     pc.imgsz = imgsz;
+    pc.crop = crop;
     pc.augment = false;
     const data::Pipeline pipe(ds, pc);
     nn::Context ctx(threads);

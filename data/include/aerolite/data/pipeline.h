@@ -1,4 +1,5 @@
-// Input pipeline: the paper's center crop (letterbox with 114 for smaller images) and YOLOv5-style
+// Input pipeline: the paper's center crop (letterbox with 114 for smaller images; optionally a
+// larger crop resized to the model size, PipelineConfig::crop) and YOLOv5-style
 // augmentations that move boxes and masks with the pixels: mosaic, random scale/translate/rotate
 // (affine), image blending (mixup), HSV jitter, vertical and horizontal flips.
 //
@@ -25,6 +26,10 @@ namespace aerolite::data {
 // YOLOv5 hyp.scratch-low names and defaults (flipud 0 as YOLOv5; turn it on for top-down UAV views).
 struct PipelineConfig {
   int imgsz = 640;
+  // 0: center crop to imgsz (the paper's crop at the model size). > 0: center crop to `crop` (padded
+  // with pad_value where smaller), then area-resize to imgsz: what the warning system feeds the
+  // model (aerolite-infer --crop 640 --imgsz 256), labels and masks moved exactly with the pixels.
+  int crop = 0;
   double hsv_h = 0.015, hsv_s = 0.7, hsv_v = 0.4;
   double degrees = 0, translate = 0.1, scale = 0.5, shear = 0;
   double flipud = 0.0, fliplr = 0.5;
@@ -81,6 +86,13 @@ Work translate_crop(const Work& w, int dx, int dy, cv::Size size, int pad, cv::R
 // The paper's center crop: each side longer than imgsz is center-cropped to imgsz; with letterbox,
 // each shorter side is then padded (centered) to imgsz with `pad`, giving imgsz x imgsz.
 Work center_crop(const Work& w, int imgsz, bool letterbox, int pad = 114);
+// Area resize to `size` (cv::INTER_AREA, as the warning system resizes its crop). Instances follow
+// the same scale with pixel edges mapped exactly (edge x -> x * size / old size): masks warped,
+// boxes from the masks, box-only instances scaled.
+Work resize_area(const Work& w, cv::Size size);
+// center_crop to `crop` (0: imgsz), then resize_area by imgsz / crop (the whole canvas: with
+// letterbox that is imgsz x imgsz; without, a side shorter than the crop is scaled by the same factor).
+Work crop_resize(const Work& w, int crop, int imgsz, bool letterbox, int pad = 114);
 Work flip_lr(const Work& w);
 Work flip_ud(const Work& w);
 // Image only: YOLOv5 augment_hsv with gains (1 + r * g) already drawn (gains near 1).

@@ -11,6 +11,9 @@ namespace aerolite {
 
 struct TrainConfig {
   int epochs = 300, batch = 16, imgsz = 640, workers = 2, threads = 2;
+  // 0: center crop to imgsz. > 0: center crop to `crop`, then resize to imgsz, as the warning
+  // system does with its 640 crop (data::PipelineConfig::crop); for training and validation.
+  int crop = 0;
   uint64_t seed = 0;
   // Adam (beta1 = momentum), cosine schedule lr0 -> lr0 * lrf, YOLOv5 warm-up.
   double lr0 = 0.001, lrf = 0.01, momentum = 0.937, beta2 = 0.999, weight_decay = 0.0005;
