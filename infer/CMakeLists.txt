@@ -19,13 +19,22 @@ else()
   message(STATUS "stb_image.h not found (libstb-dev): without OpenCV, aerolite-infer has the tensor mode only")
 endif()
 
+# The plotting helper shared by the training plots and the warning plots: nice axis ticks and the
+# atomic PNG write (OpenCV imgcodecs).
+find_package(OpenCV QUIET COMPONENTS core imgcodecs)
+if(OpenCV_FOUND)
+  add_library(aerolite_plot STATIC src/plot_axis.cpp)
+  target_include_directories(aerolite_plot PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include ${OpenCV_INCLUDE_DIRS})
+  target_link_libraries(aerolite_plot PUBLIC nn_core ${OpenCV_LIBS})
+endif()
+
 # Frames from images, videos, cameras and streams, and the per-frame warning pipeline (OpenCV).
 # Without OpenCV (the embedded build) aerolite-infer takes images and folders only (stb_image, above).
 find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs videoio)
 if(OpenCV_FOUND)
   add_library(aerolite_stream STATIC src/frame_pipeline.cpp src/frame_source.cpp src/warning_plots.cpp)
   target_include_directories(aerolite_stream PUBLIC ${OpenCV_INCLUDE_DIRS})
-  target_link_libraries(aerolite_stream PUBLIC aerolite_infer ${OpenCV_LIBS} PRIVATE nlohmann_json::nlohmann_json)
+  target_link_libraries(aerolite_stream PUBLIC aerolite_infer ${OpenCV_LIBS} PRIVATE aerolite_plot nlohmann_json::nlohmann_json)
   target_link_libraries(aerolite-infer PRIVATE aerolite_stream)
   target_compile_definitions(aerolite-infer PRIVATE AEROLITE_WITH_OPENCV)
   find_package(Threads REQUIRED)

@@ -9,7 +9,7 @@ target_link_libraries(aerolite_train PUBLIC aerolite_model_train PRIVATE nlohman
 # The loop needs the data pipeline (data/) and the inference executor (validation of the EMA model).
 if(TARGET aerolite_data)
   add_library(aerolite_trainer STATIC src/validator.cpp src/plots.cpp src/trainer.cpp)
-  target_link_libraries(aerolite_trainer PUBLIC aerolite_train aerolite_data aerolite_infer ${OpenCV_LIBS}
+  target_link_libraries(aerolite_trainer PUBLIC aerolite_train aerolite_data aerolite_infer aerolite_plot ${OpenCV_LIBS}
                                          PRIVATE nlohmann_json::nlohmann_json)
   target_include_directories(aerolite_trainer PUBLIC ${OpenCV_INCLUDE_DIRS})
   add_executable(aerolite-train tools/aerolite_train.cpp)

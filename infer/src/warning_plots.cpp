@@ -2,25 +2,16 @@
 
 #include <algorithm>
 #include <cmath>
-#include <filesystem>
 
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "aerolite/plot_axis.h"
 #include "nn/tensor.h"
 
 namespace aerolite {
 
 namespace {
 const cv::Scalar kInk(40, 40, 40), kGrid(215, 215, 215), kAcc(180, 120, 40), kFpr(60, 60, 210), kAwd(60, 160, 60);
-
-void write_png_atomic(const std::string& path, const cv::Mat& bgr) {
-  const std::string tmp = path + ".tmp.png";
-  if (!cv::imwrite(tmp, bgr)) throw nn::Error("cannot write " + tmp);
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw nn::Error("cannot rename " + tmp + " to " + path + ": " + ec.message());
-}
 
 void text(cv::Mat& img, const std::string& s, cv::Point p, double scale = 0.45, cv::Scalar col = kInk, int thick = 1) {
   cv::putText(img, s, p, cv::FONT_HERSHEY_SIMPLEX, scale, col, thick, cv::LINE_AA);
@@ -40,15 +31,17 @@ struct BarSeries {
   const char* label_fmt;
 };
 
-// Grouped bar chart in `area`; y from 0 to ymax.
+// Grouped bar chart in `area`; y from 0 to the data maximum `ymax` rounded up to a nice tick.
 void bar_panel(cv::Mat& img, cv::Rect area, const std::string& title, const std::vector<std::string>& groups,
                const std::vector<BarSeries>& series, double ymax, const std::string& ylabel) {
   const int L = area.x + 55, R = area.x + area.width - 10, T = area.y + 62, B = area.y + area.height - 40;
   text(img, title, {area.x + 10, area.y + 20}, 0.55, kInk, 1);
-  for (int k = 0; k <= 5; ++k) {
-    const int y = B - (B - T) * k / 5;
+  const AxisTicks yt = nice_ticks(0, ymax, 5);
+  ymax = yt.hi;
+  for (double v : yt.values) {
+    const int y = B - static_cast<int>(std::lround((B - T) * v / ymax));
     cv::line(img, {L, y}, {R, y}, kGrid, 1);
-    text(img, fmt(ymax * k / 5, ymax >= 10 ? "%.0f" : "%.2f"), {area.x + 8, y + 4}, 0.4);
+    text(img, yt.label(v), {area.x + 8, y + 4}, 0.4);
   }
   text(img, ylabel, {area.x + 8, T - 12}, 0.4);
   const double gw = static_cast<double>(R - L) / groups.size();
@@ -92,7 +85,7 @@ void plot_stage_compare(const std::string& path, const WarningMetrics& m, const 
   awd.values.push_back(m.awd_s);
   for (double v : awd.values)
     if (std::isfinite(v)) awd_max = std::max(awd_max, v);
-  awd_max = awd_max > 0 ? std::ceil(awd_max * 1.2 * 10) / 10 : 1.0;
+  awd_max = awd_max > 0 ? awd_max * 1.1 : 1.0;  // room for the value labels; bar_panel rounds up to a tick
   cv::Mat img(400, 1100, CV_8UC3, cv::Scalar(250, 250, 250));
   text(img, title, {12, 22}, 0.6, kInk, 2);
   bar_panel(img, cv::Rect(0, 30, 640, 370), "Accuracy and false-positive rate per landing stage", groups, {acc, fpr}, 100, "%");
@@ -131,11 +124,10 @@ void plot_timelines(const std::string& path, const std::vector<LandingRecord>& l
     if (l.onset_s) cv::line(img, {X(*l.onset_s), y - 2}, {X(*l.onset_s), y + 32}, kInk, 2);
   }
   const int yb = static_cast<int>(landings.size()) * row_h + 40;
-  const double step = tmax > 100 ? 20 : tmax > 40 ? 10 : tmax > 15 ? 5 : 1;
-  for (int k = 0; k * step <= tmax; ++k) {
-    const double t = k * step;
+  const AxisTicks tt = nice_ticks(0, tmax, 10, /*expand=*/false);
+  for (double t : tt.values) {
     cv::line(img, {X(t), yb - 6}, {X(t), yb}, kInk, 1);
-    text(img, fmt(t, "%.0f s"), {X(t) - 12, yb + 14}, 0.38);
+    text(img, tt.label(t) + " s", {X(t) - 12, yb + 14}, 0.38);
   }
   write_png_atomic(path, img);
 }

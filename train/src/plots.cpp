@@ -3,11 +3,10 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <filesystem>
 
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "aerolite/plot_axis.h"
 #include "nn/tensor.h"
 
 namespace aerolite {
@@ -58,15 +57,18 @@ void draw_panel(cv::Mat& img, cv::Rect roi, const Panel& p, double xmin_fixed = 
     const double d = std::max(std::abs(y0) * 0.1, 1e-3);
     y0 -= d, y1 += d;
   }
+  // Nice ticks: x stays the data range (epochs), y widens to whole steps unless it is fixed.
+  const AxisTicks xt = nice_ticks(x0, x1, 5, /*expand=*/false);
+  const AxisTicks yt = nice_ticks(y0, y1, 4, /*expand=*/std::isnan(ymin_fixed) && std::isnan(ymax_fixed));
+  y0 = yt.lo, y1 = yt.hi;
   auto px = [&](double x) { return area.x + static_cast<int>((x - x0) / (x1 - x0) * area.width); };
   auto py = [&](double y) { return area.y + area.height - static_cast<int>((y - y0) / (y1 - y0) * area.height); };
   cv::rectangle(img, area, {200, 200, 200}, 1);
-  for (int k = 0; k <= 4; ++k) {
-    const double yv = y0 + (y1 - y0) * k / 4, xv = x0 + (x1 - x0) * k / 4;
+  for (double yv : yt.values) {
     cv::line(img, {area.x, py(yv)}, {area.x + area.width, py(yv)}, {235, 235, 235}, 1);
-    text(img, fmt(yv), {roi.x + 2, py(yv) + 4}, 0.33);
-    text(img, fmt(xv), {px(xv) - 8, area.y + area.height + 14}, 0.33);
+    text(img, yt.label(yv), {roi.x + 2, py(yv) + 4}, 0.33);
   }
+  for (double xv : xt.values) text(img, xt.label(xv), {px(xv) - 8, area.y + area.height + 14}, 0.33);
   for (size_t si = 0; si < p.series.size(); ++si) {
     const Series& s = p.series[si];
     std::vector<cv::Point> pts;
@@ -79,14 +81,6 @@ void draw_panel(cv::Mat& img, cv::Rect roi, const Panel& p, double xmin_fixed = 
   }
 }
 }  // namespace
-
-void write_png_atomic(const std::string& path, const cv::Mat& bgr) {
-  const std::string tmp = path + ".tmp.png";
-  if (!cv::imwrite(tmp, bgr)) throw nn::Error("cannot write " + tmp);
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw nn::Error("cannot rename " + tmp + " to " + path + ": " + ec.message());
-}
 
 void plot_panels(const std::string& path, const std::vector<Panel>& panels, int cols) {
   const int w = 300, h = 220, rows = static_cast<int>((panels.size() + cols - 1) / cols);

@@ -7,6 +7,7 @@
 
 #include <opencv2/core.hpp>
 
+#include "aerolite/plot_axis.h"  // nice_ticks, write_png_atomic (shared with the warning plots)
 #include "aerolite/train/metrics.h"
 #include "aerolite/train/validator.h"
 
@@ -27,8 +28,5 @@ void plot_pr_curves(const std::string& path, const ApResult& ap, const std::vect
 void plot_confusion(const std::string& path, const ConfusionMatrix& cm, const std::vector<std::string>& names);
 // Predictions (boxes with class and score, predicted masks tinted) next to the labels.
 void plot_val_images(const std::string& path, const std::vector<ValImage>& images, const std::vector<std::string>& names);
-
-// cv::imwrite to a temporary file and rename: a crash never leaves half a PNG.
-void write_png_atomic(const std::string& path, const cv::Mat& bgr);
 
 }  // namespace aerolite
