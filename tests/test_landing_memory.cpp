@@ -128,6 +128,25 @@ TEST_CASE("landing memory: a brief miss is coasted, at any frame rate", "[deviat
   }
 }
 
+TEST_CASE("landing memory: the coasted length stays near the last sighting's", "[deviation][memory]") {
+  // The nest (l = 100) hovers at the center, then only its QR code is seen (l = 4 * 15 = 60: the
+  // length estimate jumps), then nothing for 0.5 s. The length's rate says "shrinking fast"; the
+  // coasted length is kept within 25 % of the last sighting's (60), so the target 20 px off
+  // the center stays on target (d / l <= 20 / 45) instead of a shrinking l making it "deviating".
+  const Run r = run(20, 10, [](int k) {
+    if (k < 10) return frame({centered(kClassNest, 340, 320, 100, 100)});  // d = 20: d/l 0.2, then 0.33
+    if (k < 13) return frame({centered(kClassQr, 340, 320, 15, 15)});
+    return frame({});
+  });
+  for (int k = 13; k <= 17; ++k) {
+    INFO("frame " << k << ": " << r.memory[k].reason);
+    REQUIRE(r.memory[k].rule == Case::Coasting);
+    CHECK(r.memory[k].l >= 0.75 * 60);
+    CHECK(r.memory[k].l <= 1.25 * 60);
+    CHECK_FALSE(r.memory[k].deviating);
+  }
+}
+
 TEST_CASE("landing memory: a miss longer than the coast time is a lost target", "[deviation][memory]") {
   DeviationConfig cfg;
   cfg.coast_s = 0.2;

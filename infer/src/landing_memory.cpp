@@ -48,9 +48,10 @@ void ConstantVelocity1D::update(double z) {
 }
 
 // Units: fractions of the crop side, so the tuning holds at any model input size. The target
-// moves by at most about half a crop per second (gusts near touchdown); a detected box center is
-// good to about half a percent of the crop.
-TargetTrack::TargetTrack() : x_(0.6, 0.005), y_(0.6, 0.005), l_(0.3, 0.005) {}
+// moves by at most about half a crop per second (gusts near touchdown); a detected box center
+// jitters by about 2 % of the crop (13 px of 640) from frame to frame, and trusting it more makes
+// the rate, and with it the coasted position, follow that jitter.
+TargetTrack::TargetTrack() : x_(0.6, 0.02), y_(0.6, 0.02), l_(0.3, 0.02) {}
 
 void TargetTrack::init(double x, double y, double l) {
   x_.init(x);
@@ -103,6 +104,7 @@ void LandingMemory::accept(const FrameObservation& obs, const Decision& d, doubl
   const double x = d.target[0] / obs.width, y = d.target[1] / obs.height, l = d.l / obs.width;
   if (restart) track_.init(x, y, l);
   else track_.update(x, y, l);
+  l_seen_ = l;
   seen_ = true;
   last_was_nest_ = d.nest >= 0;
   last_seen_s_ = time_s;
@@ -124,7 +126,9 @@ Decision LandingMemory::coast_or_lose(const FrameObservation& obs, double time_s
   char buf[256];
   if (D.since_seen_s <= cfg_.coast_s + 1e-9) {
     D.rule = Decision::Case::Coasting;
-    D.l = std::max(track_.l(), 0.0) * obs.width;
+    // The size changes slowly (the descent), but its rate is noisy: the length switches between the
+    // nest's and 4x the QR code's. Within a coast it stays within 25 % of the last sighting's.
+    D.l = std::clamp(track_.l(), 0.75 * l_seen_, 1.25 * l_seen_) * obs.width;
     D.d = std::hypot(0.5 * obs.width - D.target[0], 0.5 * obs.height - D.target[1]);
     D.ratio = D.l > 0 ? D.d / D.l : (D.d > 0 ? INFINITY : 0.0);
     D.deviating = D.ratio > cfg_.delta;

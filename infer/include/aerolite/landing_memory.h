@@ -75,6 +75,7 @@ class LandingMemory {
   TargetTrack track_;
   bool seen_ = false;            // the nest or its QR code has been seen in this landing
   bool last_was_nest_ = true;    // what was seen last (for the reason line)
+  double l_seen_ = 0;            // the length measured at the last sighting (bounds the coasted length)
   double last_seen_s_ = 0;       // time of the last accepted sighting
   double last_time_s_ = 0;       // time of the previous decision (the track is predicted to it)
   bool any_decision_ = false;
