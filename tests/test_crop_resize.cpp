@@ -87,7 +87,7 @@ struct TempDir {
 
 }  // namespace
 
-TEST_CASE("--crop 640 --imgsz 256: labels and masks after crop + resize, by hand", "[data][crop]") {
+TEST_CASE("crop + resize (--crop 640 --imgsz 256): labels and masks by hand", "[data][crop]") {
   TempDir d;
   SECTION("1280x720 frame: crop origin (320, 40), scale 0.4") {
     // Nest pixels 700..799 x 400..499 -> crop 380..479 x 360..459 -> x 0.4: [152, 192) x [144, 184).
@@ -125,7 +125,7 @@ TEST_CASE("--crop 640 --imgsz 256: labels and masks after crop + resize, by hand
   }
 }
 
-TEST_CASE("--crop: the validation sample is the warning system's model input, pixel for pixel", "[data][crop][infer]") {
+TEST_CASE("crop + resize: the validation sample is the warning system's model input, pixel for pixel", "[data][crop][infer]") {
   TempDir d;
   for (const cv::Size frame : {cv::Size(1280, 720), cv::Size(600, 400), cv::Size(700, 700)}) {
     for (const int imgsz : {256, 320, 192}) {

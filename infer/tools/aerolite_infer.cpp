@@ -162,9 +162,9 @@ SourceSetup source_setup(const ModelConfig& cfg, const SourceArgs& a) {
   s.dc.delta = a.delta;
   s.dc.confirm_frames = a.confirm;
   s.dc.min_score = static_cast<float>(a.conf);  // one threshold: what NMS keeps is what the rule sees
-  if (a.coast_s < 0) throw nn::Error("--coast " + std::to_string(a.coast_s) + ": must be >= 0 seconds");
+  if (a.coast_s < 0) throw nn::Error("--coast: must be >= 0 seconds");
   if (a.landing_reset_after_s < 0)
-    throw nn::Error("--landing-reset-after " + std::to_string(a.landing_reset_after_s) + ": must be >= 0 seconds (0 = never)");
+    throw nn::Error("--landing-reset-after: must be >= 0 seconds (0 = never)");
   s.dc.rule = a.rule;
   s.dc.coast_s = a.coast_s;
   s.dc.landing_reset_after_s = a.landing_reset_after_s;

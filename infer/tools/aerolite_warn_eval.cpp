@@ -180,7 +180,7 @@ int main(int argc, char** argv) {
     dc.rule = a.rule;
     dc.coast_s = a.coast_s;
     dc.landing_reset_after_s = 0;  // each landing is reset explicitly
-    if (a.coast_s < 0) throw nn::Error("--coast " + std::to_string(a.coast_s) + ": must be >= 0 seconds");
+    if (a.coast_s < 0) throw nn::Error("--coast: must be >= 0 seconds");
     if (!a.oracle) {
       nn::TensorFile wf = nn::load_safetensors(a.weights);
       if (!wf.metadata.count("config")) throw nn::Error(a.weights + ": no model config in the file's metadata");
