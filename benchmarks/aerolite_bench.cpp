@@ -303,6 +303,7 @@ int main(int argc, char** argv) {
       std::vector<nn::Var> ps;
       for (auto& [n, v] : m.parameters()) ps.push_back(v);
       nn::Adam opt(ps, 1e-3, 0.937, 0.999);
+      opt.set_threads(threads);  // as aerolite-train sets it
       // A few boxes per image and random masks: the losses do their full work.
       std::vector<double> t;
       for (int b = 0; b < batch; ++b)
