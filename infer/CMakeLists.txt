@@ -50,7 +50,7 @@ target_sources(aerolite_infer PRIVATE src/deviation.cpp src/landing_memory.cpp s
 target_link_libraries(aerolite_infer PRIVATE nlohmann_json::nlohmann_json)
 
 # Alert delivery: webhook (libcurl) and MQTT (libmosquitto) sinks behind a non-blocking dispatcher (docs/ALERTS.md).
-# Self-contained (no other project library); skipped when either client library is missing.
+# Needs only nn_core (the atomic journal rewrite, nn/atomic_file.h); skipped when either client library is missing.
 find_package(CURL QUIET)
 find_package(PkgConfig QUIET)
 if(PKG_CONFIG_FOUND)
@@ -60,7 +60,7 @@ find_package(Threads REQUIRED)
 if(CURL_FOUND AND MOSQUITTO_FOUND)
   add_library(aerolite_alerts STATIC src/alerts.cpp src/alert_sinks.cpp)
   target_include_directories(aerolite_alerts PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-  target_link_libraries(aerolite_alerts PRIVATE CURL::libcurl PkgConfig::MOSQUITTO nlohmann_json::nlohmann_json
+  target_link_libraries(aerolite_alerts PRIVATE nn_core CURL::libcurl PkgConfig::MOSQUITTO nlohmann_json::nlohmann_json
                                                 Threads::Threads)
 else()
   message(STATUS "aerolite_alerts skipped: needs libcurl (${CURL_FOUND}) and libmosquitto (${MOSQUITTO_FOUND})")

@@ -31,6 +31,14 @@ TRAIN_ARGS=(--data "$DATA" --cfg models/aerolite-mdnet.json --weights "$INIT" --
 
 log_piece() { echo "$(date -u +%FT%TZ) $*" >> "$RUN/pieces.log"; }
 
+# The piece runs a copy of the trainer in the run folder, so a rebuild of the checkout meanwhile
+# neither fails to replace a busy executable nor changes the code under a running piece.
+trainer_copy() {
+  mkdir -p "$RUN/bin"
+  cp -f "$BUILD_DIR/train/aerolite-train" "$RUN/bin/aerolite-train"
+  echo "$RUN/bin/aerolite-train"
+}
+
 run_piece() {  # in the foreground of a nohup'ed shell: the piece survives the calling shell
   mkdir -p "$RUN"
   log_piece "start: $*"
@@ -52,13 +60,15 @@ case "${1:-}" in
     if [ -e "$RUN/weights" ]; then echo "campaign: $RUN already has a run: use '$0 resume'" >&2; exit 2; fi
     [ -f "$DATA/annotations/instances_train.json" ] || { echo "campaign: no data at $DATA: run '$0 data' first" >&2; exit 2; }
     mkdir -p "$RUN"
-    nohup bash -c "$(declare -f log_piece run_piece); RUN='$RUN'; run_piece '$BUILD_DIR/train/aerolite-train' $(printf "'%s' " "${TRAIN_ARGS[@]}") --out '$RUN'" \
+    TRAINER=$(trainer_copy)
+    nohup bash -c "$(declare -f log_piece run_piece); RUN='$RUN'; run_piece '$TRAINER' $(printf "'%s' " "${TRAIN_ARGS[@]}") --out '$RUN'" \
       > /dev/null 2>&1 &
     echo "campaign: started in the background; log $RUN/train.log"
     ;;
   resume)
     [ -f "$RUN/weights/last.state.safetensors" ] || { echo "campaign: nothing to resume in $RUN" >&2; exit 2; }
-    nohup bash -c "$(declare -f log_piece run_piece); RUN='$RUN'; run_piece '$BUILD_DIR/train/aerolite-train' --resume '$RUN'" \
+    TRAINER=$(trainer_copy)
+    nohup bash -c "$(declare -f log_piece run_piece); RUN='$RUN'; run_piece '$TRAINER' --resume '$RUN'" \
       > /dev/null 2>&1 &
     echo "campaign: resumed in the background; log $RUN/train.log"
     ;;

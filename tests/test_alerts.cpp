@@ -770,7 +770,8 @@ TEST_CASE("alerts: alerts the journal could not take stay in memory and are writ
     const auto st = d.stats("a");
     CHECK(st.pending == 1);
     CHECK(st.spooled == 0);
-    CHECK(log.contains("a: dropped 1 undelivered alerts (cannot create a temporary file next to " + journal.string()));
+    CHECK(log.contains("a: dropped 1 undelivered alerts (alert journal: '" + journal.string() +
+                       "': cannot create temporary file"));
   }
 }
 

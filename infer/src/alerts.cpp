@@ -39,6 +39,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "nn/atomic_file.h"
+
 namespace aerolite {
 
 namespace {
@@ -143,20 +145,6 @@ std::string errno_text(const std::string& what, const std::string& path) {
   return what + " " + path + ": " + std::strerror(errno);
 }
 
-std::string parent_dir(const std::string& path) {
-  const auto slash = path.find_last_of('/');
-  if (slash == std::string::npos) return ".";
-  return slash == 0 ? "/" : path.substr(0, slash);
-}
-
-// A created, renamed or removed file is only durable once the directory entry itself is on disk.
-void fsync_dir(const std::string& path) {
-  const int fd = ::open(parent_dir(path).c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (fd < 0) return;
-  ::fsync(fd);
-  ::close(fd);
-}
-
 bool write_all(int fd, const std::string& data) {
   size_t done = 0;
   while (done < data.size()) {
@@ -183,24 +171,17 @@ int fsync_retry(int fd) {
 std::string rewrite_journal(const std::string& path, const std::vector<SpoolEntry>& entries) {
   if (entries.empty()) {
     if (::unlink(path.c_str()) != 0 && errno != ENOENT) return errno_text("cannot remove", path);
-    fsync_dir(path);
+    nn::fsync_parent_dir(path);
     return "";
   }
   std::string data;
   for (const auto& e : entries) data += alert_line(e.sink, e.id, e.alert);
-  std::string tmp = path + ".XXXXXX";
-  const int fd = ::mkstemp(tmp.data());
-  if (fd < 0) return errno_text("cannot create a temporary file next to", path);
-  const bool ok = write_all(fd, data) && fsync_retry(fd) == 0;
-  const std::string err = ok ? "" : errno_text("cannot write", tmp);
-  ::close(fd);
-  if (ok && ::rename(tmp.c_str(), path.c_str()) == 0) {
-    fsync_dir(path);
-    return "";
+  try {
+    nn::write_file_atomic(path, data, "alert journal");
+  } catch (const std::exception& e) {
+    return e.what();
   }
-  const std::string reason = ok ? errno_text("cannot rename onto", path) : err;
-  ::unlink(tmp.c_str());
-  return reason;
+  return "";
 }
 
 struct Channel {
@@ -352,7 +333,7 @@ bool AlertDispatcher::Impl::open_journal(std::string& error) {
     ::close(fd);
     return false;
   }
-  fsync_dir(spool_path);  // the file may just have been created
+  nn::fsync_parent_dir(spool_path);  // the file may just have been created
   journal_fd = fd;
   return true;
 }

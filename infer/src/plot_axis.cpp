@@ -8,6 +8,7 @@
 
 #include <opencv2/imgcodecs.hpp>
 
+#include "nn/atomic_file.h"
 #include "nn/tensor.h"
 
 namespace aerolite {
@@ -66,11 +67,7 @@ AxisTicks nice_ticks(double lo, double hi, int max_intervals, bool expand) {
 }
 
 void write_png_atomic(const std::string& path, const cv::Mat& bgr) {
-  const std::string tmp = path + ".tmp.png";
-  if (!cv::imwrite(tmp, bgr)) throw nn::Error("cannot write " + tmp);
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw nn::Error("cannot rename " + tmp + " to " + path + ": " + ec.message());
+  nn::write_file_atomic_with(path, [&](const std::string& tmp) { return cv::imwrite(tmp, bgr); }, "write_png");
 }
 
 }  // namespace aerolite

@@ -25,6 +25,7 @@
 #include "aerolite/warning_plots.h"
 #include "aerolite/weights.h"
 #include "nn/alloc_tuning.h"
+#include "nn/atomic_file.h"
 #include "nn/omp_wait.h"
 #include "nn/safetensors.h"
 
@@ -323,16 +324,8 @@ int main(int argc, char** argv) {
                          "Warning metrics per stage, real-time protocol (" + std::string(lat) + ")");
       plot_timelines((fs::path(a.out) / "timelines_realtime.png").string(), rt);
     }
-    auto write_atomic = [](const fs::path& p, const std::string& text) {
-      const fs::path tmp = p.string() + ".tmp";
-      {
-        std::ofstream f(tmp);
-        if (!(f << text)) throw nn::Error(tmp.string() + ": cannot write");
-      }
-      fs::rename(tmp, p);
-    };
-    write_atomic(fs::path(a.out) / "warning.md", md);
-    write_atomic(fs::path(a.out) / "warning.json", js.dump(2));
+    nn::write_file_atomic((fs::path(a.out) / "warning.md").string(), md, "aerolite-warn-eval");
+    nn::write_file_atomic((fs::path(a.out) / "warning.json").string(), js.dump(2), "aerolite-warn-eval");
     std::printf("\n%s\n", md.c_str());
     std::fprintf(stderr, "aerolite-warn-eval: %zu landings; wrote %s/{warning.md,warning.json,stage_compare.png,timelines.png}%s%s\n",
                  evals.size(), a.out.c_str(), a.realtime ? " and the *_realtime.png plots" : "",

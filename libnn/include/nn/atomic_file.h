@@ -44,4 +44,9 @@ void write_file_atomic(const std::string& path, const std::string& bytes, const 
 void write_file_atomic_with(const std::string& path, const std::function<bool(const std::string& tmp)>& write,
                             const std::string& what = "write");
 
+// fsync of path's directory, so that a created, renamed or removed entry is durable. Best effort where
+// the directory cannot be opened or does not support fsync; returns the errno of a real I/O error
+// (0 otherwise).
+int fsync_parent_dir(const std::string& path);
+
 }  // namespace nn

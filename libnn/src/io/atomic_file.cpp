@@ -26,18 +26,9 @@ std::string temp_name(const std::string& path, unsigned n) {
   return t.string();
 }
 
-// Makes the rename durable. Best effort where the directory cannot be opened or the file system
-// does not support fsync on directories; a real I/O error is reported (returns errno, or 0).
-int fsync_parent_dir(const std::string& path, std::string* dir_out) {
+std::string parent_dir(const std::string& path) {
   std::string dir = std::filesystem::path(path).parent_path().string();
-  if (dir.empty()) dir = ".";
-  *dir_out = dir;
-  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (fd < 0) return 0;
-  const int rc = ::fsync(fd);
-  const int e = errno;
-  ::close(fd);
-  return rc != 0 && e != EINVAL && e != ENOTSUP && e != EROFS && e != EBADF ? e : 0;
+  return dir.empty() ? "." : dir;
 }
 
 std::atomic<unsigned> g_counter{0};
@@ -64,12 +55,22 @@ void finish(const std::string& tmp, const std::string& path, const std::string& 
   ::close(fd);
   if (rc != 0) fail("fsync of " + squote(tmp) + " failed", e);
   if (std::rename(tmp.c_str(), path.c_str()) != 0) fail("cannot rename " + squote(tmp) + " to the target", errno);
-  std::string dir;
-  if (const int de = fsync_parent_dir(path, &dir))
-    throw Error(what + ": " + squote(path) + ": file written, but fsync of directory " + squote(dir) +
+  if (const int de = fsync_parent_dir(path))
+    throw Error(what + ": " + squote(path) + ": file written, but fsync of directory " + squote(parent_dir(path)) +
                 " failed: " + errno_str(de));
 }
 }  // namespace
+
+int fsync_parent_dir(const std::string& path) {
+  const int fd = ::open(parent_dir(path).c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) return 0;
+  int rc;
+  do rc = ::fsync(fd);
+  while (rc != 0 && errno == EINTR);
+  const int e = errno;
+  ::close(fd);
+  return rc != 0 && e != EINVAL && e != ENOTSUP && e != EROFS && e != EBADF ? e : 0;
+}
 
 AtomicFile::AtomicFile(const std::string& path, std::string what) : path_(path), what_(std::move(what)) {
   const int fd = open_temp(path_, &tmp_);

@@ -1,4 +1,4 @@
-// Output helpers: atomic file writes, progress lines, JSON number rounding.
+// Output helpers: progress lines, JSON number rounding (atomic writes: nn/atomic_file.h).
 #pragma once
 
 #include <nlohmann/json.hpp>
@@ -8,10 +8,12 @@
 #include <mutex>
 #include <string>
 
+#include "nn/atomic_file.h"
+
 namespace aerolite::synth {
 
-// Writes `text` to `path` through `path.tmp` + rename (readers never see a partial file).
-void write_file_atomic(const std::string& path, const std::string& text);
+// The project's one atomic write (temporary file, fsync, rename): readers never see a partial file.
+using nn::write_file_atomic;
 
 // Rounds to `digits` decimals (stable JSON output).
 inline double rnd(double v, int digits) {
