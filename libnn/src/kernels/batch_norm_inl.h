@@ -10,11 +10,18 @@
 
 namespace nn::kernels {
 
-// z = x * scale + shift, with one rounding (an explicit fma: the compiler's contraction choice
-// cannot make the forward and the backward's recomputation differ).
+// z = x * scale + shift, rounded the same way wherever it is computed, so the backward's
+// recomputation equals the forward: one fma where the target has FMA (the compiler's contraction
+// choice then cannot differ between the two), two roundings where it has none (no contraction is
+// possible there, and a libm fma call per element would be slow).
 template <class T>
 inline T bn_affine(T x, T scale, T shift) {
+#ifdef __FMA__
   return std::fma(x, scale, shift);
+#else
+  const T p = x * scale;
+  return p + shift;
+#endif
 }
 
 // Per channel: scale = gamma * invstd, shift = beta - mean * scale (in double, from gamma and beta

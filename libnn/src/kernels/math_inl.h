@@ -55,11 +55,17 @@ inline T sigmoid_fast(T x) {
 }
 
 // g * silu'(v) = g * s * (1 + v * (1 - s)), s = sigmoid(v): the SiLU backward, written once for the
-// SiLU op and the fused BN + SiLU, with an explicit fma so that both round the same way.
+// SiLU op and the fused BN + SiLU, rounded the same way in both (an explicit fma where the target
+// has FMA; without it no contraction can happen and a libm fma call would be slow).
 template <class T>
 inline T silu_grad(T g, T v) {
   const T s = sigmoid_fast(v);
+#ifdef __FMA__
   return g * (s * std::fma(v, T(1) - s, T(1)));
+#else
+  const T p = v * (T(1) - s);
+  return g * (s * (p + T(1)));
+#endif
 }
 
 // sum over i in [0, n) of f(i) in float64 with 8 independent partial sums (lane j takes the i with
