@@ -519,7 +519,7 @@ TEST_CASE("conv2d and deform_conv2d fusions equal the unfused calls bit for bit"
 // The inference variants with a Context (threads split the work) give the very values of the
 // plain kernels the autograd ops use: concat, nearest upsampling, channel mean + max in one pass,
 // and the spatial mean of channel attention.
-TEST_CASE("threaded concat, upsample, channel_mean_max and spatial_mean equal the plain kernels bit for bit", "[ops][forward]") {
+TEST_CASE("threaded concat, upsample (and its backward), channel_mean_max and spatial_mean equal the plain kernels bit for bit", "[ops][forward]") {
   for (int threads : {1, 2}) {
     Context c(threads, 31);
     const Tensor a = c.randn({2, 24, 50, 50}), b = c.randn({2, 40, 50, 50}), d = c.randn({2, 3, 50, 50});
@@ -548,6 +548,13 @@ TEST_CASE("threaded concat, upsample, channel_mean_max and spatial_mean equal th
     REQUIRE(sm.shape() == Shape{2, 37});
     CHECK(std::memcmp(sm.raw_data(), sm_want.raw_data(), sm.numel() * 4) == 0);
     CHECK(std::isnan(got.data<float>()[33 * 35 + 5]));  // image 0, max channel, position 5
+    // the training op's backward of nearest upsampling: planes over threads, the same sums
+    for (int64_t sc : {2, 3}) {
+      const Tensor gy = c.randn({2, 40, 30 * sc, 31 * sc});  // 2 x 40 planes: above the threaded size
+      const Tensor b1 = kernels::upsample_nearest_backward(gy, sc), b2 = kernels::upsample_nearest_backward(c, gy, sc);
+      REQUIRE(b2.shape() == Shape{2, 40, 30, 31});
+      CHECK(std::memcmp(b1.raw_data(), b2.raw_data(), b1.numel() * 4) == 0);
+    }
   }
 }
 

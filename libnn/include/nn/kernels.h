@@ -93,6 +93,7 @@ Tensor index_select_backward(const Tensor& gy, const Shape& x_shape, const std::
 Tensor upsample_nearest(const Tensor& x, int64_t scale);
 Tensor upsample_nearest(Context& ctx, const Tensor& x, int64_t scale);  // rows split over threads
 Tensor upsample_nearest_backward(const Tensor& gy, int64_t scale);
+Tensor upsample_nearest_backward(Context& ctx, const Tensor& gy, int64_t scale);  // planes split over threads
 
 // ---- pooling ------------------------------------------------------------------------------------
 // inp (B,C,H,W); padding reads as -inf. `argmax` (optional) gets per-output flat input indices.

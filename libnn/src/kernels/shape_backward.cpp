@@ -17,7 +17,10 @@ Tensor max_pool2d_backward(const Tensor& gy_in, const Shape& x_shape, const std:
   return gx;
 }
 
-Tensor upsample_nearest_backward(const Tensor& gy_in, int64_t s) {
+namespace {
+// Each (B,C) plane's gradient sums its s x s blocks; the planes are split over `threads` (the same
+// additions in the same order for any thread count).
+Tensor upsample_backward_planes(int threads, const Tensor& gy_in, int64_t s) {
   Tensor gy = gy_in.contiguous();
   const int64_t H = gy.size(2) / s, W = gy.size(3) / s, BC = gy.size(0) * gy.size(1);
   Tensor gx = Tensor::zeros({gy.size(0), gy.size(1), H, W}, gy.dtype());
@@ -25,6 +28,7 @@ Tensor upsample_nearest_backward(const Tensor& gy_in, int64_t s) {
     using T = NN_TYPE(tag_T);
     const T* pg = gy.data<T>();
     T* px = gx.data<T>();
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1 && gy.numel() > 65536)
     for (int64_t p = 0; p < BC; ++p)
       for (int64_t h = 0; h < H * s; ++h) {
         T* row = px + (p * H + h / s) * W;
@@ -38,6 +42,12 @@ Tensor upsample_nearest_backward(const Tensor& gy_in, int64_t s) {
       }
   });
   return gx;
+}
+}  // namespace
+
+Tensor upsample_nearest_backward(const Tensor& gy, int64_t s) { return upsample_backward_planes(1, gy, s); }
+Tensor upsample_nearest_backward(Context& ctx, const Tensor& gy, int64_t s) {
+  return upsample_backward_planes(ctx.threads(), gy, s);
 }
 
 Tensor index_select_backward(const Tensor& gy_in, const Shape& x_shape, const std::vector<int64_t>& index) {

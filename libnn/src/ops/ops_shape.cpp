@@ -30,7 +30,7 @@ Var slice(Context& ctx, const Var& x, int64_t axis, int64_t start, int64_t end, 
 Var concat(Context& ctx, const std::vector<Var>& xs, int64_t axis) {
   std::vector<Tensor> vals;
   for (auto& v : xs) vals.push_back(v.value());
-  Tensor y = kernels::concat(vals, axis);
+  Tensor y = kernels::concat(ctx, vals, axis);  // copies split over threads (equal values)
   if (!ctx.grad_enabled()) return Var(y);
   bool any = false;
   for (auto& v : xs) any = any || v.requires_grad();
@@ -56,9 +56,9 @@ Var index_select(Context& ctx, const Var& x, const std::vector<int64_t>& index) 
 }
 
 Var upsample_nearest(Context& ctx, const Var& x, int64_t scale) {
-  Tensor y = kernels::upsample_nearest(x.value(), scale);
-  return record_op(ctx, OpId::upsample_nearest, y, {&x}, [x, scale](const Tensor& gy) mutable {
-    acc_owned(x, kernels::upsample_nearest_backward(gy, scale));
+  Tensor y = kernels::upsample_nearest(ctx, x.value(), scale);  // rows split over threads (equal values)
+  return record_op(ctx, OpId::upsample_nearest, y, {&x}, [&ctx, x, scale](const Tensor& gy) mutable {
+    acc_owned(x, kernels::upsample_nearest_backward(ctx, gy, scale));
   });
 }
 
