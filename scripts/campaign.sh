@@ -8,15 +8,21 @@
 #   scripts/campaign.sh resume    next piece, from the run folder's last checkpoint
 #   scripts/campaign.sh stop      SIGINT to the running piece (it saves and exits; then resume later)
 #   scripts/campaign.sh status    the last epochs of results.csv and whether a piece is running
+#   scripts/campaign.sh snapshot  copy the curves into docs/training/campaign1/ and the last EMA weights
+#                                 (float16) to models/weights/campaign1-last.fp16.safetensors, to commit:
+#                                 a fresh machine continues from them (INIT=... start) if the run folder is lost
 #
 # Run folders live outside the checkout (AEROLITE_RUNS, default $HOME/aerolite-runs): the checkout is
-# laid anew each session. BUILD_DIR (default build) must hold a -DAEROLITE_NATIVE=ON build for speed.
-# Every piece's command line and times are appended to RUN/pieces.log (copied into TRAINING.md).
+# laid anew each session. BUILD_DIR (default build-release: `cmake --preset release && cmake --build
+# --preset release`) must hold a -DAEROLITE_NATIVE=ON build for speed. Every piece's command line,
+# commit and times are appended to RUN/pieces.log (copied into TRAINING.md); the running piece's pid
+# is in RUN/piece.pid, so a second start / resume on the same run is refused.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+SELF=$(realpath "$0")
+cd "$(dirname "$SELF")/.."
 
 RUNS=${AEROLITE_RUNS:-$HOME/aerolite-runs}
-BUILD_DIR=${BUILD_DIR:-build}
+BUILD_DIR=${BUILD_DIR:-build-release}
 DATA=${DATA:-$RUNS/data/rand640-s100}
 RUN=${RUN:-$RUNS/campaign1}
 # The recipe: SPEC section 3 with run 4's changes for a two-core budget (an optimiser step per batch
@@ -31,23 +37,42 @@ TRAIN_ARGS=(--data "$DATA" --cfg models/aerolite-mdnet.json --weights "$INIT" --
 
 log_piece() { echo "$(date -u +%FT%TZ) $*" >> "$RUN/pieces.log"; }
 
+# The pid of the running piece, or nothing (a stale pid file of a finished piece is ignored).
+running_pid() {
+  local pid
+  pid=$(cat "$RUN/piece.pid" 2>/dev/null) || return 0
+  if [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null && grep -q aerolite-train "/proc/$pid/cmdline" 2>/dev/null; then
+    echo "$pid"
+  fi
+}
+
+refuse_if_running() {
+  local pid
+  pid=$(running_pid)
+  if [ -n "$pid" ]; then echo "campaign: a piece is already running on $RUN (pid $pid)" >&2; exit 2; fi
+}
+
+# Starts the trainer in the background (surviving this shell), logs the piece and records its pid.
+launch() {
+  mkdir -p "$RUN"
+  log_piece "start (commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown)): $*"
+  ( set +e; "$@" >> "$RUN/train.log" 2>&1; log_piece "end: exit $?" ) < /dev/null > /dev/null 2>&1 &
+  disown
+  sleep 1
+  # the trainer is the subshell's child: find it by its parent
+  local child
+  child=$(pgrep -P $! -f aerolite-train || true)
+  echo "${child:-$!}" > "$RUN/piece.pid"
+}
+
 # The piece runs a copy of the trainer in the run folder, so a rebuild of the checkout meanwhile
 # neither fails to replace a busy executable nor changes the code under a running piece.
 trainer_copy() {
+  [ -x "$BUILD_DIR/train/aerolite-train" ] || { echo "campaign: no $BUILD_DIR/train/aerolite-train: build it first" >&2; exit 2; }
   mkdir -p "$RUN/bin"
-  cp -f "$BUILD_DIR/train/aerolite-train" "$RUN/bin/aerolite-train"
+  cp -f "$BUILD_DIR/train/aerolite-train" "$RUN/bin/aerolite-train.new"
+  mv -f "$RUN/bin/aerolite-train.new" "$RUN/bin/aerolite-train"
   echo "$RUN/bin/aerolite-train"
-}
-
-run_piece() {  # in the foreground of a nohup'ed shell: the piece survives the calling shell
-  mkdir -p "$RUN"
-  log_piece "start: $*"
-  set +e
-  "$@" >> "$RUN/train.log" 2>&1
-  local rc=$?
-  set -e
-  log_piece "end: exit $rc"
-  return $rc
 }
 
 case "${1:-}" in
@@ -57,31 +82,42 @@ case "${1:-}" in
     "$BUILD_DIR/data/synth/aerolite-synth" still --out "$DATA" --train 8000 --val 1000 --imgsz 640 --seed 100 --workers 2
     ;;
   start)
-    if [ -e "$RUN/weights" ]; then echo "campaign: $RUN already has a run: use '$0 resume'" >&2; exit 2; fi
-    [ -f "$DATA/annotations/instances_train.json" ] || { echo "campaign: no data at $DATA: run '$0 data' first" >&2; exit 2; }
+    refuse_if_running
+    if [ -e "$RUN/weights" ]; then echo "campaign: $RUN already has a run: use '$SELF resume'" >&2; exit 2; fi
+    [ -f "$DATA/annotations/instances_train.json" ] || { echo "campaign: no data at $DATA: run '$SELF data' first" >&2; exit 2; }
     mkdir -p "$RUN"
     TRAINER=$(trainer_copy)
-    nohup bash -c "$(declare -f log_piece run_piece); RUN='$RUN'; run_piece '$TRAINER' $(printf "'%s' " "${TRAIN_ARGS[@]}") --out '$RUN'" \
-      > /dev/null 2>&1 &
-    echo "campaign: started in the background; log $RUN/train.log"
+    launch "$TRAINER" "${TRAIN_ARGS[@]}" --out "$RUN"
+    echo "campaign: started in the background (pid $(cat "$RUN/piece.pid")); log $RUN/train.log"
     ;;
   resume)
+    refuse_if_running
     [ -f "$RUN/weights/last.state.safetensors" ] || { echo "campaign: nothing to resume in $RUN" >&2; exit 2; }
     TRAINER=$(trainer_copy)
-    nohup bash -c "$(declare -f log_piece run_piece); RUN='$RUN'; run_piece '$TRAINER' --resume '$RUN'" \
-      > /dev/null 2>&1 &
-    echo "campaign: resumed in the background; log $RUN/train.log"
+    launch "$TRAINER" --resume "$RUN"
+    echo "campaign: resumed in the background (pid $(cat "$RUN/piece.pid")); log $RUN/train.log"
     ;;
   stop)
-    pkill -INT -f "aerolite-train .*$RUN" && echo "campaign: SIGINT sent; the piece saves and exits" || echo "campaign: no piece running"
+    pid=$(running_pid)
+    if [ -z "$pid" ]; then echo "campaign: no piece running on $RUN"; exit 0; fi
+    kill -INT "$pid" && echo "campaign: SIGINT sent to pid $pid; the piece saves after its current batch and exits"
+    ;;
+  snapshot)
+    [ -f "$RUN/results.csv" ] || { echo "campaign: no results in $RUN" >&2; exit 2; }
+    mkdir -p docs/training/campaign1
+    cp -f "$RUN/results.csv" "$RUN/results.png" "$RUN/pieces.log" docs/training/campaign1/
+    "$BUILD_DIR/models/aerolite-info" --weights "$RUN/weights/last.safetensors" \
+      --save models/weights/campaign1-last.fp16.safetensors --fp16 --imgsz 256
+    echo "campaign: snapshot in docs/training/campaign1/ and models/weights/campaign1-last.fp16.safetensors"
     ;;
   status)
-    pgrep -af "aerolite-train .*$RUN" || echo "campaign: no piece running"
+    pid=$(running_pid)
+    if [ -n "$pid" ]; then echo "campaign: running, pid $pid"; else echo "campaign: no piece running on $RUN"; fi
     [ -f "$RUN/results.csv" ] && tail -n 5 "$RUN/results.csv" || true
     [ -f "$RUN/pieces.log" ] && tail -n 4 "$RUN/pieces.log" || true
     ;;
   *)
-    sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,17p' "$SELF" | sed 's/^# \{0,1\}//'
     exit 2
     ;;
 esac

@@ -898,4 +898,14 @@ TEST_CASE("atomic file writes: whole files, writer callbacks, failures leave the
   // a missing directory is named with the system's reason
   REQUIRE_THROWS_WITH(nn::write_file_atomic(td.file("nope") + "/f.txt", "x", "aerolite-train"),
                       Contains("aerolite-train") && Contains("nope") && Contains(std::strerror(ENOENT)));
+  // private files keep private permissions (the alert journal: 0600); a second commit is refused
+  const std::string journal = td.file("alerts.journal");
+  nn::write_file_atomic(journal, "line\n", "alert journal", nn::AtomicWriteOptions{0600, false});
+  CHECK((fs::status(journal).permissions() & fs::perms::all) == (fs::perms::owner_read | fs::perms::owner_write));
+  nn::AtomicFile f(td.file("once.txt"), "test");
+  f.write("a");
+  f.commit();
+  REQUIRE_THROWS_WITH(f.commit(), Contains("committed twice"));
+  REQUIRE_THROWS_WITH(f.write("b"), Contains("write after commit"));
+  CHECK(read_bytes(td.file("once.txt")) == "a");
 }

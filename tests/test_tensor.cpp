@@ -384,11 +384,14 @@ TEST_CASE("batched small-output convs give each image's values", "[conv2d][defor
     if (packed_kernel) CHECK(std::memcmp(got.raw_data(), want.raw_data(), got.numel() * 4) == 0);
     else CHECK(testutil::rel_error(got, want) < 1e-5);
   };
+  // (OC >= 64 everywhere: two row blocks, so 2 threads take the multi-image path, not the
+  // whole-matrix one; the last case's partial weight-gradient group is for backward)
   struct Case { int64_t B, C, H, OC, k, s, groups; };
-  const Case cases[] = {{8, 64, 4, 64, 3, 1, 1},    // 16 positions, K 576: two blocks of 4 images, row blocks
-                        {5, 32, 6, 48, 1, 1, 1},    // 1x1: the input rows copied side by side
-                        {3, 16, 9, 32, 3, 2, 2},    // stride 2, grouped
-                        {8, 128, 4, 256, 3, 1, 1}};  // K 1152: tiles of 96 columns, two blocks of 4 images
+  const Case cases[] = {{8, 64, 4, 64, 3, 1, 1},      // 16 positions, K 576: one block of 8 images
+                        {7, 128, 8, 64, 3, 1, 1},     // 64 positions, K 1152: blocks of 3, 2, 2 images
+                        {5, 32, 6, 64, 1, 1, 1},      // 1x1: the input rows copied side by side
+                        {3, 16, 9, 64, 3, 2, 2},      // stride 2, grouped
+                        {5, 256, 20, 64, 3, 1, 1}};   // 400 positions (one image per tile); backward: 4 + 1 images per GEMM
   for (const Case& q : cases)
     for (int threads : {1, 2}) {
       Context c(threads, 91);
@@ -419,7 +422,7 @@ TEST_CASE("batched small-output convs give each image's values", "[conv2d][defor
     }
   for (int threads : {1, 2}) {  // deformable: down4's 3x3 s2 at 128 px (4x4 outputs), modulated
     Context c(threads, 92);
-    const int64_t B = 6, C = 32, H = 8, OC = 48, OH = 4;
+    const int64_t B = 6, C = 32, H = 8, OC = 128, OH = 4;  // OC 128: two row blocks of 64 on 2 threads
     const Tensor x = c.randn({B, C, H, H}), w = c.randn({OC, C, 3, 3}), b = c.randn({OC});
     const Tensor off = c.uniform({B, 18, OH, OH}, -2, 2), mask = c.uniform({B, 9, OH, OH}, 0, 1);
     DeformConv2dParams dp;

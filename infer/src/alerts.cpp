@@ -177,7 +177,9 @@ std::string rewrite_journal(const std::string& path, const std::vector<SpoolEntr
   std::string data;
   for (const auto& e : entries) data += alert_line(e.sink, e.id, e.alert);
   try {
-    nn::write_file_atomic(path, data, "alert journal");
+    // 0600 as the journal is opened; a failed directory fsync after the rename still leaves the new
+    // journal in place (reporting it unwritten would re-send delivered alerts after a restart)
+    nn::write_file_atomic(path, data, "alert journal", nn::AtomicWriteOptions{0600, false});
   } catch (const std::exception& e) {
     return e.what();
   }

@@ -56,7 +56,8 @@ Conv2dGrads conv2d_backward(Context& ctx, const Tensor& x_in, const Tensor& w_in
   if (need_bias) g.bias = Tensor::zeros({OC}, x.dtype());
   // Images per GEMM: small outputs (the deep layers at training sizes) multiply several images'
   // columns side by side, so the weight gradient's inner dimension is nb * N instead of N (16-144)
-  // and the packing of gy and of W^T is shared by nb images; about 16 MB of columns at most.
+  // and the packing of gy and of W^T is shared by nb images; at most 4M values each for the
+  // columns and their gradient (32 MB in float32).
   const int64_t nb = N < 1024 ? std::clamp<int64_t>((int64_t(4) << 20) / std::max<int64_t>(1, K * N), 1, B) : 1;
   const bool batched = nb > 1;
   dispatch(x.dtype(), [&](auto tag_T) {

@@ -69,10 +69,14 @@ inline std::vector<ColumnBlock> column_blocks(int64_t B, int64_t N, int64_t cap)
       for (int64_t n0 = 0; n0 < N; n0 += tile) blocks.push_back({b, 1, n0, std::min(tile, N - n0)});
     return blocks;
   }
-  // as many images per block as fit, spread evenly over the fewest blocks
-  const int64_t count = (B + std::max<int64_t>(1, cap / N) - 1) / std::max<int64_t>(1, cap / N);
-  const int64_t per = (B + count - 1) / count;
-  for (int64_t b = 0; b < B; b += per) blocks.push_back({b, std::min(per, B - b), 0, N});
+  // the fewest blocks that hold the images, the images spread evenly over them (B 7, 3 per block:
+  // 3, 2, 2, the widest first, not 3, 3, 1)
+  const int64_t fit = std::max<int64_t>(1, cap / N), count = (B + fit - 1) / fit;
+  for (int64_t i = 0, b = 0; i < count; ++i) {
+    const int64_t nb = B / count + (i < B % count ? 1 : 0);
+    blocks.push_back({b, nb, 0, N});
+    b += nb;
+  }
   return blocks;
 }
 

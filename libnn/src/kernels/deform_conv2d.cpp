@@ -3,7 +3,8 @@
 //   y   = W (OC, C*KH*KW) x col + bias
 // As conv2d, large outputs are computed one cache-sized tile of positions at a time (sampling
 // tables, columns, GEMM with the weights packed once, epilogue), threads taking whole tiles: the
-// columns never go out to memory. Small outputs take the whole-matrix path.
+// columns never go out to memory; small outputs with a batch put several whole images in one tile
+// (column_blocks). A single small image takes the whole-matrix path.
 #ifdef _OPENMP
 #include <omp.h>
 #endif

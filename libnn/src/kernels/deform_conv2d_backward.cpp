@@ -1,4 +1,5 @@
-// Deformable conv backward, per image (col recomputed rather than stored):
+// Deformable conv backward, per image or, for small outputs, per group of nb images whose columns lie
+// side by side in the two GEMMs (col recomputed rather than stored):
 //   gW    += gy (OC, N) x col^T (N, C*KK)
 //   gcol   = W^T (C*KK, OC) x gy (OC, N)
 //   gx     : each gcol entry scattered with mask * bilinear weights        (parallel over channels)

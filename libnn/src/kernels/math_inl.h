@@ -104,7 +104,7 @@ inline void silu_inplace(Context& ctx, T* y, int64_t n) {
 // log(1 + u) for u in [0, 1] without a libm call or a branch the vectoriser cannot take: Cephes
 // logf on y = 1 + u (y/2 above sqrt 2), then the classic log1p correction u / (y - 1), which
 // gives back what the rounding of 1 + u lost. (The BCE losses' log1p was 3-4 % of a training step
-// as a scalar libm call.) Within 3e-7 relative of float64 over [0, 1] (tested).
+// as a scalar libm call.) The BCE built on it is within 2e-7 of float64 over the logit range (tested).
 inline float log1p_f32(float u) {
   const float y = 1.0f + u;
   const bool hi = y > 1.41421356f;

@@ -73,7 +73,8 @@ void sgd_kernel(T* p, const T* g, T* buf, bool init_buf, int64_t n, double weigh
 // The per-element Adam update (the same operations in the same order as torch/optim/adam.py's
 // single-tensor path), branch-free per instantiation so that it runs as an explicit SIMD loop:
 // vectorised sqrt and division round per lane exactly as the scalar instructions do. (It ran
-// scalar before, about 10 % of a 128-px training step.)
+// scalar before, about 10 % of a 128-px training step on one thread. In a portable build without
+// FMA the std::fma calls keep it scalar: build natively for training.)
 template <class T, bool L2, bool Decoupled>
 void adam_loop(T* __restrict p, const T* __restrict g, T* __restrict m, T* __restrict v, int64_t n, T wd, T decay,
                T b1, T omb1, T b2, T omb2, T c2, T e, T neg_step, int threads) {
