@@ -9,6 +9,8 @@
 
 #include "test_util.h"
 #include <cmath>
+#include <map>
+#include <set>
 
 #include "nn/ops.h"
 #include "nn/optim.h"
@@ -292,4 +294,47 @@ TEST_CASE("a small conv net trained with Adam follows PyTorch step for step", "[
   SECTION("AdamW with two param groups float64") { run_e2e("e2e_adam_wd", DType::F64, 1e-9, 1e-9); }
   // float32: six Adam steps amplify rounding slightly; 1e-4 relative as for single ops.
   SECTION("Adam float32") { run_e2e("e2e_adam", DType::F32, 1e-4, 1e-4); }
+}
+
+// Every op of ops.def is either checked against PyTorch here or says why not. A new op added to
+// ops.def without an entry fails this test (the gradient-check registry does the same for
+// GRADCHECK cases): the place to decide whether it needs a fixture.
+TEST_CASE("every op in ops.def has a PyTorch fixture or a stated reason", "[torch][registry]") {
+  const std::string elementwise = "elementwise: float64 gradient check and the forward formulas in test_tensor";
+  const std::string shape = "shape / view op: float64 gradient check and the layout tests in test_tensor";
+  const std::map<std::string, std::string> coverage = {
+      {"add", elementwise}, {"sub", elementwise}, {"mul", elementwise}, {"div", elementwise}, {"neg", elementwise},
+      {"exp", elementwise}, {"log", elementwise}, {"pow", elementwise}, {"clamp", elementwise},
+      {"atan", elementwise}, {"affine", elementwise}, {"sigmoid", elementwise},
+      {"silu", "fixture: the e2e conv net (silu after batch_norm2d), and float32 vs float64 in test_tensor"},
+      {"relu", elementwise},
+      {"sum", "reduction: float64 gradient check, exact naive loops in test_tensor"},
+      {"mean", "fixture: the e2e conv net (spatial mean), and exact naive loops in test_tensor"},
+      {"max", "reduction: float64 gradient check, exact naive loops in test_tensor"},
+      {"softmax", "reduction: float64 gradient check and forward values in test_tensor"},
+      {"log_softmax", "reduction: float64 gradient check and forward values in test_tensor"},
+      {"reshape", shape}, {"permute", shape}, {"slice", shape}, {"concat", shape}, {"index_select", shape},
+      {"upsample_nearest", "fixture: upsample_nearest matches PyTorch"},
+      {"max_pool2d", "fixture: max_pool2d matches PyTorch"},
+      {"conv2d", "fixture: conv2d matches PyTorch"},
+      {"deform_conv2d", "fixture: deform_conv2d matches torchvision"},
+      {"batch_norm2d", "fixture: batch_norm2d matches PyTorch in training and eval"},
+      {"batch_norm2d_silu", "bit-equal to batch_norm2d then silu (test_tensor), both checked against PyTorch"},
+      {"linear", "fixture: the e2e conv net's classifier"},
+      {"matmul", "float64 gradient check and forward values in test_tensor"},
+      {"bce_with_logits", "fixture: focal BCE and BCE with pos_weight match PyTorch"},
+      {"focal_bce", "fixture: focal BCE and BCE with pos_weight match PyTorch"},
+      {"ciou", "fixture: CIoU matches YOLOv5's bbox_iou"},
+      {"dice_loss", "fixture: Dice loss matches the reference"}};
+  std::set<std::string> known;
+  for (const auto& op : op_registry()) {
+    known.insert(op.name);
+    INFO("op " << op.name << " (" << op.description
+               << ") is not in this test's coverage table: add its PyTorch fixture or the reason it has none");
+    CHECK(coverage.count(op.name) == 1);
+  }
+  for (const auto& [name, why] : coverage) {
+    INFO("the coverage table names " << name << ", which is not an op of ops.def");
+    CHECK(known.count(name) == 1);
+  }
 }
