@@ -1,5 +1,5 @@
 // build_graph: SPEC section 1, module by module. Names follow the PyTorch reference
-// (tests/reference/aerolite_mdnet.py) and docs/aerolite-mdnet-tensors.txt exactly.
+// (tests/reference/aerolite_mdnet.py) and tests/reference/aerolite-mdnet-tensors.txt exactly.
 #include "aerolite/graph.h"
 
 #include <algorithm>

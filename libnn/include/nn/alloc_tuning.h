@@ -8,23 +8,22 @@
 namespace nn {
 
 // Process-wide: back buffers of 4 MiB and more with transparent huge pages (madvise; nothing
-// happens where THP is "never"). A 320-px training step (1.4 GB of activations, gradients and
-// im2col columns per step) spent most of its time in page faults and TLB misses with 4 KiB pages
-// on this VM: steady state 5.0 -> 2.3 s per step of batch 8 on one thread, the first step
-// 18.7 -> 4.7 s. Inference at 640 gained nothing measurable and its peak RSS doubled (193 -> 421
-// MB), so the training tools turn it on and the inference tools do not. Defined in tensor.cpp.
+// happens where THP is "never"). Training steps allocate over a GB of activations, gradients and
+// columns per step, and with 4 KiB pages most of a step went to page faults and TLB misses;
+// inference gained nothing and its peak RSS doubled. So the training tools turn it on and the
+// inference tools do not (the measurements: docs/PERFORMANCE.md, "What made it faster").
+// Defined in tensor.cpp.
 void use_huge_pages_for_big_buffers(bool on);
 
 // Activations of hundreds of MB are allocated and freed for every frame / step. By default glibc
 // serves each with mmap and unmaps it on free, so every pass pays a page fault per 4 KiB again
-// (slow on VMs). Keeping freed memory in the process for reuse measured: inference at 640
-// 532 -> 405 ms per frame, a 320-px training step 1.3 -> 1.7 img/s (portable build).
+// (slow on VMs); freed memory is kept in the process for reuse instead (measured in
+// docs/PERFORMANCE.md).
 inline void keep_freed_memory_for_reuse() {
 #ifdef __GLIBC__
   mallopt(M_MMAP_MAX, 0);
-  // Never give the heap top back (-1 disables trimming): a 1 GiB threshold was below the peak of
-  // a training step (1.4 GB at 320 px, batch 8), so every step freed > 1 GiB at the top, glibc
-  // returned it and the next step page-faulted it in again (21% of a step in the kernel).
+  // Never give the heap top back (-1 disables trimming): any fixed threshold below a training
+  // step's peak makes every step return the top of the heap and page-fault it in again.
   mallopt(M_TRIM_THRESHOLD, -1);
 #endif
 }

@@ -1,8 +1,10 @@
 // Context: everything an op needs that is not a tensor argument.
 //
-// There is no global state in libnn. A Context holds the thread count used by the kernels'
-// OpenMP regions, a seeded RNG, a scratch arena for temporaries (im2col buffers and the like),
-// and the autograd tape. One Context belongs to one calling thread; two threads that run ops at
+// The state of a computation is in a Context, not in globals: it holds the thread count used by
+// the kernels' OpenMP regions, a seeded RNG, a scratch arena for temporaries (im2col buffers and
+// the like), and the autograd tape. (The one process-wide setting is an allocator policy the
+// command-line tools choose at start-up, nn/alloc_tuning.h: whether big buffers go on huge pages.
+// It changes speed, never values.) One Context belongs to one calling thread; two threads that run ops at
 // the same time each use their own Context.
 #pragma once
 

@@ -11,9 +11,9 @@ namespace nn {
 // libgomp's default policy keeps idle worker threads spinning between parallel regions. When
 // anything else needs the cores (a camera capture thread, alert senders, the training data
 // loader, another process), the spinning threads take time from the working ones and every
-// barrier waits for a descheduled thread: with one of the two cores busy, a 2-thread inference
-// pass at 320 took 131 ms against 70 ms with OMP_WAIT_POLICY=passive (66 ms on 1 thread), and a
-// 2-thread training step 4.95 s against 2.46 s. libgomp reads the variable only when the program
+// barrier waits for a descheduled thread: with one of the two cores busy, a 2-thread pass took
+// about twice as long as with OMP_WAIT_POLICY=passive, and even on idle cores spinning was not
+// faster (docs/PERFORMANCE.md has the figures). libgomp reads the variable only when the program
 // starts, so when neither OMP_WAIT_POLICY nor GOMP_SPINCOUNT is set this sets the passive policy
 // and re-executes the program once (same pid, arguments and environment otherwise). Call it
 // first in main; a user's own setting is left alone (OMP_WAIT_POLICY=active restores spinning).
