@@ -57,9 +57,9 @@ std::string profile_kind(const Node& n) {
     case NodeKind::Upsample:
     case NodeKind::Concat:
     case NodeKind::Add: return "upsample / concat / add";
-    case NodeKind::Input: break;
+    default: break;  // a block kind without a label of its own here: its name
   }
-  return "input";
+  return node_kind_name(n.kind);
 }
 
 // best_ms: per graph node, the best time over the iterations.
@@ -270,10 +270,12 @@ int main(int argc, char** argv) {
       InferOptions io;
       io.fuse_layers = !unfused;
       InferModel m(g, w, io);
-      std::vector<double> node_ms, best_ms(g.nodes.size(), 1e300);
+      InferStats stats;
+      const std::vector<double>& node_ms = stats.node_ms;
+      std::vector<double> best_ms(g.nodes.size(), 1e300);
       for (int it = 0; it < iters + 1; ++it) {
         const auto t0 = std::chrono::steady_clock::now();
-        m.run(ctx, x, profile ? &node_ms : nullptr);
+        m.run(ctx, x, &stats);
         const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
         if (it) {  // the first run is warm-up
           times.push_back(ms);
@@ -283,7 +285,7 @@ int main(int argc, char** argv) {
       }
       // The work actually done: 1x1 convs that ran before an upsampling did 1/scale^2 of theirs.
       std::vector<double> done = fl;
-      const std::vector<int64_t>& scale = m.last_input_scales();
+      const std::vector<int64_t>& scale = stats.input_scales;
       for (size_t i = 0; i < done.size() && i < scale.size(); ++i) done[i] /= double(scale[i] * scale[i]);
       // An Add computed in the epilogue of the conv before it takes no time of its own: its work
       // counts with that conv.

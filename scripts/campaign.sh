@@ -8,7 +8,7 @@
 #   scripts/campaign.sh resume    next piece, from the run folder's last checkpoint
 #   scripts/campaign.sh stop      SIGINT to the running piece (it saves and exits; then resume later)
 #   scripts/campaign.sh status    the last epochs of results.csv and whether a piece is running
-#   scripts/campaign.sh snapshot  copy the curves into docs/training/campaign1/ and the last EMA weights
+#   scripts/campaign.sh snapshot  copy the curves into docs/training/<run>/ and the last EMA weights
 #                                 (float16) to models/weights/campaign1-last.fp16.safetensors, to commit:
 #                                 a fresh machine continues from them (INIT=... start) if the run folder is lost
 #
@@ -104,11 +104,14 @@ case "${1:-}" in
     ;;
   snapshot)
     [ -f "$RUN/results.csv" ] || { echo "campaign: no results in $RUN" >&2; exit 2; }
-    mkdir -p docs/training/campaign1
-    cp -f "$RUN/results.csv" "$RUN/results.png" "$RUN/pieces.log" docs/training/campaign1/
+    # one folder per run folder (campaign1, campaign1b after a lost run folder, ...), so a restart
+    # does not overwrite the curves of the run before it
+    SNAP=docs/training/$(basename "$RUN")
+    mkdir -p "$SNAP"
+    cp -f "$RUN/results.csv" "$RUN/results.png" "$RUN/pieces.log" "$SNAP/"
     "$BUILD_DIR/models/aerolite-info" --weights "$RUN/weights/last.safetensors" \
       --save models/weights/campaign1-last.fp16.safetensors --fp16 --imgsz 256
-    echo "campaign: snapshot in docs/training/campaign1/ and models/weights/campaign1-last.fp16.safetensors"
+    echo "campaign: snapshot in $SNAP/ and models/weights/campaign1-last.fp16.safetensors"
     ;;
   status)
     pid=$(running_pid)

@@ -38,6 +38,8 @@ aerolite_test(test_safetensors test_safetensors.cpp)
 aerolite_test(test_optim test_optim.cpp)
 aerolite_test(test_model test_model.cpp)
 target_link_libraries(test_model PRIVATE aerolite_model_train aerolite_infer)
+aerolite_test(test_blocks test_blocks.cpp)
+target_link_libraries(test_blocks PRIVATE aerolite_model_train aerolite_infer)
 target_compile_definitions(test_model PRIVATE AEROLITE_INFER_BIN="$<TARGET_FILE:aerolite-infer>")
 add_dependencies(test_model aerolite-infer)
 

@@ -5,6 +5,7 @@
 #include <catch2/catch.hpp>
 #include <cstring>
 
+#include "model_util.h"
 #include "test_util.h"
 #include <algorithm>
 #include <cmath>
@@ -27,25 +28,7 @@ const std::string kDefaultConfig = std::string(AEROLITE_SOURCE_DIR) + "/models/a
 
 using testutil::rel_error;
 
-// Random weights that keep activations alive: non-trivial BN statistics and offsets.
-Weights lively_weights(const Graph& g, nn::Context& ctx) {
-  Weights w = init_weights(g, ctx);
-  for (const ParamSpec& p : g.params()) {
-    nn::Tensor& t = w[p.name];
-    switch (p.role) {
-      case ParamRole::BnWeight: t = ctx.uniform(p.shape, 0.5, 1.5); break;
-      case ParamRole::BnBias: t = ctx.uniform(p.shape, -0.2, 0.2); break;
-      case ParamRole::RunningMean: t = ctx.uniform(p.shape, -0.2, 0.2); break;
-      case ParamRole::RunningVar: t = ctx.uniform(p.shape, 0.5, 1.5); break;
-      case ParamRole::ConvWeight:
-        if (p.name.find(".offset.") != std::string::npos) t = ctx.uniform(p.shape, -0.02, 0.02);
-        else t = ctx.randn(p.shape, nn::DType::F32, std::sqrt(2.0 / (nn::shape_numel(p.shape) / p.shape[0])));
-        break;
-      default: break;
-    }
-  }
-  return w;
-}
+using testutil::lively_weights;
 
 ModelConfig small_config() {
   ModelConfig c;
@@ -195,9 +178,10 @@ TEST_CASE("inference layer fusions equal the one-kernel-per-node executor bit fo
     InferModel fused(g, w), reference(g, w, plain);
     CHECK(fused.fused_adds() > 0);
     CHECK(reference.fused_adds() == 0);
-    auto a = fused.run(ctx, x), b = reference.run(ctx, x);
-    CHECK(fused.last_deferred_upsamplings() == 3);  // the seg branch's three, before its 1x1 convs
-    CHECK(reference.last_deferred_upsamplings() == 0);
+    InferStats fused_stats, reference_stats;
+    auto a = fused.run(ctx, x, &fused_stats), b = reference.run(ctx, x, &reference_stats);
+    CHECK(fused_stats.deferred_upsamplings == 3);  // the seg branch's three, before its 1x1 convs
+    CHECK(reference_stats.deferred_upsamplings == 0);
     REQUIRE(a.size() == b.size());
     for (size_t i = 0; i < a.size(); ++i) {
       INFO(g.output_names[i] << " dcn " << dcn);

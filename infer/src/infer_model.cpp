@@ -1,5 +1,6 @@
 #include "aerolite/infer_model.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 
@@ -27,258 +28,303 @@ void fold_bn(const Tensor& w, const Tensor& bias, const Tensor& g, const Tensor&
   *w_out = Tensor::from_data(w.shape(), wv).to(w.dtype());
   *b_out = Tensor::from_data({oc}, bo).to(w.dtype());
 }
+
+bool is_conv(PrimKind k) { return k == PrimKind::Conv || k == PrimKind::DeformConv; }
+size_t idx(int i) { return static_cast<size_t>(i); }
 }  // namespace
 
 InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std::move(g)), opt_(opt) {
   check_weights(graph_, w, "InferModel", /*allow_extra=*/true);
-  auto get = [&](const std::string& n) { return w.at(n).to(opt_.dtype).contiguous(); };
-  layers_.resize(graph_.nodes.size());
-  for (size_t i = 0; i < graph_.nodes.size(); ++i) {
-    const Node& n = graph_.nodes[i];
-    Layer& L = layers_[i];
-    auto take_bn = [&](const std::string& bn, const Tensor& wt) {
-      if (opt_.fuse_bn) {
-        fold_bn(wt, Tensor(), get(bn + ".weight"), get(bn + ".bias"), get(bn + ".running_mean"),
-                get(bn + ".running_var"), &L.w, &L.b);
-      } else {
-        L.w = wt;
-        L.bn_g = get(bn + ".weight"), L.bn_b = get(bn + ".bias");
-        L.bn_m = get(bn + ".running_mean"), L.bn_v = get(bn + ".running_var");
-      }
-    };
-    switch (n.kind) {
-      case NodeKind::ConvBnAct: take_bn(n.name + ".bn", get(n.name + ".conv.weight")); break;
-      case NodeKind::ConvBias:
-        L.w = get(n.name + ".weight");
-        L.b = get(n.name + ".bias");
-        break;
-      case NodeKind::DeformBnAct:
-        take_bn(n.name + ".bn", get(n.name + ".weight"));
-        L.ow = get(n.name + ".offset.weight");
-        L.ob = get(n.name + ".offset.bias");
-        break;
-      case NodeKind::ChannelAttn:
-        L.fc_w = get(n.name + ".fc.weight");
-        L.fc_b = get(n.name + ".fc.bias");
-        break;
-      case NodeKind::SpatialAttn: L.w = get(n.name + ".conv.weight"); break;
-      default: break;
+  const Program prog = lower(graph_);
+  prims_ = prog.prims.size();
+  auto get = [&](int param) { return w.at(prog.params[idx(param)].name).to(opt_.dtype).contiguous(); };
+  for (const Prim& p : prog.prims) {
+    Step s;
+    s.kind = p.kind, s.inputs = p.inputs, s.node = p.node;
+    s.k = p.k, s.s = p.s, s.p = p.p, s.start = p.start, s.end = p.end, s.factor = p.factor;
+    if (p.kind == PrimKind::BatchNorm) {
+      s.bn_g = get(p.params[0]), s.bn_b = get(p.params[1]), s.bn_m = get(p.params[2]), s.bn_v = get(p.params[3]);
+    } else if (!p.params.empty()) {
+      s.w = get(p.params[0]);
+      if (p.params.size() > 1) s.b = get(p.params[1]);
     }
+    steps_.push_back(std::move(s));
   }
-  last_use_.assign(graph_.nodes.size(), -1);
-  consumers_.assign(graph_.nodes.size(), {});
-  for (size_t i = 0; i < graph_.nodes.size(); ++i)
-    for (int j : graph_.nodes[i].inputs) {
-      last_use_[j] = static_cast<int>(i);
-      consumers_[j].push_back(static_cast<int>(i));
+  node_step_ = prog.node_value;
+  output_steps_ = prog.outputs;
+  if (opt_.fuse_bn) {
+    fold_batch_norms();
+    silu_into_epilogues();
+    if (opt_.fuse_layers) pack_and_fuse_adds();
+  }
+  consumers_ = readers();
+  last_use_.assign(steps_.size(), -1);
+  for (size_t i = 0; i < steps_.size(); ++i)
+    for (int j : steps_[i].inputs) last_use_[idx(j)] = static_cast<int>(i);
+  for (int o : output_steps_) last_use_[idx(o)] = static_cast<int>(steps_.size());
+}
+
+std::vector<std::vector<int>> InferModel::readers() const {
+  std::vector<std::vector<int>> r(steps_.size());
+  for (size_t i = 0; i < steps_.size(); ++i)
+    for (int j : steps_[i].inputs) r[idx(j)].push_back(static_cast<int>(i));
+  return r;
+}
+
+bool InferModel::is_output(int step) const {
+  for (int o : output_steps_)
+    if (o == step) return true;
+  return false;
+}
+
+void InferModel::compact(const std::vector<char>& absorbed) {
+  std::vector<int> renum(steps_.size(), -1);
+  std::vector<Step> kept;
+  for (size_t i = 0; i < steps_.size(); ++i) {
+    if (absorbed[i]) {  // its readers read its first input instead
+      renum[i] = renum[idx(steps_[i].inputs[0])];
+      continue;
     }
-  for (int o : graph_.outputs) last_use_[o] = static_cast<int>(graph_.nodes.size());
-  if (!opt_.fuse_bn || !opt_.fuse_layers) return;
-  for (size_t i = 0; i < graph_.nodes.size(); ++i) {
-    const Node& n = graph_.nodes[i];
-    Layer& L = layers_[i];
-    if (opt_.dtype == nn::DType::F32 && (n.kind == NodeKind::ConvBnAct || n.kind == NodeKind::ConvBias ||
-                                         n.kind == NodeKind::DeformBnAct))
-      L.packed_w = std::make_shared<const nn::kernels::PackedConvWeights>(L.w, 1);
-    if (opt_.dtype == nn::DType::F32 && n.kind == NodeKind::DeformBnAct)
-      L.packed_ow = std::make_shared<const nn::kernels::PackedConvWeights>(L.ow, 1);
-    // y = a + h with h = ConvBnAct used by this Add alone and a computed before h: h's epilogue adds a.
-    if (n.kind == NodeKind::Add && n.inputs.size() == 2) {
-      for (int side = 0; side < 2; ++side) {
-        const int h = n.inputs[side], a = n.inputs[1 - side];
-        // (not a 1x1 conv: those may run before an upsampling, see run_nodes)
-        const bool add_only = consumers_[h].size() == 1 && last_use_[h] < static_cast<int>(graph_.nodes.size());
-        if (graph_.nodes[h].kind == NodeKind::ConvBnAct && graph_.nodes[h].k > 1 && add_only && a < h &&
-            layers_[h].fused_add < 0) {
-          layers_[h].fused_add = static_cast<int>(i);
-          break;
-        }
+    for (int& j : steps_[i].inputs) j = renum[idx(j)];
+    renum[i] = static_cast<int>(kept.size());
+    kept.push_back(std::move(steps_[i]));
+  }
+  steps_ = std::move(kept);
+  for (int& v : node_step_) v = renum[idx(v)];
+  for (int& v : output_steps_) v = renum[idx(v)];
+}
+
+// A BatchNorm whose input is a conv read by it alone becomes the conv's weight and bias.
+void InferModel::fold_batch_norms() {
+  const auto r = readers();
+  std::vector<char> absorbed(steps_.size(), 0);
+  for (size_t i = 0; i < steps_.size(); ++i) {
+    Step& bn = steps_[i];
+    if (bn.kind != PrimKind::BatchNorm) continue;
+    const int c = bn.inputs[0];
+    Step& conv = steps_[idx(c)];
+    if (!is_conv(conv.kind) || r[idx(c)].size() != 1 || is_output(c)) continue;
+    fold_bn(conv.w, conv.b, bn.bn_g, bn.bn_b, bn.bn_m, bn.bn_v, &conv.w, &conv.b);
+    absorbed[i] = 1;
+  }
+  compact(absorbed);
+}
+
+// A SiLU whose input is a conv read by it alone runs on each output tile in the conv's epilogue.
+void InferModel::silu_into_epilogues() {
+  const auto r = readers();
+  std::vector<char> absorbed(steps_.size(), 0);
+  for (size_t i = 0; i < steps_.size(); ++i) {
+    if (steps_[i].kind != PrimKind::SiLU) continue;
+    const int c = steps_[i].inputs[0];
+    Step& conv = steps_[idx(c)];
+    if (!is_conv(conv.kind) || conv.epilogue != k::ConvEpilogue::None || r[idx(c)].size() != 1 || is_output(c))
+      continue;
+    conv.epilogue = k::ConvEpilogue::SiLU;
+    absorbed[i] = 1;
+  }
+  compact(absorbed);
+}
+
+// Float32 weights packed for the GEMM kernel; y = a + h with h a k>1 conv read by this Add alone and
+// a computed before h: h's epilogue adds a (bit-identical: the same sum, on each tile in cache).
+void InferModel::pack_and_fuse_adds() {
+  const auto r = readers();
+  for (size_t i = 0; i < steps_.size(); ++i) {
+    Step& s = steps_[i];
+    if (opt_.dtype == nn::DType::F32 && is_conv(s.kind)) s.packed = std::make_shared<const k::PackedConvWeights>(s.w, 1);
+    if (s.kind != PrimKind::Add || s.inputs.size() != 2) continue;
+    for (int side = 0; side < 2; ++side) {
+      const int h = s.inputs[idx(side)], a = s.inputs[idx(1 - side)];
+      Step& conv = steps_[idx(h)];
+      // (not a 1x1 conv: those may run before an upsampling, see run_nodes)
+      if (conv.kind == PrimKind::Conv && conv.k > 1 && r[idx(h)].size() == 1 && !is_output(h) && a < h &&
+          conv.fused_add < 0) {
+        conv.fused_add = static_cast<int>(i);
+        break;
       }
     }
   }
 }
 
-bool InferModel::pointwise(const Node& n) {
-  return (n.kind == NodeKind::ConvBnAct || n.kind == NodeKind::ConvBias) && n.k == 1 && n.s == 1 && n.p == 0;
+bool InferModel::pointwise(const Step& s) const {
+  return s.kind == PrimKind::Conv && s.k == 1 && s.s == 1 && s.p == 0 && s.fused_add < 0;
 }
 
 std::vector<int> InferModel::fused_add_producers() const {
   std::vector<int> p(graph_.nodes.size(), -1);
-  for (size_t i = 0; i < layers_.size(); ++i)
-    if (layers_[i].fused_add >= 0) p[layers_[i].fused_add] = static_cast<int>(i);
+  for (const Step& s : steps_)
+    if (s.fused_add >= 0) p[idx(steps_[idx(s.fused_add)].node)] = s.node;
   return p;
 }
 
 int InferModel::fused_adds() const {
   int n = 0;
-  for (const Layer& L : layers_) n += L.fused_add >= 0;
+  for (const Step& s : steps_) n += s.fused_add >= 0;
   return n;
 }
 
-int InferModel::fused_producer(const Node& add, int add_index, const std::vector<char>& is_wanted) const {
+int InferModel::fused_producer(const Step& add, int add_index, const std::vector<char>& is_wanted) const {
   for (int h : add.inputs)
-    if (layers_[h].fused_add == add_index && !is_wanted[h]) return h;
+    if (steps_[idx(h)].fused_add == add_index && !is_wanted[idx(h)]) return h;
   return -1;
 }
 
-std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in, std::vector<double>* node_ms) const {
-  return run_nodes(ctx, x_in, graph_.outputs, node_ms);
+std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in, InferStats* stats) const {
+  return run_nodes(ctx, x_in, graph_.outputs, stats);
 }
 
-std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, const std::vector<int>& wanted,
-                                          std::vector<double>* node_ms) const {
+// One step's kernel (Upsample, Add and Input are handled by run_nodes).
+Tensor InferModel::run_step(nn::Context& ctx, size_t i, const std::vector<Tensor>& act,
+                            const std::vector<char>& is_wanted) const {
+  const Step& S = steps_[i];
+  auto in = [&](size_t j) -> const Tensor& { return act[idx(S.inputs[j])]; };
+  switch (S.kind) {
+    case PrimKind::Conv: {
+      nn::Conv2dParams p;
+      p.stride = {S.s, S.s};
+      p.padding = {S.p, S.p};
+      k::ConvFusion f;
+      f.packed = S.packed.get();
+      if (S.fused_add >= 0 && !is_wanted[i]) {  // the shortcut of the Add after it, unless this conv was asked for
+        const Step& add = steps_[idx(S.fused_add)];
+        f.residual = &act[idx(add.inputs[0] == static_cast<int>(i) ? add.inputs[1] : add.inputs[0])];
+      }
+      return k::conv2d(ctx, in(0), S.w, S.b, p, S.epilogue, f);
+    }
+    case PrimKind::DeformConv: {
+      nn::DeformConv2dParams dp;
+      dp.stride = {S.s, S.s};
+      dp.padding = {S.p, S.p};
+      k::ConvFusion f;
+      f.packed = S.packed.get();
+      return k::deform_conv2d(ctx, in(0), in(1), S.inputs.size() > 2 ? in(2) : Tensor(), S.w, S.b, dp, S.epilogue, f);
+    }
+    case PrimKind::BatchNorm:
+      return k::batch_norm2d_eval(ctx, in(0), S.bn_g, S.bn_b, S.bn_m, S.bn_v, nn::BatchNormParams{kBnEps, kBnMomentum});
+    case PrimKind::SiLU: return k::unary(ctx, in(0), nn::UnaryOp::SiLU);
+    case PrimKind::Sigmoid: return k::unary(ctx, in(0), nn::UnaryOp::Sigmoid);
+    case PrimKind::Slice: return in(0).slice(1, S.start, S.end);  // a view
+    case PrimKind::GlobalAvgPool: return k::spatial_mean(ctx, in(0));  // planes split over threads
+    case PrimKind::Linear: return k::linear(ctx, in(0), S.w, S.b);
+    case PrimKind::ScaleChannels: {
+      const Tensor& s = in(1);
+      return k::binary(ctx, in(0), s.view({s.size(0), s.size(1), 1, 1}), nn::BinaryOp::Mul);
+    }
+    case PrimKind::ChannelMeanMax: return k::channel_mean_max(ctx, in(0));  // one parallel pass
+    case PrimKind::Mul: return k::binary(ctx, in(0), in(1), nn::BinaryOp::Mul);
+    case PrimKind::MaxPool: return k::max_pool2d(ctx, in(0), nn::Pool2dParams{{S.k, S.k}, {1, 1}, {S.p, S.p}});
+    case PrimKind::Concat: {
+      std::vector<Tensor> xs;
+      for (size_t j = 0; j < S.inputs.size(); ++j) xs.push_back(in(j));
+      return k::concat(ctx, xs, 1);
+    }
+    case PrimKind::Add: return k::binary(ctx, in(0), in(1), nn::BinaryOp::Add);
+    case PrimKind::Input:
+    case PrimKind::Upsample:
+    case PrimKind::count: break;
+  }
+  NN_CHECK(false, std::string("InferModel: no kernel for primitive ") + prim_kind_name(S.kind));
+  return Tensor();
+}
+
+std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, const std::vector<int>& wanted_nodes,
+                                          InferStats* stats) const {
   NN_CHECK(x_in.dim() == 4 && x_in.size(1) == 3, "model input must be (B,3,H,W), got " + x_in.str());
   NN_CHECK(x_in.size(2) % 32 == 0 && x_in.size(3) % 32 == 0,
            "model input " + x_in.str() + ": height and width must be multiples of 32");
   const Tensor x = x_in.to(opt_.dtype).contiguous();
-  const nn::BatchNormParams bnp{kBnEps, kBnMomentum};
-  std::vector<Tensor> act(graph_.nodes.size());
-  size_t live = 0;
-  int last_needed = 0;
+  const size_t n_steps = steps_.size();
+  std::vector<Tensor> act(n_steps);
   std::vector<int> last_use = last_use_;
-  std::vector<char> is_wanted(graph_.nodes.size(), 0);
-  for (int n : wanted) {
+  std::vector<char> is_wanted(n_steps, 0);
+  std::vector<int> wanted;
+  int last_needed = 0;
+  for (int n : wanted_nodes) {
     NN_CHECK(n >= 0 && n < static_cast<int>(graph_.nodes.size()), "run_nodes: no node " + std::to_string(n));
-    last_needed = std::max(last_needed, n);
-    is_wanted[n] = 1;
-    last_use[n] = static_cast<int>(graph_.nodes.size());  // keep requested outputs alive
+    const int s = node_step_[idx(n)];
+    wanted.push_back(s);
+    last_needed = std::max(last_needed, s);
+    is_wanted[idx(s)] = 1;
+    last_use[idx(s)] = static_cast<int>(n_steps);  // keep requested outputs alive
   }
-  peak_bytes_ = 0;
-  if (node_ms) node_ms->assign(graph_.nodes.size(), 0.0);
+  InferStats local;
+  InferStats& st = stats ? *stats : local;
+  st = InferStats{};
+  st.node_ms.assign(graph_.nodes.size(), 0.0);
+  st.input_scales.assign(graph_.nodes.size(), 1);
+  size_t live = 0;
   // Nearest upsampling commutes with 1x1 convs (+ SiLU): the seg branch's conv, up, conv, up, conv,
   // up, conv runs its convs at the lowest resolution and upsamples once at the end (8x less work
   // there). up[i] > 1: act[i] holds the tensor before an upsampling by up[i] still to be done;
-  // a node defers so only when all its consumers commute too and nobody asked for it.
-  std::vector<int64_t> up(graph_.nodes.size(), 1);
-  std::vector<char> alias(graph_.nodes.size(), 0);  // act[i] shares its input's tensor (bytes counted there)
-  deferred_upsamplings_ = 0;
-  input_scale_.assign(graph_.nodes.size(), 1);
+  // a step defers so only when all its readers commute too and nobody asked for it.
+  std::vector<int64_t> up(n_steps, 1);
+  std::vector<char> alias(n_steps, 0);  // act[i] shares another step's tensor (bytes counted there)
   const bool commute = opt_.fuse_bn && opt_.fuse_layers;
   auto may_defer = [&](size_t i) {
     if (!commute || is_wanted[i] || consumers_[i].empty()) return false;
     for (int c : consumers_[i])
-      if (graph_.nodes[c].kind != NodeKind::Upsample && !pointwise(graph_.nodes[c])) return false;
+      if (steps_[idx(c)].kind != PrimKind::Upsample && !pointwise(steps_[idx(c)])) return false;
     return true;
   };
   auto bytes = [](const Tensor& t) { return t.defined() ? static_cast<size_t>(t.numel()) * nn::dtype_size(t.dtype()) : 0; };
-  for (size_t i = 0; i <= static_cast<size_t>(last_needed); ++i) {
-    const Node& n = graph_.nodes[i];
-    const Layer& L = layers_[i];
-    const auto t_node = std::chrono::steady_clock::now();
-    const Tensor& in = n.kind == NodeKind::Input ? x : act[n.inputs[0]];
-    const int64_t in_up = n.kind == NodeKind::Input ? 1 : up[n.inputs[0]];
-    for (int j : n.inputs)  // only upsamplings and 1x1 convs read a deferred upsampling (may_defer)
-      NN_CHECK(up[j] == 1 || n.kind == NodeKind::Upsample || pointwise(n),
-               "InferModel: node " + std::to_string(i) + " reads a deferred upsampling");
-    auto finish_bn_act = [&](Tensor y) {
-      if (!opt_.fuse_bn) y = k::batch_norm2d_eval(ctx, y, L.bn_g, L.bn_b, L.bn_m, L.bn_v, bnp);
-      return k::unary(ctx, y, nn::UnaryOp::SiLU);
-    };
-    switch (n.kind) {
-      case NodeKind::Input: act[i] = x; break;
-      case NodeKind::ConvBnAct: {
-        nn::Conv2dParams p;
-        p.stride = {n.s, n.s};
-        p.padding = {n.p, n.p};
-        // BN folded: conv + bias + SiLU in one kernel (the epilogue runs on each tile in cache), and
-        // the shortcut add of the Add node after it, unless this conv's own output was asked for
-        k::ConvFusion f;
-        f.packed = L.packed_w.get();
-        if (L.fused_add >= 0 && !is_wanted[i]) {
-          const Node& add = graph_.nodes[L.fused_add];
-          f.residual = &act[add.inputs[0] == static_cast<int>(i) ? add.inputs[1] : add.inputs[0]];
-        }
-        act[i] = opt_.fuse_bn ? k::conv2d(ctx, in, L.w, L.b, p, k::ConvEpilogue::SiLU, f)
-                              : finish_bn_act(k::conv2d(ctx, in, L.w, L.b, p));
-        break;
-      }
-      case NodeKind::ConvBias: {
-        k::ConvFusion f;
-        f.packed = L.packed_w.get();
-        act[i] = k::conv2d(ctx, in, L.w, L.b, nn::Conv2dParams{}, k::ConvEpilogue::None, f);
-        break;
-      }
-      case NodeKind::DeformBnAct: {
-        nn::Conv2dParams op;
-        op.stride = {n.s, n.s};
-        op.padding = {n.p, n.p};
-        k::ConvFusion fo;
-        fo.packed = L.packed_ow.get();
-        Tensor om = k::conv2d(ctx, in, L.ow, L.ob, op, k::ConvEpilogue::None, fo);
-        const int64_t kk = n.k * n.k;
-        Tensor off = om.slice(1, 0, 2 * kk);
-        Tensor mask = n.modulated ? k::unary(ctx, om.slice(1, 2 * kk, 3 * kk), nn::UnaryOp::Sigmoid) : Tensor();
-        nn::DeformConv2dParams dp;
-        dp.stride = {n.s, n.s};
-        dp.padding = {n.p, n.p};
-        k::ConvFusion f;
-        f.packed = L.packed_w.get();
-        act[i] = opt_.fuse_bn ? k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp, k::ConvEpilogue::SiLU, f)
-                              : finish_bn_act(k::deform_conv2d(ctx, in, off, mask, L.w, L.b, dp));
-        break;
-      }
-      case NodeKind::ChannelAttn: {
-        Tensor g = k::spatial_mean(ctx, in);  // = mean over H,W, planes split over threads
-        Tensor s = k::unary(ctx, k::linear(ctx, g, L.fc_w, L.fc_b), nn::UnaryOp::Sigmoid);
-        act[i] = k::binary(ctx, in, s.view({s.size(0), s.size(1), 1, 1}), nn::BinaryOp::Mul);
-        break;
-      }
-      case NodeKind::SpatialAttn: {
-        Tensor v = k::channel_mean_max(ctx, in);  // = concat(mean over C, max over C), one parallel pass
-        Tensor a = k::unary(ctx, k::conv2d(ctx, v, L.w, Tensor(), nn::Conv2dParams{}), nn::UnaryOp::Sigmoid);
-        act[i] = k::binary(ctx, in, a, nn::BinaryOp::Mul);
-        break;
-      }
-      case NodeKind::MaxPool:
-        act[i] = k::max_pool2d(ctx, in, nn::Pool2dParams{{n.k, n.k}, {1, 1}, {n.p, n.p}});
-        break;
-      case NodeKind::Upsample:
+  for (size_t i = 0; i <= idx(last_needed); ++i) {
+    const Step& S = steps_[i];
+    const auto t0 = std::chrono::steady_clock::now();
+    const int64_t in_up = S.kind == PrimKind::Input ? 1 : up[idx(S.inputs[0])];
+    for (int j : S.inputs)  // only upsamplings and 1x1 convs read a deferred upsampling (may_defer)
+      NN_CHECK(up[idx(j)] == 1 || S.kind == PrimKind::Upsample || pointwise(S),
+               "InferModel: step " + std::to_string(i) + " reads a deferred upsampling");
+    switch (S.kind) {
+      case PrimKind::Input: act[i] = x; break;
+      case PrimKind::Upsample: {
+        const Tensor& in = act[idx(S.inputs[0])];
         if (may_defer(i)) {
           // shares its input's tensor: counted once, unless the input is released right here
-          // (an alias of an alias is not counted either; if another consumer releases the input first,
-          // the report undercounts this tensor until it is released: peak_bytes_ is an estimate there)
-          act[i] = in, up[i] = 2 * in_up;
-          alias[i] = alias[n.inputs[0]] || last_use[n.inputs[0]] != static_cast<int>(i);
-          ++deferred_upsamplings_;
+          // (an alias of an alias is not counted either; if another reader releases the input first,
+          // the report undercounts this tensor until it is released: the peak is an estimate there)
+          act[i] = in, up[i] = S.factor * in_up;
+          alias[i] = alias[idx(S.inputs[0])] || last_use[idx(S.inputs[0])] != static_cast<int>(i);
+          ++st.deferred_upsamplings;
         } else {
-          act[i] = k::upsample_nearest(ctx, in, 2 * in_up);
+          act[i] = k::upsample_nearest(ctx, in, S.factor * in_up);
         }
         break;
-      case NodeKind::Concat: {
-        std::vector<Tensor> xs;
-        for (int j : n.inputs) xs.push_back(act[j]);
-        act[i] = k::concat(ctx, xs, 1);
-        break;
       }
-      case NodeKind::Add: {
-        const int h = fused_producer(n, static_cast<int>(i), is_wanted);
+      case PrimKind::Add: {
+        const int h = fused_producer(S, static_cast<int>(i), is_wanted);
         if (h >= 0) {  // the conv before computed the sum: hand its tensor over
-          act[i] = std::move(act[h]);
+          act[i] = std::move(act[idx(h)]);
           live -= bytes(act[i]);  // counted again below as act[i]
-          act[h] = Tensor();      // empty, so its release after this node subtracts nothing
+          act[idx(h)] = Tensor();  // empty, so its release after this step subtracts nothing
         } else {
-          act[i] = k::binary(ctx, act[n.inputs[0]], act[n.inputs[1]], nn::BinaryOp::Add);
+          act[i] = run_step(ctx, i, act, is_wanted);
         }
         break;
       }
+      case PrimKind::Slice:
+        act[i] = run_step(ctx, i, act, is_wanted);
+        alias[i] = 1;  // a view of its input
+        break;
+      default: act[i] = run_step(ctx, i, act, is_wanted); break;
     }
-    input_scale_[i] = in_up;
-    if (in_up > 1 && pointwise(n)) {  // this 1x1 conv ran before its input's upsampling
+    const size_t node = idx(S.node);
+    st.input_scales[node] = std::max(st.input_scales[node], in_up);
+    if (in_up > 1 && pointwise(S)) {  // this 1x1 conv ran before its input's upsampling
       if (may_defer(i)) up[i] = in_up;
       else act[i] = k::upsample_nearest(ctx, act[i], in_up);
     }
-    if (node_ms)
-      (*node_ms)[i] = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_node).count();
-    if (!alias[i]) live += bytes(act[i]);  // (an alias's bytes stay counted with its input's)
-    peak_bytes_ = std::max(peak_bytes_, live);
-    for (int j : n.inputs)
-      if (last_use[j] == static_cast<int>(i)) {
-        if (!alias[j]) live -= bytes(act[j]);
-        act[j] = Tensor();
+    st.node_ms[node] += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    if (!alias[i]) live += bytes(act[i]);
+    st.peak_activation_bytes = std::max(st.peak_activation_bytes, live);
+    for (int j : S.inputs)
+      if (last_use[idx(j)] == static_cast<int>(i)) {
+        if (!alias[idx(j)]) live -= bytes(act[idx(j)]);
+        act[idx(j)] = Tensor();
       }
   }
   std::vector<Tensor> out;
-  for (int o : wanted) out.push_back(act[o]);
+  for (int s : wanted) out.push_back(act[idx(s)]);
   return out;
 }
 

@@ -4,25 +4,10 @@
 
 #include <algorithm>
 
+#include "aerolite/program.h"
 #include "nn/tensor.h"
 
 namespace aerolite {
-
-const char* node_kind_name(NodeKind k) {
-  switch (k) {
-    case NodeKind::Input: return "Input";
-    case NodeKind::ConvBnAct: return "Conv";
-    case NodeKind::ConvBias: return "Conv2d";
-    case NodeKind::DeformBnAct: return "DeformConv";
-    case NodeKind::ChannelAttn: return "ChannelAttention";
-    case NodeKind::SpatialAttn: return "SpatialAttention";
-    case NodeKind::MaxPool: return "MaxPool";
-    case NodeKind::Upsample: return "Upsample";
-    case NodeKind::Concat: return "Concat";
-    case NodeKind::Add: return "Add";
-  }
-  return "?";
-}
 
 namespace {
 
@@ -233,12 +218,6 @@ Graph build_graph(const ModelConfig& cfg) {
 
 std::vector<ParamSpec> Graph::params() const {
   std::vector<ParamSpec> ps;
-  auto bn = [&](const std::string& p, int64_t c) {
-    ps.push_back({p + ".weight", {c}, ParamRole::BnWeight});
-    ps.push_back({p + ".bias", {c}, ParamRole::BnBias});
-    ps.push_back({p + ".running_mean", {c}, ParamRole::RunningMean});
-    ps.push_back({p + ".running_var", {c}, ParamRole::RunningVar});
-  };
   // PyTorch registers a module's parameters in construction order: C3 builds cv1, cv2, cv3, m, ca, sa,
   // so reorder the forward-order nodes of each C3 to match the state_dict (tensors file) order.
   auto rank = [](const Node* n) -> int {
@@ -268,36 +247,9 @@ std::vector<ParamSpec> Graph::params() const {
     order.insert(order.end(), chunk.begin(), chunk.end());
     i = j;
   }
-  for (const Node* np : order) {
-    const Node& n = *np;
-    switch (n.kind) {
-      case NodeKind::ConvBnAct:
-        ps.push_back({n.name + ".conv.weight", {n.c2, n.c1, n.k, n.k}, ParamRole::ConvWeight});
-        bn(n.name + ".bn", n.c2);
-        break;
-      case NodeKind::ConvBias:
-        ps.push_back({n.name + ".weight", {n.c2, n.c1, n.k, n.k}, ParamRole::ConvWeight});
-        ps.push_back({n.name + ".bias", {n.c2}, ParamRole::ConvBias});
-        break;
-      case NodeKind::DeformBnAct: {
-        const int64_t om = (n.modulated ? 3 : 2) * n.k * n.k;
-        ps.push_back({n.name + ".weight", {n.c2, n.c1, n.k, n.k}, ParamRole::ConvWeight});
-        ps.push_back({n.name + ".offset.weight", {om, n.c1, n.k, n.k}, ParamRole::ConvWeight});
-        ps.push_back({n.name + ".offset.bias", {om}, ParamRole::ConvBias});
-        bn(n.name + ".bn", n.c2);
-        break;
-      }
-      case NodeKind::ChannelAttn:
-        ps.push_back({n.name + ".fc.weight", {n.c1, n.c1}, ParamRole::LinearWeight});
-        ps.push_back({n.name + ".fc.bias", {n.c1}, ParamRole::LinearBias});
-        break;
-      case NodeKind::SpatialAttn:
-        ps.push_back({n.name + ".conv.weight", {1, 2, 1, 1}, ParamRole::ConvWeight});
-        break;
-      default:
-        break;
-    }
-  }
+  const Program prog = lower(*this);
+  for (const Node* np : order)
+    for (int id : prog.node_params[static_cast<size_t>(np - nodes.data())]) ps.push_back(prog.params[static_cast<size_t>(id)]);
   return ps;
 }
 
@@ -309,59 +261,19 @@ int64_t Graph::trainable_parameters() const {
 }
 
 std::vector<nn::Shape> Graph::infer_shapes(int64_t batch, int64_t h, int64_t w) const {
-  NN_CHECK(h % 32 == 0 && w % 32 == 0 && h > 0 && w > 0,
-           "input size " + std::to_string(h) + "x" + std::to_string(w) + " is not a positive multiple of 32");
+  const Program prog = lower(*this);
+  const std::vector<nn::Shape> vs = prog.shapes(batch, h, w);
   std::vector<nn::Shape> s(nodes.size());
-  for (size_t i = 0; i < nodes.size(); ++i) {
-    const Node& n = nodes[i];
-    if (n.kind == NodeKind::Input) {
-      s[i] = {batch, 3, h, w};
-      continue;
-    }
-    const nn::Shape& in = s[n.inputs[0]];
-    switch (n.kind) {
-      case NodeKind::ConvBnAct:
-      case NodeKind::ConvBias:
-      case NodeKind::DeformBnAct:
-        s[i] = {batch, n.c2, (in[2] + 2 * n.p - n.k) / n.s + 1, (in[3] + 2 * n.p - n.k) / n.s + 1};
-        break;
-      case NodeKind::Upsample: s[i] = {batch, in[1], in[2] * 2, in[3] * 2}; break;
-      case NodeKind::Concat: {
-        s[i] = in;
-        s[i][1] = 0;
-        for (int j : n.inputs) s[i][1] += s[j][1];
-        break;
-      }
-      default: s[i] = in; break;
-    }
-  }
+  for (size_t i = 0; i < nodes.size(); ++i) s[i] = vs[static_cast<size_t>(prog.node_value[i])];
   return s;
 }
 
 std::vector<double> Graph::node_flops(const std::vector<nn::Shape>& shapes) const {
+  NN_CHECK(!shapes.empty() && shapes[0].size() == 4, "node_flops: shapes must come from infer_shapes");
+  const Program prog = lower(*this);
+  const std::vector<double> pf = prog.flops(prog.shapes(shapes[0][0], shapes[0][2], shapes[0][3]));
   std::vector<double> f(nodes.size(), 0.0);
-  for (size_t i = 0; i < nodes.size(); ++i) {
-    const Node& n = nodes[i];
-    const nn::Shape& o = shapes[i];
-    const double out_hw = static_cast<double>(o[0]) * o[2] * o[3];
-    const double kk = static_cast<double>(n.k) * n.k;
-    switch (n.kind) {
-      case NodeKind::ConvBnAct:
-      case NodeKind::ConvBias: f[i] = 2.0 * n.c1 * kk * n.c2 * out_hw; break;
-      case NodeKind::DeformBnAct: {
-        const double om = (n.modulated ? 3 : 2) * kk;
-        f[i] = 2.0 * n.c1 * kk * om * out_hw          // offset conv
-               + 8.0 * n.c1 * kk * out_hw              // bilinear sampling and mask
-               + 2.0 * n.c1 * kk * n.c2 * out_hw;      // main GEMM
-        break;
-      }
-      case NodeKind::ChannelAttn: f[i] = out_hw * n.c1 * 2 + 2.0 * n.c1 * n.c1 * o[0]; break;
-      case NodeKind::SpatialAttn: f[i] = out_hw * (3.0 * n.c1 + 4); break;
-      case NodeKind::MaxPool: f[i] = out_hw * o[1] * (kk - 1); break;
-      case NodeKind::Add: f[i] = out_hw * o[1]; break;
-      default: break;
-    }
-  }
+  for (size_t i = 0; i < prog.prims.size(); ++i) f[static_cast<size_t>(prog.prims[i].node)] += pf[i];
   return f;
 }
 

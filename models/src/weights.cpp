@@ -7,7 +7,8 @@ namespace aerolite {
 
 Weights init_weights(const Graph& g, nn::Context& ctx) {
   Weights w;
-  for (const ParamSpec& p : g.params()) {
+  const std::vector<ParamSpec> params = g.params();
+  for (const ParamSpec& p : params) {
     const auto& s = p.shape;
     switch (p.role) {
       case ParamRole::ConvWeight:
@@ -22,7 +23,7 @@ Weights init_weights(const Graph& g, nn::Context& ctx) {
         // The bias's fan-in is its weight's: find the sibling ".weight".
         const std::string wname = p.name.substr(0, p.name.size() - 4) + "weight";
         int64_t fan_in = 1;
-        for (const ParamSpec& q : g.params())
+        for (const ParamSpec& q : params)
           if (q.name == wname) fan_in = nn::shape_numel(q.shape) / q.shape[0];
         const double bound = 1.0 / std::sqrt(static_cast<double>(fan_in));
         w[p.name] = ctx.uniform(s, -bound, bound);
@@ -34,15 +35,14 @@ Weights init_weights(const Graph& g, nn::Context& ctx) {
       case ParamRole::RunningVar: w[p.name] = nn::Tensor::full(s, 1.0); break;
     }
   }
-  // Deformable offsets start at zero: the layer begins as a plain conv (SPEC section 1).
-  for (const Node& n : g.nodes)
-    if (n.kind == NodeKind::DeformBnAct) {
-      w[n.name + ".offset.weight"].zero();
-      w[n.name + ".offset.bias"].zero();
-    }
+  // (drawn above all the same, so the random stream does not depend on which params start at zero)
+  for (const ParamSpec& p : params)
+    if (p.zero_init) w[p.name].zero();
   const int nc = g.config.nc, no = 5 + nc;
   for (int i = 0; i < 3; ++i) {
-    float* b = w["detect." + std::to_string(i) + ".bias"].data<float>();
+    auto it = w.find("detect." + std::to_string(i) + ".bias");
+    if (it == w.end()) continue;  // a graph without the detection heads (tests of single blocks)
+    float* b = it->second.data<float>();
     const double stride = static_cast<double>(kStrides[i]);
     for (int a = 0; a < 3; ++a) {
       b[a * no + 4] += static_cast<float>(std::log(8.0 / std::pow(640.0 / stride, 2)));
