@@ -48,6 +48,7 @@ else()
   add_compile_options(-Wno-unknown-pragmas)  # the kernels' "#pragma omp" lines are then ignored
 endif()
 
+add_subdirectory(cli)    # the command line of every tool (CLI11)
 add_subdirectory(libnn)
 add_subdirectory(models)
 add_subdirectory(infer)

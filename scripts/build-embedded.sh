@@ -24,7 +24,7 @@ case "$kind" in
 esac
 
 # Header-only libraries and static archives only: nothing else is linked.
-PKGS=(build-essential cmake libeigen3-dev nlohmann-json3-dev libstb-dev)
+PKGS=(build-essential cmake libeigen3-dev nlohmann-json3-dev libstb-dev libcli11-dev)
 if [[ "$kind" == aarch64 ]]; then
   PKGS+=(g++-aarch64-linux-gnu  # cross g++ with the aarch64 libc, libstdc++ and libgomp (static archives included)
          qemu-user)             # qemu-aarch64: runs the result here (tests, --help)

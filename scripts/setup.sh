@@ -12,6 +12,7 @@ PKGS=(
   libeigen3-dev          # GEMM kernels
   libomp-dev             # OpenMP runtime headers (GCC's libgomp ships with g++)
   nlohmann-json3-dev     # safetensors headers, configs
+  libcli11-dev           # the command line of every tool (CLI11, header only)
   libstb-dev             # image I/O for the lean inference build
   libopencv-dev          # video / camera I/O and drawing
   python3                # small test and report scripts (standard library only)

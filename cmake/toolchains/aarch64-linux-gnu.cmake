@@ -3,7 +3,7 @@
 # Used by the "embedded-aarch64" preset (CMakePresets.json); docs/EMBEDDED.md.
 #
 # Libraries come only from the aarch64 sysroot (/usr/aarch64-linux-gnu: libc, libstdc++, libgomp).
-# The header-only dependencies (Eigen, nlohmann-json, stb) are architecture independent, so the
+# The header-only dependencies (Eigen, nlohmann-json, CLI11, stb) are architecture independent, so the
 # build machine's copies under /usr/include and /usr/share are used as they are.
 set(CMAKE_SYSTEM_NAME Linux)
 set(CMAKE_SYSTEM_PROCESSOR aarch64)
@@ -23,7 +23,7 @@ set(CMAKE_FIND_ROOT_PATH_MODE_INCLUDE BOTH)    # the cross g++ searches /usr/inc
 
 # Header-only package configs of the build machine (arch independent), found explicitly since
 # package search is confined to the sysroot. Override with -D<Pkg>_DIR=... if they live elsewhere.
-foreach(_pkg_dir IN ITEMS "Eigen3:/usr/share/eigen3/cmake" "nlohmann_json:/usr/share/cmake/nlohmann_json")
+foreach(_pkg_dir IN ITEMS "Eigen3:/usr/share/eigen3/cmake" "nlohmann_json:/usr/share/cmake/nlohmann_json" "CLI11:/usr/share/cmake/CLI11")
   string(REPLACE ":" ";" _pd "${_pkg_dir}")
   list(GET _pd 0 _pkg)
   list(GET _pd 1 _dir)

@@ -18,7 +18,7 @@
 #                          for the full model: about a minute per 640x640 frame; 3 inferences are run)
 #   AEROLITE_TEST_IMGSZ    model input size (default: 128 for the random weights, the weights' own otherwise)
 #   JOBS                   build parallelism (default: nproc)
-# Missing g++-aarch64-linux-gnu / qemu-user / libstb-dev are installed when running as root (or
+# Missing g++-aarch64-linux-gnu / qemu-user / libstb-dev / libcli11-dev are installed when running as root (or
 # with passwordless sudo); otherwise the test is skipped (exit 77).
 set -euo pipefail
 src=$(cd "$1" && pwd)
@@ -37,6 +37,7 @@ missing=()
 command -v aarch64-linux-gnu-g++ >/dev/null || missing+=(g++-aarch64-linux-gnu)
 command -v qemu-aarch64 >/dev/null || missing+=(qemu-user)
 [[ -f /usr/include/stb/stb_image.h ]] || missing+=(libstb-dev)
+[[ -f /usr/include/CLI/CLI.hpp ]] || missing+=(libcli11-dev)
 [[ -x "$PY" ]] || missing+=(python3)
 if ((${#missing[@]})); then
   if command -v apt-get >/dev/null && { [[ $(id -u) -eq 0 ]] || sudo -n true 2>/dev/null; }; then
