@@ -6,7 +6,7 @@ target_include_directories(aerolite_model PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/inc
 target_link_libraries(aerolite_model PUBLIC nn_core PRIVATE nlohmann_json::nlohmann_json)
 
 add_executable(aerolite-info tools/aerolite_info.cpp)
-target_link_libraries(aerolite-info PRIVATE aerolite_model)
+target_link_libraries(aerolite-info PRIVATE aerolite_model aerolite_cli)
 
 if(NOT AEROLITE_INFERENCE_ONLY)
   # The training executor of the same graph (autograd).

@@ -7,6 +7,7 @@
 #include <map>
 #include <string>
 
+#include "aerolite/cli.h"
 #include "aerolite/graph.h"
 #include "aerolite/weights.h"
 #include "nn/context.h"
@@ -15,19 +16,6 @@
 using namespace aerolite;
 
 namespace {
-
-void usage(std::FILE* f) {
-  std::fprintf(f,
-               "usage: aerolite-info --config CFG.json [--imgsz N] [--variants]\n"
-               "  Prints the layer table (module, type, output shape, parameters, GFLOPs), the total\n"
-               "  parameter count and GFLOPs at N x N (default: the config's imgsz).\n"
-               "  --variants  also prints the parameter count of all 16 sca/ca/seg/dcn combinations.\n"
-               "       aerolite-info --config CFG.json --save-init OUT.safetensors [--seed 0] [--imgsz N]\n"
-               "  Writes freshly initialised weights (YOLOv5 init; an untrained model, to try the tools).\n"
-               "       aerolite-info --weights IN.safetensors --save OUT.safetensors [--fp16] [--imgsz N]\n"
-               "  Re-stores weights: float16 storage with --fp16 (half the size; loaded back as float32), and\n"
-               "  --imgsz records the input size aerolite-infer uses by default. Prints the table of the model.\n");
-}
 
 std::string with_commas(int64_t v) {
   std::string s = std::to_string(v);
@@ -42,29 +30,32 @@ int main(int argc, char** argv) {
   int imgsz = 0;
   uint64_t seed = 0;
   bool variants = false, fp16 = false;
-  for (int i = 1; i < argc; ++i) {
-    std::string a = argv[i];
-    if (a == "--config" && i + 1 < argc) cfg_path = argv[++i];
-    else if (a == "--imgsz" && i + 1 < argc) imgsz = std::atoi(argv[++i]);
-    else if (a == "--variants") variants = true;
-    else if (a == "--save-init" && i + 1 < argc) save_init = argv[++i];
-    else if (a == "--seed" && i + 1 < argc) seed = std::stoull(argv[++i]);
-    else if (a == "--weights" && i + 1 < argc) weights_in = argv[++i];
-    else if (a == "--save" && i + 1 < argc) save_out = argv[++i];
-    else if (a == "--fp16") fp16 = true;
-    else if (a == "-h" || a == "--help") {
-      usage(stdout);
-      return 0;
-    } else {
-      std::fprintf(stderr, "aerolite-info: unknown argument '%s'\n", a.c_str());
-      usage(stderr);
-      return 2;
-    }
-  }
-  if (cfg_path.empty() == weights_in.empty() || weights_in.empty() != save_out.empty() || (!save_init.empty() && cfg_path.empty())) {
-    usage(stderr);
-    return 2;
-  }
+  CLI::App app{"Prints the layer table of a model (module, type, output shape, parameters, GFLOPs), the total\n"
+               "parameter count and GFLOPs at N x N; writes freshly initialised weights (--save-init) or\n"
+               "re-stores weights (--weights IN --save OUT).",
+               "aerolite-info"};
+  cli::setup(app,
+             "Examples:\n"
+             "  aerolite-info --config models/aerolite-mdnet.json --variants\n"
+             "  aerolite-info --config CFG.json --save-init OUT.safetensors --seed 0\n"
+             "  aerolite-info --weights IN.safetensors --save OUT.safetensors --fp16 --imgsz 256");
+  auto* o_cfg = app.add_option("--config", cfg_path, "Model config (models/aerolite-mdnet.json)")->type_name("CFG.json");
+  auto* o_weights = app.add_option("--weights", weights_in, "Weights to re-store (with --save); the model config comes from their metadata")
+                        ->type_name("IN.safetensors")->excludes(o_cfg);
+  app.add_option("--imgsz", imgsz,
+                 "Input size of the table (default 0: the config's imgsz); with --save-init/--save also the size "
+                 "recorded in the weights, which aerolite-infer uses by default")
+      ->type_name("N");
+  app.add_flag("--variants", variants, "Also print the parameter count of all 16 sca/ca/seg/dcn combinations");
+  app.add_option("--save-init", save_init, "Write freshly initialised weights (YOLOv5 init; an untrained model, to try the tools)")
+      ->type_name("OUT.safetensors")->needs(o_cfg);
+  app.add_option("--seed", seed, "Seed of --save-init")->type_name("N");
+  auto* o_save = app.add_option("--save", save_out, "Write the --weights again (float16 storage with --fp16)")
+                     ->type_name("OUT.safetensors")->needs(o_weights);
+  o_weights->needs(o_save);
+  app.add_flag("--fp16", fp16, "--save in float16 storage (half the size; loaded back as float32)");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (cfg_path.empty() && weights_in.empty()) return cli::usage_error(app, "give --config CFG.json or --weights IN.safetensors");
   try {
     ModelConfig cfg;
     Weights loaded;
@@ -77,8 +68,7 @@ int main(int argc, char** argv) {
       cfg = ModelConfig::load(cfg_path);
     }
     if (imgsz != 0 && (imgsz < 0 || imgsz % 32 != 0)) {
-      std::fprintf(stderr, "aerolite-info: --imgsz %d is not a positive multiple of 32\n", imgsz);
-      return 2;
+      return cli::usage_error(app, "--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
     }
     if (imgsz != 0 && (!save_init.empty() || !save_out.empty())) cfg.imgsz = imgsz;
     if (!save_init.empty()) {
@@ -95,8 +85,7 @@ int main(int argc, char** argv) {
     }
     if (imgsz == 0) imgsz = cfg.imgsz;
     if (imgsz <= 0 || imgsz % 32 != 0) {
-      std::fprintf(stderr, "aerolite-info: --imgsz %d is not a positive multiple of 32\n", imgsz);
-      return 2;
+      return cli::usage_error(app, "--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
     }
     Graph g = build_graph(cfg);
     auto shapes = g.infer_shapes(1, imgsz, imgsz);

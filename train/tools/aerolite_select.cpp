@@ -12,6 +12,7 @@
 
 #include <opencv2/imgproc.hpp>
 
+#include "aerolite/cli.h"
 #include "aerolite/data/coco.h"
 #include "aerolite/infer_model.h"
 #include "nn/atomic_file.h"
@@ -22,17 +23,6 @@ using namespace aerolite;
 namespace fs = std::filesystem;
 
 namespace {
-void usage(std::FILE* f) {
-  std::fprintf(f,
-               "usage: aerolite-select --labeled A --pool B -k N [options]\n"
-               "  --labeled A      labeled images: a folder, or a COCO annotation file (images from --labeled-images DIR)\n"
-               "  --pool B         unlabeled images: a folder\n"
-               "  -k N             how many to pick\n"
-               "  --space S        pixels (default: 32x32 RGB of the center crop) or features (needs --weights)\n"
-               "  --weights W      model weights for --space features   --imgsz N  model input (default 320)\n"
-               "  --out LIST       also write the picked paths, one per line (default: stdout only)\n");
-}
-
 std::vector<std::string> list_images(const std::string& dir) {
   std::vector<std::string> v;
   if (!fs::is_directory(dir)) throw nn::Error(dir + ": not a folder");
@@ -107,36 +97,24 @@ int main(int argc, char** argv) {
   nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   std::string labeled, labeled_images, pool, space = "pixels", weights, out;
   int k = 0, imgsz = 320;
-  for (int i = 1; i < argc; ++i) {
-    std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) {
-        std::fprintf(stderr, "aerolite-select: %s needs a value\n", a.c_str());
-        std::exit(2);
-      }
-      return argv[++i];
-    };
-    if (a == "--labeled") labeled = next();
-    else if (a == "--labeled-images") labeled_images = next();
-    else if (a == "--pool") pool = next();
-    else if (a == "-k" || a == "--k") k = std::atoi(next().c_str());
-    else if (a == "--space") space = next();
-    else if (a == "--weights") weights = next();
-    else if (a == "--imgsz") imgsz = std::atoi(next().c_str());
-    else if (a == "--out") out = next();
-    else if (a == "-h" || a == "--help") {
-      usage(stdout);
-      return 0;
-    } else {
-      std::fprintf(stderr, "aerolite-select: unknown argument '%s'\n", a.c_str());
-      usage(stderr);
-      return 2;
-    }
-  }
-  if (labeled.empty() || pool.empty() || k <= 0) {
-    usage(stderr);
-    return 2;
-  }
+  CLI::App app{"Active data labelling (paper Algorithm 2): picks the k unlabeled images most different from the\n"
+               "labeled ones, greedily, in pixel or model feature space; prints each pick and its mean distance.\n"
+               "  aerolite-select --labeled A --pool B -k N [options]",
+               "aerolite-select"};
+  cli::setup(app);
+  app.add_option("--labeled", labeled, "Labeled images: a folder, or a COCO annotation file (images from --labeled-images)")
+      ->type_name("A")
+      ->required();
+  app.add_option("--labeled-images", labeled_images, "The image folder of a COCO --labeled")->type_name("DIR");
+  app.add_option("--pool", pool, "Unlabeled images: a folder")->type_name("B")->required();
+  app.add_option("-k,--k", k, "How many to pick")->type_name("N")->required()->check(CLI::PositiveNumber);
+  app.add_option("--space", space, "pixels (32x32 RGB of the center crop) or features (needs --weights)")
+      ->type_name("S")
+      ->check(CLI::IsMember({"pixels", "features"}));
+  app.add_option("--weights", weights, "Model weights for --space features")->type_name("W");
+  app.add_option("--imgsz", imgsz, "Model input for --space features")->type_name("N");
+  app.add_option("--out", out, "Also write the picked paths, one per line (default: stdout only)")->type_name("LIST");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
   try {
     std::vector<std::string> lab;
     if (fs::is_directory(labeled)) {

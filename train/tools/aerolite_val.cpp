@@ -9,6 +9,7 @@
 #include <fstream>
 #include <string>
 
+#include "aerolite/cli.h"
 #include "aerolite/train/plots.h"
 #include "aerolite/train/trainer.h"
 #include "aerolite/train/validator.h"
@@ -18,59 +19,35 @@
 using namespace aerolite;
 namespace fs = std::filesystem;
 
-namespace {
-void usage(std::FILE* f) {
-  std::fprintf(f,
-               "usage: aerolite-val --weights W.safetensors (--data DATA | --coco ANN.json --images DIR) [options]\n"
-               "  --data DATA     dataset folder or JSON (as aerolite-train; its val split is used)\n"
-               "  --coco/--images a COCO annotation file and its image folder\n"
-               "  --imgsz N       input size (default 640)   --batch N (default 8)   --threads T (default 2)\n"
-               "  --crop N        center crop to N, then resize to --imgsz, as the warning system does (e.g.\n"
-               "                  --crop 640 --imgsz 256); default: center crop to --imgsz\n"
-               "  --conf C        confidence threshold (default 0.001)   --iou I  NMS IoU (default 0.6)\n"
-               "  --out DIR       writes metrics.json, predictions.json (COCO results) and plots (default runs/val)\n");
-}
-}  // namespace
-
 int main(int argc, char** argv) {
   nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
   std::string weights, data, coco, images, out = "runs/val";
   int imgsz = 640, crop = 0, batch = 8, threads = 2;
   float conf = 0.001f, iou = 0.6f;
-  for (int i = 1; i < argc; ++i) {
-    std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) {
-        std::fprintf(stderr, "aerolite-val: %s needs a value\n", a.c_str());
-        std::exit(2);
-      }
-      return argv[++i];
-    };
-    if (a == "--weights") weights = next();
-    else if (a == "--data") data = next();
-    else if (a == "--coco") coco = next();
-    else if (a == "--images") images = next();
-    else if (a == "--imgsz") imgsz = std::atoi(next().c_str());
-    else if (a == "--crop") crop = std::atoi(next().c_str());
-    else if (a == "--batch") batch = std::atoi(next().c_str());
-    else if (a == "--threads") threads = std::atoi(next().c_str());
-    else if (a == "--conf") conf = std::stof(next());
-    else if (a == "--iou") iou = std::stof(next());
-    else if (a == "--out") out = next();
-    else if (a == "-h" || a == "--help") {
-      usage(stdout);
-      return 0;
-    } else {
-      std::fprintf(stderr, "aerolite-val: unknown argument '%s'\n", a.c_str());
-      usage(stderr);
-      return 2;
-    }
-  }
-  if (weights.empty() || (data.empty() && (coco.empty() || images.empty()))) {
-    usage(stderr);
-    return 2;
-  }
+  CLI::App app{"The validation metrics of aerolite-train on any COCO dataset: per class P, R, F1, mAP50, mAP50-95,\n"
+               "mask mAP and IoU, written to --out as metrics.json, predictions.json (COCO results) and plots.\n"
+               "  aerolite-val --weights W.safetensors (--data DATA | --coco ANN.json --images DIR) [options]",
+               "aerolite-val"};
+  cli::setup(app);
+  app.add_option("--weights", weights, "Model weights (their metadata holds the model config)")->type_name("W.safetensors")->required();
+  app.add_option("--data", data, "Dataset folder or JSON (as aerolite-train; its val split is used)")->type_name("DATA");
+  auto* o_coco = app.add_option("--coco", coco, "A COCO annotation file (with --images)")->type_name("ANN.json");
+  auto* o_images = app.add_option("--images", images, "The image folder of --coco")->type_name("DIR");
+  o_coco->needs(o_images);
+  o_images->needs(o_coco);
+  app.add_option("--imgsz", imgsz, "Input size (a multiple of 32)")->type_name("N");
+  app.add_option("--crop", crop,
+                 "Center crop to N, then resize to --imgsz, as the warning system does (e.g. --crop 640 --imgsz 256);\n"
+                 "0: center crop to --imgsz")
+      ->type_name("N");
+  app.add_option("--batch", batch, "Batch size")->type_name("N");
+  app.add_option("--threads", threads, "Threads")->type_name("T");
+  app.add_option("--conf", conf, "Confidence threshold")->type_name("C");
+  app.add_option("--iou", iou, "NMS IoU")->type_name("I");
+  app.add_option("--out", out, "Writes metrics.json, predictions.json and plots here")->type_name("DIR");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (data.empty() == coco.empty()) return cli::usage_error(app, "give --data DATA or --coco ANN.json --images DIR");
   try {
     if (imgsz <= 0 || imgsz % 32) throw nn::Error("--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
     if (crop < 0) throw nn::Error("--crop " + std::to_string(crop) + ": must be a positive crop side (or 0: --imgsz)");
