@@ -15,12 +15,12 @@ target_include_directories(aerolite_data SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(aerolite_data PUBLIC nn_core ${OpenCV_LIBS} Threads::Threads PRIVATE nlohmann_json::nlohmann_json)
 
 add_executable(aerolite-data tools/aerolite_data.cpp)
-target_link_libraries(aerolite-data PRIVATE aerolite_data)
+target_link_libraries(aerolite-data PRIVATE aerolite_data aerolite_cli)
 
 # Loader throughput benchmark (synthetic COCO data made on the fly). With the training executor
 # available it also times one training step of the model, for the loader/training ratio.
 add_executable(bench_loader bench/bench_loader.cpp)
-target_link_libraries(bench_loader PRIVATE aerolite_data nlohmann_json::nlohmann_json)
+target_link_libraries(bench_loader PRIVATE aerolite_data aerolite_cli nlohmann_json::nlohmann_json)
 if(TARGET aerolite_model_train)
   target_link_libraries(bench_loader PRIVATE aerolite_model_train)
   target_compile_definitions(bench_loader PRIVATE AEROLITE_BENCH_TRAIN=1

@@ -20,6 +20,7 @@
 #include <opencv2/core/utility.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "aerolite/cli.h"
 #include "aerolite/data/loader.h"
 
 #ifdef AEROLITE_BENCH_TRAIN
@@ -87,30 +88,29 @@ std::string make_dataset(const fs::path& dir, int n) {
   return path;
 }
 
-int arg_int(int argc, char** argv, const char* name, int def) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return std::atoi(argv[i + 1]);
-  return def;
-}
-double arg_double(int argc, char** argv, const char* name, double def) {
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == name) return std::atof(argv[i + 1]);
-  return def;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
-  const int workers = arg_int(argc, argv, "--workers", 2);
-  const int batch = arg_int(argc, argv, "--batch", 16);
-  const int nimg = arg_int(argc, argv, "--images", 64);
-  const int nbatches = arg_int(argc, argv, "--batches", 16);
-  const double mixup = arg_double(argc, argv, "--mixup", 0.0);
-  const int train_steps = arg_int(argc, argv, "--train-steps", 0);
-  // --keep DIR: write the synthetic dataset there and keep it (to look at with aerolite-data).
+  int workers = 2, batch = 16, nimg = 64, nbatches = 16, train_steps = 0, cv_threads = 1, recycle_batches = 1;
+  double mixup = 0.0;
   std::string keep;
-  for (int i = 1; i + 1 < argc; ++i)
-    if (std::string(argv[i]) == "--keep") keep = argv[i + 1];
+  CLI::App app{"Batch loader throughput on a synthetic COCO dataset (JPEG 1280x720, made on the fly) at 640 with\n"
+               "the training augmentations; one JSON line.",
+               "bench_loader"};
+  aerolite::cli::setup(app);
+  app.add_option("--workers", workers, "Loader workers")->type_name("N");
+  app.add_option("--batch", batch, "Batch size")->type_name("B");
+  app.add_option("--images", nimg, "Images in the synthetic dataset")->type_name("N");
+  app.add_option("--batches", nbatches, "Batches timed")->type_name("N");
+  app.add_option("--mixup", mixup, "Mixup probability")->type_name("P");
+  app.add_option("--cv-threads", cv_threads, "OpenCV threads of the loader (< 0: OpenCV's default)")->type_name("N");
+  app.add_option("--recycle", recycle_batches, "Hand batches back to the loader for reuse, as the trainer does")->type_name("0|1");
+  app.add_option("--train-steps", train_steps,
+                 "Also time N forward+backward steps of the model (batch 2 at 640, 2 threads; builds with the training "
+                 "executor) for the loader/training ratio")
+      ->type_name("N");
+  app.add_option("--keep", keep, "Write the synthetic dataset there and keep it (to look at with aerolite-data)")->type_name("DIR");
+  if (auto rc = aerolite::cli::parse(app, argc, argv)) return *rc;
   const fs::path dir = keep.empty() ? fs::temp_directory_path() / ("aerolite_bench_loader_" + std::to_string(::getpid())) : fs::path(keep);
 
   nlohmann::json out = {{"bench", "loader"}, {"imgsz", 640}, {"workers", workers}, {"batch", batch},
@@ -123,7 +123,6 @@ int main(int argc, char** argv) {
     auto pipe = std::make_shared<Pipeline>(ds, cfg);
 
     // The loader's OpenCV thread setting applies to the single-thread figure too (comparable).
-    const int cv_threads = arg_int(argc, argv, "--cv-threads", 1);
     if (cv_threads >= 0) cv::setNumThreads(cv_threads);
     out["opencv_threads"] = cv_threads;
     // One sample on this thread: the per-sample cost.
@@ -147,7 +146,7 @@ int main(int argc, char** argv) {
     int64_t images = 0;
     int got = 0;
     const auto t0 = Clock::now();
-    const bool recycle = arg_int(argc, argv, "--recycle", 1) != 0;  // as the trainer does
+    const bool recycle = recycle_batches != 0;  // as the trainer does
     out["recycle"] = recycle;
     while (got < nbatches) {
       auto b = loader.next();

@@ -23,7 +23,7 @@ add_library(aerolite_synth
   src/util.cpp
 )
 target_include_directories(aerolite_synth PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(aerolite_synth PUBLIC nn_core ${OpenCV_LIBS} nlohmann_json::nlohmann_json Threads::Threads)
+target_link_libraries(aerolite_synth PUBLIC nn_core ${OpenCV_LIBS} nlohmann_json::nlohmann_json Threads::Threads PRIVATE aerolite_cli)
 
 add_executable(aerolite-synth tools/aerolite_synth.cpp)
 target_link_libraries(aerolite-synth PRIVATE aerolite_synth)

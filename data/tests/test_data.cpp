@@ -1321,7 +1321,7 @@ TEST_CASE("aerolite-data stats and show", "[data][tool]") {
   CHECK_THAT(bad.out, Contains("broken.json") && Contains("malformed JSON"));
   Run usage = run(tool + " stats --coco x.json");
   CHECK(usage.status == 2);
-  CHECK_THAT(usage.out, Contains("needs --images") && Contains("usage"));
+  CHECK_THAT(usage.out, Contains("--images is required") && Contains("aerolite-data stats --help"));
   CHECK(run(tool + " frobnicate").status == 2);
   CHECK(run(tool + " show --coco a --images b --out c --n zero").status == 2);
 

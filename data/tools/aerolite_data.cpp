@@ -6,12 +6,14 @@
 #include <filesystem>
 #include <iostream>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "aerolite/cli.h"
 #include "aerolite/data/coco.h"
 #include "aerolite/data/pipeline.h"
 
@@ -19,21 +21,6 @@ using namespace aerolite::data;
 namespace fs = std::filesystem;
 
 namespace {
-
-const char* kUsage =
-    "usage:\n"
-    "  aerolite-data show  --coco ANN.json --images DIR --out DIR [--n N] [--seed S] [--imgsz N] [--no-augment]\n"
-    "                      [--mosaic P] [--mixup P] [--flipud P] [--fliplr P] [--classes a,b,c]\n"
-    "      writes N PNGs (default 8) of pipeline samples with masks and boxes drawn\n"
-    "  aerolite-data stats --coco ANN.json --images DIR [--classes a,b,c] [--decode] [--max-warnings N]\n"
-    "      checks the dataset; prints images, then '<class> <instances> <mask pixels>' per class, then warnings;\n"
-    "      exit status 1 on a fatal error\n"
-    "  --classes: the model's classes in index order (default nest,qrcode,house; aliases with '|')\n";
-
-[[noreturn]] void usage_error(const std::string& msg) {
-  std::cerr << "aerolite-data: " << msg << "\n" << kUsage;
-  std::exit(2);
-}
 
 struct Args {
   std::string cmd, coco, images, out, classes;
@@ -43,59 +30,40 @@ struct Args {
   std::map<std::string, double> hyp;
 };
 
-long parse_int(const std::string& flag, const std::string& v, long lo, long hi) {
-  char* end = nullptr;
-  const long x = std::strtol(v.c_str(), &end, 10);
-  if (v.empty() || *end || x < lo || x > hi)
-    usage_error(flag + " needs an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) + "], got '" + v + "'");
-  return x;
-}
-
-double parse_prob(const std::string& flag, const std::string& v) {
-  char* end = nullptr;
-  const double x = std::strtod(v.c_str(), &end);
-  if (v.empty() || *end || !(x >= 0 && x <= 1)) usage_error(flag + " needs a number in [0, 1], got '" + v + "'");
-  return x;
-}
-
-Args parse(int argc, char** argv) {
-  if (argc < 2) usage_error("missing command");
-  Args a;
-  a.cmd = argv[1];
-  if (a.cmd == "-h" || a.cmd == "--help") {
-    std::cout << kUsage;
-    std::exit(0);
+// The command line; nullopt: run, otherwise the exit status (help, version, usage error).
+std::optional<int> parse(int argc, char** argv, Args& a) {
+  CLI::App app{"Looks at and checks a COCO dataset.", "aerolite-data"};
+  aerolite::cli::setup(app);
+  app.require_subcommand(1);
+  CLI::App* show = app.add_subcommand("show", "Writes N PNGs of pipeline samples with masks and boxes drawn");
+  CLI::App* stats = app.add_subcommand(
+      "stats",
+      "Checks the dataset; prints images, then '<class> <instances> <mask pixels>' per class, then warnings;\n"
+      "exit status 1 on a fatal error");
+  for (CLI::App* sub : {show, stats}) {
+    sub->add_option("--coco", a.coco, "COCO annotation file")->type_name("ANN.json")->required();
+    sub->add_option("--images", a.images, "Its image folder")->type_name("DIR")->required();
+    sub->add_option("--classes", a.classes, "The model's classes in index order (default nest,qrcode,house; aliases with '|')")
+        ->type_name("a,b,c");
   }
-  if (a.cmd != "show" && a.cmd != "stats") usage_error("unknown command '" + a.cmd + "'");
-  for (int i = 2; i < argc; ++i) {
-    const std::string f = argv[i];
-    auto value = [&]() -> std::string {
-      if (i + 1 >= argc) usage_error(f + " needs a value");
-      return argv[++i];
-    };
-    if (f == "--coco") a.coco = value();
-    else if (f == "--images") a.images = value();
-    else if (f == "--out" && a.cmd == "show") a.out = value();
-    else if (f == "--n" && a.cmd == "show") a.n = static_cast<int>(parse_int(f, value(), 1, 100000));
-    else if (f == "--seed" && a.cmd == "show") a.seed = static_cast<uint64_t>(parse_int(f, value(), 0, 0x7fffffffL));
-    else if (f == "--imgsz" && a.cmd == "show") {
-      a.imgsz = static_cast<int>(parse_int(f, value(), 32, 8192));
-      if (a.imgsz % 2) usage_error("--imgsz must be even");
-    } else if (f == "--no-augment" && a.cmd == "show") a.no_augment = true;
-    else if ((f == "--mosaic" || f == "--mixup" || f == "--flipud" || f == "--fliplr") && a.cmd == "show")
-      a.hyp[f.substr(2)] = parse_prob(f, value());
-    else if (f == "--classes") a.classes = value();
-    else if (f == "--decode" && a.cmd == "stats") a.decode = true;
-    else if (f == "--max-warnings" && a.cmd == "stats") a.max_warnings = static_cast<int>(parse_int(f, value(), 0, 100000000));
-    else if (f == "-h" || f == "--help") {
-      std::cout << kUsage;
-      std::exit(0);
-    } else usage_error("unknown option '" + f + "' for " + a.cmd);
-  }
-  if (a.coco.empty()) usage_error(a.cmd + " needs --coco ANN.json");
-  if (a.images.empty()) usage_error(a.cmd + " needs --images DIR");
-  if (a.cmd == "show" && a.out.empty()) usage_error("show needs --out DIR");
-  return a;
+  show->add_option("--out", a.out, "Output folder")->type_name("DIR")->required();
+  show->add_option("--n", a.n, "How many samples")->type_name("N")->check(CLI::Range(1, 100000));
+  show->add_option("--seed", a.seed, "Augmentation seed")->type_name("S")->check(CLI::Range(0L, 0x7fffffffL));
+  show->add_option("--imgsz", a.imgsz, "Sample size (even)")->type_name("N")->check(CLI::Range(32, 8192));
+  show->add_flag("--no-augment", a.no_augment, "The validation pipeline (center crop only)");
+  for (const char* p : {"mosaic", "mixup", "flipud", "fliplr"})
+    show->add_option_function<double>(std::string("--") + p, [&a, p](double v) { a.hyp[p] = v; },
+                                      std::string("Probability of ") + p + " (default: the pipeline's)")
+        ->type_name("P")
+        ->check(CLI::Range(0.0, 1.0));
+  stats->add_flag("--decode", a.decode, "Also decode every image");
+  stats->add_option("--max-warnings", a.max_warnings, "Print at most N warnings")->type_name("N")->check(CLI::Range(0, 100000000));
+  if (auto rc = aerolite::cli::parse(app, argc, argv)) return rc;
+  a.cmd = show->parsed() ? "show" : "stats";
+  if (a.cmd == "show" && a.imgsz % 2) return aerolite::cli::usage_error(app, "--imgsz must be even");
+  if (!a.classes.empty() && ("," + a.classes + ",").find(",,") != std::string::npos)
+    return aerolite::cli::usage_error(app, "--classes has an empty class name");
+  return std::nullopt;
 }
 
 CocoOptions options(const Args& a) {
@@ -105,7 +73,6 @@ CocoOptions options(const Args& a) {
     std::string cur;
     for (char c : a.classes + ",") {
       if (c == ',') {
-        if (cur.empty()) usage_error("--classes has an empty class name");
         o.class_names.push_back(cur);
         cur.clear();
       } else {
@@ -199,7 +166,8 @@ int cmd_show(const Args& a) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  Args a = parse(argc, argv);
+  Args a;
+  if (auto rc = parse(argc, argv, a)) return *rc;
   try {
     return a.cmd == "stats" ? cmd_stats(a) : cmd_show(a);
   } catch (const std::exception& e) {

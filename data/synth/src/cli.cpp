@@ -1,5 +1,7 @@
 #include "aerolite/synth/cli.h"
 
+#include "aerolite/cli.h"
+
 #include "aerolite/synth/landing.h"
 #include "aerolite/synth/preview.h"
 #include "aerolite/synth/still.h"
@@ -10,9 +12,7 @@
 
 #include <unistd.h>
 
-#include <cerrno>
 #include <cstdio>
-#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -22,48 +22,24 @@ namespace aerolite::synth {
 
 namespace {
 
-struct UsageError : std::runtime_error {
-  using std::runtime_error::runtime_error;
+// A value the option's own parser refused (exit status 2); the message starts with the option's name.
+struct UsageError : std::invalid_argument {
+  using std::invalid_argument::invalid_argument;
 };
 
-long parse_long(const std::string& opt, const std::string& v, long lo, long hi) {
-  errno = 0;
-  char* end = nullptr;
-  const long x = std::strtol(v.c_str(), &end, 10);
-  if (v.empty() || *end || errno) throw UsageError(opt + ": expected an integer, got '" + v + "'");
-  if (x < lo || x > hi)
-    throw UsageError(opt + ": " + v + " is out of range [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
-  return x;
-}
-
-double parse_double(const std::string& opt, const std::string& v, double lo, double hi, bool lo_open = false) {
-  errno = 0;
-  char* end = nullptr;
-  const double x = std::strtod(v.c_str(), &end);
-  if (v.empty() || *end || errno || !(x == x)) throw UsageError(opt + ": expected a number, got '" + v + "'");
-  if (x < lo || x > hi || (lo_open && x <= lo)) {
-    char b[160];
-    std::snprintf(b, sizeof b, ": %s is out of range %s%g, %g]", v.c_str(), lo_open ? "(" : "[", lo, hi);
-    throw UsageError(opt + b);
-  }
-  return x;
-}
-
-uint64_t parse_seed(const std::string& opt, const std::string& v) {
-  errno = 0;
-  char* end = nullptr;
-  const unsigned long long x = std::strtoull(v.c_str(), &end, 10);
-  if (v.empty() || *end || errno || v[0] == '-') throw UsageError(opt + ": expected a non-negative integer, got '" + v + "'");
-  return x;
-}
-
 void parse_hfov(const std::string& opt, const std::string& v, double& a, double& b) {
+  auto num = [&](const std::string& t) {
+    double x = 0;
+    if (!CLI::detail::lexical_cast(t, x) || !(x >= 10 && x <= 170))
+      throw UsageError(opt + ": expected degrees in [10, 170] (DEG or MIN:MAX), got '" + v + "'");
+    return x;
+  };
   const auto c = v.find(':');
   if (c == std::string::npos) {
-    a = b = parse_double(opt, v, 10, 170);
+    a = b = num(v);
   } else {
-    a = parse_double(opt, v.substr(0, c), 10, 170);
-    b = parse_double(opt, v.substr(c + 1), 10, 170);
+    a = num(v.substr(0, c));
+    b = num(v.substr(c + 1));
     if (b < a) throw UsageError(opt + ": range '" + v + "' must be MIN:MAX with MIN <= MAX");
   }
 }
@@ -91,43 +67,18 @@ auto parse_look_arg(const std::string& opt, const std::string& v, F parse) {
   }
 }
 
-class Args {
- public:
-  Args(const std::vector<std::string>& a, size_t start) : a_(a), i_(start) {}
-  bool next(std::string& opt) {
-    if (i_ >= a_.size()) return false;
-    opt = a_[i_++];
-    const auto eq = opt.find('=');
-    pending_.clear();
-    has_pending_ = false;
-    if (opt.rfind("--", 0) == 0 && eq != std::string::npos) {
-      pending_ = opt.substr(eq + 1);
-      has_pending_ = true;
-      opt = opt.substr(0, eq);
-    }
-    if (opt.rfind("--", 0) != 0) throw UsageError("unexpected argument '" + opt + "'");
-    return true;
-  }
-  std::string value(const std::string& opt) {
-    if (has_pending_) {
-      has_pending_ = false;
-      return pending_;
-    }
-    if (i_ >= a_.size()) throw UsageError(opt + ": missing value");
-    return a_[i_++];
-  }
-  void no_value(const std::string& opt) const {
-    if (has_pending_) throw UsageError(opt + ": takes no value");
-  }
+// The frame size options of a mode: --width W --height H, or --imgsz S for both.
+void add_size(CLI::App* app, int& w, int& h, const std::string& what) {
+  auto* ow = app->add_option("--width", w, what + " width")->type_name("W")->check(CLI::Range(64, 8192));
+  auto* oh = app->add_option("--height", h, what + " height")->type_name("H")->check(CLI::Range(64, 8192));
+  app->add_option_function<int>("--imgsz", [&w, &h](int s) { w = h = s; }, "Sets --width and --height to S")
+      ->type_name("S")
+      ->check(CLI::Range(64, 8192))
+      ->excludes(ow)
+      ->excludes(oh);
+}
 
- private:
-  const std::vector<std::string>& a_;
-  size_t i_;
-  std::string pending_;
-  bool has_pending_ = false;
-};
-
-// Options shared by the modes; returns true when `opt` was one of them.
+// Options shared by the run modes (still, landing).
 struct Common {
   std::string out;
   uint64_t seed = 1;
@@ -141,51 +92,53 @@ struct Common {
   int rain = -1, fog = -1;
 };
 
-bool parse_common(Args& args, const std::string& opt, Common& c) {
-  if (opt == "--out") c.out = args.value(opt);
-  else if (opt == "--seed") c.seed = parse_seed(opt, args.value(opt));
-  else if (opt == "--workers") c.workers = static_cast<int>(parse_long(opt, args.value(opt), 1, 256));
-  else if (opt == "--width") c.width = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-  else if (opt == "--height") c.height = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-  else if (opt == "--imgsz") c.width = c.height = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-  else if (opt == "--hfov") parse_hfov(opt, args.value(opt), c.hfov_min, c.hfov_max);
-  else if (opt == "--qr-min-px") c.qr_min_px = parse_double(opt, args.value(opt), 0, 1000);
-  else if (opt == "--lighting") c.lighting = parse_lighting_opt(opt, args.value(opt));
-  else if (opt == "--rain") c.rain = parse_switch(opt, args.value(opt));
-  else if (opt == "--fog") c.fog = parse_switch(opt, args.value(opt));
-  else if (opt == "--families") c.families = parse_look_arg(opt, args.value(opt), parse_families);
-  else if (opt == "--quiet") { args.no_value(opt); c.quiet = true; }
-  else return false;
-  return true;
+void add_common(CLI::App* app, Common& c) {
+  app->add_option("--out", c.out, "Output directory")->type_name("DIR")->required();
+  app->add_option("--seed", c.seed, "Random seed; same seed + options = same output")->type_name("N")->check(CLI::NonNegativeNumber);
+  app->add_option("--workers", c.workers, "Parallel workers; the output does not depend on it")
+      ->type_name("N")
+      ->check(CLI::Range(1, 256));
+  add_size(app, c.width, c.height, "Frame");
+  cli::add_parsed(
+      *app, "--hfov", [&c](const std::string& o, const std::string& v) { parse_hfov(o, v, c.hfov_min, c.hfov_max); },
+      "Horizontal field of view, fixed or drawn per image/video (default 65:85; still with the\n"
+      "geometry family: 55:95)")
+      ->type_name("DEG|MIN:MAX");
+  app->add_option("--qr-min-px", c.qr_min_px, "Label a QR code when its shortest projected side is >= X px")
+      ->type_name("X")
+      ->check(CLI::Range(0.0, 1000.0));
+  cli::add_parsed(
+      *app, "--families", [&c](const std::string& o, const std::string& v) { c.families = parse_families(o, v); },
+      "Randomized appearance families (default all): all, none, or a comma list of nest marker house\n"
+      "ground camera geometry; -NAME,... = all but these")
+      ->type_name("LIST");
+  cli::add_parsed(
+      *app, "--lighting", [&c](const std::string& o, const std::string& v) { c.lighting = parse_lighting_opt(o, v); },
+      "Force day | overcast | low | night (default: random mix)")
+      ->type_name("L");
+  cli::add_parsed(
+      *app, "--rain", [&c](const std::string& o, const std::string& v) { c.rain = parse_switch(o, v); },
+      "Force rain off/on (default random, 14%)")
+      ->type_name("0|1|random");
+  cli::add_parsed(
+      *app, "--fog", [&c](const std::string& o, const std::string& v) { c.fog = parse_switch(o, v); },
+      "Force fog off/on (default random, 12%)")
+      ->type_name("0|1|random");
+  app->add_flag("--quiet", c.quiet, "No progress lines on stderr");
 }
 
-// The options every run mode has (still, landing); --out is required.
+// The options every run mode has (still, landing).
 template <class Options>
-void set_run_options(const Common& c, const char* mode, Options& o) {
-  if (c.out.empty()) throw UsageError(std::string(mode) + ": --out DIR is required");
+void set_run_options(const Common& c, Options& o) {
   o.out = c.out;
   o.seed = c.seed;
   o.workers = c.workers;
   o.quiet = c.quiet;
 }
 
-// still mode: options, then the dataset.
-int cmd_still(Args& args) {
-  std::string opt;
-  Common c;
-  StillOptions o;
-  int blur = -1;
-  while (args.next(opt)) {
-    if (parse_common(args, opt, c)) continue;
-    if (opt == "--train") o.train = static_cast<int>(parse_long(opt, args.value(opt), 0, 10000000));
-    else if (opt == "--val") o.val = static_cast<int>(parse_long(opt, args.value(opt), 0, 10000000));
-    else if (opt == "--blur") blur = parse_switch(opt, args.value(opt));
-    else if (opt == "--holdout") o.holdout.push_back(parse_look_arg(opt, args.value(opt), parse_look_filter));
-    else if (opt == "--exclude") o.exclude.push_back(parse_look_arg(opt, args.value(opt), parse_look_filter));
-    else if (opt == "--help") { std::cout << cli_usage(); return 0; }
-    else throw UsageError("still: unknown option '" + opt + "'");
-  }
-  set_run_options(c, "still", o);
+// still mode: the dataset.
+int run_still_mode(const Common& c, StillOptions& o, int blur) {
+  set_run_options(c, o);
   o.cfg.width = c.width;
   o.cfg.height = c.height;
   o.cfg.hfov_min = c.hfov_min;
@@ -205,26 +158,9 @@ int cmd_still(Args& args) {
   return 0;
 }
 
-// landing mode: options, then the videos.
-int cmd_landing(Args& args) {
-  std::string opt;
-  Common c;
-  LandingOptions o;
-  while (args.next(opt)) {
-    if (parse_common(args, opt, c)) continue;
-    if (opt == "--videos") o.videos = static_cast<int>(parse_long(opt, args.value(opt), 0, 100000));
-    else if (opt == "--fps") o.fps = parse_double(opt, args.value(opt), 1, 120);
-    else if (opt == "--delta") o.delta = parse_double(opt, args.value(opt), 0, 100, true);
-    else if (opt == "--deviate-share") o.deviate_share = parse_double(opt, args.value(opt), 0, 1);
-    else if (opt == "--frames") { args.no_value(opt); o.frames = true; }
-    else if (opt == "--max-frames") o.max_frames = static_cast<int>(parse_long(opt, args.value(opt), 1, 100000000));
-    else if (opt == "--codec") {
-      o.codec = args.value(opt);
-      if (o.codec.size() != 4) throw UsageError("--codec: expected a four-character code such as mp4v or MJPG, got '" + o.codec + "'");
-    } else if (opt == "--help") { std::cout << cli_usage(); return 0; }
-    else throw UsageError("landing: unknown option '" + opt + "'");
-  }
-  set_run_options(c, "landing", o);
+// landing mode: the videos.
+int run_landing_mode(const Common& c, LandingOptions& o) {
+  set_run_options(c, o);
   o.width = c.width;
   o.height = c.height;
   if (c.hfov_min >= 0) {
@@ -240,40 +176,8 @@ int cmd_landing(Args& args) {
   return 0;
 }
 
-// the documentation pictures.
-int cmd_preview(Args& args) {
-  std::string opt;
-  Common c;
-  int size = 320;
-  std::string only;
-  uint64_t off = 0;
-  while (args.next(opt)) {
-    if (opt == "--out") c.out = args.value(opt);
-    else if (opt == "--size") size = static_cast<int>(parse_long(opt, args.value(opt), 32, 8192));
-    else if (opt == "--only") only = args.value(opt);
-    else if (opt == "--seed") off = parse_seed(opt, args.value(opt));
-    else throw UsageError("preview: unknown option '" + opt + "'");
-  }
-  if (c.out.empty()) throw UsageError("preview: --out DIR is required");
-  try {
-    return run_preview(c.out, size, off, only);
-  } catch (const std::invalid_argument& e) {
-    throw UsageError(e.what());
-  }
-}
-
 // generation speed (landing videos) as one JSON line.
-int cmd_bench(Args& args) {
-  std::string opt;
-  int w = 640, h = 640, workers = 2, frames = 300;
-  while (args.next(opt)) {
-    if (opt == "--width") w = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-    else if (opt == "--height") h = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-    else if (opt == "--imgsz") w = h = static_cast<int>(parse_long(opt, args.value(opt), 64, 8192));
-    else if (opt == "--workers") workers = static_cast<int>(parse_long(opt, args.value(opt), 1, 256));
-    else if (opt == "--frames") frames = static_cast<int>(parse_long(opt, args.value(opt), 1, 1000000));
-    else throw UsageError("bench: unknown option '" + opt + "'");
-  }
+int run_bench_mode(int w, int h, int workers, int frames) {
   const auto tmp = std::filesystem::temp_directory_path() / ("aerolite-synth-bench-" + std::to_string(::getpid()));
   const auto j = run_benchmark(w, h, workers, frames, tmp.string());
   std::error_code ec;
@@ -284,84 +188,113 @@ int cmd_bench(Args& args) {
 
 }  // namespace
 
-std::string cli_usage() {
-  return R"(aerolite-synth: UAV landing simulator (pinhole camera over a textured 3D scene)
-
-usage:
-  aerolite-synth still   --out DIR [--train N] [--val N] [--holdout K=V] [--exclude K=V] [common options]
-  aerolite-synth landing --out DIR [--videos N] [--fps F] [--delta D] [--deviate-share P]
-                         [--frames] [--max-frames N] [--codec FOURCC] [common options]
-  aerolite-synth preview --out DIR [--size PX] [--only NAME]
-  aerolite-synth bench   [--width W --height H | --imgsz S] [--workers N] [--frames N]
-  aerolite-synth --benchmark   (same as "bench" with defaults: 640x640, 2 workers)
-
-still mode writes OUT/images/{train,val}/NNNNNN.jpg and OUT/annotations/instances_{train,val}.json
-(COCO, categories 1 Nest, 2 QRcode, 3 House); defaults 7506 train / 1636 val images, class
-balance as UAVLandData.
-landing mode writes OUT/landing_NNN.mp4 + OUT/landing_NNN.json (per-frame ground truth) and
-OUT/landings.json.
-
-common options:
-  --out DIR            output directory (required for still/landing/preview)
-  --seed N             random seed (default 1); same seed + options = same output
-  --workers N          parallel workers (default 2); output does not depend on it
-  --width W --height H frame size (default 1280x720); --imgsz S sets both to S
-  --hfov DEG|MIN:MAX   horizontal field of view, fixed or drawn per image/video (default 65:85;
-                       still with the geometry family: 55:95)
-  --qr-min-px X        label a QR code when its shortest projected side is >= X px (default 8)
-  --families LIST      randomized appearance families (default all): all, none, or a comma list of
-                       nest marker house ground camera geometry; -NAME,... = all but these
-  --lighting L         force day | overcast | low | night (default: random mix)
-  --rain 0|1|random    force rain off/on (default random, 14%)
-  --fog 0|1|random     force fog off/on (default random, 12%)
-  --quiet              no progress lines on stderr
-still options:
-  --train N --val N    split sizes (default 7506 / 1636)
-  --blur 0|1|random    force motion blur (default random, 15%)
-  --holdout KEY=V[+V]  held-out family value: never in train, the only value in val (repeatable);
-                       keys and values: nest=box|open|pad|hangar, color=white|grey|yellow|black,
-                       marker=qr|aruco|apriltag, roof=flat|gable|hip|pitched,
-                       ground=mixed|grass|dirt|gravel|asphalt|paving|snow|water
-  --exclude KEY=V[+V]  value in neither split (an in-family val set for a holdout run)
-landing options:
-  --videos N           number of landing videos (default 20)
-  --fps F              frame rate (default 20; 10-30 recommended)
-  --delta D            deviating iff offset / nest length > D (default 0.5)
-  --deviate-share P    share of deviating landings (default 0.5)
-  --frames             also write PNG frames to OUT/landing_NNN_frames/
-  --max-frames N       truncate each video to N frames (debugging)
-  --codec FOURCC       video codec (default mp4v; MJPG writes .avi)
-preview options:
-  --size PX            width of the written PNGs (default 320)
-  --only NAME          one picture: day overcast lowlight night rain fog motion_blur high_altitude
-                       touchdown distractors labels family_nest family_marker family_house
-                       family_ground family_camera family_geometry
-bench options:
-  --frames N           frames per worker (default 300)
-)";
-}
-
 int cli_main(const std::vector<std::string>& argv) {
+  CLI::App app{"UAV landing simulator (pinhole camera over a textured 3D scene).\n"
+               "  aerolite-synth still   --out DIR [options]    a COCO dataset of still images\n"
+               "  aerolite-synth landing --out DIR [options]    landing videos with per-frame ground truth\n"
+               "  aerolite-synth preview --out DIR [options]    the documentation pictures\n"
+               "  aerolite-synth bench [options]                generation speed (--benchmark: with the defaults)\n"
+               "The options of a mode: aerolite-synth MODE --help (all modes: --help-all).",
+               "aerolite-synth"};
+  cli::setup(app,
+             "still writes OUT/images/{train,val}/NNNNNN.jpg and OUT/annotations/instances_{train,val}.json (COCO,\n"
+             "categories 1 Nest, 2 QRcode, 3 House); defaults 7506 train / 1636 val images, class balance as\n"
+             "UAVLandData. landing writes OUT/landing_NNN.mp4 + OUT/landing_NNN.json (per-frame ground truth) and\n"
+             "OUT/landings.json. --options FILE takes a mode's options from a TOML/INI file, in a section named\n"
+             "after the mode ([still] train = 8000); docs/SYNTH.md.");
+  cli::add_options_file(app);
+  app.fallthrough();  // --options may also come after the mode
+  app.require_subcommand(0, 1);
+  bool benchmark = false;
+  app.add_flag("--benchmark", benchmark, "Same as \"bench\" with the defaults (640x640, 2 workers, 300 frames)");
+
+  CLI::App* still = app.add_subcommand("still", "A COCO dataset of still images");
+  Common sc;
+  StillOptions so;
+  int blur = -1;
+  add_common(still, sc);
+  still->add_option("--train", so.train, "Train split size")->type_name("N")->check(CLI::Range(0, 10000000));
+  still->add_option("--val", so.val, "Val split size")->type_name("N")->check(CLI::Range(0, 10000000));
+  cli::add_parsed(
+      *still, "--blur", [&blur](const std::string& o, const std::string& v) { blur = parse_switch(o, v); },
+      "Force motion blur (default random, 15%)")
+      ->type_name("0|1|random");
+  std::vector<std::string> holdout, exclude;
+  still->add_option("--holdout", holdout,
+                    "Held-out family value: never in train, the only value in val (repeatable); keys and values:\n"
+                    "nest=box|open|pad|hangar, color=white|grey|yellow|black, marker=qr|aruco|apriltag,\n"
+                    "roof=flat|gable|hip|pitched, ground=mixed|grass|dirt|gravel|asphalt|paving|snow|water")
+      ->type_name("KEY=V[+V]")
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll)
+      ->expected(1);
+  still->add_option("--exclude", exclude, "Value in neither split (an in-family val set for a holdout run; repeatable)")
+      ->type_name("KEY=V[+V]")
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll)
+      ->expected(1);
+
+  CLI::App* landing = app.add_subcommand("landing", "Landing videos with per-frame ground truth");
+  Common lc;
+  LandingOptions lo;
+  add_common(landing, lc);
+  landing->add_option("--videos", lo.videos, "Number of landing videos")->type_name("N")->check(CLI::Range(0, 100000));
+  landing->add_option("--fps", lo.fps, "Frame rate (10-30 recommended)")->type_name("F")->check(CLI::Range(1.0, 120.0));
+  landing->add_option("--delta", lo.delta, "Deviating iff offset / nest length > D")
+      ->type_name("D")
+      ->check(CLI::Validator(
+          [](std::string& v) {
+            double x = 0;
+            return CLI::detail::lexical_cast(v, x) && x > 0 && x <= 100 ? std::string() : "expected a number in (0, 100], got '" + v + "'";
+          },
+          "(0, 100]"));
+  landing->add_option("--deviate-share", lo.deviate_share, "Share of deviating landings")->type_name("P")->check(CLI::Range(0.0, 1.0));
+  landing->add_flag("--frames", lo.frames, "Also write PNG frames to OUT/landing_NNN_frames/");
+  landing->add_option("--max-frames", lo.max_frames, "Truncate each video to N frames (debugging)")
+      ->type_name("N")
+      ->check(CLI::Range(1, 100000000));
+  landing->add_option("--codec", lo.codec, "Video codec (MJPG writes .avi)")
+      ->type_name("FOURCC")
+      ->check(CLI::Validator(
+          [](std::string& v) { return v.size() == 4 ? std::string() : "expected a four-character code such as mp4v or MJPG, got '" + v + "'"; },
+          "FOURCC"));
+
+  CLI::App* preview = app.add_subcommand("preview", "The documentation pictures");
+  std::string preview_out, only;
+  int size = 320;
+  uint64_t preview_seed = 0;
+  preview->add_option("--out", preview_out, "Output directory")->type_name("DIR")->required();
+  preview->add_option("--size", size, "Width of the written PNGs")->type_name("PX")->check(CLI::Range(32, 8192));
+  preview->add_option("--only", only,
+                      "One picture: day overcast lowlight night rain fog motion_blur high_altitude touchdown\n"
+                      "distractors labels family_nest family_marker family_house family_ground family_camera\n"
+                      "family_geometry")
+      ->type_name("NAME");
+  preview->add_option("--seed", preview_seed, "Seed offset")->type_name("N")->check(CLI::NonNegativeNumber);
+
+  CLI::App* bench = app.add_subcommand("bench", "Generation speed of landing videos as one JSON line");
+  int bw = 640, bh = 640, bworkers = 2, bframes = 300;
+  add_size(bench, bw, bh, "Frame");
+  bench->add_option("--workers", bworkers, "Parallel workers")->type_name("N")->check(CLI::Range(1, 256));
+  bench->add_option("--frames", bframes, "Frames per worker")->type_name("N")->check(CLI::Range(1, 1000000));
+
   try {
-    if (argv.size() < 2 || argv[1] == "--help" || argv[1] == "-h" || argv[1] == "help") {
-      std::cout << cli_usage();
-      return argv.size() < 2 ? 2 : 0;
+    if (auto rc = cli::parse(app, std::vector<std::string>(argv.begin() + (argv.empty() ? 0 : 1), argv.end()))) return *rc;
+    if (still->parsed()) {
+      for (const std::string& v : holdout) so.holdout.push_back(parse_look_arg("--holdout", v, parse_look_filter));
+      for (const std::string& v : exclude) so.exclude.push_back(parse_look_arg("--exclude", v, parse_look_filter));
+      return run_still_mode(sc, so, blur);
     }
-    std::string cmd = argv[1];
-    if (cmd == "--benchmark") {
-      cmd = "bench";
-    } else if (cmd.rfind("--", 0) == 0) {
-      throw UsageError("expected a mode (still, landing, preview, bench) before '" + cmd + "'");
+    if (landing->parsed()) return run_landing_mode(lc, lo);
+    if (preview->parsed()) {
+      try {
+        return run_preview(preview_out, size, preview_seed, only);
+      } catch (const std::invalid_argument& e) {
+        throw UsageError(e.what());
+      }
     }
-    Args args(argv, 2);
-    if (cmd == "still") return cmd_still(args);
-    if (cmd == "landing") return cmd_landing(args);
-    if (cmd == "preview") return cmd_preview(args);
-    if (cmd == "bench") return cmd_bench(args);
-    throw UsageError("unknown mode '" + cmd + "' (expected still, landing, preview or bench)");
+    if (bench->parsed() || benchmark) return run_bench_mode(bw, bh, bworkers, bframes);
+    return cli::usage_error(app, "expected a mode: still, landing, preview or bench");
   } catch (const UsageError& e) {
-    std::cerr << "aerolite-synth: " << e.what() << "\n(see aerolite-synth --help)\n";
-    return 2;
+    return cli::usage_error(app, e.what());
   } catch (const std::exception& e) {
     std::cerr << "aerolite-synth: error: " << e.what() << "\n";
     return 1;

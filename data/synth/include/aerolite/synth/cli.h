@@ -6,9 +6,8 @@
 
 namespace aerolite::synth {
 
-// Runs the CLI; returns the process exit code (0 ok, 1 runtime error, 2 usage error).
+// Runs the CLI (args[0]: the program name); returns the process exit code (0 ok, 1 runtime error,
+// 2 usage error). The options: `aerolite-synth --help-all`, docs/SYNTH.md.
 int cli_main(const std::vector<std::string>& args);
-
-std::string cli_usage();
 
 }  // namespace aerolite::synth
