@@ -8,7 +8,7 @@ target_include_directories(aerolite_infer PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/inc
 target_link_libraries(aerolite_infer PUBLIC aerolite_model nn_core)
 
 add_executable(aerolite-infer tools/aerolite_infer.cpp)
-target_link_libraries(aerolite-infer PRIVATE aerolite_infer nlohmann_json::nlohmann_json)
+target_link_libraries(aerolite-infer PRIVATE aerolite_infer aerolite_cli nlohmann_json::nlohmann_json)
 # Without OpenCV, --source reads images with stb_image (header only, Debian libstb-dev; the
 # implementation is compiled into aerolite_infer.cpp). Unused by the OpenCV build.
 find_path(AEROLITE_STB_INCLUDE_DIR stb_image.h PATH_SUFFIXES stb)
@@ -40,7 +40,7 @@ if(OpenCV_FOUND)
   find_package(Threads REQUIRED)
   target_link_libraries(aerolite_stream PUBLIC Threads::Threads)
   add_executable(aerolite-warn-eval tools/aerolite_warn_eval.cpp)
-  target_link_libraries(aerolite-warn-eval PRIVATE aerolite_stream nlohmann_json::nlohmann_json)
+  target_link_libraries(aerolite-warn-eval PRIVATE aerolite_stream aerolite_cli nlohmann_json::nlohmann_json)
 endif()
 
 # Landing deviation decision, alert confirmation and warning metrics (SPEC section 4; docs/WARNING.md).

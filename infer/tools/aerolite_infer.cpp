@@ -4,7 +4,7 @@
 //   aerolite-infer --weights W.safetensors --source IMAGE|FOLDER|VIDEO|CAMERA_INDEX|URL
 //                  [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--crop 640] [--imgsz N] [--delta D]
 //                  [--confirm N] [--conf C] [--iou I] [--rule memory|paper] [--realtime] [--webhook URL] ...
-//                  (the landing deviation warning on every frame; see usage()). The minimal build
+//                  (the landing deviation warning on every frame; see --help). The minimal build
 //                  (no OpenCV, e.g. the embedded preset; docs/EMBEDDED.md) takes images and folders
 //                  of images only, decoded with stb_image, with the same crop, model, decision and JSON.
 // Reads the tensor named "input" (B,3,H,W) and writes the raw head outputs "det.0", "det.1",
@@ -25,6 +25,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "aerolite/cli.h"
 #include "aerolite/frame_core.h"
 #include "aerolite/infer_model.h"
 #include "aerolite/source_kind.h"
@@ -62,42 +63,35 @@
 using namespace aerolite;
 
 namespace {
-void usage(std::FILE* f) {
-  std::fprintf(f,
-               "usage: aerolite-infer --weights W.safetensors --input-tensor X.safetensors --dump-raw OUT.safetensors\n"
-               "                      [--config CFG.json] [--threads T] [--no-fuse-bn]\n"
-               "  Runs the model on the tensor \"input\" (B,3,H,W; H, W multiples of 32) and writes the raw\n"
-               "  outputs det.0, det.1, det.2 and seg (when the model has a segmentation head).\n"
-               "       aerolite-infer --weights W.safetensors --source IMAGE|FOLDER|VIDEO|CAMERA_INDEX|URL\n"
-               "                      [--json-lines OUT.jsonl|-] [--save-video OUT.mp4] [--crop 640] [--imgsz N]\n"
-               "                      [--delta 0.5] [--confirm 3] [--conf 0.25] [--iou 0.45] [--threads T]\n"
-               "                      [--rule memory|paper] [--coast 0.5] [--landing-reset-after 30]\n"
-               "                      [--realtime] [--stall-timeout 5] [--give-up 60]\n"
-               "                      [--webhook URL] [--mqtt mqtt://[user:pass@]host[:port]/topic]\n"
-               "                      [--alert-spool aerolite-undelivered-alerts.jsonl] [--alert-drain 5]\n"
-               "  Center-crops every frame (--crop, the paper's 640; resized to the model's --imgsz when it\n"
-               "  differs; default: the size the weights were trained at), detects and segments nest / QR code / houses, decides whether the landing deviates\n"
-               "  (paper Algorithm 1) and writes one JSON line per frame (default: stdout). --rule memory (the\n"
-               "  default) remembers the landing: once the nest or its QR code was seen, a frame without it is\n"
-               "  coasted on the target's track for up to --coast s, then the target is lost (a deviation); the\n"
-               "  memory is forgotten after --landing-reset-after s without the target (0 = never) and at the\n"
-               "  start of every source. --rule paper: Algorithm 1 frame by frame. Cameras and streams\n"
-               "  (and video files with --realtime) run in real time: the newest frame is processed, stale ones\n"
-               "  are dropped and counted; a stalled stream is reopened until --give-up seconds pass without a\n"
-               "  frame. Alerts go to stderr, to stdout as JSON (when frames go to a file), and to the webhook\n"
-               "  and MQTT broker without blocking inference; each is journaled to --alert-spool until delivered.\n"
-               "  SIGINT/SIGTERM stop cleanly (the video is finalised, pending alerts are flushed).\n");
+const char* const kAbout =
+    "The landing deviation warning on every frame of a source, or the raw model outputs of a tensor.\n"
+    "  aerolite-infer --weights W.safetensors --source IMAGE|FOLDER|VIDEO|CAMERA_INDEX|URL [options]\n"
+    "  aerolite-infer --weights W.safetensors --input-tensor X.safetensors --dump-raw OUT.safetensors";
+const char* const kFooter =
+    "--source: center-crops every frame (--crop, the paper's 640; resized to the model's --imgsz when it differs),\n"
+    "detects and segments nest / QR code / houses, decides whether the landing deviates (paper Algorithm 1) and\n"
+    "writes one JSON line per frame. --rule memory (the default) remembers the landing: once the nest or its QR\n"
+    "code was seen, a frame without it is coasted on the target's track for up to --coast s, then the target is\n"
+    "lost (a deviation); the memory is forgotten after --landing-reset-after s without the target (0 = never)\n"
+    "and at the start of every source. --rule paper: Algorithm 1 frame by frame. Cameras and streams (and video\n"
+    "files with --realtime) run in real time: the newest frame is processed, stale ones are dropped and counted;\n"
+    "a stalled stream is reopened until --give-up seconds pass without a frame. Alerts go to stderr, to stdout as\n"
+    "JSON (when frames go to a file), and to the webhook and MQTT broker without blocking inference; each is\n"
+    "journaled to --alert-spool until delivered. SIGINT/SIGTERM stop cleanly (the video is finalised, pending\n"
+    "alerts are flushed).\n"
+    "--input-tensor: runs the model on the tensor \"input\" (B,3,H,W; H, W multiples of 32) and writes the raw\n"
+    "outputs det.0, det.1, det.2 and seg (when the model has a segmentation head)."
 #ifndef AEROLITE_WITH_OPENCV
 #ifdef AEROLITE_WITH_STB
-  std::fprintf(f,
-               "  This is the minimal build (no OpenCV): --source takes an image (.jpg .jpeg .png .bmp, decoded\n"
-               "  with stb_image) or a folder of them; videos, cameras, streams, --save-video and --webhook/--mqtt\n"
-               "  need the OpenCV build.\n");
+    "\nThis is the minimal build (no OpenCV): --source takes an image (.jpg .jpeg .png .bmp, decoded with\n"
+    "stb_image) or a folder of them; videos, cameras, streams, --save-video and --webhook/--mqtt need the\n"
+    "OpenCV build."
 #else
-  std::fprintf(f, "  This is the minimal build without an image decoder: tensor mode only (no --source).\n");
+    "\nThis is the minimal build without an image decoder: tensor mode only (no --source)."
 #endif
 #endif
-}
+    ;
+
 #if defined(AEROLITE_WITH_OPENCV) || defined(AEROLITE_WITH_STB)
 std::atomic<bool> g_stop{false};  // set by SIGINT/SIGTERM; the only state a signal handler may touch
 extern "C" void on_signal(int) { g_stop = true; }
@@ -357,61 +351,51 @@ int main(int argc, char** argv) {
   nn::keep_freed_memory_for_reuse();
   std::string weights, input, dump, config;
   SourceArgs sa;
-  int threads = 2;
-  bool fuse = true;
-  for (int i = 1; i < argc; ++i) {
-    std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) {
-        std::fprintf(stderr, "aerolite-infer: %s needs a value\n", a.c_str());
-        std::exit(2);
-      }
-      return argv[++i];
-    };
-    if (a == "--weights") weights = next();
-    else if (a == "--input-tensor") input = next();
-    else if (a == "--dump-raw") dump = next();
-    else if (a == "--config") config = next();
-    else if (a == "--threads") threads = sa.threads = std::atoi(next().c_str());
-    else if (a == "--no-fuse-bn") fuse = false;
-    else if (a == "--source") sa.source = next();
-    else if (a == "--json-lines") sa.json_out = next();
-    else if (a == "--save-video") sa.video_out = next();
-    else if (a == "--imgsz") sa.imgsz = std::atoi(next().c_str());
-    else if (a == "--crop") sa.crop = std::atoi(next().c_str());
-    else if (a == "--delta") sa.delta = std::stod(next());
-    else if (a == "--confirm") sa.confirm = std::atoi(next().c_str());
-    else if (a == "--conf") sa.conf = std::stod(next());
-    else if (a == "--iou") sa.iou = std::stod(next());
-    else if (a == "--rule") {
-      try {
-        sa.rule = parse_warning_rule(next());
-      } catch (const std::invalid_argument& e) {
-        std::fprintf(stderr, "aerolite-infer: %s\n", e.what());
-        return 2;
-      }
-    } else if (a == "--coast") sa.coast_s = std::stod(next());
-    else if (a == "--landing-reset-after") sa.landing_reset_after_s = std::stod(next());
-    else if (a == "--realtime") sa.realtime = true;
-    else if (a == "--stall-timeout") sa.stall_timeout_s = std::stod(next());
-    else if (a == "--give-up") sa.give_up_s = std::stod(next());
-    else if (a == "--webhook") sa.webhook = next();
-    else if (a == "--mqtt") sa.mqtt = next();
-    else if (a == "--alert-spool") sa.spool = next();
-    else if (a == "--alert-drain") sa.alert_drain_s = std::stod(next());
-    else if (a == "-h" || a == "--help") {
-      usage(stdout);
-      return 0;
-    } else {
-      std::fprintf(stderr, "aerolite-infer: unknown argument '%s'\n", a.c_str());
-      usage(stderr);
-      return 2;
-    }
-  }
-  if (weights.empty() || (sa.source.empty() && (input.empty() || dump.empty()))) {
-    usage(stderr);
-    return 2;
-  }
+  bool no_fuse = false;
+  CLI::App app{kAbout, "aerolite-infer"};
+  cli::setup(app, kFooter);
+  cli::add_options_file(app);
+  app.add_option("--weights", weights, "Model weights")->type_name("W.safetensors")->required();
+  app.add_option("--config", config, "Model config (default: the one in the weights' metadata)")->type_name("CFG.json");
+  app.add_option("--threads", sa.threads, "Threads")->type_name("T");
+  app.add_flag("--no-fuse-bn", no_fuse, "Without the load-time layer fusions (BN folding, weight packing)");
+  auto* o_input = app.add_option("--input-tensor", input, "Tensor mode: the safetensors file with \"input\" (B,3,H,W)")
+                      ->type_name("X.safetensors");
+  auto* o_dump = app.add_option("--dump-raw", dump, "Tensor mode: write the raw head outputs here")->type_name("OUT.safetensors");
+  o_input->needs(o_dump);
+  o_dump->needs(o_input);
+  app.add_option("--source", sa.source, "Frames: an image, a folder of images, a video, a camera index or a stream URL")
+                       ->type_name("SOURCE")
+                       ->excludes(o_input);
+  app.add_option("--json-lines", sa.json_out, "One JSON line per frame to this file, - for stdout")->type_name("OUT.jsonl|-");
+  app.add_option("--save-video", sa.video_out, "Write the annotated frames as a video")->type_name("OUT.mp4");
+  app.add_option("--crop", sa.crop, "Center crop side (the paper's 640)")->type_name("N");
+  app.add_option("--imgsz", sa.imgsz, "Model input size (0: the size the weights were trained at)")->type_name("N");
+  app.add_option("--delta", sa.delta, "Deviating iff the target's offset / nest length > D")->type_name("D");
+  app.add_option("--confirm", sa.confirm, "Frames a deviation must last before the alert")->type_name("N");
+  app.add_option("--conf", sa.conf, "Confidence threshold (NMS and the rule)")->type_name("C");
+  app.add_option("--iou", sa.iou, "NMS IoU")->type_name("I");
+  cli::add_parsed(
+      app, "--rule", [&sa](const std::string& o, const std::string& v) { sa.rule = parse_warning_rule(v, o); },
+      "The decision: memory (remembers the landing's target) or paper (Algorithm 1 frame by frame)")
+      ->type_name("memory|paper")
+      ->default_str("memory");
+  app.add_option("--coast", sa.coast_s, "--rule memory: coast a missed target on its track for up to S seconds")->type_name("S");
+  app.add_option("--landing-reset-after", sa.landing_reset_after_s,
+                 "--rule memory: forget the landing after S seconds without the target (0 = never)")
+      ->type_name("S");
+  app.add_flag("--realtime", sa.realtime, "Video files too in real time (the newest frame; stale ones dropped)");
+  app.add_option("--stall-timeout", sa.stall_timeout_s, "Reopen a stream after S seconds without a frame")->type_name("S");
+  app.add_option("--give-up", sa.give_up_s, "Stop after S seconds without a frame")->type_name("S");
+  app.add_option("--webhook", sa.webhook, "POST every alert to this URL (docs/ALERTS.md)")->type_name("URL");
+  app.add_option("--mqtt", sa.mqtt, "Publish every alert to this broker and topic")->type_name("mqtt://[user:pass@]host[:port]/topic");
+  app.add_option("--alert-spool", sa.spool, "Journal of the alerts not yet delivered")->type_name("FILE");
+  app.add_option("--alert-drain", sa.alert_drain_s, "At the end, wait up to S seconds for pending alerts")->type_name("S");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (sa.source.empty() && input.empty())
+    return cli::usage_error(app, "give --source SOURCE, or --input-tensor X.safetensors --dump-raw OUT.safetensors");
+  const int threads = sa.threads;
+  const bool fuse = !no_fuse;
   try {
     nn::TensorFile wf = nn::load_safetensors(weights);
     ModelConfig cfg;

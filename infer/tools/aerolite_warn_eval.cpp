@@ -17,6 +17,7 @@
 
 #include <opencv2/videoio.hpp>
 
+#include "aerolite/cli.h"
 #include "aerolite/deviation.h"
 #include "aerolite/frame_pipeline.h"
 #include "aerolite/infer_model.h"
@@ -37,23 +38,19 @@ namespace {
 std::atomic<bool> g_stop{false};
 extern "C" void on_signal(int) { g_stop = true; }
 
-void usage(std::FILE* f) {
-  std::fprintf(f,
-               "usage: aerolite-warn-eval --landings DIR (--weights W.safetensors | --oracle) [--out runs/warn]\n"
-               "                          [--realtime [--latency-ms X]] [--crop 640] [--imgsz N] [--delta 0.5]\n"
-               "                          [--confirm 3] [--conf 0.25] [--iou 0.45] [--threads 2] [--save-videos]\n"
-               "                          [--max-landings N] [--rule memory|paper] [--coast 0.5] [--quiet]\n"
-               "  Runs the warning system on every frame of the landing videos of DIR (aerolite-synth landing:\n"
-               "  landings.json, landing_NNN.mp4, landing_NNN.json) and scores it against their ground truth:\n"
-               "  AWD, ACC, FPR overall and per stage P1-P5 (warning.md, warning.json, stage_compare.png,\n"
-               "  timelines.png in --out). --realtime also scores the real-time protocol: a frame is processed only\n"
-               "  when the model is free, with the measured per-frame latency (or --latency-ms, e.g. a slower board).\n"
-               "  --oracle decides on the ground-truth instances instead of the model (Algorithm 1 with perfect\n"
-               "  perception: the ceiling the model is measured against).\n"
-               "  --rule memory (default): the decision remembers the landing's target (a lost nest is a deviation,\n"
-               "  brief misses are coasted on its track for up to --coast seconds); --rule paper: Algorithm 1 as\n"
-               "  published, frame by frame. The memory is reset at the start of every landing.\n");
-}
+const char* const kAbout =
+    "The warning system over simulated landing videos with ground truth (aerolite-synth landing), scored as in\n"
+    "the paper: AWD, ACC and FPR overall and per stage P1-P5.\n"
+    "  aerolite-warn-eval --landings DIR (--weights W.safetensors | --oracle) [options]";
+const char* const kFooter =
+    "Runs the warning system on every frame of the landing videos of DIR (landings.json, landing_NNN.mp4,\n"
+    "landing_NNN.json) and scores it against their ground truth (warning.md, warning.json, stage_compare.png,\n"
+    "timelines.png in --out). --realtime also scores the real-time protocol: a frame is processed only when the\n"
+    "model is free, with the measured per-frame latency (or --latency-ms, e.g. a slower board). --oracle decides\n"
+    "on the ground-truth instances instead of the model (Algorithm 1 with perfect perception: the ceiling the\n"
+    "model is measured against). --rule memory (default): the decision remembers the landing's target (a lost\n"
+    "nest is a deviation, brief misses are coasted on its track for up to --coast seconds); --rule paper:\n"
+    "Algorithm 1 as published, frame by frame. The memory is reset at the start of every landing.";
 
 struct Args {
   std::string landings, weights, out = "runs/warn";
@@ -115,53 +112,36 @@ int main(int argc, char** argv) {
   nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
   Args a;
-  for (int i = 1; i < argc; ++i) {
-    std::string s = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) {
-        std::fprintf(stderr, "aerolite-warn-eval: %s needs a value\n", s.c_str());
-        std::exit(2);
-      }
-      return argv[++i];
-    };
-    if (s == "--landings") a.landings = next();
-    else if (s == "--weights") a.weights = next();
-    else if (s == "--oracle") a.oracle = true;
-    else if (s == "--out") a.out = next();
-    else if (s == "--realtime") a.realtime = true;
-    else if (s == "--latency-ms") a.latency_ms = std::stod(next());
-    else if (s == "--crop") a.crop = std::atoi(next().c_str());
-    else if (s == "--imgsz") a.imgsz = std::atoi(next().c_str());
-    else if (s == "--delta") a.delta = std::stod(next());
-    else if (s == "--confirm") a.confirm = std::atoi(next().c_str());
-    else if (s == "--conf") a.conf = std::stod(next());
-    else if (s == "--iou") a.iou = std::stod(next());
-    else if (s == "--threads") a.threads = std::atoi(next().c_str());
-    else if (s == "--save-videos") a.save_videos = true;
-    else if (s == "--max-landings") a.max_landings = std::atoi(next().c_str());
-    else if (s == "--rule") {
-      try {
-        a.rule = parse_warning_rule(next());
-      } catch (const std::invalid_argument& e) {
-        std::fprintf(stderr, "aerolite-warn-eval: %s\n", e.what());
-        return 2;
-      }
-    }
-    else if (s == "--coast") a.coast_s = std::stod(next());
-    else if (s == "--quiet") a.quiet = true;
-    else if (s == "-h" || s == "--help") {
-      usage(stdout);
-      return 0;
-    } else {
-      std::fprintf(stderr, "aerolite-warn-eval: unknown argument '%s'\n", s.c_str());
-      usage(stderr);
-      return 2;
-    }
-  }
-  if (a.landings.empty() || (a.weights.empty() != a.oracle)) {
-    usage(stderr);
-    return 2;
-  }
+  CLI::App app{kAbout, "aerolite-warn-eval"};
+  cli::setup(app, kFooter);
+  app.add_option("--landings", a.landings, "Landing videos and their ground truth (aerolite-synth landing --out DIR)")
+      ->type_name("DIR")
+      ->required();
+  auto* o_weights = app.add_option("--weights", a.weights, "Model weights")->type_name("W.safetensors");
+  auto* o_oracle = app.add_flag("--oracle", a.oracle, "Decide on the ground-truth instances instead of the model");
+  o_weights->excludes(o_oracle);
+  app.add_option("--out", a.out, "Writes warning.md, warning.json and the plots here")->type_name("DIR");
+  app.add_flag("--realtime", a.realtime, "Also score the real-time protocol");
+  app.add_option("--latency-ms", a.latency_ms, "--realtime with this per-frame latency instead of the measured one (<0: measured)")
+      ->type_name("X");
+  app.add_option("--crop", a.crop, "Center crop side (the paper's 640)")->type_name("N");
+  app.add_option("--imgsz", a.imgsz, "Model input size (0: the size the weights were trained at)")->type_name("N");
+  app.add_option("--delta", a.delta, "Deviating iff the target's offset / nest length > D")->type_name("D");
+  app.add_option("--confirm", a.confirm, "Frames a deviation must last before the alert")->type_name("N");
+  app.add_option("--conf", a.conf, "Confidence threshold (NMS and the rule)")->type_name("C");
+  app.add_option("--iou", a.iou, "NMS IoU")->type_name("I");
+  app.add_option("--threads", a.threads, "Threads")->type_name("T");
+  app.add_flag("--save-videos", a.save_videos, "Also write OUT/<landing>.annotated.mp4");
+  app.add_option("--max-landings", a.max_landings, "Only the first N landings (0: all)")->type_name("N");
+  cli::add_parsed(
+      app, "--rule", [&a](const std::string& o, const std::string& v) { a.rule = parse_warning_rule(v, o); },
+      "The decision: memory (remembers the landing's target) or paper (Algorithm 1 frame by frame)")
+      ->type_name("memory|paper")
+      ->default_str("memory");
+  app.add_option("--coast", a.coast_s, "--rule memory: coast a missed target on its track for up to S seconds")->type_name("S");
+  app.add_flag("--quiet", a.quiet, "No progress lines on stderr");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  if (a.weights.empty() && !a.oracle) return cli::usage_error(app, "give --weights W.safetensors or --oracle");
   try {
     const fs::path dir = a.landings;
     const json index = read_json(dir / "landings.json");
