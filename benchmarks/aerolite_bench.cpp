@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "aerolite/cli.h"
 #include "aerolite/infer_model.h"
 #include "aerolite/weights.h"
 #include "fma_peak.h"
@@ -28,18 +29,6 @@
 using namespace aerolite;
 
 namespace {
-void usage(std::FILE* f) {
-  std::fprintf(f,
-               "usage: aerolite-bench infer|train [--imgsz N] [--batch B] [--threads T] [--iters K] [--cfg CFG] [--weights W]\n"
-               "       aerolite-bench peak [--threads T]\n"
-               "  --weights W  safetensors weights of the --cfg model (default: seeded random init)\n"
-               "  --profile    infer: a Markdown table of the time per layer kind (best of the iterations per\n"
-               "               graph node), GFLOP/s and %% of the measured FMA peak, before the JSON line;\n"
-               "               train: the step by part (forward per layer kind, losses, backward per op, Adam)\n"
-               "  --profile-top N  the same with the N slowest nodes listed (default 20)\n"
-               "  --unfused    infer only: without the load-time weight packing and layer fusions (InferOptions::\n"
-               "               fuse_layers = false), to measure what they bring\n");
-}
 bool is_conv(NodeKind k) {
   return k == NodeKind::ConvBnAct || k == NodeKind::ConvBias || k == NodeKind::DeformBnAct;
 }
@@ -159,22 +148,6 @@ void print_train_profile(const Graph& g, const std::vector<double>& node_ms, dou
   std::printf("\n");
 }
 
-// The value of an integer option, or a message naming the option and a false return.
-bool parse_int(const std::string& opt, const std::string& v, int* out) {
-  size_t used = 0;
-  try {
-    *out = std::stoi(v, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used == 0 || used != v.size()) {
-    std::fprintf(stderr, "aerolite-bench: %s expects an integer, got '%s'\n", opt.c_str(), v.c_str());
-    usage(stderr);
-    return false;
-  }
-  return true;
-}
-
 double peak_rss_mb() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
@@ -185,60 +158,44 @@ double peak_rss_mb() {
 int main(int argc, char** argv) {
   nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
-  if (argc < 2) {
-    usage(stderr);
-    return 2;
-  }
-  const std::string task = argv[1];
-  if (task == "-h" || task == "--help") {
-    usage(stdout);
-    return 0;
-  }
-  if (task != "infer" && task != "train" && task != "peak") {
-    std::fprintf(stderr, "aerolite-bench: unknown task '%s'\n", task.c_str());
-    usage(stderr);
-    return 2;
-  }
-  int imgsz = task == "infer" ? 640 : 320, batch = task == "infer" ? 1 : 8, threads = 2, iters = 5;
+  int imgsz = 0, batch = 0, threads = 2, iters = 5;  // imgsz, batch 0: the task's default
   bool profile = false, unfused = false;
   int profile_top = 20;
   std::string cfg_path = std::string(AEROLITE_SOURCE_DIR) + "/models/aerolite-mdnet.json", weights_path;
-  for (int i = 2; i < argc; ++i) {
-    const std::string a = argv[i];
-    if (a == "--profile-top") {
-      if (i + 1 >= argc) {
-        usage(stderr);
-        return 2;
-      }
-      profile = true;
-      if (!parse_int(a, argv[++i], &profile_top)) return 2;
-      continue;
-    }
-    if (a == "--profile" || a == "--unfused") {
-      (a == "--profile" ? profile : unfused) = true;
-      continue;
-    }
-    if (i + 1 >= argc) {
-      usage(stderr);
-      return 2;
-    }
-    const std::string v = argv[++i];
-    if (a == "--imgsz" || a == "--batch" || a == "--threads" || a == "--iters") {
-      int* dst = a == "--imgsz" ? &imgsz : a == "--batch" ? &batch : a == "--threads" ? &threads : &iters;
-      if (!parse_int(a, v, dst)) return 2;
-    } else if (a == "--cfg") cfg_path = v;
-    else if (a == "--weights") weights_path = v;
-    else {
-      std::fprintf(stderr, "aerolite-bench: unknown option '%s'\n", a.c_str());
-      usage(stderr);
-      return 2;
-    }
-  }
+  CLI::App app{"Times this project's forward pass (inference path, BN fused) or full training step (forward, losses,\n"
+               "backward, Adam) on random input after warm-up, and ends with one JSON line:\n"
+               "  {\"task\":\"infer\",\"imgsz\":640,\"batch\":1,\"threads\":2,\"ms_per_iter\":...,\"img_per_s\":...}\n"
+               "  aerolite-bench infer|train [options]\n"
+               "  aerolite-bench peak [--threads T]      the measured FP32 FMA peak: {\"task\":\"peak\",\"gflops\":...}",
+               "aerolite-bench"};
+  cli::setup(app, "The options may come before or after the task.");
+  app.require_subcommand(1);
+  CLI::App* infer = app.add_subcommand("infer", "The forward pass of the inference path");
+  CLI::App* train = app.add_subcommand("train", "One training step: forward, losses, backward, Adam");
+  CLI::App* peak = app.add_subcommand("peak", "The measured FP32 FMA peak");
+  for (CLI::App* sub : {infer, train, peak}) sub->fallthrough();  // the options below belong to aerolite-bench
+  app.add_option("--imgsz", imgsz, "Input size (default: infer 640, train 320)")->type_name("N");
+  app.add_option("--batch", batch, "Batch (default: infer 1, train 8)")->type_name("B");
+  app.add_option("--threads", threads, "Threads")->type_name("T")->check(CLI::PositiveNumber);
+  app.add_option("--iters", iters, "Timed iterations after the warm-up")->type_name("K")->check(CLI::PositiveNumber);
+  app.add_option("--cfg", cfg_path, "Model config")->type_name("CFG");
+  app.add_option("--weights", weights_path, "Safetensors weights of the --cfg model (default: seeded random init)")->type_name("W");
+  app.add_flag("--profile", profile,
+               "infer: a Markdown table of the time per layer kind (best of the iterations per graph node), GFLOP/s "
+               "and % of the measured FMA peak, before the JSON line; train: the step by part (forward per layer kind, "
+               "losses, backward per op, Adam)");
+  auto* o_top = app.add_option("--profile-top", profile_top, "--profile with the N slowest nodes listed")->type_name("N");
+  app.add_flag("--unfused", unfused,
+               "infer only: without the load-time weight packing and layer fusions (InferOptions::fuse_layers = false), "
+               "to measure what they bring");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  const std::string task = infer->parsed() ? "infer" : train->parsed() ? "train" : "peak";
+  if (o_top->count()) profile = true;
+  if (unfused && task != "infer") return cli::usage_error(app, "--unfused is for the infer task only");
+  if (profile && task == "peak") return cli::usage_error(app, "--profile is for the infer and train tasks");
+  if (imgsz == 0) imgsz = task == "infer" ? 640 : 320;
+  if (batch == 0) batch = task == "infer" ? 1 : 8;
   try {
-    if (threads < 1) throw nn::Error("--threads must be >= 1");
-    if (iters < 1) throw nn::Error("--iters must be >= 1");
-    if (unfused && task != "infer") throw nn::Error("--unfused is for the infer task only");
-    if (profile && task == "peak") throw nn::Error("--profile is for the infer and train tasks");
     if (task == "peak") {
       const bench::FmaPeak p = bench::measure_fma_peak(threads);
       std::printf("{\"task\":\"peak\",\"threads\":%d,\"isa\":\"%s\",\"lanes\":%d,\"gflops\":%.1f}\n", threads, p.isa,

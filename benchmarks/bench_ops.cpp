@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "aerolite/cli.h"
 #include "nn/kernels.h"
 
 using namespace nn;
@@ -33,33 +34,20 @@ double median_ms(int iters, F&& f) {
   return t[t.size() / 2];
 }
 
-void usage() {
-  std::cerr << "usage: bench_ops [--shapes FILE] [--threads T] [--iters K] [--filter SUBSTR]\n";
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
   std::string shapes = std::string(AEROLITE_BENCH_DIR) + "/op_shapes.json", filter;
   int threads = 2, iters = 5;
-  for (int i = 1; i < argc; ++i) {
-    std::string a = argv[i];
-    auto next = [&]() -> std::string {
-      if (i + 1 >= argc) {
-        usage();
-        std::exit(2);
-      }
-      return argv[++i];
-    };
-    if (a == "--shapes") shapes = next();
-    else if (a == "--threads") threads = std::stoi(next());
-    else if (a == "--iters") iters = std::stoi(next());
-    else if (a == "--filter") filter = next();
-    else {
-      usage();
-      return 2;
-    }
-  }
+  CLI::App app{"Hot-op benchmark at AeroLite-MDNet's real shapes: conv2d and deformable conv, forward and backward,\n"
+               "timed after warm-up (median of --iters runs); one JSON line per (case, pass) with ms and GFLOP/s.",
+               "bench_ops"};
+  aerolite::cli::setup(app);
+  app.add_option("--shapes", shapes, "The cases (benchmarks/op_shapes.json)")->type_name("FILE");
+  app.add_option("--threads", threads, "Threads")->type_name("T")->check(CLI::PositiveNumber);
+  app.add_option("--iters", iters, "Timed runs per case and pass")->type_name("K")->check(CLI::PositiveNumber);
+  app.add_option("--filter", filter, "Only the cases whose name contains SUBSTR")->type_name("SUBSTR");
+  if (auto rc = aerolite::cli::parse(app, argc, argv)) return *rc;
   std::ifstream in(shapes);
   if (!in) {
     std::cerr << "bench_ops: cannot open " << shapes << "\n";

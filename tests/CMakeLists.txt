@@ -52,7 +52,7 @@ if(TARGET aerolite_trainer)
   aerolite_test(test_train test_train.cpp PROCESSORS 2)  # 2-thread training runs: the overfit test
   target_link_libraries(test_train PRIVATE aerolite_trainer)
   add_executable(make_toy_dataset make_toy_dataset.cpp)
-  target_link_libraries(make_toy_dataset PRIVATE nlohmann_json::nlohmann_json ${OpenCV_LIBS})
+  target_link_libraries(make_toy_dataset PRIVATE aerolite_cli nlohmann_json::nlohmann_json ${OpenCV_LIBS})
   target_include_directories(make_toy_dataset PRIVATE ${OpenCV_INCLUDE_DIRS})
   add_test(NAME train_sigint_resume
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_sigint.sh $<TARGET_FILE:aerolite-train> $<TARGET_FILE:make_toy_dataset>)
@@ -98,7 +98,7 @@ if(TARGET aerolite_alerts)
   aerolite_test(test_alerts test_alerts.cpp)
   target_link_libraries(test_alerts PRIVATE aerolite_alerts nlohmann_json::nlohmann_json)
   add_executable(alerts_driver alerts/alerts_driver.cpp)
-  target_link_libraries(alerts_driver PRIVATE aerolite_alerts nlohmann_json::nlohmann_json)
+  target_link_libraries(alerts_driver PRIVATE aerolite_alerts aerolite_cli nlohmann_json::nlohmann_json)
   add_test(NAME alerts_integration
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/alerts/check_alerts_integration.sh $<TARGET_FILE:alerts_driver>)
   set_tests_properties(alerts_integration PROPERTIES TIMEOUT 120)

@@ -6,17 +6,15 @@
 #include <cstdlib>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
 #include "aerolite/alerts.h"
+#include "aerolite/cli.h"
 
 namespace {
-
-const char* const usage =
-    "usage: alerts_driver [--webhook URL] [--mqtt mqtt://HOST:PORT/TOPIC] [--count N] [--spool FILE] [--drain S]\n"
-    "                     [--retry-initial S] [--retry-max S] [--timeout S]\n";
 
 struct Options {
   std::string webhook, mqtt, spool;
@@ -25,31 +23,24 @@ struct Options {
   aerolite::RetryPolicy retry{0.2, 2.0, 1.0};
 };
 
-double to_double(const std::string& flag, const std::string& v) {
-  size_t used = 0;
-  const double d = std::stod(v, &used);
-  if (used != v.size() || !(d >= 0)) throw std::invalid_argument(flag + ": not a non-negative number: " + v);
-  return d;
-}
-
-Options parse(int argc, char** argv) {
-  Options o;
-  for (int i = 1; i < argc; ++i) {
-    const std::string flag = argv[i];
-    if (i + 1 >= argc) throw std::invalid_argument(flag + ": missing value");
-    const std::string v = argv[++i];
-    if (flag == "--webhook") o.webhook = v;
-    else if (flag == "--mqtt") o.mqtt = v;
-    else if (flag == "--spool") o.spool = v;
-    else if (flag == "--count") o.count = static_cast<int>(to_double(flag, v));
-    else if (flag == "--drain") o.drain_s = to_double(flag, v);
-    else if (flag == "--timeout") o.timeout_s = to_double(flag, v);
-    else if (flag == "--retry-initial") o.retry.initial_s = to_double(flag, v);
-    else if (flag == "--retry-max") o.retry.max_s = to_double(flag, v);
-    else throw std::invalid_argument("unknown option " + flag);
-  }
-  if (o.webhook.empty() && o.mqtt.empty()) throw std::invalid_argument("give --webhook and/or --mqtt");
-  return o;
+// The command line; nullopt: run, otherwise the exit status (help, version, usage error).
+std::optional<int> parse(int argc, char** argv, Options& o) {
+  CLI::App app{"Posts N deviation alerts through the real webhook and MQTT sinks, shuts down with a drain time and\n"
+               "prints the stats of each sink.",
+               "alerts_driver"};
+  aerolite::cli::setup(app, "Exit status 0 when every alert (posted or re-queued from the spool) was delivered, 1 when some\n"
+                            "were not, 2 on bad arguments.");
+  auto* webhook = app.add_option("--webhook", o.webhook, "Webhook URL")->type_name("URL");
+  auto* mqtt = app.add_option("--mqtt", o.mqtt, "MQTT broker and topic")->type_name("mqtt://HOST:PORT/TOPIC");
+  app.add_option("--count", o.count, "Alerts to post")->type_name("N")->check(CLI::NonNegativeNumber);
+  app.add_option("--spool", o.spool, "Spool file of the undelivered alerts")->type_name("FILE");
+  app.add_option("--drain", o.drain_s, "Drain time at shutdown")->type_name("S")->check(CLI::NonNegativeNumber);
+  app.add_option("--retry-initial", o.retry.initial_s, "First retry delay")->type_name("S")->check(CLI::NonNegativeNumber);
+  app.add_option("--retry-max", o.retry.max_s, "Longest retry delay")->type_name("S")->check(CLI::NonNegativeNumber);
+  app.add_option("--timeout", o.timeout_s, "Timeout of one delivery")->type_name("S")->check(CLI::NonNegativeNumber);
+  if (auto rc = aerolite::cli::parse(app, argc, argv)) return rc;
+  if (!webhook->count() && !mqtt->count()) return aerolite::cli::usage_error(app, "give --webhook and/or --mqtt");
+  return std::nullopt;
 }
 
 std::string deviation_alert(int id) {
@@ -92,12 +83,7 @@ int run(const Options& o) {
 
 int main(int argc, char** argv) {
   Options o;
-  try {
-    o = parse(argc, argv);
-  } catch (const std::exception& e) {
-    std::cerr << "alerts_driver: " << e.what() << "\n" << usage;
-    return 2;
-  }
+  if (auto rc = parse(argc, argv, o)) return *rc;
   try {
     return run(o);
   } catch (const std::exception& e) {
