@@ -173,7 +173,8 @@ int main(int argc, char** argv) {
   CLI::App* infer = app.add_subcommand("infer", "The forward pass of the inference path");
   CLI::App* train = app.add_subcommand("train", "One training step: forward, losses, backward, Adam");
   CLI::App* peak = app.add_subcommand("peak", "The measured FP32 FMA peak");
-  for (CLI::App* sub : {infer, train, peak}) sub->fallthrough();  // the options below belong to aerolite-bench
+  for (CLI::App* sub : {infer, train, peak})  // the options below belong to aerolite-bench
+    sub->fallthrough()->footer("The options: aerolite-bench --help.\n\n" + app.get_footer());
   app.add_option("--imgsz", imgsz, "Input size (default: infer 640, train 320)")->type_name("N");
   app.add_option("--batch", batch, "Batch (default: infer 1, train 8)")->type_name("B");
   app.add_option("--threads", threads, "Threads")->type_name("T")->check(CLI::PositiveNumber);

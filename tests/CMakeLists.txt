@@ -117,3 +117,25 @@ else()
   aerolite_skipped_test(stream_rtsp_alerts "needs the alert sinks, the OpenCV sources and the simulator")
 endif()
 add_subdirectory(embedded)
+
+# The shared command line (cli/, CLI11) of every tool: --help, --version, an unknown option, a missing value
+# and, for the tools with many options, the --options file (tests/check_cli.sh TOOL [SUBCOMMAND] OPTION
+# [--options-file]). A tool this build does not make is left out; the benchmarks are added after tests/.
+foreach(_check IN ITEMS
+    "aerolite-info|--imgsz" "aerolite-train|--epochs|--options-file" "aerolite-val|--imgsz" "aerolite-select|--pool"
+    "aerolite-data|show|--coco" "aerolite-synth|still|--width|--options-file" "aerolite-synth|bench|--frames"
+    "bench_synth|--frames" "bench_loader|--workers" "aerolite-infer|--threads|--options-file"
+    "aerolite-warn-eval|--landings" "aerolite-bench|--imgsz" "bench_ops|--threads" "make_toy_dataset|-"
+    "alerts_driver|--count")
+  string(REPLACE "|" ";" _args "${_check}")
+  list(POP_FRONT _args _tool)
+  if(NOT TARGET ${_tool} AND NOT (AEROLITE_BUILD_BENCHMARKS AND _tool MATCHES "^(aerolite-bench|bench_ops)$"))
+    continue()
+  endif()
+  set(_name cli_${_tool})
+  list(GET _args 0 _sub)
+  if(NOT _sub MATCHES "^-")
+    set(_name ${_name}_${_sub})
+  endif()
+  add_test(NAME ${_name} COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_cli.sh $<TARGET_FILE:${_tool}> ${_args})
+endforeach()
