@@ -68,9 +68,9 @@ auto parse_look_arg(const std::string& opt, const std::string& v, F parse) {
 }
 
 // The frame size options of a mode: --width W --height H, or --imgsz S for both.
-void add_size(CLI::App* app, int& w, int& h, const std::string& what) {
-  auto* ow = app->add_option("--width", w, what + " width")->type_name("W")->check(CLI::Range(64, 8192));
-  auto* oh = app->add_option("--height", h, what + " height")->type_name("H")->check(CLI::Range(64, 8192));
+void add_size(CLI::App* app, int& w, int& h) {
+  auto* ow = app->add_option("--width", w, "Frame width")->type_name("W")->check(CLI::Range(64, 8192));
+  auto* oh = app->add_option("--height", h, "Frame height")->type_name("H")->check(CLI::Range(64, 8192));
   app->add_option_function<int>("--imgsz", [&w, &h](int s) { w = h = s; }, "Sets --width and --height to S")
       ->type_name("S")
       ->check(CLI::Range(64, 8192))
@@ -98,7 +98,7 @@ void add_common(CLI::App* app, Common& c) {
   app->add_option("--workers", c.workers, "Parallel workers; the output does not depend on it")
       ->type_name("N")
       ->check(CLI::Range(1, 256));
-  add_size(app, c.width, c.height, "Frame");
+  add_size(app, c.width, c.height);
   cli::add_parsed(
       *app, "--hfov", [&c](const std::string& o, const std::string& v) { parse_hfov(o, v, c.hfov_min, c.hfov_max); },
       "Horizontal field of view, fixed or drawn per image/video (default 65:85; still with the\n"
@@ -272,7 +272,7 @@ int cli_main(const std::vector<std::string>& argv) {
 
   CLI::App* bench = app.add_subcommand("bench", "Generation speed of landing videos as one JSON line");
   int bw = 640, bh = 640, bworkers = 2, bframes = 300;
-  add_size(bench, bw, bh, "Frame");
+  add_size(bench, bw, bh);
   bench->add_option("--workers", bworkers, "Parallel workers")->type_name("N")->check(CLI::Range(1, 256));
   bench->add_option("--frames", bframes, "Frames per worker")->type_name("N")->check(CLI::Range(1, 1000000));
 
