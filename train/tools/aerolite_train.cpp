@@ -56,7 +56,8 @@ int main(int argc, char** argv) {
   cli::setup(app,
              "Hyperparameters: the defaults (train/hyp.scratch.json), then --hyp, then --set and the shortcuts from\n"
              "the --options file, then those of the command line in their order (docs/TRAINING.md).\n"
-             "Ctrl-C stops after the current batch and saves a checkpoint that --resume continues exactly.");
+             "Ctrl-C stops after the current batch and saves a checkpoint that --resume continues exactly\n"
+             "(exit status 130); a non-finite loss stops the run with exit status 3.");
   cli::add_options_file(app);
   app.add_option("--data", opt.data,
                  "Dataset folder (annotations/instances_{train,val}.json, images/{train,val}/) or a JSON file\n"

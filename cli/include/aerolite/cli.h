@@ -3,8 +3,9 @@
 //   aerolite::cli::setup(app);                  // -h/--help, --version, the help layout and footer
 //   app.add_option("--weights", weights, "...")->required();
 //   if (auto rc = aerolite::cli::parse(app, argc, argv)) return *rc;   // --help/--version: 0, usage error: 2
-// Usage errors print one line naming the option ("aerolite-foo: --imgsz: Value abc could not be
-// converted") and where the help is; checks made after parsing report through usage_error().
+// Usage errors print one line naming the option ("aerolite-foo: --imgsz: missing value", "aerolite-foo: The
+// following argument was not expected: --imgz") and where the help is; checks made after parsing report
+// through usage_error().
 // Header only (CLI11 is too): the tools link the target aerolite_cli, which adds nothing but the
 // version string (aerolite/version.h) to a binary.
 #pragma once
@@ -58,12 +59,15 @@ class Formatter : public CLI::Formatter {
   }
 };
 
-// The shared layout: -h/--help, --version, options' defaults shown in the help, one column width, and
+// The shared layout: -h/--help, --version, options' defaults shown in the help, the last of a repeated
+// option's values, one column width, and
 // a footer with the exit status convention (plus `footer`, a tool's own notes). Call it before adding
 // subcommands: they inherit the option defaults and the formatter.
 inline void setup(CLI::App& app, const std::string& footer = "") {
   app.set_version_flag("--version", version_line(app.get_name()), "Print the version and commit, then exit");
-  app.option_defaults()->always_capture_default();
+  // An option given twice takes the last value, as the hand-rolled parsers did (scripts append overrides);
+  // a repeatable option says multi_option_policy(TakeAll).
+  app.option_defaults()->always_capture_default()->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
   app.formatter(std::make_shared<Formatter>());
   app.footer((footer.empty() ? "" : footer + "\n\n") + "Exit status: 0 success, 1 runtime error, 2 usage error. " +
              version_line("AeroLite") + "; docs: README.md, docs/.");
