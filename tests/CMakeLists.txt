@@ -54,7 +54,7 @@ if(TARGET aerolite_trainer)
   aerolite_test(test_train test_train.cpp PROCESSORS 2)  # 2-thread training runs: the overfit test
   target_link_libraries(test_train PRIVATE aerolite_trainer)
   add_executable(make_toy_dataset make_toy_dataset.cpp)
-  target_link_libraries(make_toy_dataset PRIVATE nlohmann_json::nlohmann_json ${OpenCV_LIBS})
+  target_link_libraries(make_toy_dataset PRIVATE aerolite_cli nlohmann_json::nlohmann_json ${OpenCV_LIBS})
   target_include_directories(make_toy_dataset PRIVATE ${OpenCV_INCLUDE_DIRS})
   add_test(NAME train_sigint_resume
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_sigint.sh $<TARGET_FILE:aerolite-train> $<TARGET_FILE:make_toy_dataset>)
@@ -100,7 +100,7 @@ if(TARGET aerolite_alerts)
   aerolite_test(test_alerts test_alerts.cpp)
   target_link_libraries(test_alerts PRIVATE aerolite_alerts nlohmann_json::nlohmann_json)
   add_executable(alerts_driver alerts/alerts_driver.cpp)
-  target_link_libraries(alerts_driver PRIVATE aerolite_alerts nlohmann_json::nlohmann_json)
+  target_link_libraries(alerts_driver PRIVATE aerolite_alerts aerolite_cli nlohmann_json::nlohmann_json)
   add_test(NAME alerts_integration
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/alerts/check_alerts_integration.sh $<TARGET_FILE:alerts_driver>)
   set_tests_properties(alerts_integration PROPERTIES TIMEOUT 120)
@@ -119,3 +119,25 @@ else()
   aerolite_skipped_test(stream_rtsp_alerts "needs the alert sinks, the OpenCV sources and the simulator")
 endif()
 add_subdirectory(embedded)
+
+# The shared command line (cli/, CLI11) of every tool: --help, --version, an unknown option, a missing value
+# and, for the tools with many options, the --options file (tests/check_cli.sh TOOL [SUBCOMMAND] OPTION
+# [--options-file]). A tool this build does not make is left out; the benchmarks are added after tests/.
+foreach(_check IN ITEMS
+    "aerolite-info|--imgsz" "aerolite-train|--epochs|--options-file" "aerolite-val|--imgsz" "aerolite-select|--pool"
+    "aerolite-data|show|--coco" "aerolite-synth|still|--width|--options-file" "aerolite-synth|bench|--frames"
+    "bench_synth|--frames" "bench_loader|--workers" "aerolite-infer|--threads|--options-file"
+    "aerolite-warn-eval|--landings" "aerolite-bench|--imgsz" "bench_ops|--threads" "make_toy_dataset|-"
+    "alerts_driver|--count")
+  string(REPLACE "|" ";" _args "${_check}")
+  list(POP_FRONT _args _tool)
+  if(NOT TARGET ${_tool} AND NOT (AEROLITE_BUILD_BENCHMARKS AND _tool MATCHES "^(aerolite-bench|bench_ops)$"))
+    continue()
+  endif()
+  set(_name cli_${_tool})
+  list(GET _args 0 _sub)
+  if(NOT _sub MATCHES "^-")
+    set(_name ${_name}_${_sub})
+  endif()
+  add_test(NAME ${_name} COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_cli.sh $<TARGET_FILE:${_tool}> ${_args})
+endforeach()
