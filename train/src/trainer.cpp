@@ -7,6 +7,8 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <memory>
+#include <optional>
 #include <sstream>
 #include <unistd.h>
 
@@ -192,90 +194,140 @@ std::string exact_decimal(double v) {
   return b;
 }
 
-TrainSummary train(const TrainOptions& opt_in) {
-  TrainOptions opt = opt_in;
-  State st;
-  nn::TensorFile resume_file;
-  ModelConfig mcfg;
-  if (!opt.resume.empty()) {
-    const fs::path sf = fs::path(opt.resume) / "weights" / "last.state.safetensors";
-    if (!fs::exists(sf)) throw nn::Error("--resume " + opt.resume + ": no checkpoint " + sf.string());
-    resume_file = nn::load_safetensors(sf.string());
-    const auto& md = resume_file.metadata;
-    for (const char* k : {"hyp", "model_config", "data", "epoch", "batch", "last_opt_step", "best_fitness", "history"})
-      if (!md.count(k)) throw nn::Error(sf.string() + ": metadata \"" + std::string(k) + "\" missing (not a training checkpoint?)");
-    opt.hyp = TrainConfig::from_json_text(md.at("hyp"), sf.string() + " (hyp)");
-    mcfg = ModelConfig::from_json_text(md.at("model_config"), sf.string() + " (model_config)");
-    opt.data = md.at("data");
-    opt.out_dir = opt.resume;
-    st.epoch = std::stoi(md.at("epoch"));
-    st.batch = std::stoi(md.at("batch"));
-    st.last_opt_step = std::stoll(md.at("last_opt_step"));
-    st.best_fitness = std::stod(md.at("best_fitness"));
-    for (auto& r : json::parse(md.at("history"))) st.history.push_back(row_from_json(r));
-    if (md.count("sums")) {
-      auto s = json::parse(md.at("sums"));
-      for (int k = 0; k < 4; ++k) st.sums[k] = s["sums"][k];
-      st.seen = s["seen"];
-    }
-  } else {
-    mcfg = ModelConfig::load(opt.model_cfg);
-    // The weights remember the size they were trained at: aerolite-infer runs them at it by default.
-    mcfg.imgsz = opt.hyp.imgsz;
-  }
-  const TrainConfig& h = opt.hyp;
-  const fs::path out = opt.out_dir;
-  fs::create_directories(out / "weights");
-  if (opt.resume.empty()) {
-    write_text_atomic(out / "hyp.json", h.to_json_text());
-    write_text_atomic(out / "model.json", mcfg.to_json_text());
-  }
+namespace {
 
-  // ---- data ----
-  const DatasetPaths dp = DatasetPaths::resolve(opt.data);
+// One training run: train() below is its steps in order. Each method is one stage of SPEC section 3's
+// loop (resume, data, model and parameter groups, one epoch, end of epoch); the members are what the
+// stages share.
+class Run {
+ public:
+  explicit Run(const TrainOptions& opt_in);
+  TrainSummary train();
+
+ private:
+  void read_checkpoint();  // --resume: options, counters, history and the model config from the checkpoint
+  void setup_data();
+  void setup_model();       // model, the three parameter groups, Adam, EMA, the lr schedule and warm-up
+  void restore_checkpoint();  // the checkpoint's tensors into the model, optimiser, EMA and gradients
+  void save_checkpoint(bool with_grads);
+  // One epoch's batches from st_.batch on; a summary when the run stops inside it (interrupted, or a
+  // non-finite loss), with *stop_after_epoch set when a stop came on the epoch's last batch.
+  std::optional<TrainSummary> train_epoch(int64_t* images, bool* stop_after_epoch);
+  bool train_batch(data::Batch& b, double parts[4]);  // false: a non-finite loss (nothing applied)
+  EpochRow end_epoch_row(int64_t images, double secs);  // training means, and validation when due
+  void validate_into(EpochRow& row);
+  void finish_epoch(const EpochRow& row);  // history, checkpoint, best weights, results files
+  TrainSummary stopped(TrainStatus status, const std::string& message, int epochs_done) const;
+
+  TrainOptions opt_;
+  State st_;
+  nn::TensorFile resume_file_;
+  ModelConfig mcfg_;
+  fs::path out_;
+  std::shared_ptr<const data::CocoDataset> train_ds_, val_ds_;
+  std::unique_ptr<const data::Pipeline> val_pipe_;
+  std::unique_ptr<data::BatchLoader> loader_;
+  int64_t nb_ = 0;  // batches per epoch
+  std::unique_ptr<nn::GradContext> ctx_;
+  Graph graph_;
+  std::unique_ptr<TrainModel> model_;
+  std::unique_ptr<nn::Adam> optim_;
+  std::unique_ptr<nn::ModelEMA> ema_;
+  int accumulate_nominal_ = 1;
+  nn::LrLambda lf_;
+  nn::WarmupConfig wc_;
+  int64_t nw_ = -1;  // warm-up iterations (-1: none)
+  LossConfig lcfg_;
+  Progress bar_;
+};
+
+Run::Run(const TrainOptions& opt_in) : opt_(opt_in), bar_(opt_in.progress) {
+  if (!opt_.resume.empty()) {
+    read_checkpoint();
+  } else {
+    mcfg_ = ModelConfig::load(opt_.model_cfg);
+    // The weights remember the size they were trained at: aerolite-infer runs them at it by default.
+    mcfg_.imgsz = opt_.hyp.imgsz;
+  }
+  out_ = opt_.out_dir;
+  fs::create_directories(out_ / "weights");
+  if (opt_.resume.empty()) {
+    write_text_atomic(out_ / "hyp.json", opt_.hyp.to_json_text());
+    write_text_atomic(out_ / "model.json", mcfg_.to_json_text());
+  }
+}
+
+void Run::read_checkpoint() {
+  const fs::path sf = fs::path(opt_.resume) / "weights" / "last.state.safetensors";
+  if (!fs::exists(sf)) throw nn::Error("--resume " + opt_.resume + ": no checkpoint " + sf.string());
+  resume_file_ = nn::load_safetensors(sf.string());
+  const auto& md = resume_file_.metadata;
+  for (const char* k : {"hyp", "model_config", "data", "epoch", "batch", "last_opt_step", "best_fitness", "history"})
+    if (!md.count(k)) throw nn::Error(sf.string() + ": metadata \"" + std::string(k) + "\" missing (not a training checkpoint?)");
+  opt_.hyp = TrainConfig::from_json_text(md.at("hyp"), sf.string() + " (hyp)");
+  mcfg_ = ModelConfig::from_json_text(md.at("model_config"), sf.string() + " (model_config)");
+  opt_.data = md.at("data");
+  opt_.out_dir = opt_.resume;
+  st_.epoch = std::stoi(md.at("epoch"));
+  st_.batch = std::stoi(md.at("batch"));
+  st_.last_opt_step = std::stoll(md.at("last_opt_step"));
+  st_.best_fitness = std::stod(md.at("best_fitness"));
+  for (auto& r : json::parse(md.at("history"))) st_.history.push_back(row_from_json(r));
+  if (md.count("sums")) {
+    auto s = json::parse(md.at("sums"));
+    for (int k = 0; k < 4; ++k) st_.sums[k] = s["sums"][k];
+    st_.seen = s["seen"];
+  }
+}
+
+void Run::setup_data() {
+  const TrainConfig& h = opt_.hyp;
+  const DatasetPaths dp = DatasetPaths::resolve(opt_.data);
   data::CocoOptions co;
-  co.class_names = mcfg.names;
-  auto train_ds = std::make_shared<const data::CocoDataset>(data::load_coco(dp.train_annotations, dp.train_images, co));
-  auto val_ds = std::make_shared<const data::CocoDataset>(data::load_coco(dp.val_annotations, dp.val_images, co));
-  for (const auto* ds : {train_ds.get(), val_ds.get()})
+  co.class_names = mcfg_.names;
+  train_ds_ = std::make_shared<const data::CocoDataset>(data::load_coco(dp.train_annotations, dp.train_images, co));
+  val_ds_ = std::make_shared<const data::CocoDataset>(data::load_coco(dp.val_annotations, dp.val_images, co));
+  for (const auto* ds : {train_ds_.get(), val_ds_.get()})
     for (const auto& w : ds->warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
-  NN_CHECK(!train_ds->images.empty(), dp.train_annotations + ": no training images");
+  NN_CHECK(!train_ds_->images.empty(), dp.train_annotations + ": no training images");
   data::PipelineConfig pc;
   pc.imgsz = h.imgsz;
   pc.crop = h.crop;
   pc.hsv_h = h.hsv_h, pc.hsv_s = h.hsv_s, pc.hsv_v = h.hsv_v, pc.degrees = h.degrees, pc.translate = h.translate;
   pc.scale = h.scale, pc.flipud = h.flipud, pc.fliplr = h.fliplr, pc.mosaic = h.mosaic, pc.mixup = h.mixup;
-  auto train_pipe = std::make_shared<const data::Pipeline>(train_ds, pc);
+  auto train_pipe = std::make_shared<const data::Pipeline>(train_ds_, pc);
   data::PipelineConfig vc = pc;
   vc.augment = false;
-  const data::Pipeline val_pipe(val_ds, vc);
+  val_pipe_ = std::make_unique<const data::Pipeline>(val_ds_, vc);
   data::LoaderConfig lc;
   lc.batch_size = h.batch;
   lc.workers = h.workers;
   lc.seed = h.seed;
-  lc.start_epoch = st.epoch;
-  lc.start_batch = st.batch;  // a resumed epoch starts at the batch after the checkpoint
-  data::BatchLoader loader(train_pipe, lc);
-  int64_t nb = loader.batches_per_epoch();
-  if (opt.max_batches > 0) nb = std::min<int64_t>(nb, opt.max_batches);
+  lc.start_epoch = st_.epoch;
+  lc.start_batch = st_.batch;  // a resumed epoch starts at the batch after the checkpoint
+  loader_ = std::make_unique<data::BatchLoader>(train_pipe, lc);
+  nb_ = loader_->batches_per_epoch();
+  if (opt_.max_batches > 0) nb_ = std::min<int64_t>(nb_, opt_.max_batches);
+}
 
-  // ---- model, optimiser, EMA ----
-  nn::GradContext ctx(h.threads, h.seed);
-  const Graph graph = build_graph(mcfg);
+void Run::setup_model() {
+  const TrainConfig& h = opt_.hyp;
+  ctx_ = std::make_unique<nn::GradContext>(h.threads, h.seed);
+  graph_ = build_graph(mcfg_);
   Weights init;
-  if (!opt.init_weights.empty()) init = load_weights(graph, opt.init_weights);
-  else init = init_weights(graph, ctx);
-  TrainModel model(graph, init);
+  if (!opt_.init_weights.empty()) init = load_weights(graph_, opt_.init_weights);
+  else init = init_weights(graph_, *ctx_);
+  model_ = std::make_unique<TrainModel>(graph_, init);
   // YOLOv5 smart_optimizer: biases (bias group for warm-up), decayed weights, BN weights.
-  const int accumulate_nominal = nn::GradAccumulator::nominal_steps(h.nbs, h.batch);
-  const double wd = h.weight_decay * h.batch * accumulate_nominal / h.nbs;
+  accumulate_nominal_ = nn::GradAccumulator::nominal_steps(h.nbs, h.batch);
+  const double wd = h.weight_decay * h.batch * accumulate_nominal_ / h.nbs;
   nn::ParamGroup g_bias, g_decay, g_bn;
   g_bias.name = "bias", g_bias.is_bias_group = true;
   g_decay.name = "weights", g_decay.weight_decay = wd;
   g_bn.name = "bn_weights";
   std::map<std::string, ParamRole> roles;
-  for (const auto& p : graph.params()) roles[p.name] = p.role;
-  for (const auto& [name, v] : model.parameters()) {
+  for (const auto& p : graph_.params()) roles[p.name] = p.role;
+  for (const auto& [name, v] : model_->parameters()) {
     const ParamRole r = roles.at(name);
     if (r == ParamRole::ConvBias || r == ParamRole::LinearBias || r == ParamRole::BnBias) g_bias.params.push_back(v);
     else if (r == ParamRole::BnWeight) g_bn.params.push_back(v);
@@ -286,203 +338,242 @@ TrainSummary train(const TrainOptions& opt_in) {
     g->beta1 = h.momentum;
     g->beta2 = h.beta2;
   }
-  nn::Adam optim({g_bias, g_decay, g_bn});
-  optim.set_threads(h.threads);
-  nn::ModelEMA ema(model.state(), h.ema_decay, h.ema_tau);
-  const nn::LrLambda lf = h.cos_lr ? nn::lr::cosine(h.epochs, h.lrf) : nn::lr::linear(h.epochs, h.lrf);
-  nn::WarmupConfig wc;
-  wc.warmup_epochs = h.warmup_epochs, wc.warmup_bias_lr = h.warmup_bias_lr, wc.warmup_momentum = h.warmup_momentum;
-  wc.momentum = h.momentum;
-  const int64_t nw = h.warmup_epochs > 0 ? nn::warmup_iterations(wc, nb) : -1;
-  const LossConfig lcfg = h.loss_config();
+  optim_ = std::make_unique<nn::Adam>(std::vector<nn::ParamGroup>{g_bias, g_decay, g_bn});
+  optim_->set_threads(h.threads);
+  ema_ = std::make_unique<nn::ModelEMA>(model_->state(), h.ema_decay, h.ema_tau);
+  lf_ = h.cos_lr ? nn::lr::cosine(h.epochs, h.lrf) : nn::lr::linear(h.epochs, h.lrf);
+  wc_.warmup_epochs = h.warmup_epochs, wc_.warmup_bias_lr = h.warmup_bias_lr, wc_.warmup_momentum = h.warmup_momentum;
+  wc_.momentum = h.momentum;
+  nw_ = h.warmup_epochs > 0 ? nn::warmup_iterations(wc_, nb_) : -1;
+  lcfg_ = h.loss_config();
+}
 
-  if (!opt.resume.empty()) {
-    Weights w;
-    std::map<std::string, nn::Tensor> os, es;
-    for (auto& [k, t] : resume_file.tensors) {
-      if (k.rfind("model.", 0) == 0) w[k.substr(6)] = t;
-      else if (k.rfind("optim.", 0) == 0) os[k.substr(6)] = t;
-      else if (k.rfind("ema.", 0) == 0) es[k.substr(4)] = t;
-    }
-    model.load_state(w);
-    optim.load_state_dict(os);
-    ema.load_state_dict(es);
-    for (auto& [name, v] : model.parameters())
-      if (resume_file.has("grad." + name)) v.mutable_grad() = resume_file.get("grad." + name).clone();
-    std::fprintf(stderr, "resuming %s at epoch %d, batch %d\n", opt.resume.c_str(), st.epoch + 1, st.batch);
+void Run::restore_checkpoint() {
+  Weights w;
+  std::map<std::string, nn::Tensor> os, es;
+  for (auto& [k, t] : resume_file_.tensors) {
+    if (k.rfind("model.", 0) == 0) w[k.substr(6)] = t;
+    else if (k.rfind("optim.", 0) == 0) os[k.substr(6)] = t;
+    else if (k.rfind("ema.", 0) == 0) es[k.substr(4)] = t;
   }
+  model_->load_state(w);
+  optim_->load_state_dict(os);
+  ema_->load_state_dict(es);
+  for (auto& [name, v] : model_->parameters())
+    if (resume_file_.has("grad." + name)) v.mutable_grad() = resume_file_.get("grad." + name).clone();
+  std::fprintf(stderr, "resuming %s at epoch %d, batch %d\n", opt_.resume.c_str(), st_.epoch + 1, st_.batch);
+}
 
-  auto save_checkpoint = [&](bool with_grads) {
-    std::map<std::string, nn::Tensor> t;
-    for (auto& [k, v] : model.state()) t["model." + k] = v;
-    for (auto& [k, v] : optim.state_dict()) t["optim." + k] = v;
-    for (auto& [k, v] : ema.state_dict()) t["ema." + k] = v;
-    if (with_grads)
-      for (auto& [name, v] : model.parameters())
-        if (v.grad().defined()) t["grad." + name] = v.grad();
-    json hist = json::array();
-    for (auto& r : st.history) hist.push_back(row_json(r));
-    std::map<std::string, std::string> md = {
-        {"hyp", h.to_json_text()}, {"model_config", mcfg.to_json_text()}, {"data", opt.data},
-        {"epoch", std::to_string(st.epoch)}, {"batch", std::to_string(st.batch)},
-        {"last_opt_step", std::to_string(st.last_opt_step)}, {"best_fitness", exact_decimal(st.best_fitness)},
-        {"history", hist.dump()},
-        {"sums", json({{"sums", {st.sums[0], st.sums[1], st.sums[2], st.sums[3]}}, {"seen", st.seen}}).dump()}};
-    nn::save_safetensors((out / "weights" / "last.state.safetensors").string(), t, md);
-    // The EMA weights alone, loadable by aerolite-infer / aerolite-val.
-    save_weights((out / "weights" / "last.safetensors").string(), graph, ema.tensor_map());
-  };
+void Run::save_checkpoint(bool with_grads) {
+  std::map<std::string, nn::Tensor> t;
+  for (auto& [k, v] : model_->state()) t["model." + k] = v;
+  for (auto& [k, v] : optim_->state_dict()) t["optim." + k] = v;
+  for (auto& [k, v] : ema_->state_dict()) t["ema." + k] = v;
+  if (with_grads)
+    for (auto& [name, v] : model_->parameters())
+      if (v.grad().defined()) t["grad." + name] = v.grad();
+  json hist = json::array();
+  for (auto& r : st_.history) hist.push_back(row_json(r));
+  std::map<std::string, std::string> md = {
+      {"hyp", opt_.hyp.to_json_text()}, {"model_config", mcfg_.to_json_text()}, {"data", opt_.data},
+      {"epoch", std::to_string(st_.epoch)}, {"batch", std::to_string(st_.batch)},
+      {"last_opt_step", std::to_string(st_.last_opt_step)}, {"best_fitness", exact_decimal(st_.best_fitness)},
+      {"history", hist.dump()},
+      {"sums", json({{"sums", {st_.sums[0], st_.sums[1], st_.sums[2], st_.sums[3]}}, {"seen", st_.seen}}).dump()}};
+  nn::save_safetensors((out_ / "weights" / "last.state.safetensors").string(), t, md);
+  // The EMA weights alone, loadable by aerolite-infer / aerolite-val.
+  save_weights((out_ / "weights" / "last.safetensors").string(), graph_, ema_->tensor_map());
+}
 
-  Progress bar(opt.progress);
-  TrainSummary summary;
+TrainSummary Run::stopped(TrainStatus status, const std::string& message, int epochs_done) const {
+  TrainSummary s;
+  s.status = status;
+  s.message = message;
+  s.epochs_done = epochs_done;
+  s.best_fitness = st_.best_fitness;
+  return s;
+}
+
+// Forward, losses and backward of one batch; an optimiser step (and EMA update) when the nominal
+// batch is complete. parts: the batch's loss terms (box, obj, cls, seg).
+bool Run::train_batch(data::Batch& b, double parts[4]) {
+  const TrainConfig& h = opt_.hyp;
+  const int64_t ni = st_.batch + nb_ * static_cast<int64_t>(st_.epoch);
+  int accumulate = accumulate_nominal_;
+  if (ni <= nw_) {
+    accumulate = nn::warmup_accumulate(ni, nw_, h.nbs, h.batch);
+    nn::apply_warmup(*optim_, ni, nw_, st_.epoch, lf_, wc_);
+  }
+  auto outs = model_->forward(*ctx_, nn::Var(b.images), true);
+  TotalLoss L = total_loss(*ctx_, outs, b.targets, b.masks, mcfg_, h.imgsz, lcfg_);
+  parts[0] = L.det.box, parts[1] = L.det.obj, parts[2] = L.det.cls;
+  parts[3] = L.seg.total.defined() ? L.seg.total.item() : 0.0;
+  if (!std::isfinite(L.total.item())) {
+    ctx_->tape()->clear();
+    return false;
+  }
+  ctx_->backward(L.total);
+  if (ni - st_.last_opt_step >= accumulate) {
+    optim_->step();
+    optim_->zero_grad();
+    ema_->update(model_->state());
+    st_.last_opt_step = ni;
+  }
+  return true;
+}
+
+std::optional<TrainSummary> Run::train_epoch(int64_t* images, bool* stop_after_epoch) {
+  const TrainConfig& h = opt_.hyp;
+  const auto t_epoch = std::chrono::steady_clock::now();
+  if (st_.batch == 0) nn::set_epoch_lr(*optim_, lf_, st_.epoch);
+  for (; st_.batch < nb_; ++st_.batch) {
+    std::optional<data::Batch> b = loader_->next();
+    if (!b) break;
+    double parts[4];
+    if (!train_batch(*b, parts)) {
+      bar_.end_line();
+      char m[256];
+      std::snprintf(m, sizeof m,
+                    "non-finite loss at epoch %d batch %d (box %g obj %g cls %g seg %g); stopped, the last good "
+                    "checkpoint in %s/weights is kept",
+                    st_.epoch + 1, st_.batch, parts[0], parts[1], parts[2], parts[3], out_.string().c_str());
+      return stopped(TrainStatus::NonFinite, m, st_.epoch);
+    }
+    for (int k = 0; k < 4; ++k) st_.sums[k] += parts[k];
+    ++st_.seen;
+    *images += b->images.size(0);
+    loader_->recycle(std::move(*b));  // its buffers serve a later batch (no fresh page faults)
+    const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+    const double ips = *images / std::max(el, 1e-9);
+    char line[256];
+    const int done = st_.batch + 1, width = 20, fill = static_cast<int>(width * done / std::max<int64_t>(nb_, 1));
+    std::snprintf(line, sizeof line, "epoch %d/%d %4d/%lld [%s%s] box %.4f obj %.4f cls %.4f seg %.4f %.1f img/s ETA %s",
+                  st_.epoch + 1, h.epochs, done, static_cast<long long>(nb_), std::string(fill, '=').c_str(),
+                  std::string(width - fill, ' ').c_str(), st_.sums[0] / st_.seen, st_.sums[1] / st_.seen,
+                  st_.sums[2] / st_.seen, st_.sums[3] / st_.seen, ips, hms((nb_ - done) * h.batch / std::max(ips, 1e-9)).c_str());
+    bar_.update(line, static_cast<double>(done) / nb_, done == nb_);
+    const bool stop = (opt_.stop_flag && opt_.stop_flag->load()) || (opt_.should_stop && opt_.should_stop(st_.epoch, st_.batch));
+    if (stop && st_.batch + 1 >= nb_) {
+      // The epoch's last batch: finish the epoch (validation, history, checkpoint) and stop after it.
+      *stop_after_epoch = true;
+    } else if (stop) {
+      ++st_.batch;
+      bar_.end_line();
+      save_checkpoint(/*with_grads=*/true);
+      return stopped(TrainStatus::Interrupted,
+                     "interrupted at epoch " + std::to_string(st_.epoch + 1) + " batch " + std::to_string(st_.batch) +
+                         "; resumable checkpoint saved: --resume " + out_.string(),
+                     st_.epoch);
+    }
+  }
+  // End the loader's epoch (max_batches may have cut it short) without building skipped batches,
+  // and consume its end-of-epoch marker.
+  if (st_.batch < loader_->batches_per_epoch()) loader_->skip_rest_of_epoch();
+  if (loader_->next()) throw nn::Error("internal: the loader has more batches in the epoch than expected");
+  bar_.end_line();
+  return std::nullopt;
+}
+
+void Run::validate_into(EpochRow& row) {
+  const TrainConfig& h = opt_.hyp;
+  InferModel em(graph_, ema_->tensor_map());
+  ValOptions vo;
+  vo.batch = std::max(1, h.batch);
+  vo.conf = static_cast<float>(h.val_conf), vo.iou = static_cast<float>(h.val_iou);
+  vo.max_images = h.val_images;
+  vo.keep_images = h.plot_images;
+  Progress vbar(opt_.progress);
+  ValResult v = validate(*ctx_, em, *val_pipe_, vo, [&](int d, int t) {
+    vbar.update("  validating " + std::to_string(d) + "/" + std::to_string(t), static_cast<double>(d) / t, d == t);
+  });
+  vbar.end_line();
+  row.p = v.box.mp, row.r = v.box.mr, row.f1 = v.box.mf1, row.map50 = v.box.map50, row.map = v.box.map;
+  row.mask_map50 = v.mask.map50, row.mask_map = v.mask.map, row.miou = v.miou, row.class_iou = v.class_iou;
+  row.mask_p = v.mask.mp, row.mask_r = v.mask.mr, row.mask_f1 = v.mask.mf1;
+  row.fitness = v.fitness();
+  plot_pr_curves((out_ / "PR_curve.png").string(), v.box, mcfg_.names);
+  plot_confusion((out_ / "confusion_matrix.png").string(), v.confusion, mcfg_.names);
+  plot_val_images((out_ / "val_predictions.png").string(), v.kept, mcfg_.names);
+  std::fprintf(stderr,
+               "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | P %.3f R %.3f mAP50 %.3f mAP50-95 %.3f | mask mAP50 "
+               "%.3f | mIoU %.3f | %.1f img/s, val %.0f s\n",
+               row.epoch, h.epochs, row.box, row.obj, row.cls, row.seg, row.p, row.r, row.map50, row.map,
+               row.mask_map50, row.miou, row.img_per_s, v.seconds);
+}
+
+EpochRow Run::end_epoch_row(int64_t images, double secs) {
+  const TrainConfig& h = opt_.hyp;
+  EpochRow row{};
+  row.epoch = st_.epoch + 1;
+  const double seen = static_cast<double>(std::max<int64_t>(st_.seen, 1));
+  row.box = st_.sums[0] / seen, row.obj = st_.sums[1] / seen, row.cls = st_.sums[2] / seen, row.seg = st_.sums[3] / seen;
+  row.lr = optim_->groups()[1].lr;
+  row.img_per_s = images / std::max(secs, 1e-9);
+  if ((st_.epoch + 1) % h.val_every == 0 || st_.epoch + 1 == h.epochs) {
+    validate_into(row);
+  } else {
+    row.p = row.r = row.f1 = row.map50 = row.map = row.mask_map50 = row.mask_map = row.miou = NAN;
+    row.mask_p = row.mask_r = row.mask_f1 = NAN;
+    row.fitness = NAN;
+    std::fprintf(stderr, "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | %.1f img/s\n", row.epoch, h.epochs, row.box,
+                 row.obj, row.cls, row.seg, row.img_per_s);
+  }
+  return row;
+}
+
+void Run::finish_epoch(const EpochRow& row) {
+  st_.history.push_back(row);
+  st_.batch = 0;
+  st_.sums[0] = st_.sums[1] = st_.sums[2] = st_.sums[3] = 0;
+  st_.seen = 0;
+  const bool improved = std::isfinite(row.fitness) && row.fitness > st_.best_fitness;
+  if (improved) st_.best_fitness = row.fitness;
+  ++st_.epoch;  // the checkpoint resumes at the next epoch
+  save_checkpoint(/*with_grads=*/true);
+  if (improved) {
+    save_weights((out_ / "weights" / "best.safetensors").string(), graph_, ema_->tensor_map());
+    nn::write_file_atomic_with(
+        (out_ / "weights" / "best.state.safetensors").string(),
+        [&](const std::string& tmp) {
+          fs::copy_file(out_ / "weights" / "last.state.safetensors", tmp, fs::copy_options::overwrite_existing);
+          return true;
+        },
+        "aerolite-train");
+  }
+  write_results(out_, st_.history, mcfg_.names);
+  --st_.epoch;
+}
+
+TrainSummary Run::train() {
+  const TrainConfig& h = opt_.hyp;
+  setup_data();
+  setup_model();
+  if (!opt_.resume.empty()) restore_checkpoint();
   std::fprintf(stderr, "training %s (%s, %lld params) on %zu images, %lld batches/epoch of %d, %d epochs, out %s\n",
-               mcfg.name.c_str(), mcfg.variant_tag().c_str(), static_cast<long long>(graph.trainable_parameters()),
-               train_ds->images.size(), static_cast<long long>(nb), h.batch, h.epochs, out.string().c_str());
-  bool stop_after_epoch = false;
-  for (; st.epoch < h.epochs; ++st.epoch) {
+               mcfg_.name.c_str(), mcfg_.variant_tag().c_str(), static_cast<long long>(graph_.trainable_parameters()),
+               train_ds_->images.size(), static_cast<long long>(nb_), h.batch, h.epochs, out_.string().c_str());
+  for (; st_.epoch < h.epochs; ++st_.epoch) {
     const auto t_epoch = std::chrono::steady_clock::now();
     int64_t images = 0;
-    if (st.batch == 0) nn::set_epoch_lr(optim, lf, st.epoch);
-    for (; st.batch < nb; ++st.batch) {
-      std::optional<data::Batch> b = loader.next();
-      if (!b) break;
-      const int64_t ni = st.batch + nb * static_cast<int64_t>(st.epoch);
-      int accumulate = accumulate_nominal;
-      if (ni <= nw) {
-        accumulate = nn::warmup_accumulate(ni, nw, h.nbs, h.batch);
-        nn::apply_warmup(optim, ni, nw, st.epoch, lf, wc);
-      }
-      auto outs = model.forward(ctx, nn::Var(b->images), true);
-      TotalLoss L = total_loss(ctx, outs, b->targets, b->masks, mcfg, h.imgsz, lcfg);
-      const double parts[4] = {L.det.box, L.det.obj, L.det.cls, L.seg.total.defined() ? L.seg.total.item() : 0.0};
-      if (!std::isfinite(L.total.item())) {
-        ctx.tape()->clear();
-        bar.end_line();
-        summary.status = TrainStatus::NonFinite;
-        char m[256];
-        std::snprintf(m, sizeof m,
-                      "non-finite loss at epoch %d batch %d (box %g obj %g cls %g seg %g); stopped, the last good "
-                      "checkpoint in %s/weights is kept",
-                      st.epoch + 1, st.batch, parts[0], parts[1], parts[2], parts[3], out.string().c_str());
-        summary.message = m;
-        summary.epochs_done = st.epoch;
-        summary.best_fitness = st.best_fitness;
-        return summary;
-      }
-      ctx.backward(L.total);
-      if (ni - st.last_opt_step >= accumulate) {
-        optim.step();
-        optim.zero_grad();
-        ema.update(model.state());
-        st.last_opt_step = ni;
-      }
-      for (int k = 0; k < 4; ++k) st.sums[k] += parts[k];
-      ++st.seen;
-      images += b->images.size(0);
-      loader.recycle(std::move(*b));  // its buffers serve a later batch (no fresh page faults)
-      const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
-      const double ips = images / std::max(el, 1e-9);
-      char line[256];
-      const int done = st.batch + 1, width = 20, fill = static_cast<int>(width * done / std::max<int64_t>(nb, 1));
-      std::snprintf(line, sizeof line, "epoch %d/%d %4d/%lld [%s%s] box %.4f obj %.4f cls %.4f seg %.4f %.1f img/s ETA %s",
-                    st.epoch + 1, h.epochs, done, static_cast<long long>(nb), std::string(fill, '=').c_str(),
-                    std::string(width - fill, ' ').c_str(), st.sums[0] / st.seen, st.sums[1] / st.seen,
-                    st.sums[2] / st.seen, st.sums[3] / st.seen, ips, hms((nb - done) * h.batch / std::max(ips, 1e-9)).c_str());
-      bar.update(line, static_cast<double>(done) / nb, done == nb);
-      const bool stop = (opt.stop_flag && opt.stop_flag->load()) || (opt.should_stop && opt.should_stop(st.epoch, st.batch));
-      if (stop && st.batch + 1 >= nb) {
-        // The epoch's last batch: finish the epoch (validation, history, checkpoint) and stop after it.
-        stop_after_epoch = true;
-      } else if (stop) {
-        ++st.batch;
-        bar.end_line();
-        save_checkpoint(/*with_grads=*/true);
-        summary.status = TrainStatus::Interrupted;
-        summary.message = "interrupted at epoch " + std::to_string(st.epoch + 1) + " batch " + std::to_string(st.batch) +
-                          "; resumable checkpoint saved: --resume " + out.string();
-        summary.epochs_done = st.epoch;
-        summary.best_fitness = st.best_fitness;
-        return summary;
-      }
-    }
-    // End the loader's epoch (max_batches may have cut it short) without building skipped batches,
-    // and consume its end-of-epoch marker.
-    if (st.batch < loader.batches_per_epoch()) loader.skip_rest_of_epoch();
-    if (loader.next()) throw nn::Error("internal: the loader has more batches in the epoch than expected");
-    bar.end_line();
+    bool stop_after_epoch = false;
+    if (auto s = train_epoch(&images, &stop_after_epoch)) return *s;
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
-    EpochRow row{};
-    row.epoch = st.epoch + 1;
-    row.box = st.sums[0] / std::max<int64_t>(st.seen, 1), row.obj = st.sums[1] / std::max<int64_t>(st.seen, 1);
-    row.cls = st.sums[2] / std::max<int64_t>(st.seen, 1), row.seg = st.sums[3] / std::max<int64_t>(st.seen, 1);
-    row.lr = optim.groups()[1].lr;
-    row.img_per_s = images / std::max(secs, 1e-9);
-    const bool last = st.epoch + 1 == h.epochs;
-    if ((st.epoch + 1) % h.val_every == 0 || last) {
-      InferModel em(graph, ema.tensor_map());
-      ValOptions vo;
-      vo.batch = std::max(1, h.batch);
-      vo.conf = static_cast<float>(h.val_conf), vo.iou = static_cast<float>(h.val_iou);
-      vo.max_images = h.val_images;
-      vo.keep_images = h.plot_images;
-      Progress vbar(opt.progress);
-      ValResult v = validate(ctx, em, val_pipe, vo, [&](int d, int t) {
-        vbar.update("  validating " + std::to_string(d) + "/" + std::to_string(t), static_cast<double>(d) / t, d == t);
-      });
-      vbar.end_line();
-      row.p = v.box.mp, row.r = v.box.mr, row.f1 = v.box.mf1, row.map50 = v.box.map50, row.map = v.box.map;
-      row.mask_map50 = v.mask.map50, row.mask_map = v.mask.map, row.miou = v.miou, row.class_iou = v.class_iou;
-      row.mask_p = v.mask.mp, row.mask_r = v.mask.mr, row.mask_f1 = v.mask.mf1;
-      row.fitness = v.fitness();
-      plot_pr_curves((out / "PR_curve.png").string(), v.box, mcfg.names);
-      plot_confusion((out / "confusion_matrix.png").string(), v.confusion, mcfg.names);
-      plot_val_images((out / "val_predictions.png").string(), v.kept, mcfg.names);
-      std::fprintf(stderr,
-                   "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | P %.3f R %.3f mAP50 %.3f mAP50-95 %.3f | mask mAP50 "
-                   "%.3f | mIoU %.3f | %.1f img/s, val %.0f s\n",
-                   row.epoch, h.epochs, row.box, row.obj, row.cls, row.seg, row.p, row.r, row.map50, row.map,
-                   row.mask_map50, row.miou, row.img_per_s, v.seconds);
-    } else {
-      row.p = row.r = row.f1 = row.map50 = row.map = row.mask_map50 = row.mask_map = row.miou = NAN;
-      row.mask_p = row.mask_r = row.mask_f1 = NAN;
-      row.fitness = NAN;
-      std::fprintf(stderr, "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | %.1f img/s\n", row.epoch, h.epochs, row.box,
-                   row.obj, row.cls, row.seg, row.img_per_s);
-    }
-    st.history.push_back(row);
-    st.batch = 0;
-    st.sums[0] = st.sums[1] = st.sums[2] = st.sums[3] = 0;
-    st.seen = 0;
-    const bool improved = std::isfinite(row.fitness) && row.fitness > st.best_fitness;
-    if (improved) st.best_fitness = row.fitness;
-    ++st.epoch;  // the checkpoint resumes at the next epoch
-    save_checkpoint(/*with_grads=*/true);
-    if (improved) {
-      save_weights((out / "weights" / "best.safetensors").string(), graph, ema.tensor_map());
-      nn::write_file_atomic_with(
-          (out / "weights" / "best.state.safetensors").string(),
-          [&](const std::string& tmp) {
-            fs::copy_file(out / "weights" / "last.state.safetensors", tmp, fs::copy_options::overwrite_existing);
-            return true;
-          },
-          "aerolite-train");
-    }
-    write_results(out, st.history, mcfg.names);
-    --st.epoch;
-    if (stop_after_epoch && st.epoch + 1 < h.epochs) {
-      summary.status = TrainStatus::Interrupted;
-      summary.message = "interrupted after epoch " + std::to_string(st.epoch + 1) +
-                        "; resumable checkpoint saved: --resume " + out.string();
-      summary.epochs_done = st.epoch + 1;
-      summary.best_fitness = st.best_fitness;
-      return summary;
-    }
+    finish_epoch(end_epoch_row(images, secs));
+    if (stop_after_epoch && st_.epoch + 1 < h.epochs)
+      return stopped(TrainStatus::Interrupted,
+                     "interrupted after epoch " + std::to_string(st_.epoch + 1) +
+                         "; resumable checkpoint saved: --resume " + out_.string(),
+                     st_.epoch + 1);
   }
-  summary.epochs_done = h.epochs;
-  summary.best_fitness = st.best_fitness;
-  summary.message = "done: " + std::to_string(h.epochs) + " epochs; best fitness " + std::to_string(st.best_fitness) +
-                    "; weights in " + (out / "weights").string();
+  TrainSummary summary = stopped(TrainStatus::Finished,
+                                 "done: " + std::to_string(h.epochs) + " epochs; best fitness " +
+                                     std::to_string(st_.best_fitness) + "; weights in " + (out_ / "weights").string(),
+                                 h.epochs);
   return summary;
 }
+
+}  // namespace
+
+TrainSummary train(const TrainOptions& opt) { return Run(opt).train(); }
 
 }  // namespace aerolite
