@@ -1,11 +1,28 @@
-# The lean inference runtime: nn_core kernels + the model definition. No autograd, no training code.
+# The inference side, one folder per concern (docs/ARCHITECTURE.md):
+#   runtime/  the inference executor and the YOLOv5 post-processing        -> aerolite_runtime
+#   warning/  the per-frame pipeline (frame_core), the decision rules, the warning metrics
+#             (and their plots, OpenCV)                                     -> aerolite_infer (plots: aerolite_stream)
+#   stream/   what a --source names, and frames from images, videos, cameras, streams (OpenCV)
+#                                                                           -> aerolite_infer / aerolite_stream
+#   alerts/   alert delivery: the dispatcher, its journal, webhook and MQTT -> aerolite_alerts
+#   plot/     nice axis ticks and the atomic PNG write                      -> aerolite_plot
+# A folder includes only the folders its target links: runtime nothing of the others, warning the
+# runtime, stream the warning system. The lean inference runtime (the embedded binary) is
+# aerolite_runtime + aerolite_infer: nn_core kernels and the model definition, no autograd, no OpenCV.
 find_package(nlohmann_json 3 REQUIRED)
+add_library(aerolite_runtime STATIC runtime/src/infer_model.cpp runtime/src/postprocess.cpp)
+target_include_directories(aerolite_runtime PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/runtime/include)
+target_link_libraries(aerolite_runtime PUBLIC aerolite_model nn_core)
+
 # frame_core: the per-frame warning pipeline on plain RGB buffers (no OpenCV; docs/EMBEDDED.md). No FMA
 # contraction there, so its resize gives the same pixels on x86-64 and aarch64 (and as OpenCV).
-add_library(aerolite_infer STATIC src/infer_model.cpp src/postprocess.cpp src/frame_core.cpp src/source_kind.cpp)
-set_source_files_properties(src/frame_core.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
-target_include_directories(aerolite_infer PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(aerolite_infer PUBLIC aerolite_model nn_core)
+# Decision code is standard-library only; nlohmann-json is used privately by the JSON writer.
+add_library(aerolite_infer STATIC warning/src/frame_core.cpp warning/src/deviation.cpp warning/src/landing_memory.cpp
+                                  warning/src/warning_metrics.cpp stream/src/source_kind.cpp)
+set_source_files_properties(warning/src/frame_core.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
+target_include_directories(aerolite_infer PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/warning/include
+                                                 ${CMAKE_CURRENT_SOURCE_DIR}/stream/include)
+target_link_libraries(aerolite_infer PUBLIC aerolite_runtime PRIVATE nlohmann_json::nlohmann_json)
 
 add_executable(aerolite-infer tools/aerolite_infer.cpp)
 target_link_libraries(aerolite-infer PRIVATE aerolite_infer aerolite_cli nlohmann_json::nlohmann_json)
@@ -23,8 +40,8 @@ endif()
 # atomic PNG write (OpenCV imgcodecs).
 find_package(OpenCV QUIET COMPONENTS core imgcodecs)
 if(OpenCV_FOUND)
-  add_library(aerolite_plot STATIC src/plot_axis.cpp)
-  target_include_directories(aerolite_plot PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include ${OpenCV_INCLUDE_DIRS})
+  add_library(aerolite_plot STATIC plot/src/plot_axis.cpp)
+  target_include_directories(aerolite_plot PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/plot/include ${OpenCV_INCLUDE_DIRS})
   target_link_libraries(aerolite_plot PUBLIC nn_core ${OpenCV_LIBS})
 endif()
 
@@ -32,7 +49,7 @@ endif()
 # Without OpenCV (the embedded build) aerolite-infer takes images and folders only (stb_image, above).
 find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs videoio)
 if(OpenCV_FOUND)
-  add_library(aerolite_stream STATIC src/frame_pipeline.cpp src/frame_source.cpp src/warning_plots.cpp)
+  add_library(aerolite_stream STATIC stream/src/frame_pipeline.cpp stream/src/frame_source.cpp warning/src/warning_plots.cpp)
   target_include_directories(aerolite_stream PUBLIC ${OpenCV_INCLUDE_DIRS})
   target_link_libraries(aerolite_stream PUBLIC aerolite_infer ${OpenCV_LIBS} PRIVATE aerolite_plot nlohmann_json::nlohmann_json)
   target_link_libraries(aerolite-infer PRIVATE aerolite_stream)
@@ -43,12 +60,6 @@ if(OpenCV_FOUND)
   target_link_libraries(aerolite-warn-eval PRIVATE aerolite_stream aerolite_cli nlohmann_json::nlohmann_json)
 endif()
 
-# Landing deviation decision, alert confirmation and warning metrics (SPEC section 4; docs/WARNING.md).
-# Decision code is standard-library only; nlohmann-json is used privately by the JSON writer.
-find_package(nlohmann_json 3 REQUIRED)
-target_sources(aerolite_infer PRIVATE src/deviation.cpp src/landing_memory.cpp src/warning_metrics.cpp)
-target_link_libraries(aerolite_infer PRIVATE nlohmann_json::nlohmann_json)
-
 # Alert delivery: webhook (libcurl) and MQTT (libmosquitto) sinks behind a non-blocking dispatcher (docs/ALERTS.md).
 # Needs only nn_core (the atomic journal rewrite, nn/atomic_file.h); skipped when either client library is missing.
 find_package(CURL QUIET)
@@ -58,8 +69,8 @@ if(PKG_CONFIG_FOUND)
 endif()
 find_package(Threads REQUIRED)
 if(CURL_FOUND AND MOSQUITTO_FOUND)
-  add_library(aerolite_alerts STATIC src/alerts.cpp src/alert_sinks.cpp)
-  target_include_directories(aerolite_alerts PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+  add_library(aerolite_alerts STATIC alerts/src/alerts.cpp alerts/src/alert_sinks.cpp)
+  target_include_directories(aerolite_alerts PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/alerts/include)
   target_link_libraries(aerolite_alerts PRIVATE nn_core CURL::libcurl PkgConfig::MOSQUITTO nlohmann_json::nlohmann_json
                                                 Threads::Threads)
 else()

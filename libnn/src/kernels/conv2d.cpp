@@ -21,6 +21,7 @@
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -85,7 +86,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
     const int threads = ctx.threads();
     // ~256 KB of columns per tile, a multiple of the GEMM's panel width (48: AVX-512 kernel) with
     // at least two panels; small outputs put several whole images in one tile (column_blocks)
-    const int64_t cap = std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48);
+    const int64_t cap = tiling::column_tile_cap(K);
     const std::vector<ColumnBlock> blocks = column_blocks(B, N, cap);
     const bool multi = blocks.front().nb > 1;
     // Few tiles for the threads (the deep layers: 5 tiles of a 20x20 output on 2 threads leave
@@ -108,7 +109,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
       for (int64_t g = 0; g < G; ++g) {
         std::optional<PackedGemmA> wg;
         const PackedGemmA* wa = group_weights(fusion, g, OCg, K, pw + g * OCg * K, packed_w, wg);
-#pragma omp parallel num_threads(threads) if (items > 1 && 2.0 * OCg * N * K * B > 4e6)
+#pragma omp parallel num_threads(threads) if (items > 1 && 2.0 * OCg * N * K * B > tiling::kConvParallelMinFlops)
         {
           int tid = 0;
 #ifdef _OPENMP

@@ -12,6 +12,7 @@
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -36,7 +37,7 @@ Conv2dGrads conv2d_backward(Context& ctx, const Tensor& x_in, const Tensor& w_in
       const T* pw = w.data<T>();
       T* pt = wt.data<T>();
       // a strided gather over all the weights (2.4M of them for a 512-channel 3x3): split over threads
-#pragma omp parallel for collapse(2) num_threads(ctx.threads()) schedule(static) if (w.numel() > 65536)
+#pragma omp parallel for collapse(2) num_threads(ctx.threads()) schedule(static) if (w.numel() > tiling::kCopyParallelMin)
       for (int64_t gi = 0; gi < G; ++gi)
         for (int64_t c = 0; c < Cg; ++c)
           for (int64_t o = 0; o < OCg; ++o)

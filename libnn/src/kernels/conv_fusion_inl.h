@@ -12,6 +12,7 @@
 #include "nn/gemm.h"
 
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -61,8 +62,7 @@ inline std::vector<ColumnBlock> column_blocks(int64_t B, int64_t N, int64_t cap)
   // budget alone allows fewer (cap 96 for K >= 1366): the 8x8 layers at 128 px (N 64) then run
   // three images per tile, four full panels, instead of one image in two panels of which one
   // is a third empty.
-  constexpr int64_t kMultiImageColumns = 192;
-  if (N < cap && B > 1) cap = std::max(cap, kMultiImageColumns);
+  if (N < cap && B > 1) cap = std::max(cap, tiling::kMultiImageColumns);
   if (N >= cap || B == 1) {
     const int64_t tile = std::min(N, cap);
     for (int64_t b = 0; b < B; ++b)

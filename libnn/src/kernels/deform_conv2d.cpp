@@ -21,6 +21,7 @@
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -66,7 +67,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
     const T* pb = bias.defined() ? bias_c.data<T>() : nullptr;
     const T* pr = res.defined() ? res.data<T>() : nullptr;
     const int threads = ctx.threads();
-    const int64_t cap = std::max<int64_t>(96, (65536 / std::max<int64_t>(K, 1)) / 48 * 48);
+    const int64_t cap = tiling::column_tile_cap(K);
     const std::vector<ColumnBlock> blocks = column_blocks(B, N, cap);  // several small images per tile
     const bool multi = blocks.front().nb > 1;
     // few tiles for the threads (down4: 5 tiles of 20x20 on 2 threads): work items are (tile, block
@@ -82,7 +83,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       std::optional<PackedGemmA> wp;
       const PackedGemmA* wa = group_weights(fusion, 0, OC, K, w.data<T>(), packed_w, wp);
-#pragma omp parallel num_threads(threads) if (2.0 * OC * N * K * B > 4e6)
+#pragma omp parallel num_threads(threads) if (2.0 * OC * N * K * B > tiling::kConvParallelMinFlops)
       {
         int tid = 0;
 #ifdef _OPENMP

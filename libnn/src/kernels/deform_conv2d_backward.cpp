@@ -13,6 +13,7 @@
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -86,7 +87,7 @@ void sampling_gradients(int threads, const DeformGeom& g, const T* x, const T* o
     // positions at a time with the channel loop outside, so planes and gcol rows are read in order.
     T* gob = r.offset.data<T>() + b * 2 * KK * N;
     T* gmb = mask_all ? r.mask.data<T>() + b * KK * N : nullptr;
-    constexpr int64_t kChunk = 256;
+    constexpr int64_t kChunk = tiling::kDeformChunk;
     const int64_t nchunks = (N + kChunk - 1) / kChunk;
 #pragma omp parallel num_threads(threads)
     {

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -161,12 +162,12 @@ void deform_im2col(int threads, const DeformGeom& g, const T* im, const T* offse
                    int64_t ld = -1) {
   const int64_t KK = g.KH * g.KW, N = g.OH * g.OW;
   if (ld < 0) ld = N;
-  constexpr int64_t kChunk = 256;
+  constexpr int64_t kChunk = tiling::kDeformChunk;
   const int64_t nchunks = (N + kChunk - 1) / kChunk;
   // Few chunks (small outputs): split the channels too, so every thread has work.
   const int64_t ngroups = nchunks >= 4 * threads ? 1 : std::min<int64_t>(g.C, 4 * threads);
   const int64_t cper = (g.C + ngroups - 1) / ngroups;
-#pragma omp parallel num_threads(threads) if (threads > 1 && g.C * KK * N > 32768)
+#pragma omp parallel num_threads(threads) if (threads > 1 && g.C * KK * N > tiling::kElementwiseParallelMin)
   {
     std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * kChunk));
     std::vector<T> wt(static_cast<size_t>(KK * 4 * kChunk));

@@ -5,6 +5,7 @@
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
 #include "math_inl.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -29,7 +30,7 @@ inline T apply_unary(T x, UnaryOp op, T a, T b) {
 
 template <class T, class F>
 void map_unary(Context& ctx, const T* x, T* y, int64_t n, F f) {
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
   for (int64_t i = 0; i < n; ++i) y[i] = f(x[i]);
 }
 
@@ -56,7 +57,7 @@ void binary_planes(Context& ctx, const T* pa, PlaneBroadcast ka, const T* pb, Pl
     return k == PlaneBroadcast::Full ? p + plane * HW
                                      : k == PlaneBroadcast::ValuePerPlane ? p + plane : p + (plane / C) * HW;
   };
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > tiling::kElementwiseParallelMin)
   for (int64_t pc = 0; pc < planes; ++pc) {
     const T* xa = operand(pa, ka, pc);
     const T* xb = operand(pb, kb, pc);
@@ -128,7 +129,7 @@ Tensor binary(Context& ctx, const Tensor& a, const Tensor& b, BinaryOp op) {
     } else if (a.shape() == b.shape() && a.is_contiguous() && b.is_contiguous()) {
       const T* pa = a.data<T>();
       const T* pb = b.data<T>();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
       for (int64_t i = 0; i < n; ++i) py[i] = f(pa[i], pb[i]);
     } else {
       const Tensor ea = a.expand(out_shape), eb = b.expand(out_shape);
@@ -158,7 +159,7 @@ Tensor mul_sum_to(Context& ctx, const Tensor& a, const Tensor& b, const Shape& s
     const T* pb = b.data<T>();
     T* po = out.data<T>();
     if (k == PlaneBroadcast::ValuePerPlane) {  // (B,C,1,1): one sum per plane
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > tiling::kElementwiseParallelMin)
       for (int64_t pc = 0; pc < B * C; ++pc) {
         const T* xa = pa + pc * HW;
         const T* xb = pb + pc * HW;
@@ -167,9 +168,9 @@ Tensor mul_sum_to(Context& ctx, const Tensor& a, const Tensor& b, const Shape& s
       return;
     }
     // (B,1,H,W): per image, sums over the channels position by position, in chunks of positions
-    constexpr int64_t kChunk = 1024;
+    constexpr int64_t kChunk = tiling::kChannelSumChunk;
     const int64_t chunks = (HW + kChunk - 1) / kChunk;
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > tiling::kElementwiseParallelMin)
     for (int64_t bc = 0; bc < B * chunks; ++bc) {
       const int64_t bi = bc / chunks, i0 = (bc % chunks) * kChunk, n = std::min(kChunk, HW - i0);
       double acc[kChunk] = {};
@@ -195,7 +196,7 @@ Tensor broadcast_scaled(Context& ctx, const Tensor& x_in, const Shape& full, dou
     const T s = static_cast<T>(scale);
     const T* px = x.data<T>();
     T* py = y.data<T>();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > tiling::kElementwiseParallelMin)
     for (int64_t pc = 0; pc < planes; ++pc) {
       T* yo = py + pc * HW;
       if (k == PlaneBroadcast::ValuePerPlane) {

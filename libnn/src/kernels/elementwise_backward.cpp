@@ -4,6 +4,7 @@
 #include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -21,11 +22,11 @@ Tensor unary_backward(Context& ctx, const Tensor& x_in, const Tensor& y_in, cons
     T* po = gx.data<T>();
     const int64_t n = x.numel();
     if (op == UnaryOp::SiLU) {  // the training step's most frequent op: its own vectorisable loop
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
       for (int64_t i = 0; i < n; ++i) po[i] = silu_grad(pg[i], px[i]);
       return;
     }
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
     for (int64_t i = 0; i < n; ++i) {
       const T v = px[i], g = pg[i];
       T d = 0;

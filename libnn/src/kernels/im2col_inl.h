@@ -8,6 +8,7 @@
 #include <cstdint>
 
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -16,7 +17,7 @@ void im2col(Context& ctx, const T* im, int64_t C, int64_t H, int64_t W, int64_t 
             const Conv2dParams& p, int64_t OH, int64_t OW, T* col, int64_t ld = -1) {
   const int64_t rows = C * KH * KW;
   if (ld < 0) ld = OH * OW;
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (rows * OH * OW > 65536)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (rows * OH * OW > tiling::kCopyParallelMin)
   for (int64_t r = 0; r < rows; ++r) {
     const int64_t kw = r % KW, kh = (r / KW) % KH, c = r / (KH * KW);
     const T* plane = im + c * H * W;
@@ -87,7 +88,7 @@ template <class T>
 void col2im_add(Context& ctx, const T* col, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW,
                 const Conv2dParams& p, int64_t OH, int64_t OW, T* im, int64_t ld = -1) {
   if (ld < 0) ld = OH * OW;
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (C * KH * KW * OH * OW > 65536)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (C * KH * KW * OH * OW > tiling::kCopyParallelMin)
   for (int64_t c = 0; c < C; ++c) {
     T* plane = im + c * H * W;
     for (int64_t kh = 0; kh < KH; ++kh)

@@ -6,6 +6,7 @@
 #include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -19,7 +20,6 @@ Tensor expand_like(const Tensor& t, const Tensor& x, const char* what) {
 }
 // Elementwise loss loops split over threads above this size (each element is independent: the
 // values do not depend on the thread count).
-constexpr int64_t kParallelElems = 32768;
 
 // q^g for the focal modulating factor: the SPEC's gammas (2 for the seg loss, 1.5 for objectness
 // and classes) and 0.5 and 1 (their derivatives) without a pow call, which was most of the losses'
@@ -52,7 +52,7 @@ Tensor bce_with_logits(Context& ctx, const Tensor& x_in, const Tensor& t_in, con
     const T* ppw = pw.defined() ? pw.data<T>() : nullptr;
     T* py = y.data<T>();
     const int64_t n = x.numel();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > kParallelElems)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
     for (int64_t i = 0; i < n; ++i) {
       const T lw = ppw ? (ppw[i] - T(1)) * pt[i] + T(1) : T(1);
       T l = (T(1) - pt[i]) * px[i] + lw * neg_log_sigmoid(px[i]);
@@ -74,7 +74,7 @@ Tensor bce_with_logits_backward(Context& ctx, const Tensor& x_in, const Tensor& 
     const T* ppw = pw.defined() ? pw.data<T>() : nullptr;
     T* po = gx.data<T>();
     const int64_t n = x.numel();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > kParallelElems)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
     for (int64_t i = 0; i < n; ++i) {
       const T lw = ppw ? (ppw[i] - T(1)) * pt[i] + T(1) : T(1);
       // d/dx [(1-t) x - lw log s(x)] = (1 - t) - lw * s(-x)
@@ -95,7 +95,7 @@ Tensor focal_bce(Context& ctx, const Tensor& x_in, const Tensor& t_in, double ga
     T* py = y.data<T>();
     const T g = static_cast<T>(gamma), a = static_cast<T>(alpha);
     const int64_t n = x.numel();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > kParallelElems)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
     for (int64_t i = 0; i < n; ++i) {
       const T v = px[i], tt = pt[i];
       const T bce = (T(1) - tt) * v + neg_log_sigmoid(v);
@@ -117,7 +117,7 @@ Tensor focal_bce_backward(Context& ctx, const Tensor& x_in, const Tensor& t_in, 
     T* po = gx.data<T>();
     const T g = static_cast<T>(gamma), a = static_cast<T>(alpha);
     const int64_t n = x.numel();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > kParallelElems)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
     for (int64_t i = 0; i < n; ++i) {
       const T v = px[i], tt = pt[i];
       const T bce = (T(1) - tt) * v + neg_log_sigmoid(v);
@@ -244,7 +244,7 @@ DiceStats dice_stats(Context& ctx, const T* x, const T* t, int64_t B, int64_t C,
   const int64_t planes = B * C;
   std::vector<double> inter(planes), psum(planes), tsum(planes);
   std::vector<char> predicted(planes, 0);
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > kParallelElems)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (planes * HW > tiling::kElementwiseParallelMin)
   for (int64_t bc = 0; bc < planes; ++bc) {
     const T* xi = x + bc * HW;
     const T* ti = t + bc * HW;
@@ -299,7 +299,7 @@ Tensor dice_loss_backward(Context& ctx, const Tensor& logits, const Tensor& targ
     const T* px = x.data<T>();
     const T* pt = t.data<T>();
     T* po = gx.data<T>();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > kParallelElems)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (B * C * HW > tiling::kElementwiseParallelMin)
     for (int64_t bc = 0; bc < B * C; ++bc) {
       const int64_t c = bc % C;
       if (!s.included[c]) continue;

@@ -8,6 +8,7 @@
 
 #include "../silu_avx512.h"
 #include "nn/context.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -97,7 +98,7 @@ inline void silu_inplace(T* y, int64_t n) {
 // The same over a whole output, in 4096-element chunks split over the context's threads.
 template <class T>
 inline void silu_inplace(Context& ctx, T* y, int64_t n) {
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > 32768)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (n > tiling::kElementwiseParallelMin)
   for (int64_t c0 = 0; c0 < n; c0 += 4096) silu_inplace(y + c0, n - c0 < 4096 ? n - c0 : 4096);
 }
 

@@ -5,6 +5,7 @@
 
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -33,7 +34,7 @@ Tensor max_pool2d(Context& ctx, const Tensor& x_in, const Pool2dParams& p, std::
       // as the loop below for finite inputs (a NaN may propagate differently). Threads only for
       // big inputs: at SPPF's 20x20 maps a second thread costs more than it saves.
       const int64_t KH = p.kernel[0], KW = p.kernel[1], ph = p.padding[0], pw = p.padding[1];
-#pragma omp parallel num_threads(ctx.threads()) if (B * C * H * W >= (1 << 18))
+#pragma omp parallel num_threads(ctx.threads()) if (B * C * H * W >= tiling::kPoolParallelMin)
       {
         std::vector<T> rowmax(static_cast<size_t>(H * OW));
 #pragma omp for schedule(static)

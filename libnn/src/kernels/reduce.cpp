@@ -6,6 +6,7 @@
 
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -182,7 +183,7 @@ Tensor spatial_mean(Context& ctx, const Tensor& x_in) {
     using T = NN_TYPE(tag_T);
     const T* px = x.data<T>();
     T* py = y.data<T>();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (BC * HW > 65536)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (BC * HW > tiling::kCopyParallelMin)
     for (int64_t i = 0; i < BC; ++i) {
       double s = 0.0;
       const T* in = px + i * HW;
@@ -203,11 +204,11 @@ Tensor channel_mean_max(Context& ctx, const Tensor& x_in) {
   Tensor y = Tensor::empty({B, 2, x.size(2), x.size(3)}, x.dtype());
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
-    constexpr int64_t kChunk = 512;
+    constexpr int64_t kChunk = tiling::kChannelReduceChunk;
     const int64_t nchunks = (HW + kChunk - 1) / kChunk;
     const T* px = x.data<T>();
     T* py = y.data<T>();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) collapse(2) if (B * C * HW > 65536)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) collapse(2) if (B * C * HW > tiling::kCopyParallelMin)
     for (int64_t b = 0; b < B; ++b)
       for (int64_t ch = 0; ch < nchunks; ++ch) {
         const int64_t p0 = ch * kChunk, np = std::min(kChunk, HW - p0);

@@ -4,6 +4,7 @@
 
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -41,7 +42,7 @@ Tensor concat(Context& ctx, const std::vector<Tensor>& xs_in, int64_t axis) {
   for (int64_t d = a + 1; d < static_cast<int64_t>(out.size()); ++d) inner *= out[d];
   struct Job { const char* src; char* dst; size_t bytes; };
   std::vector<Job> jobs;
-  constexpr size_t kPiece = 256 * 1024;
+  constexpr size_t kPiece = tiling::kCopyPieceBytes;
   char* py = static_cast<char*>(y.raw_data());
   for (int64_t o = 0; o < outer; ++o) {
     int64_t at = 0;
@@ -54,7 +55,7 @@ Tensor concat(Context& ctx, const std::vector<Tensor>& xs_in, int64_t axis) {
     }
   }
   const int64_t njobs = static_cast<int64_t>(jobs.size());
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (y.numel() * es > 512 * 1024)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static) if (static_cast<size_t>(y.numel() * es) > tiling::kConcatParallelMinBytes)
   for (int64_t j = 0; j < njobs; ++j) std::memcpy(jobs[j].dst, jobs[j].src, jobs[j].bytes);
   return y;
 }
@@ -101,7 +102,7 @@ Tensor upsample_rows(int threads, const Tensor& x_in, int64_t s) {
     const T* px = x.data<T>();
     T* py = y.data<T>();
     const int64_t Wo = W * s;
-#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1 && rows * W * s * s > 65536)
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1 && rows * W * s * s > tiling::kCopyParallelMin)
     for (int64_t r = 0; r < rows; ++r) {
       const T* row = px + r * W;
       T* out = py + r * s * Wo;

@@ -1,6 +1,7 @@
 // Backward of max_pool2d and nearest upsampling (nn_autograd: not linked by inference).
 #include "nn/dispatch.h"
 #include "nn/kernels.h"
+#include "tiling.h"
 
 namespace nn::kernels {
 
@@ -28,7 +29,7 @@ Tensor upsample_backward_planes(int threads, const Tensor& gy_in, int64_t s) {
     using T = NN_TYPE(tag_T);
     const T* pg = gy.data<T>();
     T* px = gx.data<T>();
-#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1 && gy.numel() > 65536)
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1 && gy.numel() > tiling::kCopyParallelMin)
     for (int64_t p = 0; p < BC; ++p)
       for (int64_t h = 0; h < H * s; ++h) {
         T* row = px + (p * H + h / s) * W;

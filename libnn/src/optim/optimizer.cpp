@@ -15,6 +15,7 @@
 
 #include "nn/dispatch.h"
 #include "nn/optim.h"
+#include "../kernels/tiling.h"
 
 namespace nn {
 
@@ -52,7 +53,7 @@ void sgd_kernel(T* p, const T* g, T* buf, bool init_buf, int64_t n, double weigh
   const bool use_m = momentum != 0;
   (void)threads;
 #ifdef _OPENMP
-#pragma omp parallel for num_threads(threads) if (threads > 1 && n >= 16384) schedule(static)
+#pragma omp parallel for num_threads(threads) if (threads > 1 && n >= nn::kernels::tiling::kOptimizerParallelMin) schedule(static)
 #endif
   for (int64_t j = 0; j < n; ++j) {
     T d = g[j];
@@ -80,7 +81,7 @@ void adam_loop(T* __restrict p, const T* __restrict g, T* __restrict m, T* __res
                T b1, T omb1, T b2, T omb2, T c2, T e, T neg_step, int threads) {
   (void)threads;
 #ifdef _OPENMP
-#pragma omp parallel for simd num_threads(threads) if (threads > 1 && n >= 16384) schedule(static)
+#pragma omp parallel for simd num_threads(threads) if (threads > 1 && n >= nn::kernels::tiling::kOptimizerParallelMin) schedule(static)
 #endif
   for (int64_t j = 0; j < n; ++j) {
     T gj = g[j];

@@ -30,6 +30,14 @@ void fold_bn(const Tensor& w, const Tensor& bias, const Tensor& g, const Tensor&
 }
 
 bool is_conv(PrimKind k) { return k == PrimKind::Conv || k == PrimKind::DeformConv; }
+// Conv2dParams or DeformConv2dParams of a step: its stride and padding in both directions.
+template <class P, class S>
+P strided(const S& step) {
+  P p;
+  p.stride = {step.s, step.s};
+  p.padding = {step.p, step.p};
+  return p;
+}
 size_t idx(int i) { return static_cast<size_t>(i); }
 }  // namespace
 
@@ -181,24 +189,19 @@ Tensor InferModel::run_step(nn::Context& ctx, size_t i, const std::vector<Tensor
   auto in = [&](size_t j) -> const Tensor& { return act[idx(S.inputs[j])]; };
   switch (S.kind) {
     case PrimKind::Conv: {
-      nn::Conv2dParams p;
-      p.stride = {S.s, S.s};
-      p.padding = {S.p, S.p};
       k::ConvFusion f;
       f.packed = S.packed.get();
       if (S.fused_add >= 0 && !is_wanted[i]) {  // the shortcut of the Add after it, unless this conv was asked for
         const Step& add = steps_[idx(S.fused_add)];
         f.residual = &act[idx(add.inputs[0] == static_cast<int>(i) ? add.inputs[1] : add.inputs[0])];
       }
-      return k::conv2d(ctx, in(0), S.w, S.b, p, S.epilogue, f);
+      return k::conv2d(ctx, in(0), S.w, S.b, strided<nn::Conv2dParams>(S), S.epilogue, f);
     }
     case PrimKind::DeformConv: {
-      nn::DeformConv2dParams dp;
-      dp.stride = {S.s, S.s};
-      dp.padding = {S.p, S.p};
       k::ConvFusion f;
       f.packed = S.packed.get();
-      return k::deform_conv2d(ctx, in(0), in(1), S.inputs.size() > 2 ? in(2) : Tensor(), S.w, S.b, dp, S.epilogue, f);
+      return k::deform_conv2d(ctx, in(0), in(1), S.inputs.size() > 2 ? in(2) : Tensor(), S.w, S.b,
+                              strided<nn::DeformConv2dParams>(S), S.epilogue, f);
     }
     case PrimKind::BatchNorm:
       return k::batch_norm2d_eval(ctx, in(0), S.bn_g, S.bn_b, S.bn_m, S.bn_v, nn::BatchNormParams{kBnEps, kBnMomentum});

@@ -1,5 +1,5 @@
 // The one plotting helper of the PNG plots (training: train/src/plots.cpp; warning metrics:
-// infer/src/warning_plots.cpp): nice-number axis ticks with labels that have enough digits, and
+// infer/warning/src/warning_plots.cpp): nice-number axis ticks with labels that have enough digits, and
 // the atomic PNG write. OpenCV (imgcodecs) for the write only; part of aerolite_plot.
 #pragma once
 
