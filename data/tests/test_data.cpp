@@ -1315,6 +1315,13 @@ TEST_CASE("aerolite-data stats and show", "[data][tool]") {
   CHECK_THAT(r.out, Contains("\nhouse 1 15\n"));
   CHECK_THAT(r.out, Contains("warning: ") && Contains("gone.png"));
 
+  // No image of the annotation file where --images points: an error naming both, not "images 0" and success.
+  fs::create_directories(d / "elsewhere");
+  Run none = run(tool + " stats --coco " + (d / "annotations/instances_train.json") + " --images " + (d / "elsewhere"));
+  INFO(none.out);
+  CHECK(none.status == 1);
+  CHECK_THAT(none.out, Contains("images 0\n") && Contains("none of its images is in") && Contains("elsewhere"));
+
   write_text(d / "broken.json", "{\"images\": [");
   Run bad = run(tool + " stats --coco " + (d / "broken.json") + " --images " + (d / "images"));
   CHECK(bad.status == 1);

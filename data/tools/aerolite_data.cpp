@@ -120,6 +120,12 @@ int cmd_stats(const Args& a) {
   if (a.decode) std::cout << "undecodable_images " << bad_decode << "\n";
   std::cout << "warnings " << ds.warnings.size() << "\n";
   print_warnings(ds.warnings, a.max_warnings);
+  // Statistics of nothing are not a success: the annotation file names no image that exists under
+  // --images (a wrong folder, most likely).
+  if (ds.images.empty()) {
+    std::cerr << "aerolite-data: error: " << a.coco << ": none of its images is in " << a.images << "\n";
+    return 1;
+  }
   return 0;
 }
 

@@ -313,16 +313,23 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
   }
   writer.release();  // finalises the container even after a signal
   const bool stopped = g_stop;
+  std::string nobody_warned;  // set when alerts were posted and no sink took one: an error after the summary
 #ifdef AEROLITE_WITH_ALERTS
   if (alerts) {
     alerts->shutdown(a.alert_drain_s);
     // Only the sinks that were configured: stats() throws for the others (--mqtt alone used to exit 1 here).
+    int64_t posted = 0, delivered = 0;
     for (const std::string& s : alerts->sink_names()) {
       const auto st = alerts->stats(s);
+      posted += st.posted, delivered += st.delivered;
       if (st.posted) std::fprintf(stderr, "aerolite-infer: alerts via %s: %lld posted, %lld delivered, %lld failed attempts, %lld spooled to %s\n", s.c_str(),
                                   static_cast<long long>(st.posted), static_cast<long long>(st.delivered),
                                   static_cast<long long>(st.failed_attempts), static_cast<long long>(st.spooled), a.spool.c_str());
     }
+    // Alerts that reached nobody: the operator was never warned, so the run did not do its job.
+    if (posted > 0 && delivered == 0)
+      nobody_warned = "no alert reached any sink (" + std::to_string(posted) + " posted, 0 delivered" +
+                      (a.spool.empty() ? "" : "; undelivered ones are in the spool " + a.spool) + ")";
   }
 #endif
   if (n == 0 && !stopped) throw nn::Error("--source " + a.source + ": no frames");
@@ -335,6 +342,7 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
                stopped ? "stopped by signal; " : "", static_cast<long long>(n), static_cast<long long>(src.captured()),
                static_cast<long long>(src.dropped()), static_cast<long long>(alerts_fired), mean, percentile(lat, 0.5),
                percentile(lat, 0.95), lat.empty() ? 0.0 : *std::max_element(lat.begin(), lat.end()), src.reconnects());
+  if (!nobody_warned.empty()) throw nn::Error(nobody_warned);
   return 0;
 #elif defined(AEROLITE_WITH_STB)
   return run_source_images(model, cfg, a);

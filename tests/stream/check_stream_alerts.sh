@@ -112,4 +112,16 @@ EOF
 done
 grep -q "500" http.log || fail "the webhook's scripted failure was not exercised"
 [[ ! -s spool.jsonl ]] || fail "alerts were spooled although both sinks were up: $(cat spool.jsonl)"
-echo "check_stream_alerts: OK: $(lines_of frames.jsonl) frames over RTSP with a stall and reconnect, clean SIGINT stop, the alert at the webhook (after a retry) and at MQTT"
+
+# 5. Alerts that reach nobody: the same landing from the file, the webhook at a port where nothing listens. The
+#    operator was never warned, so aerolite-infer must exit 1 and say so (after its summary), the alert spooled.
+DEAD=$(free_port)
+rc=0
+"$INFER" --weights w.safetensors --source land/landing_000.mp4 --crop 128 --threads 1 --json-lines frames2.jsonl \
+  --confirm 3 --webhook "http://127.0.0.1:$DEAD/alerts" --alert-spool spool2.jsonl --alert-drain 1 \
+  > infer2_stdout.log 2> infer2.log || rc=$?
+[[ $rc == 1 ]] || fail "aerolite-infer exited with $rc when no sink took an alert (expected 1)"
+grep -q "no alert reached any sink" infer2.log || fail "no 'no alert reached any sink' message: $(tail -n 3 infer2.log)"
+grep -Eq "frames processed of [0-9]+ captured" infer2.log || fail "no summary before the delivery error"
+[[ -s spool2.jsonl ]] || fail "the undelivered alert is not in the spool"
+echo "check_stream_alerts: OK: $(lines_of frames.jsonl) frames over RTSP with a stall and reconnect, clean SIGINT stop, the alert at the webhook (after a retry) and at MQTT; exit 1 when no sink took an alert"
