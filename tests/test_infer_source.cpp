@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include <catch2/catch.hpp>
+#include <sys/wait.h>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -91,8 +92,9 @@ TEST_CASE("aerolite-infer --source writes one JSON line per frame and an annotat
 }
 
 #ifdef AEROLITE_INFER_HAS_ALERTS
-TEST_CASE("aerolite-infer with only --mqtt or only --webhook delivers (or spools) and exits 0", "[infer][cli][alerts]") {
-  // Used to exit 1 after the run ("no sink named 'webhook'"): the summary asked for both sinks' stats.
+TEST_CASE("aerolite-infer with only --mqtt or only --webhook reports that sink and exits 1 when it took no alert", "[infer][cli][alerts]") {
+  // Used to fail after the run ("no sink named 'webhook'"): the summary asked for both sinks' stats. With the
+  // sink unreachable the alert reaches nobody: exit 1 with the reason (issue 23), the alert spooled.
   const fs::path dir = fs::temp_directory_path() / "aerolite_infer_one_sink";
   fs::remove_all(dir);
   fs::create_directories(dir / "frames");
@@ -116,11 +118,25 @@ TEST_CASE("aerolite-infer with only --mqtt or only --webhook delivers (or spools
     std::ifstream e(err);
     const std::string msg((std::istreambuf_iterator<char>(e)), std::istreambuf_iterator<char>());
     INFO(msg);
-    CHECK(rc == 0);
+    CHECK(WIFEXITED(rc));
+    CHECK(WEXITSTATUS(rc) == 1);
     CHECK(msg.find("no sink named") == std::string::npos);
+    CHECK(msg.find("no alert reached any sink (1 posted, 0 delivered") != std::string::npos);
     CHECK(msg.find("1 posted") != std::string::npos);  // the one alert (untrained weights: "nothing", confirm 2)
     CHECK(fs::exists(spool));                         // undelivered, kept for the next run
   }
+  // A source without a single frame did nothing useful: exit 1 naming it.
+  fs::create_directories(dir / "empty");
+  const std::string cmd = std::string(AEROLITE_INFER_BIN) + " --weights " + (dir / "w.safetensors").string() + " --source " +
+                          (dir / "empty").string() + " --crop 64 --threads 1 --json-lines " + (dir / "none.jsonl").string() +
+                          " > /dev/null 2> " + (dir / "err.txt").string();
+  const int rc = std::system(cmd.c_str());
+  std::ifstream e(dir / "err.txt");
+  const std::string msg((std::istreambuf_iterator<char>(e)), std::istreambuf_iterator<char>());
+  INFO(msg);
+  CHECK(WIFEXITED(rc));
+  CHECK(WEXITSTATUS(rc) == 1);
+  CHECK(msg.find((dir / "empty").string()) != std::string::npos);
   fs::remove_all(dir);
 }
 #endif
