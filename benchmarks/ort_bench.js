@@ -1,27 +1,33 @@
 #!/usr/bin/env node
 // ONNX Runtime peer of the whole-model benchmark (benchmarks/run_model.sh): runs the ONNX file written by
-// benchmarks/model_onnx_export.py on the CPU execution provider and prints one JSON line with the keys of
-// build-bench/benchmarks/aerolite-bench:
+// aerolite-export (the graph aerolite-infer runs) on the CPU execution provider and prints one JSON line
+// with the keys of build-bench/benchmarks/aerolite-bench:
 //   node benchmarks/ort_bench.js --model model.onnx [--imgsz 640] [--batch 1] [--threads 2] [--iters 5] [--warmup 1]
 //   {"impl":"onnxruntime","task":"infer","imgsz":640,"batch":1,"threads":2,"ms_per_iter":...,"img_per_s":...,"peak_rss_mb":...}
 // Session: intraOpNumThreads = --threads, interOpNumThreads = 1, graphOptimizationLevel 'all', sequential
 // execution. Input: uniform [0, 1) from a fixed-seed generator. Timing: median of --iters runs after
 // --warmup warm-up runs. peak_rss_mb: process.resourceUsage().maxRSS / 1024.
 //
-//   node benchmarks/ort_bench.js --model model.onnx --verify DIR [--imgsz N]
-// (used by model_onnx_export.py) runs DIR/images.bin (float32, 1x3xNxN) once and writes each output to
-// DIR/<name>.bin, printing {"outputs":{name:{"file","dims"}}}.
-// onnxruntime-node comes from benchmarks/node_modules (npm install --ignore-scripts in benchmarks/).
+//   node benchmarks/ort_bench.js --model model.onnx --verify X.safetensors --compare REF.safetensors [--tol 1e-4]
+// (the ONNX parity test, tests/check_onnx_export.sh) runs the tensor "input" of X once and compares every
+// output with the tensor of the same name in REF (aerolite-infer --dump-raw): max |ONNX Runtime - REF|
+// relative to REF's range (max - min) per output, one line each and a JSON line; exit 1 when one exceeds
+// --tol, or an output is missing on either side or has another shape.
+// onnxruntime-node comes from benchmarks/node_modules (npm install --ignore-scripts in benchmarks/), or from
+// --node-modules DIR.
 'use strict';
 const fs = require('fs');
 const path = require('path');
+const safetensors = require('./safetensors.js');
 
 function parseArgs(argv) {
-  const a = {model: null, imgsz: 640, batch: 1, threads: 2, iters: 5, warmup: 1, verify: null};
+  const a = {model: null, imgsz: 640, batch: 1, threads: 2, iters: 5, warmup: 1, verify: null, compare: null, tol: 1e-4,
+             nodeModules: path.join(__dirname, 'node_modules')};
   for (let i = 0; i < argv.length; i++) {
     const k = argv[i];
     if (k === '-h' || k === '--help') {
-      console.log('usage: node ort_bench.js --model M.onnx [--imgsz N] [--batch B] [--threads T] [--iters K] [--warmup W] [--verify DIR]');
+      console.log('usage: node ort_bench.js --model M.onnx [--imgsz N] [--batch B] [--threads T] [--iters K] [--warmup W] [--node-modules DIR]\n' +
+                  '       node ort_bench.js --model M.onnx --verify X.safetensors --compare REF.safetensors [--tol T]');
       process.exit(0);
     }
     if (i + 1 >= argv.length) throw new Error(`missing value after ${k}`);
@@ -29,6 +35,13 @@ function parseArgs(argv) {
     switch (k) {
       case '--model': a.model = v; break;
       case '--verify': a.verify = v; break;
+      case '--compare': a.compare = v; break;
+      case '--node-modules': a.nodeModules = v; break;
+      case '--tol': {
+        a.tol = Number(v);
+        if (!(a.tol >= 0)) throw new Error(`bad value for --tol: ${v}`);
+        break;
+      }
       case '--imgsz': case '--batch': case '--threads': case '--iters': case '--warmup': {
         const n = Number.parseInt(v, 10);
         if (!Number.isFinite(n) || n < 0) throw new Error(`bad value for ${k}: ${v}`);
@@ -40,11 +53,12 @@ function parseArgs(argv) {
   }
   if (!a.model) throw new Error('--model is required');
   if (a.iters < 1) throw new Error('--iters must be >= 1');
+  if (!a.verify !== !a.compare) throw new Error('--verify and --compare go together');
   return a;
 }
 
-function loadOrt() {
-  const dir = path.join(__dirname, 'node_modules', 'onnxruntime-node');
+function loadOrt(nodeModules) {
+  const dir = path.join(path.resolve(nodeModules), 'onnxruntime-node');
   try {
     const ort = require(dir);
     const version = JSON.parse(fs.readFileSync(path.join(dir, 'package.json'), 'utf8')).version;
@@ -70,9 +84,47 @@ function randomInput(n, seed) {
   return x;
 }
 
+// --verify: one run on X's "input", every output compared with REF's tensor of the same name.
+async function verify(ort, version, session, a) {
+  const x = safetensors.read(a.verify).tensors.input;
+  if (!x) throw new Error(`${a.verify}: no tensor "input"`);
+  const ref = safetensors.read(a.compare).tensors;
+  const r = await session.run({[session.inputNames[0]]: new ort.Tensor('float32', x.data, x.dims)});
+  const outputs = {};
+  let bad = 0;
+  for (const name of new Set([...session.outputNames, ...Object.keys(ref)])) {
+    const got = r[name], want = ref[name];
+    if (!got || !want) {
+      console.error(`${name}: only in ${got ? 'the ONNX model' : a.compare}`);
+      bad++;
+      continue;
+    }
+    if (got.dims.join('x') !== want.dims.join('x')) {
+      console.error(`${name}: ONNX Runtime ${got.dims.join('x')}, ${a.compare} ${want.dims.join('x')}`);
+      bad++;
+      continue;
+    }
+    let err = 0, lo = Infinity, hi = -Infinity;
+    for (let i = 0; i < want.data.length; i++) {
+      const d = Math.abs(got.data[i] - want.data[i]);
+      err = d > err || Number.isNaN(d) ? d : err;
+      lo = Math.min(lo, want.data[i]);
+      hi = Math.max(hi, want.data[i]);
+    }
+    const range = hi - lo, rel = range > 0 ? err / range : (err === 0 ? 0 : Infinity);
+    const ok = rel <= a.tol;  // false for NaN
+    if (!ok) bad++;
+    console.error(`${name} ${want.dims.join('x')}: max |ONNX Runtime - reference| ${err.toExponential(3)}, ` +
+                  `reference range ${range.toPrecision(4)}, relative ${rel.toExponential(3)} ${ok ? '<=' : '>'} ${a.tol}`);
+    outputs[name] = {dims: want.dims, max_abs_err: err, range, rel_err: rel};
+  }
+  console.log(JSON.stringify({impl: 'onnxruntime', ort: version, tol: a.tol, ok: bad === 0, outputs}));
+  return bad === 0 ? 0 : 1;
+}
+
 async function main() {
   const a = parseArgs(process.argv.slice(2));
-  const {ort, version} = loadOrt();
+  const {ort, version} = loadOrt(a.nodeModules);
   const opts = {
     executionProviders: ['cpu'],
     intraOpNumThreads: a.threads,
@@ -83,25 +135,13 @@ async function main() {
   const t0 = process.hrtime.bigint();
   const session = await ort.InferenceSession.create(a.model, opts);
   const loadMs = Number(process.hrtime.bigint() - t0) / 1e6;
-  const inName = session.inputNames[0];
   if (a.verify) {
-    const buf = fs.readFileSync(path.join(a.verify, 'images.bin'));
-    const x = new Float32Array(buf.buffer, buf.byteOffset, buf.length / 4);
-    const side = Math.round(Math.sqrt(x.length / 3));
-    const r = await session.run({[inName]: new ort.Tensor('float32', x, [1, 3, side, side])});
-    const outputs = {};
-    for (const name of session.outputNames) {
-      const t = r[name];
-      const file = `${name}.bin`;
-      fs.writeFileSync(path.join(a.verify, file), Buffer.from(t.data.buffer, t.data.byteOffset, t.data.byteLength));
-      outputs[name] = {file, dims: t.dims};
-    }
-    console.log(JSON.stringify({impl: 'onnxruntime', ort: version, outputs}));
+    process.exitCode = await verify(ort, version, session, a);
     return;
   }
   const dims = [a.batch, 3, a.imgsz, a.imgsz];
   const x = new ort.Tensor('float32', randomInput(dims.reduce((p, q) => p * q, 1), 12345), dims);
-  const feeds = {[inName]: x};
+  const feeds = {[session.inputNames[0]]: x};
   for (let i = 0; i < a.warmup; i++) await session.run(feeds);
   const times = [];
   for (let i = 0; i < a.iters; i++) {

@@ -19,6 +19,8 @@ function(aerolite_configure_summary)
       "OpenCV core/imgproc/imgcodecs/videoio not found" TARGET aerolite_stream)
   row("alert sinks (webhook, MQTT)" "libcurl or libmosquitto not found: Debian libcurl4-openssl-dev, libmosquitto-dev"
       TARGET aerolite_alerts)
+  row("ONNX export aerolite-export" "the ONNX library or protobuf not found: Debian libonnx-dev, libprotobuf-dev"
+      TARGET aerolite-export)
   row("landing simulator aerolite-synth" "needs OpenCV videoio" TARGET aerolite_synth)
   row("embedded aarch64 test (cross compiler + qemu)"
       "Debian g++-aarch64-linux-gnu, qemu-user: the test reports Skipped" AEROLITE_AARCH64_CXX AND AEROLITE_QEMU_AARCH64)
