@@ -8,11 +8,11 @@
 // execution. Input: uniform [0, 1) from a fixed-seed generator. Timing: median of --iters runs after
 // --warmup warm-up runs. peak_rss_mb: process.resourceUsage().maxRSS / 1024.
 //
-//   node benchmarks/ort_bench.js --model model.onnx --verify X.safetensors --compare REF.safetensors [--tol 1e-4]
+//   node benchmarks/ort_bench.js --model model.onnx --verify X.safetensors --compare REF.safetensors [--tol 1e-4] [--skip seg]
 // (the ONNX parity test, tests/check_onnx_export.sh) runs the tensor "input" of X once and compares every
 // output with the tensor of the same name in REF (aerolite-infer --dump-raw): max |ONNX Runtime - REF|
 // relative to REF's range (max - min) per output, one line each and a JSON line; exit 1 when one exceeds
-// --tol, or an output is missing on either side or has another shape.
+// --tol, or an output is missing on either side (--skip: REF's tensors the model may lack) or has another shape.
 // onnxruntime-node comes from benchmarks/node_modules (npm install --ignore-scripts in benchmarks/), or from
 // --node-modules DIR.
 'use strict';
@@ -21,13 +21,13 @@ const path = require('path');
 const safetensors = require('./safetensors.js');
 
 function parseArgs(argv) {
-  const a = {model: null, imgsz: 640, batch: 1, threads: 2, iters: 5, warmup: 1, verify: null, compare: null, tol: 1e-4,
+  const a = {model: null, imgsz: 640, batch: 1, threads: 2, iters: 5, warmup: 1, verify: null, compare: null, tol: 1e-4, skip: [],
              nodeModules: path.join(__dirname, 'node_modules')};
   for (let i = 0; i < argv.length; i++) {
     const k = argv[i];
     if (k === '-h' || k === '--help') {
       console.log('usage: node ort_bench.js --model M.onnx [--imgsz N] [--batch B] [--threads T] [--iters K] [--warmup W] [--node-modules DIR]\n' +
-                  '       node ort_bench.js --model M.onnx --verify X.safetensors --compare REF.safetensors [--tol T]');
+                  '       node ort_bench.js --model M.onnx --verify X.safetensors --compare REF.safetensors [--tol T] [--skip NAME,...]');
       process.exit(0);
     }
     if (i + 1 >= argv.length) throw new Error(`missing value after ${k}`);
@@ -36,6 +36,7 @@ function parseArgs(argv) {
       case '--model': a.model = v; break;
       case '--verify': a.verify = v; break;
       case '--compare': a.compare = v; break;
+      case '--skip': a.skip = v.split(',').filter(Boolean); break;
       case '--node-modules': a.nodeModules = v; break;
       case '--tol': {
         a.tol = Number(v);
@@ -94,6 +95,7 @@ async function verify(ort, version, session, a) {
   let bad = 0;
   for (const name of new Set([...session.outputNames, ...Object.keys(ref)])) {
     const got = r[name], want = ref[name];
+    if (!got && a.skip.includes(name)) continue;  // a reference output the model leaves out on purpose
     if (!got || !want) {
       console.error(`${name}: only in ${got ? 'the ONNX model' : a.compare}`);
       bad++;

@@ -118,6 +118,21 @@ if(TARGET aerolite_alerts AND TARGET aerolite_stream AND TARGET aerolite-synth)
 else()
   aerolite_skipped_test(stream_rtsp_alerts "needs the alert sinks, the OpenCV sources and the simulator")
 endif()
+# The ONNX export (tests/check_onnx_export.sh): aerolite-export against aerolite-infer in ONNX Runtime (node +
+# onnxruntime-node, installed when missing), and its errors. ctest -L onnx selects them.
+if(TARGET aerolite-export)
+  add_test(NAME onnx_export_parity
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_onnx_export.sh parity $<TARGET_FILE:aerolite-export>
+                   $<TARGET_FILE:aerolite-infer> $<TARGET_FILE:aerolite-info> ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/onnx_export)
+  set_tests_properties(onnx_export_parity PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
+  add_test(NAME onnx_export_errors
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_onnx_export.sh errors $<TARGET_FILE:aerolite-export>
+                   $<TARGET_FILE:aerolite-info> ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/onnx_export)
+else()
+  aerolite_skipped_test(onnx_export_parity "aerolite-export needs the ONNX library and protobuf (libonnx-dev, libprotobuf-dev)")
+  aerolite_skipped_test(onnx_export_errors "aerolite-export needs the ONNX library and protobuf (libonnx-dev, libprotobuf-dev)")
+endif()
+set_tests_properties(onnx_export_parity onnx_export_errors PROPERTIES LABELS onnx)
 add_subdirectory(embedded)
 
 # The shared command line (cli/, CLI11) of every tool: --help, --version, an unknown option, a missing value
@@ -126,7 +141,7 @@ add_subdirectory(embedded)
 foreach(_check IN ITEMS
     "aerolite-info|--imgsz" "aerolite-train|--epochs|--options-file" "aerolite-val|--imgsz" "aerolite-select|--pool"
     "aerolite-data|show|--coco" "aerolite-synth|still|--width|--options-file" "aerolite-synth|bench|--frames"
-    "bench_synth|--frames" "bench_loader|--workers" "aerolite-infer|--threads|--options-file"
+    "bench_synth|--frames" "bench_loader|--workers" "aerolite-infer|--threads|--options-file" "aerolite-export|--imgsz"
     "aerolite-warn-eval|--landings" "aerolite-bench|--imgsz" "bench_ops|--threads" "make_toy_dataset|-"
     "alerts_driver|--count")
   string(REPLACE "|" ";" _args "${_check}")
