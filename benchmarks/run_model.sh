@@ -2,11 +2,11 @@
 # Whole-model benchmark, AeroLite vs PyTorch vs ONNX Runtime on the same machine, in one run:
 #   benchmarks/run_model.sh [--threads 2] [--iters 5] [--quick] [--tasks infer,train] [--no-torch] [--no-ort] [--out FILE]
 #   benchmarks/run_model.sh --scaling [--threads 2] [--iters 5]
-# Builds build-bench/ in Release with -march=native (targets aerolite-bench, aerolite-info), writes
-# untrained default-model weights once (aerolite-info --save-init, seed 0), exports them once to ONNX
-# (benchmarks/model_onnx_export.py: the PyTorch reference of tests/reference/, DeformConv at opset 19,
-# checked against PyTorch with ONNX Runtime), installs onnxruntime-node into benchmarks/node_modules if
-# missing, then runs, each in its own process, with the same weights, input size and thread count:
+# Builds build-bench/ in Release with -march=native (targets aerolite-bench, aerolite-info and, when the ONNX
+# library is installed, aerolite-export), writes untrained default-model weights once (aerolite-info --save-init,
+# seed 0), exports them once to ONNX with aerolite-export (the graph aerolite-infer runs, DeformConv at opset 19;
+# its parity with aerolite-infer in ONNX Runtime is the test onnx_export_parity), installs onnxruntime-node into
+# benchmarks/node_modules if missing, then runs, each in its own process, with the same weights, input size and thread count:
 #   infer 640x640 batch 1: AeroLite, PyTorch (eager or frozen, the faster), ONNX Runtime
 #   train 320x320 batch 8: AeroLite, PyTorch (forward, full loss, backward, Adam step)
 # and prints a Markdown table with the ratios next to the speed issue's goals, and AeroLite's share of
@@ -14,7 +14,8 @@
 # --profile: time, GFLOP/s and % of the peak per layer kind, the 20 slowest nodes). --quick: inference at 320x320 and training at batch 2.
 # --scaling: AeroLite only, inference at 320 for batch 1, 8, 32 and at 640 and 960 for batch 1, on 1 and
 # --threads threads: time per image and the speed-up. Peers are optional: without Debian's python3-torch
-# (AEROLITE_WITH_TORCH=1 scripts/setup.sh) or without node/npm their columns show "-" and a note says why.
+# (AEROLITE_WITH_TORCH=1 scripts/setup.sh), or without node/npm or aerolite-export (libonnx-dev libprotobuf-dev)
+# their columns show "-" and a note says why.
 # All JSON lines go to one file (printed at the end; default build-bench/model-bench/results-DATE.jsonl).
 # PyTorch gets OpenBLAS when the system's libblas.so.3 is the slow reference BLAS (TORCH_BLAS=system: keep it);
 # --no-torch / --no-ort skip a peer; BUILD_DIR (build-bench) moves the build and the work files.
@@ -54,13 +55,16 @@ jsonl() { "$PY" -c 'import json,sys; print(json.dumps({sys.argv[1]: sys.argv[2]}
 note() { log "note: $1"; jsonl note "$1"; }
 
 # ---- build --------------------------------------------------------------------------------------
-log "building $BUILD (Release, native ISA): aerolite-bench aerolite-info"
+log "building $BUILD (Release, native ISA): aerolite-bench aerolite-info aerolite-export"
 cmake -S . -B "$BUILD" -DCMAKE_BUILD_TYPE=Release -DAEROLITE_NATIVE=ON -DAEROLITE_BUILD_TESTS=OFF -DAEROLITE_BUILD_BENCHMARKS=ON > "$WORK/logs/cmake.log" 2>&1 \
   || { tail -30 "$WORK/logs/cmake.log" >&2; exit 1; }
 cmake --build "$BUILD" -j "$(nproc)" --target aerolite-bench aerolite-info > "$WORK/logs/build.log" 2>&1 \
   || { tail -40 "$WORK/logs/build.log" >&2; exit 1; }
 BENCH=$BUILD/benchmarks/aerolite-bench
 INFO=$(find "$BUILD" -name aerolite-info -type f -perm -u+x | head -1)
+# the ONNX Runtime peer's file (optional: the ONNX library; a failed or skipped target leaves EXPORT empty)
+cmake --build "$BUILD" -j "$(nproc)" --target aerolite-export >> "$WORK/logs/build.log" 2>&1 || true
+EXPORT=$(find "$BUILD" -name aerolite-export -type f -perm -u+x | head -1)
 [ -x "$BENCH" ] && [ -n "$INFO" ] || { echo "run_model.sh: aerolite-bench or aerolite-info not built" >&2; exit 1; }
 
 CPU=$(lscpu | sed -n 's/^Model name:\s*//p' | head -1)
@@ -183,38 +187,19 @@ elif [[ ",$TASKS," == *",infer,"* ]]; then
       fi
     fi
     if [ -d benchmarks/node_modules/onnxruntime-node ]; then
-      if [ "$HAVE_TORCH" = 0 ]; then
-        note "ONNX Runtime: not measured (the ONNX file is exported from the PyTorch reference, which needs torch)"
+      if [ -z "$EXPORT" ]; then
+        note "ONNX Runtime: not measured (aerolite-export was not built: it needs the ONNX library, apt-get install libonnx-dev libprotobuf-dev)"
       else
-        if ! /usr/bin/python3 -c "import onnx" 2>/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get > /dev/null \
-           && [ -z "${AEROLITE_NO_INSTALL:-}" ]; then
-          log "installing Debian's python3-onnx (the export edits the ONNX protobuf with it)"
-          apt-get install -y python3-onnx > "$WORK/logs/apt-onnx.log" 2>&1 || \
-            { apt-get update > /dev/null 2>&1 && apt-get install -y python3-onnx >> "$WORK/logs/apt-onnx.log" 2>&1; } || true
+        ONNX=$WORK/aerolite-mdnet-$INFER_IMGSZ.onnx
+        if [ ! -s "$ONNX" ] || [ "$WEIGHTS" -nt "$ONNX" ] || [ "$EXPORT" -nt "$ONNX" ]; then
+          log "exporting the weights to ONNX at ${INFER_IMGSZ}x$INFER_IMGSZ with aerolite-export: $ONNX"
+          "$EXPORT" --weights "$WEIGHTS" --onnx "$ONNX" --imgsz "$INFER_IMGSZ" > "$WORK/logs/onnx-export.log" 2>&1 \
+            || { tail -5 "$WORK/logs/onnx-export.log" >&2; note "ONNX export failed: see $WORK/logs/onnx-export.log"; rm -f "$ONNX"; }
         fi
-        if ! /usr/bin/python3 -c "import onnx" 2>/dev/null; then
-          note "ONNX Runtime: not measured (the export needs the onnx package: apt-get install python3-onnx)"
-        else
-          ONNX=$WORK/aerolite-mdnet-$INFER_IMGSZ.onnx
-          if [ ! -s "$ONNX" ] || [ "$WEIGHTS" -nt "$ONNX" ] || [ benchmarks/model_onnx_export.py -nt "$ONNX" ] \
-             || [ benchmarks/model_torch.py -nt "$ONNX" ] \
-             || [ tests/reference/aerolite_mdnet.py -nt "$ONNX" ]; then
-            log "exporting the PyTorch reference to ONNX at ${INFER_IMGSZ}x$INFER_IMGSZ: $ONNX"
-            if "${TORCH_ENV[@]}" /usr/bin/python3 benchmarks/model_onnx_export.py --weights "$WEIGHTS" --imgsz "$INFER_IMGSZ" \
-                 --out "$ONNX" --threads "$THREADS" > "$WORK/logs/onnx-export.log" 2> "$WORK/logs/onnx-export.err"; then
-              grep -v '^$' "$WORK/logs/onnx-export.log" >&2
-            else
-              cat "$WORK/logs/onnx-export.log" >&2; tail -5 "$WORK/logs/onnx-export.err" >&2
-              note "ONNX export failed: see $WORK/logs/onnx-export.log / .err"
-              rm -f "$ONNX"
-            fi
-          fi
-          if [ -s "$ONNX" ]; then
-            HAVE_ORT=1
-            DIFF=$(grep 'max |ONNX Runtime - PyTorch|' "$WORK/logs/onnx-export.log" 2>/dev/null | sed -n 's/.*relative \([0-9.e+-]*\)).*/\1/p' | sort -g | tail -1 || true)
-            ORTV=$(node -p "require('./benchmarks/node_modules/onnxruntime-node/package.json').version")
-            note "ONNX Runtime: onnxruntime-node $ORTV (CPU execution provider, intra-op threads $THREADS, inter-op 1, graph optimization 'all'); ONNX file $ONNX (opset 19, DeformConv)${DIFF:+, checked against PyTorch at export: max output difference $DIFF of max |output|}"
-          fi
+        if [ -s "$ONNX" ]; then
+          HAVE_ORT=1
+          ORTV=$(node -p "require('./benchmarks/node_modules/onnxruntime-node/package.json').version")
+          note "ONNX Runtime: onnxruntime-node $ORTV (CPU execution provider, intra-op threads $THREADS, inter-op 1, graph optimization 'all'); ONNX file $ONNX written by aerolite-export (opset 19, DeformConv; the graph aerolite-infer runs, within 1e-4 of its output range in the test onnx_export_parity)"
         fi
       fi
     fi

@@ -18,6 +18,7 @@ PKGS=(
   python3                # small test and report scripts (standard library only)
   libcurl4-openssl-dev   # webhook alerts
   libmosquitto-dev       # MQTT alerts
+  libonnx-dev libprotobuf-dev   # the ONNX export (aerolite-export; optional in CMake)
 )
 case "${1:-}" in
   --main) ;;
@@ -30,14 +31,16 @@ case "${1:-}" in
       g++-aarch64-linux-gnu  # embedded build: aarch64 cross compiler (tests/embedded)
       qemu-user              # qemu-aarch64 runs the aarch64 binary (tests/embedded)
     )
+    # node + npm: the ONNX parity test runs the exported file in onnxruntime-node (tests/check_onnx_export.sh).
+    # Skipped where a node with npm is already installed (e.g. NodeSource's nodejs, which bundles npm).
+    if ! command -v node > /dev/null || ! command -v npm > /dev/null; then PKGS+=(nodejs npm); fi
     ;;
   *) echo "usage: scripts/setup.sh [--main]" >&2; exit 2 ;;
 esac
 if [[ "${AEROLITE_WITH_TORCH:-0}" == "1" ]]; then
   # OpenBLAS: Debian's PyTorch otherwise runs its BLAS calls (torchvision's deformable conv, linear
   # layers) on the netlib reference BLAS, 5-12x slower: not the PyTorch a user would compare with.
-  # python3-onnx: the ONNX export of the whole-model benchmark (benchmarks/run_model.sh).
-  PKGS+=(python3-torch python3-torchvision python3-numpy libopenblas0-openmp python3-onnx)
+  PKGS+=(python3-torch python3-torchvision python3-numpy libopenblas0-openmp)
 fi
 
 missing=()
