@@ -1,5 +1,5 @@
-// Reads and writes safetensors files (F32 tensors; the metadata kept) for the node scripts: ort_bench.js
-// --verify and the ONNX parity test's data (tests/onnx_parity_case.js).
+// Reads and writes safetensors files (F32 tensors; the metadata kept) for ort_bench.js --verify: the input
+// tensor and aerolite-infer --dump-raw's outputs of the ONNX parity test (tests/check_onnx_export.sh).
 'use strict';
 const fs = require('fs');
 

@@ -121,9 +121,12 @@ endif()
 # The ONNX export (tests/check_onnx_export.sh): aerolite-export against aerolite-infer in ONNX Runtime (node +
 # onnxruntime-node, installed when missing), and its errors. ctest -L onnx selects them.
 if(TARGET aerolite-export)
+  add_executable(onnx_parity_case onnx_parity_case.cpp)  # random weights whose outputs depend on the input
+  target_link_libraries(onnx_parity_case PRIVATE aerolite_model_train aerolite_cli)
   add_test(NAME onnx_export_parity
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_onnx_export.sh parity $<TARGET_FILE:aerolite-export>
-                   $<TARGET_FILE:aerolite-infer> $<TARGET_FILE:aerolite-info> ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/onnx_export)
+                   $<TARGET_FILE:aerolite-infer> $<TARGET_FILE:aerolite-info> $<TARGET_FILE:onnx_parity_case>
+                   ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/onnx_export)
   set_tests_properties(onnx_export_parity PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
   add_test(NAME onnx_export_errors
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_onnx_export.sh errors $<TARGET_FILE:aerolite-export>

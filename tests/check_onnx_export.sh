@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # The ONNX export (aerolite-export, docs/EMBEDDED.md) against aerolite-infer:
-#   check_onnx_export.sh parity EXPORT INFER INFO SOURCE_DIR WORK_DIR
+#   check_onnx_export.sh parity EXPORT INFER INFO CASE SOURCE_DIR WORK_DIR
 #   check_onnx_export.sh errors EXPORT INFO SOURCE_DIR WORK_DIR
 # parity: random weights (aerolite-info --save-init, then the deformable offsets and the BatchNorms
-# randomised by tests/onnx_parity_case.js) and a random input, the raw outputs of aerolite-infer --dump-raw
-# and of the exported file in ONNX Runtime (onnxruntime-node through benchmarks/ort_bench.js --verify):
+# randomised and the BN statistics those of the input: CASE, tests/onnx_parity_case.cpp) and a synthetic
+# input; the raw outputs of aerolite-infer --dump-raw and of the exported file in ONNX Runtime (onnxruntime-node through benchmarks/ort_bench.js --verify):
 # every output within 1e-4 of the reference's range (max - min), float32. The default model (DCNv2, SCA,
 # CA, seg) at 160x160 with the config's imgsz as the default, the same file without seg (--no-seg), and
 # DCNv1 (DeformConv without a mask) at 128x128. node/npm are installed with apt-get when missing (root), and
@@ -50,7 +50,7 @@ if [[ "$mode" == errors ]]; then
 fi
 
 [[ "$mode" == parity ]] || { echo "usage: check_onnx_export.sh parity|errors ..." >&2; exit 2; }
-export_bin=$(abs "$1") infer=$(abs "$2") info=$(abs "$3") src=$(abs "$4") work=$(abs "$5")
+export_bin=$(abs "$1") infer=$(abs "$2") info=$(abs "$3") case_bin=$(abs "$4") src=$(abs "$5") work=$(abs "$6")
 mkdir -p "$work" || exit 1
 
 # node and npm (CI: a fresh Debian 12 with its registry and npm's reachable)
@@ -81,8 +81,8 @@ case_() {
   local name=$1 cfg=$2 n=$3; shift 3
   "$info" --config "$cfg" --save-init "$name.init.safetensors" --seed 2 --imgsz "$n" > /dev/null 2> "$name.log" \
     || { fail "$name: aerolite-info --save-init: $(tail -2 "$name.log")"; return; }
-  node "$src/tests/onnx_parity_case.js" --weights "$name.init.safetensors" --out "$name.safetensors" \
-    --input "$name.input.safetensors" --imgsz "$n" --seed 3 2>> "$name.log" || { fail "$name: onnx_parity_case.js"; return; }
+  "$case_bin" --weights "$name.init.safetensors" --out "$name.safetensors" --input "$name.input.safetensors" \
+    --imgsz "$n" --seed 3 2>> "$name.log" || { fail "$name: onnx_parity_case: $(tail -2 "$name.log")"; return; }
   "$infer" --weights "$name.safetensors" --input-tensor "$name.input.safetensors" --dump-raw "$name.ref.safetensors" \
     --threads 1 2>> "$name.log" || { fail "$name: aerolite-infer: $(tail -2 "$name.log")"; return; }
   local onnx_args=("$@") skip=()
