@@ -16,6 +16,7 @@ option(AEROLITE_INFERENCE_ONLY "Build only the inference path (no autograd, trai
 option(AEROLITE_BUILD_TESTS "Build the Catch2 test suite" ON)
 option(AEROLITE_BUILD_BENCHMARKS "Build the benchmark binaries" ON)
 option(AEROLITE_WITH_OPENCV "Use OpenCV when found (video/camera/stream sources, drawing); OFF: images via stb_image only" ON)
+option(AEROLITE_FUZZ "Build the libFuzzer harnesses of the file parsers (clang only; tests/fuzz, scripts/fuzz.sh)" OFF)
 option(AEROLITE_STATIC "Link the executables statically (-static; the embedded build, docs/EMBEDDED.md)" OFF)
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
@@ -39,6 +40,20 @@ endif()
 if(AEROLITE_SANITIZE)
   add_compile_options(-fsanitize=${AEROLITE_SANITIZE} -fno-omit-frame-pointer)
   add_link_options(-fsanitize=${AEROLITE_SANITIZE})
+endif()
+
+if(AEROLITE_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "AEROLITE_FUZZ=ON needs clang (-DCMAKE_CXX_COMPILER=clang++): libFuzzer is part of clang")
+  endif()
+  if(AEROLITE_INFERENCE_ONLY)
+    message(FATAL_ERROR "AEROLITE_FUZZ=ON needs the data and training parsers (AEROLITE_INFERENCE_ONLY=OFF)")
+  endif()
+  # Every library is instrumented for coverage and checked by ASan + UBSan; a UBSan report aborts (a finding).
+  # The harnesses themselves link -fsanitize=fuzzer (tests/fuzz/CMakeLists.txt).
+  set(AEROLITE_FUZZ_FLAGS -fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g)
+  add_compile_options(${AEROLITE_FUZZ_FLAGS})
+  add_link_options(-fsanitize=address,undefined)
 endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
@@ -68,6 +83,10 @@ if(NOT AEROLITE_INFERENCE_ONLY)
   if(AEROLITE_BUILD_BENCHMARKS)
     add_subdirectory(benchmarks)
   endif()
+endif()
+
+if(AEROLITE_FUZZ)
+  add_subdirectory(tests/fuzz)
 endif()
 
 include(cmake/summary.cmake)

@@ -18,7 +18,7 @@ target_link_libraries(aerolite_runtime PUBLIC aerolite_model nn_core)
 # contraction there, so its resize gives the same pixels on x86-64 and aarch64 (and as OpenCV).
 # Decision code is standard-library only; nlohmann-json is used privately by the JSON writer.
 add_library(aerolite_infer STATIC warning/src/frame_core.cpp warning/src/deviation.cpp warning/src/landing_memory.cpp
-                                  warning/src/warning_metrics.cpp stream/src/source_kind.cpp)
+                                  warning/src/warning_metrics.cpp warning/src/landing_truth.cpp stream/src/source_kind.cpp)
 set_source_files_properties(warning/src/frame_core.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 target_include_directories(aerolite_infer PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/warning/include
                                                  ${CMAKE_CURRENT_SOURCE_DIR}/stream/include)
@@ -69,7 +69,7 @@ if(PKG_CONFIG_FOUND)
 endif()
 find_package(Threads REQUIRED)
 if(CURL_FOUND AND MOSQUITTO_FOUND)
-  add_library(aerolite_alerts STATIC alerts/src/alerts.cpp alerts/src/alert_sinks.cpp)
+  add_library(aerolite_alerts STATIC alerts/src/alerts.cpp alerts/src/alert_sinks.cpp alerts/src/journal.cpp)
   target_include_directories(aerolite_alerts PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/alerts/include)
   target_link_libraries(aerolite_alerts PRIVATE nn_core CURL::libcurl PkgConfig::MOSQUITTO nlohmann_json::nlohmann_json
                                                 Threads::Threads)

@@ -5,6 +5,8 @@
 #   scripts/setup.sh          everything: the tools and the whole test suite (scripts/test.sh)
 #   scripts/setup.sh --main   only what the main job builds with (scripts/main-job.sh): a fresh
 #                             machine skips the test-only packages (cross compiler, qemu, GStreamer)
+# The full set also tries clang and its libFuzzer runtime for the fuzz test (scripts/fuzz.sh); if they cannot be
+# installed, setup still succeeds and that test reports itself skipped.
 set -euo pipefail
 
 PKGS=(
@@ -43,19 +45,35 @@ if [[ "${AEROLITE_WITH_TORCH:-0}" == "1" ]]; then
   PKGS+=(python3-torch python3-torchvision python3-numpy libopenblas0-openmp)
 fi
 
+OPTIONAL=()  # tried after the required packages; a failure is reported, not fatal
+[[ -z "${1:-}" ]] && OPTIONAL=(clang libclang-rt-14-dev)  # scripts/fuzz.sh: clang++ -fsanitize=fuzzer
+
+is_installed() { dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok installed"; }
+SUDO=""
+if [[ $(id -u) -ne 0 ]]; then SUDO="sudo"; fi
+export DEBIAN_FRONTEND=noninteractive
+install_optional() {
+  local want=()
+  for p in "${OPTIONAL[@]}"; do is_installed "$p" || want+=("$p"); done
+  ((${#want[@]} == 0)) && return 0
+  echo "setup: installing (optional) ${want[*]}"
+  if ! { $SUDO apt-get update -qq && $SUDO apt-get install -y -qq --no-install-recommends "${want[@]}"; }; then
+    echo "setup: could not install ${want[*]}: the fuzz test (scripts/fuzz.sh) will be skipped" >&2
+  fi
+}
+
 missing=()
 for p in "${PKGS[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+  is_installed "$p" || missing+=("$p")
 done
 if ((${#missing[@]} == 0)); then
   echo "setup: all ${#PKGS[@]} packages present"
+  install_optional
   exit 0
 fi
 
-SUDO=""
-if [[ $(id -u) -ne 0 ]]; then SUDO="sudo"; fi
 echo "setup: installing ${missing[*]}"
-export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get update -qq
 $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+install_optional
 echo "setup: done"

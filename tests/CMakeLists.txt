@@ -159,3 +159,10 @@ foreach(_check IN ITEMS
   endif()
   add_test(NAME ${_name} COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_cli.sh $<TARGET_FILE:${_tool}> ${_args})
 endforeach()
+
+# The parsers' libFuzzer harnesses (tests/fuzz), a short run: scripts/fuzz.sh builds them with clang + ASan + UBSan in
+# BUILD/fuzz (its own tree) and fuzzes each for 15 s after replaying tests/fuzz/regressions. Skipped (77) when clang
+# or libFuzzer is missing. It takes both cores (the build), so ctest -j runs it alone. The long run: docs/TESTING.md.
+add_test(NAME fuzz_short COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/fuzz.sh --seconds 15)
+set_tests_properties(fuzz_short PROPERTIES LABELS fuzz SKIP_RETURN_CODE 77 TIMEOUT 1800 PROCESSORS 2
+                     ENVIRONMENT "BUILD_DIR=${CMAKE_BINARY_DIR}/fuzz;JOBS=2")

@@ -9,6 +9,8 @@
 #include <random>
 
 #include "aerolite/deviation.h"
+#include "aerolite/landing_truth.h"
+#include "nn/tensor.h"
 #include "aerolite/postprocess.h"
 #include "aerolite/warning_metrics.h"
 
@@ -615,4 +617,59 @@ TEST_CASE("missed and quiet landings - no AWD without an alerted onset - bad inp
   CHECK_THROWS_AS(compute_warning_metrics({bad}), std::invalid_argument);
   LandingRecord stage{"stage", std::nullopt, {rec(0, 6, false, N)}};
   CHECK_THROWS_AS(compute_warning_metrics({stage}), std::invalid_argument);
+}
+
+TEST_CASE("landing truth: the reader of aerolite-synth's landing_NNN.json", "[deviation][landing_truth]") {
+  using Catch::Contains;
+  const std::vector<std::string> names = {"nest", "qrcode", "house"};
+  const std::string text = R"({"width": 960, "height": 720, "fps": 25, "deviating": true, "deviation_time": 0.04,
+    "camera": {"fx": 1}, "frames": [
+      {"t": 0, "stage": "P1", "deviating": false, "instances": [
+        {"class": "nest", "bbox": [10, 20, 30, 40], "polygon": [10, 20, 40, 20, 40, 60]},
+        {"class": "house", "bbox": [0, 0, 5, 5], "polygon": [[0, 0], [5, 0], [5, 5]]}]},
+      {"t": 0.04, "stage": "P5", "deviating": true, "instances": []}]})";
+  const LandingTruth lt = parse_landing_truth(text, "l.json", names);
+  CHECK(lt.width == 960);
+  CHECK(lt.height == 720);
+  CHECK(lt.fps == 25);
+  REQUIRE(lt.deviation_time);
+  CHECK(*lt.deviation_time == Approx(0.04));
+  REQUIRE(lt.frames.size() == 2);
+  CHECK(lt.frames[1].stage == 5);
+  CHECK(lt.frames[1].deviating);
+  REQUIRE(lt.frames[0].instances.size() == 2);
+  const GtInstance& n = lt.frames[0].instances[0];
+  CHECK(n.cls == 0);
+  CHECK(n.box[2] == 40);
+  CHECK(n.box[3] == 60);
+  REQUIRE(n.polygons.size() == 1);
+  CHECK(n.polygons[0].size() == 6);
+  CHECK(lt.frames[0].instances[1].cls == 2);
+  CHECK(lt.frames[0].instances[1].polygons[0] == std::vector<float>{0, 0, 5, 0, 5, 5});
+
+  // Each error names the source and where: the key, the frame and the instance.
+  auto err = [&](const std::string& t) {
+    try {
+      parse_landing_truth(t, "l.json", names);
+    } catch (const nn::Error& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  const std::string head = R"({"width": 8, "height": 8, "frames": [)";
+  CHECK_THAT(err("{"), Contains("l.json: not valid JSON"));
+  CHECK_THAT(err("[]"), Contains("must be a JSON object"));
+  CHECK_THAT(err(R"({"width": 0, "height": 8, "frames": []})"), Contains("l.json: key \"width\""));
+  CHECK_THAT(err(R"({"width": 8, "height": 8, "deviating": true, "frames": []})"), Contains("no \"deviation_time\""));
+  CHECK_THAT(err(head + R"({"t": 0, "stage": "P6", "deviating": false, "instances": []}]})"),
+             Contains("l.json frame 0 \"stage\""));
+  CHECK_THAT(err(head + R"({"t": 0, "stage": "P1", "deviating": 1, "instances": []}]})"), Contains("\"deviating\""));
+  CHECK_THAT(err(head + R"({"t": 0, "stage": "P1", "deviating": false, "instances": [{"class": "tree", "bbox": [0,0,1,1]}]}]})"),
+             Contains("frame 0 instance 0 \"class\": unknown class \"tree\""));
+  CHECK_THAT(err(head + R"({"t": 0, "stage": "P1", "deviating": false, "instances": [{"class": "nest", "bbox": [0,0,1]}]}]})"),
+             Contains("\"bbox\""));
+  CHECK_THAT(err(head + R"({"t": 0, "stage": "P1", "deviating": false, "instances": [{"class": "nest", "bbox": [0,0,1,1], "polygon": [1, 2, 3]}]}]})"),
+             Contains("odd number of coordinates"));
+  CHECK_THAT(err(head + R"({"t": 0, "stage": "P1", "deviating": false, "instances": [{"class": "nest", "bbox": [0,0,1,1], "polygon": [[1, 2, 3]]}]}]})"),
+             Contains("a point must be [x, y]"));
 }

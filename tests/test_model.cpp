@@ -109,6 +109,9 @@ TEST_CASE("invalid configs are rejected with the key named", "[model][config]") 
   REQUIRE_THROWS_WITH(bad(R"({"width_multiple": -1})"), Contains("\"width_multiple\""));
   REQUIRE_THROWS_WITH(bad(R"({"anchors": [[1,2,3,4,5,6],[1,2,3,4,5,6]]})"), Contains("\"anchors\""));
   REQUIRE_THROWS_WITH(bad(R"({"nc": 3,)"), Contains("cfg.json") && Contains("JSON"));
+  // Found by fuzzing (tests/fuzz/regressions/model_config): a number too large for a double was an uncaught
+  // nlohmann out_of_range exception, not nn::Error.
+  REQUIRE_THROWS_WITH(bad(R"({"width_multiple": 1e309})"), Contains("cfg.json") && Contains("not valid JSON") && Contains("1e309"));
   REQUIRE_THROWS_WITH(ModelConfig::load("/nonexistent/cfg.json"), Contains("/nonexistent/cfg.json"));
   ModelConfig ok = bad(R"({"nc": 1, "names": ["nest"], "seg": false, "imgsz": 320})");
   CHECK(ok.nc == 1);

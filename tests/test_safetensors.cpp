@@ -783,6 +783,31 @@ TEST_CASE("safetensors: truncated or corrupted files never crash", "[safetensors
   REQUIRE(thrown > tried / 4);
 }
 
+TEST_CASE("safetensors: parse_safetensors reads bytes in memory as load_safetensors reads the file", "[safetensors]") {
+  TempDir td;
+  const std::string path = td.file("m.safetensors");
+  nn::save_safetensors(path,
+                       {{"a", Tensor::from_data({2, 3}, std::vector<float>{1, 2, 3, 4, 5, 6})},
+                        {"b", Tensor::scalar(2.5, DType::F64)},
+                        {"h", Tensor::from_data({3}, std::vector<float>{0.5f, -1, 65504})}},
+                       {{"k", "v"}}, nn::StoreType::Keep);
+  const std::string bytes = read_bytes(path);
+  const nn::TensorFile f = nn::load_safetensors(path);
+  const nn::TensorFile m = nn::parse_safetensors(bytes.data(), bytes.size(), "weights in memory");
+  CHECK(m.path == "weights in memory");
+  CHECK(m.metadata == f.metadata);
+  REQUIRE(m.tensors.size() == f.tensors.size());
+  for (const auto& [name, t] : f.tensors) {
+    const Tensor& u = m.get(name, t.shape());
+    REQUIRE(u.dtype() == t.dtype());
+    CHECK(std::memcmp(u.raw_data(), t.raw_data(), static_cast<size_t>(t.numel()) * (t.dtype() == DType::F64 ? 8 : 4)) == 0);
+  }
+  // The same checks, the source named in the message: a truncated buffer, and no bytes at all.
+  REQUIRE_THROWS_WITH(nn::parse_safetensors(bytes.data(), bytes.size() - 1, "weights in memory"),
+                      Contains("'weights in memory'") && Contains("file truncated?"));
+  REQUIRE_THROWS_WITH(nn::parse_safetensors(nullptr, 0, "nothing"), Contains("'nothing'") && Contains("too short"));
+}
+
 TEST_CASE("safetensors: TensorFile::get and has", "[safetensors]") {
   TempDir td;
   const std::string path = td.file("m.safetensors");

@@ -263,6 +263,10 @@ TEST_CASE("training hyperparameters: the recipe file, overrides, and refusals", 
                       Contains("h.json") && Contains("fl_alpha"));
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_gamma": -1})", "h.json"), Contains("fl_gamma"));
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_alfa": 0.3})", "h.json"), Contains("fl_alfa"));
+  // Found by fuzzing (tests/fuzz/regressions/train_config): a number too large for a double escaped as nlohmann's
+  // out_of_range instead of nn::Error, in the file and in a key=value override.
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"epochs": 1e309})", "h.json"), Contains("h.json") && Contains("1e309"));
+  REQUIRE_THROWS_WITH(c.set("lr0=1e999"), Contains("lr0=1e999") && Contains("cannot parse"));
   // --crop N (aerolite-train's shortcut for crop=N): 0 by default, the side of the crop resized to imgsz.
   CHECK(c.crop == 0);
   c.set("crop=640");

@@ -150,7 +150,7 @@ CocoDataset parse_coco(const std::string& text, const std::string& source, const
   json root;
   try {
     root = json::parse(text);
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {  // parse_error, and out_of_range for a number too large for a double (1e309)
     rd.fail(std::string("malformed JSON: ") + e.what());
   }
   if (!root.is_object()) rd.fail("the top level must be a JSON object with images, annotations and categories, not " + json_type(root));

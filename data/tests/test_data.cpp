@@ -573,6 +573,10 @@ TEST_CASE("COCO reader: fatal errors name the file and the annotation", "[data][
   CHECK_THROWS_WITH(load_coco(d / "nonexistent.json", d.path.string()), Contains("nonexistent.json") && Contains("cannot open"));
   CHECK_THROWS_WITH(load(R"({"images": [ {"id": 1,)"), Contains("bad.json") && Contains("malformed JSON"));
   CHECK_THROWS_WITH(load(""), Contains("bad.json") && Contains("malformed JSON"));
+  // Found by fuzzing (tests/fuzz/regressions/coco): a number too large for a double was nlohmann's out_of_range,
+  // not DataError.
+  CHECK_THROWS_WITH(load(R"({"images": [{"id": 1, "file_name": "a.png", "width": 1e309}]})"),
+                    Contains("bad.json") && Contains("malformed JSON") && Contains("1e309"));
   CHECK_THROWS_WITH(load("[1, 2]"), Contains("bad.json") && Contains("top level"));
   CHECK_THROWS_WITH(load("{" + img + "}"), Contains("bad.json") && Contains("'categories'"));
   CHECK_THROWS_WITH(load("{" + cats + "}"), Contains("bad.json") && Contains("'images'"));

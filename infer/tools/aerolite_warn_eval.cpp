@@ -21,6 +21,7 @@
 #include "aerolite/deviation.h"
 #include "aerolite/frame_pipeline.h"
 #include "aerolite/infer_model.h"
+#include "aerolite/landing_truth.h"
 #include "aerolite/landing_memory.h"
 #include "aerolite/warning_metrics.h"
 #include "aerolite/warning_plots.h"
@@ -61,34 +62,7 @@ struct Args {
   WarningRule rule = WarningRule::Memory;
 };
 
-int stage_index(const std::string& s, const std::string& where) {
-  if (s.size() == 2 && s[0] == 'P' && s[1] >= '1' && s[1] <= '5') return s[1] - '0';
-  throw nn::Error(where + ": stage \"" + s + "\" is not P1..P5");
-}
-
-int class_index(const std::string& c, const std::vector<std::string>& names, const std::string& where) {
-  for (size_t k = 0; k < names.size(); ++k)
-    if (names[k] == c) return static_cast<int>(k);
-  throw nn::Error(where + ": unknown class \"" + c + "\"");
-}
-
-std::vector<GtInstance> gt_instances(const json& frame, const std::vector<std::string>& names, const std::string& where) {
-  std::vector<GtInstance> gt;
-  for (const auto& in : frame.at("instances")) {
-    GtInstance g;
-    g.cls = class_index(in.at("class").get<std::string>(), names, where);
-    const auto& b = in.at("bbox");
-    g.box[0] = b[0], g.box[1] = b[1], g.box[2] = b[0].get<float>() + b[2].get<float>(), g.box[3] = b[1].get<float>() + b[3].get<float>();
-    std::vector<float> poly;
-    for (const auto& p : in.value("polygon", json::array())) {
-      if (p.is_array()) poly.insert(poly.end(), {p[0].get<float>(), p[1].get<float>()});
-      else poly.push_back(p.get<float>());
-    }
-    if (!poly.empty()) g.polygons.push_back(poly);
-    gt.push_back(g);
-  }
-  return gt;
-}
+const std::vector<std::string> kTruthClasses = {"nest", "qrcode", "house"};
 
 json read_json(const fs::path& p) {
   std::ifstream f(p);
@@ -186,13 +160,13 @@ int main(int argc, char** argv) {
     for (size_t li = 0; li < n_land && !g_stop; ++li) {
       const json& entry = list[li];
       const fs::path ann_path = dir / entry.at("annotation").get<std::string>();
-      const json ann = read_json(ann_path);
+      const LandingTruth ann = load_landing_truth(ann_path.string(), kTruthClasses);
       const std::string name = fs::path(entry.at("video").get<std::string>()).stem().string();
       Evaluated ev;
       ev.record.name = name;
-      if (ann.value("deviating", false)) ev.record.onset_s = ann.at("deviation_time").get<double>();
-      const int W = ann.at("width"), H = ann.at("height");
-      const auto& frames = ann.at("frames");
+      ev.record.onset_s = ann.deviation_time;
+      const int W = ann.width, H = ann.height;
+      const auto& frames = ann.frames;
       cv::VideoCapture cap;
       if (!a.oracle) {
         const fs::path vp = dir / entry.at("video").get<std::string>();
@@ -206,18 +180,18 @@ int main(int argc, char** argv) {
                    ev.record.onset_s ? "deviates at " : "does not deviate",
                    ev.record.onset_s ? (std::to_string(*ev.record.onset_s).substr(0, 5) + " s").c_str() : "");
       for (size_t fi = 0; fi < frames.size() && !g_stop; ++fi) {
-        const json& f = frames[fi];
+        const LandingTruthFrame& f = frames[fi];
         const std::string where = ann_path.string() + " frame " + std::to_string(fi);
         FrameRecord rec;
-        rec.time_s = f.at("t");
-        rec.stage = stage_index(f.at("stage"), where);
-        rec.gt_deviating = f.at("deviating");
+        rec.time_s = f.t;
+        rec.stage = f.stage;
+        rec.gt_deviating = f.deviating;
         bool dev, fired;
         double lat = 0;
         std::string reason;
         FrameObservation obs;
         if (a.oracle) {
-          obs = observe_ground_truth(gt_instances(f, {"nest", "qrcode", "house"}, where), a.crop, a.crop,
+          obs = observe_ground_truth(f.instances, a.crop, a.crop,
                                      (W - a.crop) / 2.0f, (H - a.crop) / 2.0f);
           const Decision d = oracle_memory.decide(obs, rec.time_s);
           dev = d.deviating;
@@ -236,7 +210,7 @@ int main(int argc, char** argv) {
           if (a.save_videos) {
             const fs::path vo = fs::path(a.out) / (name + ".annotated.mp4");
             if (!writer.isOpened() && !writer.open(vo.string(), cv::VideoWriter::fourcc('m', 'p', '4', 'v'),
-                                                   ann.value("fps", 20.0), cv::Size(r.crop.cols, r.crop.rows)))
+                                                   ann.fps, cv::Size(r.crop.cols, r.crop.rows)))
               throw nn::Error(vo.string() + ": cannot open a video writer");
             writer.write(annotate(r, cfg.names));
           }
@@ -244,7 +218,7 @@ int main(int argc, char** argv) {
         rec.predicted = dev ? FramePrediction::Deviating : FramePrediction::NotDeviating;
         rec.alert_fired = fired;
         if (fired)
-          std::printf("ALERT %s t=%.2fs (%s; true onset %s): %s\n", name.c_str(), rec.time_s, f.at("stage").get<std::string>().c_str(),
+          std::printf("ALERT %s t=%.2fs (%s; true onset %s): %s\n", name.c_str(), rec.time_s, ("P" + std::to_string(f.stage)).c_str(),
                       ev.record.onset_s ? (std::to_string(*ev.record.onset_s).substr(0, 5) + " s").c_str() : "none", reason.c_str());
         std::fflush(stdout);
         ev.record.frames.push_back(rec);

@@ -50,7 +50,7 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
   json j;
   try {
     j = json::parse(text);
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {  // parse_error, and out_of_range for a number too large for a double (1e309)
     throw nn::Error(src + ": not valid JSON: " + e.what());
   }
   if (!j.is_object()) throw nn::Error(src + ": the model config must be a JSON object");

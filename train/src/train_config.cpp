@@ -93,7 +93,7 @@ TrainConfig TrainConfig::from_json_text(const std::string& text, const std::stri
   json j;
   try {
     j = json::parse(text);
-  } catch (const json::parse_error& e) {
+  } catch (const json::exception& e) {  // parse_error, and out_of_range for a number too large for a double (1e309)
     throw nn::Error(src + ": not valid JSON: " + e.what());
   }
   if (!j.is_object()) throw nn::Error(src + ": the training config must be a JSON object");
@@ -130,7 +130,7 @@ void TrainConfig::set(const std::string& a) {
   json v;
   try {
     v = json::parse(val);
-  } catch (const json::parse_error&) {
+  } catch (const json::exception&) {  // parse_error, or out_of_range (1e309)
     throw nn::Error("override \"" + a + "\": cannot parse value \"" + val + "\"");
   }
   f->second.read(*this, v, "override \"" + a + "\"");

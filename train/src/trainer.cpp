@@ -42,7 +42,7 @@ DatasetPaths DatasetPaths::resolve(const std::string& data) {
     json j;
     try {
       j = json::parse(in);
-    } catch (const json::parse_error& e) {
+    } catch (const json::exception& e) {  // parse_error, and out_of_range for a number too large for a double (1e309)
       throw nn::Error(data + ": not valid JSON: " + e.what());
     }
     const fs::path base = fs::path(data).parent_path();

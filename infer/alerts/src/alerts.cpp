@@ -39,6 +39,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "journal.h"
 #include "nn/atomic_file.h"
 
 namespace aerolite {
@@ -46,18 +47,12 @@ namespace aerolite {
 namespace {
 
 using json = nlohmann::json;
+using journal::SpoolEntry;
 
 // A journal that holds more settled lines than this (delivered alerts and their "delivered" records) is compacted
 // even while some sink still has alerts pending, so a sink that is down for long does not make the file grow
 // without bound.
 constexpr int64_t kCompactAfter = 1000;
-
-// One alert for one sink, as it is in the journal.
-struct SpoolEntry {
-  std::string sink;
-  std::string id;     // alert_id: the same for every sink of one post() and across restarts
-  std::string alert;  // compact JSON object
-};
 
 // One queued alert of a channel.
 struct Queued {
@@ -107,38 +102,6 @@ std::string alert_line(const std::string& sink, const std::string& id, const std
 
 std::string delivered_line(const std::string& sink, const std::string& id) {
   return "{\"sink\":" + json(sink).dump() + ",\"delivered\":" + json(id).dump() + "}\n";
-}
-
-struct Record {
-  bool delivered = false;  // a "delivered" record, else an alert record
-  SpoolEntry entry;        // entry.id is empty for an alert record of the old format (no alert_id)
-};
-
-// Empty string on success, else the reason.
-std::string parse_journal_line(const std::string& line, Record& out) {
-  json j = json::parse(line, nullptr, /*allow_exceptions=*/false);
-  if (j.is_discarded()) return "not JSON";
-  if (!j.is_object()) return "not a JSON object";
-  auto sink = j.find("sink");
-  if (sink == j.end() || !sink->is_string() || sink->get<std::string>().empty()) return "no \"sink\" name";
-  auto done = j.find("delivered");
-  if (done != j.end()) {
-    if (!done->is_string() || done->get<std::string>().empty()) return "bad \"delivered\" alert_id";
-    out.delivered = true;
-    out.entry = {sink->get<std::string>(), done->get<std::string>(), ""};
-    return "";
-  }
-  auto alert = j.find("alert");
-  if (alert == j.end() || !alert->is_object()) return "no \"alert\" object";
-  std::string id;
-  auto id_it = j.find("alert_id");
-  if (id_it != j.end()) {
-    if (!id_it->is_string() || id_it->get<std::string>().empty()) return "bad \"alert_id\"";
-    id = id_it->get<std::string>();
-  }
-  out.delivered = false;
-  out.entry = {sink->get<std::string>(), std::move(id), alert->dump()};
-  return "";
 }
 
 std::string errno_text(const std::string& what, const std::string& path) {
@@ -268,48 +231,10 @@ void AlertDispatcher::Impl::load_journal() {
     return;
   }
   const std::string data((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  std::vector<SpoolEntry> entries;
-  std::vector<bool> pending;
-  std::unordered_map<std::string, size_t> index;  // sink '\0' alert_id -> entries
-  bool dirty = false;                            // the file holds more than the pending alerts
-  int64_t lines = 0;
-  size_t pos = 0;
-  for (int lineno = 1; pos < data.size(); ++lineno) {
-    size_t nl = data.find('\n', pos);
-    if (nl == std::string::npos) {
-      nl = data.size();
-      dirty = true;  // no final newline (a torn append): rewrite, so the next append starts on a line of its own
-    }
-    const std::string line = data.substr(pos, nl - pos);
-    pos = nl + 1;
-    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
-    ++lines;
-    Record r;
-    const std::string why = parse_journal_line(line, r);
-    if (!why.empty()) {
-      log(spool_path + ":" + std::to_string(lineno) + ": malformed spool line skipped (" + why + ")");
-      dirty = true;
-      continue;
-    }
-    if (r.delivered) {
-      dirty = true;
-      auto it = index.find(r.entry.sink + '\0' + r.entry.id);
-      if (it != index.end()) pending[it->second] = false;
-      continue;
-    }
-    if (r.entry.id.empty()) {  // a spool file of the old format: give its alerts an id (kept by the rewrite below)
-      r.entry.id = new_id();
-      dirty = true;
-    }
-    if (!index.emplace(r.entry.sink + '\0' + r.entry.id, entries.size()).second) {
-      dirty = true;  // the same alert for the same sink twice: queue it once
-      continue;
-    }
-    entries.push_back(std::move(r.entry));
-    pending.push_back(true);
-  }
-  for (size_t i = 0; i < entries.size(); ++i)
-    if (pending[i]) spooled.push_back(std::move(entries[i]));
+  journal::Scan sc = journal::scan(data, spool_path, [this] { return new_id(); }, [this](const std::string& l) { log(l); });
+  spooled = std::move(sc.pending);
+  const bool dirty = sc.dirty;
+  const int64_t lines = sc.lines;
   if (!dirty && !spooled.empty()) return;
   const std::string err = rewrite_journal(spool_path, spooled);
   if (!err.empty()) {

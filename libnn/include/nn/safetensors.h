@@ -13,6 +13,7 @@
 // tensor) and never reads out of bounds.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <map>
 #include <string>
@@ -41,6 +42,9 @@ struct TensorFile {
 // F64. Other safetensors dtypes (I64, I32, U8, BOOL, ...) throw nn::Error naming the dtype.
 // Every returned tensor is contiguous and owns its storage.
 TensorFile load_safetensors(const std::string& path);
+// The same parser over bytes in memory (the whole file's content); `source` names them in messages
+// and becomes TensorFile::path. load_safetensors reads its file through this parser piece by piece.
+TensorFile parse_safetensors(const void* data, size_t size, const std::string& source);
 
 // Writes atomically: a temporary file next to `path` is written, flushed and fsync'ed, renamed
 // over `path`, and the directory is fsync'ed. On failure the temporary file is removed and

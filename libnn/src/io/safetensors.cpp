@@ -209,17 +209,56 @@ Entry parse_entry(const std::string& path, const std::string& name, const nlohma
   return en;
 }
 
-// `what` is "header" or "tensor 'name'".
-void read_exact(std::ifstream& f, const std::string& path, const std::string& what, uint64_t pos, void* dst,
-                uint64_t n) {
-  if (n == 0) return;
-  f.clear();
-  f.seekg(static_cast<std::streamoff>(pos));
-  f.read(static_cast<char*>(dst), static_cast<std::streamsize>(n));
-  if (!f || static_cast<uint64_t>(f.gcount()) != n)
-    load_fail(path, what + ": read of " + std::to_string(n) + " bytes at offset " + std::to_string(pos) +
-                        " failed (file changed while reading?)");
-}
+// Where the loader's bytes come from: a file read piece by piece (weights are not held twice in memory) or a
+// buffer. read() copies exactly n bytes at pos or raises nn::Error; `what` is "header" or "tensor 'name'".
+class FileBytes {
+ public:
+  FileBytes(const std::string& path) : path_(path) {
+    std::error_code ec;
+    if (std::filesystem::is_directory(path, ec)) load_fail(path, "is a directory, not a file");
+    errno = 0;
+    f_.open(path, std::ios::binary);
+    if (!f_.is_open()) load_fail(path, "cannot open: " + errno_str(errno));
+    f_.seekg(0, std::ios::end);
+    const std::streamoff end = f_.tellg();
+    if (!f_ || end < 0) load_fail(path, "cannot determine the file size");
+    size_ = static_cast<uint64_t>(end);
+  }
+  uint64_t size() const { return size_; }
+  void read(const std::string& what, uint64_t pos, void* dst, uint64_t n) {
+    if (n == 0) return;
+    f_.clear();
+    f_.seekg(static_cast<std::streamoff>(pos));
+    f_.read(static_cast<char*>(dst), static_cast<std::streamsize>(n));
+    if (!f_ || static_cast<uint64_t>(f_.gcount()) != n)
+      load_fail(path_, what + ": read of " + std::to_string(n) + " bytes at offset " + std::to_string(pos) +
+                           " failed (file changed while reading?)");
+  }
+
+ private:
+  std::string path_;
+  std::ifstream f_;
+  uint64_t size_ = 0;
+};
+
+class BufferBytes {
+ public:
+  BufferBytes(const void* data, size_t size, const std::string& source)
+      : data_(static_cast<const unsigned char*>(data)), size_(size), source_(source) {}
+  uint64_t size() const { return size_; }
+  void read(const std::string& what, uint64_t pos, void* dst, uint64_t n) {
+    if (n == 0) return;
+    if (pos > size_ || n > size_ - pos)
+      load_fail(source_, what + ": " + std::to_string(n) + " bytes at offset " + std::to_string(pos) +
+                             " are beyond the end (" + std::to_string(size_) + " bytes)");
+    std::memcpy(dst, data_ + pos, static_cast<size_t>(n));
+  }
+
+ private:
+  const unsigned char* data_;
+  uint64_t size_;
+  std::string source_;
+};
 
 // ---------------------------------------------------------------------------------------------
 // Saving
@@ -312,24 +351,19 @@ const Tensor& TensorFile::get(const std::string& name, const Shape& expect) cons
   return it->second;
 }
 
-TensorFile load_safetensors(const std::string& path) {
+namespace {
+
+// The whole parser; `path` names the bytes in messages.
+template <class Bytes>
+TensorFile parse_bytes(Bytes& f, const std::string& path) {
   TensorFile tf;
   tf.path = path;
-
-  std::error_code ec;
-  if (std::filesystem::is_directory(path, ec)) load_fail(path, "is a directory, not a file");
-  errno = 0;
-  std::ifstream f(path, std::ios::binary);
-  if (!f.is_open()) load_fail(path, "cannot open: " + errno_str(errno));
-  f.seekg(0, std::ios::end);
-  const std::streamoff end = f.tellg();
-  if (!f || end < 0) load_fail(path, "cannot determine the file size");
-  const uint64_t fsize = static_cast<uint64_t>(end);
+  const uint64_t fsize = f.size();
   if (fsize < 8)
     load_fail(path, "file is " + std::to_string(fsize) + " bytes, too short for the 8-byte header length");
 
   unsigned char lenb[8];
-  read_exact(f, path, "header", 0, lenb, 8);
+  f.read("header", 0, lenb, 8);
   uint64_t n = 0;
   for (int i = 7; i >= 0; --i) n = (n << 8) | lenb[i];
   if (n > kMaxHeaderBytes)
@@ -338,7 +372,7 @@ TensorFile load_safetensors(const std::string& path) {
     load_fail(path, "header length " + std::to_string(n) + " exceeds the file size (" + std::to_string(fsize) +
                         " bytes; file truncated?)");
   std::string header(static_cast<size_t>(n), '\0');
-  read_exact(f, path, "header", 8, header.data(), n);
+  f.read("header", 8, header.data(), n);
   // nlohmann's lexer takes a NUL byte for the end of input, which would accept "{}\0<garbage>".
   const size_t nul = header.find('\0');
   if (nul != std::string::npos)
@@ -413,11 +447,11 @@ TensorFile load_safetensors(const std::string& path) {
     switch (e.dt) {
       case FileDType::F32:
         t = Tensor::empty(e.shape, DType::F32);
-        read_exact(f, path, "tensor " + squote(e.name), pos, t.raw_data(), nbytes);
+        f.read("tensor " + squote(e.name), pos, t.raw_data(), nbytes);
         break;
       case FileDType::F64:
         t = Tensor::empty(e.shape, DType::F64);
-        read_exact(f, path, "tensor " + squote(e.name), pos, t.raw_data(), nbytes);
+        f.read("tensor " + squote(e.name), pos, t.raw_data(), nbytes);
         break;
       case FileDType::F16:
       case FileDType::BF16: {
@@ -427,7 +461,7 @@ TensorFile load_safetensors(const std::string& path) {
         std::vector<uint16_t> buf(std::min<int64_t>(numel, kChunkElems));
         for (int64_t i0 = 0; i0 < numel; i0 += kChunkElems) {
           const int64_t m = std::min<int64_t>(kChunkElems, numel - i0);
-          read_exact(f, path, "tensor " + squote(e.name), pos + static_cast<uint64_t>(i0) * 2, buf.data(),
+          f.read("tensor " + squote(e.name), pos + static_cast<uint64_t>(i0) * 2, buf.data(),
                      static_cast<uint64_t>(m) * 2);
           if (e.dt == FileDType::F16)
             for (int64_t i = 0; i < m; ++i) dst[i0 + i] = f16_to_float(buf[i]);
@@ -440,6 +474,18 @@ TensorFile load_safetensors(const std::string& path) {
     tf.tensors.emplace(e.name, std::move(t));
   }
   return tf;
+}
+
+}  // namespace
+
+TensorFile load_safetensors(const std::string& path) {
+  FileBytes f(path);
+  return parse_bytes(f, path);
+}
+
+TensorFile parse_safetensors(const void* data, size_t size, const std::string& source) {
+  BufferBytes b(data, size, source);
+  return parse_bytes(b, source);
 }
 
 void save_safetensors(const std::string& path, const std::map<std::string, Tensor>& tensors,
