@@ -112,6 +112,11 @@ TEST_CASE("invalid configs are rejected with the key named", "[model][config]") 
   // Found by fuzzing (tests/fuzz/regressions/model_config): a number too large for a double was an uncaught
   // nlohmann out_of_range exception, not nn::Error.
   REQUIRE_THROWS_WITH(bad(R"({"width_multiple": 1e309})"), Contains("cfg.json") && Contains("not valid JSON") && Contains("1e309"));
+  // Also found by fuzzing (tests/fuzz/regressions/model_config/nc_huge.json): "nc": 399999999 made 4e8 class names
+  // (gigabytes) before failing; an integer beyond 32 bits was wrapped (4294967299 read as nc = 3).
+  REQUIRE_THROWS_WITH(bad(R"({"nc": 399999999})"), Contains("\"nc\"") && Contains("1..10000"));
+  REQUIRE_THROWS_WITH(bad(R"({"nc": 4294967299})"), Contains("\"nc\"") && Contains("32 bits"));
+  REQUIRE_THROWS_WITH(bad(R"({"imgsz": -4294966656})"), Contains("\"imgsz\"") && Contains("32 bits"));
   REQUIRE_THROWS_WITH(ModelConfig::load("/nonexistent/cfg.json"), Contains("/nonexistent/cfg.json"));
   ModelConfig ok = bad(R"({"nc": 1, "names": ["nest"], "seg": false, "imgsz": 320})");
   CHECK(ok.nc == 1);

@@ -267,6 +267,10 @@ TEST_CASE("training hyperparameters: the recipe file, overrides, and refusals", 
   // out_of_range instead of nn::Error, in the file and in a key=value override.
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"epochs": 1e309})", "h.json"), Contains("h.json") && Contains("1e309"));
   REQUIRE_THROWS_WITH(c.set("lr0=1e999"), Contains("lr0=1e999") && Contains("cannot parse"));
+  // An integer out of the field's range was wrapped silently (4294967297 epochs read as 1).
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"epochs": 4294967297})", "h.json"),
+                      Contains("h.json") && Contains("epochs") && Contains("4294967297"));
+  REQUIRE_THROWS_WITH(c.set("seed=-1"), Contains("seed") && Contains("-1"));
   // --crop N (aerolite-train's shortcut for crop=N): 0 by default, the side of the crop resized to imgsz.
   CHECK(c.crop == 0);
   c.set("crop=640");

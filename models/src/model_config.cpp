@@ -2,6 +2,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <climits>
 #include <cmath>
 #include <fstream>
 #include <set>
@@ -29,6 +30,7 @@ std::array<int64_t, 4> ModelConfig::repeats() const {
 }
 
 namespace {
+constexpr int kMaxClasses = 10000;
 [[noreturn]] void fail(const std::string& source, const std::string& key, const std::string& what) {
   throw nn::Error(source + ": key \"" + key + "\": " + what);
 }
@@ -42,6 +44,10 @@ double get_number(const json& j, const char* key, const std::string& src) {
 }
 int get_int(const json& j, const char* key, const std::string& src) {
   if (!j[key].is_number_integer()) fail(src, key, "must be an integer, got " + j[key].dump());
+  // get<int>() would wrap a larger value silently (4294967299 read as 3)
+  const bool fits = j[key].is_number_unsigned() ? j[key].get<uint64_t>() <= static_cast<uint64_t>(INT_MAX)
+                                                : j[key].get<int64_t>() >= INT_MIN && j[key].get<int64_t>() <= INT_MAX;
+  if (!fits) fail(src, key, "must be an integer that fits in 32 bits, got " + j[key].dump());
   return j[key].get<int>();
 }
 }  // namespace
@@ -66,7 +72,10 @@ ModelConfig ModelConfig::from_json_text(const std::string& text, const std::stri
     c.name = j["name"];
   }
   if (j.contains("nc")) c.nc = get_int(j, "nc", src);
-  if (c.nc < 1) fail(src, "nc", "must be at least 1, got " + std::to_string(c.nc));
+  // An upper bound too: the names (and the head's 3 * (5 + nc) channels) are made from nc before anything else is
+  // checked, so "nc": 399999999 (found by fuzzing) took gigabytes.
+  if (c.nc < 1 || c.nc > kMaxClasses)
+    fail(src, "nc", "must be in 1.." + std::to_string(kMaxClasses) + ", got " + std::to_string(c.nc));
   if (j.contains("names")) {
     if (!j["names"].is_array()) fail(src, "names", "must be an array of strings");
     c.names.clear();

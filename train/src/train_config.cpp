@@ -4,6 +4,7 @@
 
 #include <fstream>
 #include <functional>
+#include <limits>
 #include <map>
 #include <sstream>
 
@@ -25,6 +26,15 @@ Field field(T TrainConfig::*m) {
               if (!v.is_boolean()) throw nn::Error(where + ": must be true or false, got " + v.dump());
             } else if constexpr (std::is_integral_v<T>) {
               if (!v.is_number_integer()) throw nn::Error(where + ": must be an integer, got " + v.dump());
+              // get<T>() would wrap a value out of T's range silently (4294967297 epochs read as 1)
+              using L = std::numeric_limits<T>;
+              const bool fits = v.is_number_unsigned()
+                                    ? v.get<uint64_t>() <= static_cast<uint64_t>(L::max())
+                                    : (L::is_signed ? v.get<int64_t>() >= static_cast<int64_t>(L::min()) &&
+                                                          v.get<int64_t>() <= static_cast<int64_t>(L::max())
+                                                    : v.get<int64_t>() >= 0);
+              if (!fits) throw nn::Error(where + ": must be an integer in " + std::to_string(L::min()) + ".." +
+                                         std::to_string(L::max()) + ", got " + v.dump());
             } else {
               if (!v.is_number()) throw nn::Error(where + ": must be a number, got " + v.dump());
             }
