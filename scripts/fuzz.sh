@@ -4,7 +4,8 @@
 # (tests/fuzz/corpus/NAME) with its dictionary (tests/fuzz/dict/NAME.dict). docs/TESTING.md, "Fuzzing".
 #   scripts/fuzz.sh [--seconds N] [--runs N] [--only NAME[,NAME...]] [--no-build]
 #     --seconds N   fuzz each harness for N seconds (default 60)
-#     --runs N      fuzz each harness for N executions instead (the documented long run: --runs 1000000)
+#     --runs N      fuzz each harness for N executions instead (libFuzzer -runs: the replay of the corpus counts;
+#                   the documented long run: --runs 1000000)
 #     --only NAMES  only these harnesses (safetensors, coco, model_config, train_config, landing_truth, alert_journal)
 # Prints per harness the executions, executions per second and the corpus size. Exit 0: nothing found; 1: a harness
 # found something (crash, sanitizer report, uncaught exception, timeout, out of memory), its input kept under
@@ -26,7 +27,7 @@ while (($#)); do
     --runs) RUNS=${2:?--runs needs N}; shift 2 ;;
     --only) ONLY=${2:?--only needs NAME}; shift 2 ;;
     --no-build) BUILD=0; shift ;;
-    -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "fuzz.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -116,6 +117,7 @@ for n in "${NAMES[@]}"; do
   summary+=("$line")
 done
 
-echo "fuzz.sh: summary (${RUNS:+$RUNS runs}${RUNS:-$SECONDS_EACH s} per harness)"
+if [[ -n "$RUNS" ]]; then per="$RUNS runs"; else per="$SECONDS_EACH s"; fi
+echo "fuzz.sh: summary ($per per harness)"
 printf '  %s\n' "${summary[@]}"
 exit $status
