@@ -38,7 +38,8 @@ if(AEROLITE_STATIC)
   add_link_options(-static)
 endif()
 if(AEROLITE_SANITIZE)
-  add_compile_options(-fsanitize=${AEROLITE_SANITIZE} -fno-omit-frame-pointer)
+  # -fno-sanitize-recover: a UBSan report aborts the test (a finding that fails), not a line in a log.
+  add_compile_options(-fsanitize=${AEROLITE_SANITIZE} -fno-sanitize-recover=all -fno-omit-frame-pointer)
   add_link_options(-fsanitize=${AEROLITE_SANITIZE})
 endif()
 
