@@ -17,6 +17,8 @@ option(AEROLITE_BUILD_TESTS "Build the Catch2 test suite" ON)
 option(AEROLITE_BUILD_BENCHMARKS "Build the benchmark binaries" ON)
 option(AEROLITE_WITH_OPENCV "Use OpenCV when found (video/camera/stream sources, drawing); OFF: images via stb_image only" ON)
 option(AEROLITE_FUZZ "Build the libFuzzer harnesses of the file parsers (clang only; tests/fuzz, scripts/fuzz.sh)" OFF)
+set(AEROLITE_MPI AUTO CACHE STRING "Data-parallel training under mpirun (train/src/comm_mpi.cpp): AUTO when MPI is found, ON to require it, OFF never")
+set_property(CACHE AEROLITE_MPI PROPERTY STRINGS AUTO ON OFF)
 option(AEROLITE_STATIC "Link the executables statically (-static; the embedded build, docs/EMBEDDED.md)" OFF)
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)

@@ -21,6 +21,8 @@ function(aerolite_configure_summary)
       TARGET aerolite_alerts)
   row("ONNX export aerolite-export" "the ONNX library or protobuf not found: Debian libonnx-dev, libprotobuf-dev"
       TARGET aerolite-export)
+  row("data-parallel training under mpirun (MPI)" "AEROLITE_MPI=OFF or MPI not found: Debian libopenmpi-dev, openmpi-bin"
+      AEROLITE_HAVE_MPI)
   row("landing simulator aerolite-synth" "needs OpenCV videoio" TARGET aerolite_synth)
   row("embedded aarch64 test (cross compiler + qemu)"
       "Debian g++-aarch64-linux-gnu, qemu-user: the test reports Skipped" AEROLITE_AARCH64_CXX AND AEROLITE_QEMU_AARCH64)

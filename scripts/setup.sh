@@ -21,6 +21,7 @@ PKGS=(
   libcurl4-openssl-dev   # webhook alerts
   libmosquitto-dev       # MQTT alerts
   libonnx-dev libprotobuf-dev   # the ONNX export (aerolite-export; optional in CMake)
+  libopenmpi-dev openmpi-bin    # data-parallel training under mpirun (AEROLITE_MPI; optional in CMake)
 )
 case "${1:-}" in
   --main) ;;

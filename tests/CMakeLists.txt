@@ -63,6 +63,21 @@ else()
   aerolite_skipped_test(test_train "the training loop (aerolite_trainer) needs OpenCV")
   aerolite_skipped_test(train_sigint_resume "the training loop (aerolite_trainer) needs OpenCV")
 endif()
+# Data-parallel training under mpirun, 2 ranks on the toy dataset (tests/mpi/check_mpi_train.sh MODE): the
+# equivalence with one process (per-rank and synchronized BN), exact resume, a failing rank, a non-finite loss.
+# ctest -L mpi selects them; Skipped where aerolite-train was built without MPI.
+foreach(_mode IN ITEMS per-rank-bn sync-bn resume rank-fails nan)
+  if(TARGET aerolite_trainer AND AEROLITE_HAVE_MPI AND MPIEXEC_EXECUTABLE)
+    add_test(NAME mpi_train_${_mode}
+             COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi/check_mpi_train.sh ${_mode} $<TARGET_FILE:aerolite-train>
+                     $<TARGET_FILE:make_toy_dataset> ${MPIEXEC_EXECUTABLE})
+    set_tests_properties(mpi_train_${_mode} PROPERTIES TIMEOUT 600 PROCESSORS 2)
+  else()
+    aerolite_skipped_test(mpi_train_${_mode}
+                          "aerolite-train without MPI (AEROLITE_MPI; Debian libopenmpi-dev, openmpi-bin) or without the training loop")
+  endif()
+  set_tests_properties(mpi_train_${_mode} PROPERTIES LABELS mpi)
+endforeach()
 aerolite_test(test_deviation test_deviation.cpp)
 target_link_libraries(test_deviation PRIVATE aerolite_infer)
 aerolite_test(test_landing_memory test_landing_memory.cpp)

@@ -8,9 +8,28 @@ target_link_libraries(aerolite_train PUBLIC aerolite_model_train PRIVATE nlohman
 
 # The loop needs the data pipeline (data/) and the inference executor (validation of the EMA model).
 if(TARGET aerolite_data)
-  add_library(aerolite_trainer STATIC src/validator.cpp src/plots.cpp src/trainer.cpp)
+  add_library(aerolite_trainer STATIC src/validator.cpp src/plots.cpp src/trainer.cpp src/comm.cpp src/distributed.cpp)
   target_link_libraries(aerolite_trainer PUBLIC aerolite_train aerolite_data aerolite_infer aerolite_plot ${OpenCV_LIBS}
                                          PRIVATE nlohmann_json::nlohmann_json)
+  # Data-parallel training (docs/TRAINING.md "Training on several machines"): the MPI Comm when MPI is
+  # found (Debian: libopenmpi-dev), else a world of one process and no MPI symbols in the binaries.
+  # Only MPI's C API is used (the project is C++ only: FindMPI's CXX component, without the C++ bindings).
+  if(NOT AEROLITE_MPI STREQUAL "OFF")
+    set(MPI_CXX_SKIP_MPICXX ON)
+    if(AEROLITE_MPI STREQUAL "ON")
+      find_package(MPI REQUIRED COMPONENTS CXX)
+    else()
+      find_package(MPI QUIET COMPONENTS CXX)
+    endif()
+  endif()
+  if(MPI_CXX_FOUND AND NOT AEROLITE_MPI STREQUAL "OFF")
+    target_sources(aerolite_trainer PRIVATE src/comm_mpi.cpp)
+    target_link_libraries(aerolite_trainer PUBLIC MPI::MPI_CXX)
+    set(AEROLITE_HAVE_MPI ON CACHE INTERNAL "aerolite-train runs data-parallel under mpirun")
+  else()
+    target_sources(aerolite_trainer PRIVATE src/comm_single_world.cpp)
+    set(AEROLITE_HAVE_MPI OFF CACHE INTERNAL "aerolite-train runs data-parallel under mpirun")
+  endif()
   target_include_directories(aerolite_trainer PUBLIC ${OpenCV_INCLUDE_DIRS})
   add_executable(aerolite-train tools/aerolite_train.cpp)
   target_link_libraries(aerolite-train PRIVATE aerolite_trainer aerolite_cli)

@@ -125,10 +125,16 @@ BatchLoader::BatchLoader(std::shared_ptr<const Pipeline> pipeline, LoaderConfig 
   if (cfg_.prefetch < 1) cfg_.prefetch = 1;
   const int64_t n = static_cast<int64_t>(pipeline_->size());
   if (n == 0) throw DataError("BatchLoader: the dataset '" + pipeline_->dataset().source + "' has no usable images");
+  if (cfg_.world < 1 || cfg_.rank < 0 || cfg_.rank >= cfg_.world)
+    throw DataError("BatchLoader: rank " + std::to_string(cfg_.rank) + " outside a world of " + std::to_string(cfg_.world));
+  if (cfg_.batch_size < cfg_.world)
+    throw DataError("BatchLoader: a global batch of " + std::to_string(cfg_.batch_size) + " for " +
+                    std::to_string(cfg_.world) + " ranks leaves ranks without images");
   batches_per_epoch_ = cfg_.drop_last ? n / cfg_.batch_size : (n + cfg_.batch_size - 1) / cfg_.batch_size;
+  if (batches_per_epoch_ > 0 && global_batch_size_of(batches_per_epoch_ - 1) < cfg_.world) --batches_per_epoch_;
   if (batches_per_epoch_ == 0)
     throw DataError("BatchLoader: " + std::to_string(n) + " images are fewer than one batch of " + std::to_string(cfg_.batch_size) +
-                    " with drop_last");
+                    (cfg_.world > 1 ? " images for " + std::to_string(cfg_.world) + " ranks" : std::string(" with drop_last")));
   if (cfg_.start_batch < 0 || cfg_.start_batch >= batches_per_epoch_)
     throw DataError("BatchLoader: start_batch " + std::to_string(cfg_.start_batch) + " is outside the epoch's " +
                     std::to_string(batches_per_epoch_) + " batches");
@@ -150,9 +156,15 @@ BatchLoader::~BatchLoader() {
     if (t.joinable()) t.join();
 }
 
-int64_t BatchLoader::batch_size_of(int64_t k) const {
+int64_t BatchLoader::global_batch_size_of(int64_t k) const {
   const int64_t n = static_cast<int64_t>(pipeline_->size());
   return std::min<int64_t>(cfg_.batch_size, n - k * cfg_.batch_size);
+}
+
+int64_t BatchLoader::slice_begin(int64_t k) const { return cfg_.rank * global_batch_size_of(k) / cfg_.world; }
+
+int64_t BatchLoader::batch_size_of(int64_t k) const {
+  return (cfg_.rank + 1) * global_batch_size_of(k) / cfg_.world - slice_begin(k);
 }
 
 const std::vector<size_t>& BatchLoader::order_for(int64_t epoch) {
@@ -209,7 +221,7 @@ void BatchLoader::worker_loop() {
       next_sample_ = 0;
       ++claim_batch_;
     }
-    const size_t index = order_for(epoch)[static_cast<size_t>(k * cfg_.batch_size + j)];
+    const size_t index = order_for(epoch)[static_cast<size_t>(k * cfg_.batch_size + slice_begin(k) + j)];
     lk.unlock();
 
     std::exception_ptr err;

@@ -1255,6 +1255,48 @@ TEST_CASE("batch loader: identical batches across runs and worker counts", "[dat
   CHECK_FALSE(tensors_equal(other[0].images, ref[0].images));
 }
 
+TEST_CASE("distributed sampler: the ranks' slices of each global batch are the one-process batch", "[data][loader][distributed]") {
+  PaintedSet set(11, 100, 100);  // 11 = 4 + 4 + 3: a last global batch that 2 and 3 ranks split unevenly
+  PipelineConfig cfg;
+  cfg.imgsz = 64;
+  LoaderConfig lc;
+  lc.batch_size = 4, lc.seed = 3, lc.start_epoch = 1;
+  auto pipe = std::make_shared<Pipeline>(set.ds, cfg);
+  BatchLoader one(pipe, lc);
+  const std::vector<Batch> whole = epoch_batches(one);
+  REQUIRE(whole.size() == 3);
+  for (int world : {2, 3, 4}) {
+    CAPTURE(world);
+    std::vector<std::vector<Batch>> ranks;
+    for (int r = 0; r < world; ++r) {
+      LoaderConfig rc = lc;
+      rc.rank = r, rc.world = world;
+      BatchLoader l(pipe, rc);
+      ranks.push_back(epoch_batches(l));
+    }
+    // A last batch of 3 images cannot give each of 4 ranks one: it is dropped.
+    const size_t nb = world == 4 ? 2 : 3;
+    for (int r = 0; r < world; ++r) REQUIRE(ranks[static_cast<size_t>(r)].size() == nb);
+    for (size_t k = 0; k < nb; ++k) {
+      std::vector<int64_t> joined;
+      std::vector<float> pixels;
+      for (int r = 0; r < world; ++r) {
+        const Batch& b = ranks[static_cast<size_t>(r)][k];
+        CHECK(b.images.size(0) >= 1);
+        joined.insert(joined.end(), b.image_ids.begin(), b.image_ids.end());
+        const float* p = b.images.data<float>();
+        pixels.insert(pixels.end(), p, p + b.images.numel());
+      }
+      CHECK(joined == whole[k].image_ids);  // the same images in the same order
+      REQUIRE(static_cast<int64_t>(pixels.size()) == whole[k].images.numel());
+      CHECK(std::memcmp(pixels.data(), whole[k].images.data<float>(), pixels.size() * sizeof(float)) == 0);
+    }
+  }
+  LoaderConfig bad = lc;
+  bad.world = 5;
+  CHECK_THROWS_WITH(BatchLoader(pipe, bad), Contains("5 ranks"));
+}
+
 TEST_CASE("batch loader: worker errors name the image - and shutdown is clean", "[data][loader][errors]") {
   PaintedSet set(6, 80, 80);
   PipelineConfig cfg = no_aug_config(64);

@@ -53,6 +53,7 @@ const std::map<std::string, Field>& fields() {
       {"weight_decay", field(&TrainConfig::weight_decay)}, {"warmup_epochs", field(&TrainConfig::warmup_epochs)},
       {"warmup_momentum", field(&TrainConfig::warmup_momentum)}, {"warmup_bias_lr", field(&TrainConfig::warmup_bias_lr)},
       {"nbs", field(&TrainConfig::nbs)}, {"cos_lr", field(&TrainConfig::cos_lr)},
+      {"sync_bn", field(&TrainConfig::sync_bn)},
       {"ema_decay", field(&TrainConfig::ema_decay)}, {"ema_tau", field(&TrainConfig::ema_tau)},
       {"box", field(&TrainConfig::box)}, {"obj", field(&TrainConfig::obj)}, {"cls", field(&TrainConfig::cls)},
       {"anchor_t", field(&TrainConfig::anchor_t)}, {"fl_gamma", field(&TrainConfig::fl_gamma)},

@@ -5,6 +5,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <memory>
@@ -13,6 +14,7 @@
 #include <unistd.h>
 
 #include "aerolite/data/loader.h"
+#include "aerolite/train/distributed.h"
 #include "aerolite/infer_model.h"
 #include "aerolite/train/loss.h"
 #include "aerolite/train/plots.h"
@@ -210,10 +212,26 @@ class Run {
   void setup_model();       // model, the three parameter groups, Adam, EMA, the lr schedule and warm-up
   void restore_checkpoint();  // the checkpoint's tensors into the model, optimiser, EMA and gradients
   void save_checkpoint(bool with_grads);
+  // The checkpoint's gradients of every rank (a collective in a data-parallel run: gathered to rank 0).
+  void add_grads(std::map<std::string, nn::Tensor>& t);
+  // This rank's pending gradients from a checkpoint: its own when the checkpoint has the same number of
+  // ranks (bit for bit), else the sum of all saved ranks' on rank 0 (the same sum in another order).
+  void restore_grads();
+  // The data-parallel agreements of a batch (no-ops in one process): the loss terms as their mean over
+  // the ranks, whether any rank's loss is non-finite, and whether any rank was asked to stop.
+  bool agree_on_loss(double parts[4], bool finite, int64_t* images);
+  bool agree_on_stop(bool stop);
+  void share_validation(EpochRow& row);  // rank 0's validation numbers to every rank
+  void check_ranks_agree() const;        // every rank holds rank 0's weights, or an error
+  uint64_t full_state_hash() const;      // weights, BN buffers, EMA and optimiser state
+  void report_allreduce(int64_t images);  // the epoch's gradient allreduce time (rank 0's line)
+  bool lead() const { return comm_->rank() == 0; }  // rank 0: validates, logs and writes the run directory
+  bool distributed() const { return comm_->size() > 1; }
   // One epoch's batches from st_.batch on; a summary when the run stops inside it (interrupted, or a
   // non-finite loss), with *stop_after_epoch set when a stop came on the epoch's last batch.
   std::optional<TrainSummary> train_epoch(int64_t* images, bool* stop_after_epoch);
-  bool train_batch(data::Batch& b, double parts[4]);  // false: a non-finite loss (nothing applied)
+  // false: a non-finite loss on any rank (nothing applied). images: in, this rank's; out, all ranks'.
+  bool train_batch(data::Batch& b, double parts[4], int64_t* images);
   EpochRow end_epoch_row(int64_t images, double secs);  // training means, and validation when due
   void validate_into(EpochRow& row);
   void finish_epoch(const EpochRow& row);  // history, checkpoint, best weights, results files
@@ -238,10 +256,18 @@ class Run {
   nn::WarmupConfig wc_;
   int64_t nw_ = -1;  // warm-up iterations (-1: none)
   LossConfig lcfg_;
+  std::unique_ptr<Comm> own_comm_;  // one process, when the options name no Comm
+  Comm* comm_ = nullptr;
+  std::unique_ptr<GradReducer> reducer_;  // data-parallel runs
+  std::vector<nn::Tensor*> bn_buffers_;    // per-rank BN: averaged over the ranks after every batch
   Progress bar_;
 };
 
-Run::Run(const TrainOptions& opt_in) : opt_(opt_in), bar_(opt_in.progress) {
+Run::Run(const TrainOptions& opt_in)
+    : opt_(opt_in),
+      own_comm_(opt_in.comm ? nullptr : single_process_comm()),
+      comm_(opt_in.comm ? opt_in.comm : own_comm_.get()),
+      bar_(opt_in.progress && comm_->rank() == 0) {
   if (!opt_.resume.empty()) {
     read_checkpoint();
   } else {
@@ -250,6 +276,7 @@ Run::Run(const TrainOptions& opt_in) : opt_(opt_in), bar_(opt_in.progress) {
     mcfg_.imgsz = opt_.hyp.imgsz;
   }
   out_ = opt_.out_dir;
+  if (!lead()) return;
   fs::create_directories(out_ / "weights");
   if (opt_.resume.empty()) {
     write_text_atomic(out_ / "hyp.json", opt_.hyp.to_json_text());
@@ -288,7 +315,8 @@ void Run::setup_data() {
   train_ds_ = std::make_shared<const data::CocoDataset>(data::load_coco(dp.train_annotations, dp.train_images, co));
   val_ds_ = std::make_shared<const data::CocoDataset>(data::load_coco(dp.val_annotations, dp.val_images, co));
   for (const auto* ds : {train_ds_.get(), val_ds_.get()})
-    for (const auto& w : ds->warnings) std::fprintf(stderr, "warning: %s\n", w.c_str());
+    for (const auto& w : ds->warnings)
+      if (lead()) std::fprintf(stderr, "warning: %s\n", w.c_str());
   NN_CHECK(!train_ds_->images.empty(), dp.train_annotations + ": no training images");
   data::PipelineConfig pc;
   pc.imgsz = h.imgsz;
@@ -305,6 +333,11 @@ void Run::setup_data() {
   lc.seed = h.seed;
   lc.start_epoch = st_.epoch;
   lc.start_batch = st_.batch;  // a resumed epoch starts at the batch after the checkpoint
+  const int N = comm_->size();
+  if (h.batch % N != 0)
+    throw nn::Error("--batch " + std::to_string(h.batch) + " is the global batch: it must be a multiple of the " +
+                    std::to_string(N) + " ranks (mpirun -np " + std::to_string(N) + "), each rank taking batch/N images");
+  lc.rank = comm_->rank(), lc.world = N;  // the distributed sampler
   loader_ = std::make_unique<data::BatchLoader>(train_pipe, lc);
   nb_ = loader_->batches_per_epoch();
   if (opt_.max_batches > 0) nb_ = std::min<int64_t>(nb_, opt_.max_batches);
@@ -340,6 +373,18 @@ void Run::setup_model() {
   }
   optim_ = std::make_unique<nn::Adam>(std::vector<nn::ParamGroup>{g_bias, g_decay, g_bn});
   optim_->set_threads(h.threads);
+  if (distributed()) {
+    std::vector<nn::Var> ps;
+    for (const auto& [name, v] : model_->parameters()) ps.push_back(v);
+    reducer_ = std::make_unique<GradReducer>(*comm_, ps);
+    if (h.sync_bn) {
+      Comm* c = comm_;
+      ctx_->set_stat_reducer([c](double* v, int64_t n) { c->allreduce_sum(v, n); });
+    } else {
+      for (auto& [name, t] : model_->buffers())
+        if (t.dtype() == nn::DType::F32) bn_buffers_.push_back(&t);
+    }
+  }
   ema_ = std::make_unique<nn::ModelEMA>(model_->state(), h.ema_decay, h.ema_tau);
   lf_ = h.cos_lr ? nn::lr::cosine(h.epochs, h.lrf) : nn::lr::linear(h.epochs, h.lrf);
   wc_.warmup_epochs = h.warmup_epochs, wc_.warmup_bias_lr = h.warmup_bias_lr, wc_.warmup_momentum = h.warmup_momentum;
@@ -359,19 +404,17 @@ void Run::restore_checkpoint() {
   model_->load_state(w);
   optim_->load_state_dict(os);
   ema_->load_state_dict(es);
-  for (auto& [name, v] : model_->parameters())
-    if (resume_file_.has("grad." + name)) v.mutable_grad() = resume_file_.get("grad." + name).clone();
-  std::fprintf(stderr, "resuming %s at epoch %d, batch %d\n", opt_.resume.c_str(), st_.epoch + 1, st_.batch);
+  restore_grads();
+  if (lead()) std::fprintf(stderr, "resuming %s at epoch %d, batch %d\n", opt_.resume.c_str(), st_.epoch + 1, st_.batch);
 }
 
 void Run::save_checkpoint(bool with_grads) {
   std::map<std::string, nn::Tensor> t;
+  if (with_grads) add_grads(t);
+  if (!lead()) return;
   for (auto& [k, v] : model_->state()) t["model." + k] = v;
   for (auto& [k, v] : optim_->state_dict()) t["optim." + k] = v;
   for (auto& [k, v] : ema_->state_dict()) t["ema." + k] = v;
-  if (with_grads)
-    for (auto& [name, v] : model_->parameters())
-      if (v.grad().defined()) t["grad." + name] = v.grad();
   json hist = json::array();
   for (auto& r : st_.history) hist.push_back(row_json(r));
   std::map<std::string, std::string> md = {
@@ -379,10 +422,129 @@ void Run::save_checkpoint(bool with_grads) {
       {"epoch", std::to_string(st_.epoch)}, {"batch", std::to_string(st_.batch)},
       {"last_opt_step", std::to_string(st_.last_opt_step)}, {"best_fitness", exact_decimal(st_.best_fitness)},
       {"history", hist.dump()},
-      {"sums", json({{"sums", {st_.sums[0], st_.sums[1], st_.sums[2], st_.sums[3]}}, {"seen", st_.seen}}).dump()}};
+      {"sums", json({{"sums", {st_.sums[0], st_.sums[1], st_.sums[2], st_.sums[3]}}, {"seen", st_.seen}}).dump()},
+      {"world", std::to_string(comm_->size())}};
   nn::save_safetensors((out_ / "weights" / "last.state.safetensors").string(), t, md);
   // The EMA weights alone, loadable by aerolite-infer / aerolite-val.
   save_weights((out_ / "weights" / "last.safetensors").string(), graph_, ema_->tensor_map());
+}
+
+void Run::add_grads(std::map<std::string, nn::Tensor>& t) {
+  const auto& params = model_->parameters();
+  if (!distributed()) {
+    for (auto& [name, v] : params)
+      if (v.grad().defined()) t["grad." + name] = v.grad();
+    return;
+  }
+  // One buffer a rank: a "defined" flag per parameter, then every gradient (zeros where undefined).
+  const size_t P = params.size();
+  int64_t n = static_cast<int64_t>(P);
+  for (auto& [name, v] : params) n += v.value().numel();
+  std::vector<float> send(static_cast<size_t>(n), 0.f), recv(lead() ? static_cast<size_t>(n) * comm_->size() : 0);
+  float* q = send.data() + P;
+  for (size_t i = 0; i < P; ++i) {
+    const nn::Tensor& g = params[i].second.grad();
+    const int64_t m = params[i].second.value().numel();
+    if (g.defined()) send[i] = 1, std::memcpy(q, g.contiguous().data<float>(), static_cast<size_t>(m) * sizeof(float));
+    q += m;
+  }
+  comm_->gather(send.data(), n, recv.data());
+  if (!lead()) return;
+  for (int r = 0; r < comm_->size(); ++r) {
+    const float* base = recv.data() + static_cast<size_t>(r) * n;
+    const float* g = base + P;
+    for (size_t i = 0; i < P; ++i) {
+      const nn::Var& v = params[i].second;
+      const int64_t m = v.value().numel();
+      if (base[i] != 0) {
+        nn::Tensor gt = nn::Tensor::empty(v.value().shape(), nn::DType::F32);
+        std::memcpy(gt.data<float>(), g, static_cast<size_t>(m) * sizeof(float));
+        t["grad.r" + std::to_string(r) + "." + params[i].first] = gt;
+      }
+      g += m;
+    }
+  }
+}
+
+void Run::restore_grads() {
+  const auto& md = resume_file_.metadata;
+  const int saved = md.count("world") ? std::stoi(md.at("world")) : 1, N = comm_->size(), r = comm_->rank();
+  auto key = [&](int k, const std::string& name) {
+    return saved > 1 ? "grad.r" + std::to_string(k) + "." + name : "grad." + name;
+  };
+  for (auto& [name, v] : model_->parameters()) {
+    if (saved == N) {
+      if (resume_file_.has(key(r, name))) v.mutable_grad() = resume_file_.get(key(r, name)).clone();
+      continue;
+    }
+    if (r != 0) continue;
+    for (int k = 0; k < saved; ++k) {
+      if (!resume_file_.has(key(k, name))) continue;
+      const nn::Tensor& g = resume_file_.get(key(k, name));
+      if (v.grad().defined()) v.mutable_grad().add_(g);
+      else v.mutable_grad() = g.clone();
+    }
+  }
+  if (saved != N && lead())
+    std::fprintf(stderr,
+                 "note: the checkpoint was written by %d rank(s), this run has %d: the gradients it had accumulated "
+                 "continue as their sum on rank 0 (exact in value, not bit for bit)\n",
+                 saved, N);
+}
+
+bool Run::agree_on_loss(double parts[4], bool finite, int64_t* images) {
+  if (!distributed()) return finite;
+  double v[6] = {parts[0], parts[1], parts[2], parts[3], finite ? 0.0 : 1.0, static_cast<double>(*images)};
+  comm_->allreduce_sum(v, 6);
+  for (int k = 0; k < 4; ++k) parts[k] = v[k] / comm_->size();
+  *images = static_cast<int64_t>(v[5]);
+  return v[4] == 0;
+}
+
+bool Run::agree_on_stop(bool stop) {
+  if (!distributed()) return stop;
+  double v = stop ? 1 : 0;
+  comm_->allreduce_sum(&v, 1);
+  return v > 0;
+}
+
+void Run::share_validation(EpochRow& row) {
+  if (!distributed()) return;
+  std::vector<double> v = {row.p,      row.r,        row.f1,       row.map50, row.map,    row.mask_p,
+                           row.mask_r, row.mask_f1,  row.mask_map50, row.mask_map, row.miou, row.fitness};
+  const size_t head = v.size();
+  std::vector<double> iou = row.class_iou;
+  iou.resize(mcfg_.names.size(), NAN);
+  v.insert(v.end(), iou.begin(), iou.end());
+  comm_->broadcast(v.data(), static_cast<int64_t>(v.size()));
+  if (lead()) return;
+  row.p = v[0], row.r = v[1], row.f1 = v[2], row.map50 = v[3], row.map = v[4], row.mask_p = v[5], row.mask_r = v[6];
+  row.mask_f1 = v[7], row.mask_map50 = v[8], row.mask_map = v[9], row.miou = v[10], row.fitness = v[11];
+  row.class_iou.assign(v.begin() + static_cast<std::ptrdiff_t>(head), v.end());
+}
+
+uint64_t Run::full_state_hash() const {
+  std::map<std::string, nn::Tensor> all = model_->state();
+  for (auto& [k, v] : ema_->state_dict()) all["ema." + k] = v;
+  for (auto& [k, v] : optim_->state_dict()) all["optim." + k] = v;
+  return state_hash(all);
+}
+
+void Run::check_ranks_agree() const {
+  if (!distributed()) return;
+  if (!ranks_agree(*comm_, full_state_hash()))
+    throw nn::Error("the weights of rank " + std::to_string(comm_->rank()) + " differ from rank 0's after epoch " +
+                    std::to_string(st_.epoch + 1) + " (the ranks no longer train the same model)");
+}
+
+void Run::report_allreduce(int64_t images) {
+  if (!reducer_) return;
+  if (lead() && reducer_->calls() > 0)
+    std::fprintf(stderr,
+                 "  allreduce: %.2f ms per optimizer step (%lld steps, %zu buckets, %d ranks; %.2f ms per 100 images)\n",
+                 1e3 * reducer_->seconds() / reducer_->calls(), static_cast<long long>(reducer_->calls()),
+                 reducer_->buckets(), comm_->size(), 1e5 * reducer_->seconds() / std::max<int64_t>(images, 1));
+  reducer_->reset_stats();
 }
 
 TrainSummary Run::stopped(TrainStatus status, const std::string& message, int epochs_done) const {
@@ -396,7 +558,7 @@ TrainSummary Run::stopped(TrainStatus status, const std::string& message, int ep
 
 // Forward, losses and backward of one batch; an optimiser step (and EMA update) when the nominal
 // batch is complete. parts: the batch's loss terms (box, obj, cls, seg).
-bool Run::train_batch(data::Batch& b, double parts[4]) {
+bool Run::train_batch(data::Batch& b, double parts[4], int64_t* images) {
   const TrainConfig& h = opt_.hyp;
   const int64_t ni = st_.batch + nb_ * static_cast<int64_t>(st_.epoch);
   int accumulate = accumulate_nominal_;
@@ -408,12 +570,14 @@ bool Run::train_batch(data::Batch& b, double parts[4]) {
   TotalLoss L = total_loss(*ctx_, outs, b.targets, b.masks, mcfg_, h.imgsz, lcfg_);
   parts[0] = L.det.box, parts[1] = L.det.obj, parts[2] = L.det.cls;
   parts[3] = L.seg.total.defined() ? L.seg.total.item() : 0.0;
-  if (!std::isfinite(L.total.item())) {
+  if (!agree_on_loss(parts, std::isfinite(L.total.item()), images)) {
     ctx_->tape()->clear();
     return false;
   }
   ctx_->backward(L.total);
+  if (!bn_buffers_.empty()) average_over_ranks(*comm_, bn_buffers_);  // per-rank BN: the ranks' running means
   if (ni - st_.last_opt_step >= accumulate) {
+    if (reducer_) reducer_->sum_grads();  // the global batch's gradient on every rank
     optim_->step();
     optim_->zero_grad();
     ema_->update(model_->state());
@@ -430,7 +594,8 @@ std::optional<TrainSummary> Run::train_epoch(int64_t* images, bool* stop_after_e
     std::optional<data::Batch> b = loader_->next();
     if (!b) break;
     double parts[4];
-    if (!train_batch(*b, parts)) {
+    int64_t batch_images = b->images.size(0);
+    if (!train_batch(*b, parts, &batch_images)) {
       bar_.end_line();
       char m[256];
       std::snprintf(m, sizeof m,
@@ -441,7 +606,7 @@ std::optional<TrainSummary> Run::train_epoch(int64_t* images, bool* stop_after_e
     }
     for (int k = 0; k < 4; ++k) st_.sums[k] += parts[k];
     ++st_.seen;
-    *images += b->images.size(0);
+    *images += batch_images;
     loader_->recycle(std::move(*b));  // its buffers serve a later batch (no fresh page faults)
     const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
     const double ips = *images / std::max(el, 1e-9);
@@ -452,7 +617,8 @@ std::optional<TrainSummary> Run::train_epoch(int64_t* images, bool* stop_after_e
                   std::string(width - fill, ' ').c_str(), st_.sums[0] / st_.seen, st_.sums[1] / st_.seen,
                   st_.sums[2] / st_.seen, st_.sums[3] / st_.seen, ips, hms((nb_ - done) * h.batch / std::max(ips, 1e-9)).c_str());
     bar_.update(line, static_cast<double>(done) / nb_, done == nb_);
-    const bool stop = (opt_.stop_flag && opt_.stop_flag->load()) || (opt_.should_stop && opt_.should_stop(st_.epoch, st_.batch));
+    const bool stop = agree_on_stop((opt_.stop_flag && opt_.stop_flag->load()) ||
+                                    (opt_.should_stop && opt_.should_stop(st_.epoch, st_.batch)));
     if (stop && st_.batch + 1 >= nb_) {
       // The epoch's last batch: finish the epoch (validation, history, checkpoint) and stop after it.
       *stop_after_epoch = true;
@@ -510,12 +676,15 @@ EpochRow Run::end_epoch_row(int64_t images, double secs) {
   row.lr = optim_->groups()[1].lr;
   row.img_per_s = images / std::max(secs, 1e-9);
   if ((st_.epoch + 1) % h.val_every == 0 || st_.epoch + 1 == h.epochs) {
-    validate_into(row);
+    // Rank 0 alone validates (the numbers of one process: the same EMA weights on all the images).
+    if (lead()) validate_into(row);
+    share_validation(row);
   } else {
     row.p = row.r = row.f1 = row.map50 = row.map = row.mask_map50 = row.mask_map = row.miou = NAN;
     row.mask_p = row.mask_r = row.mask_f1 = NAN;
     row.fitness = NAN;
-    std::fprintf(stderr, "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | %.1f img/s\n", row.epoch, h.epochs, row.box,
+    if (lead())
+      std::fprintf(stderr, "epoch %d/%d: box %.4f obj %.4f cls %.4f seg %.4f | %.1f img/s\n", row.epoch, h.epochs, row.box,
                  row.obj, row.cls, row.seg, row.img_per_s);
   }
   return row;
@@ -530,6 +699,10 @@ void Run::finish_epoch(const EpochRow& row) {
   if (improved) st_.best_fitness = row.fitness;
   ++st_.epoch;  // the checkpoint resumes at the next epoch
   save_checkpoint(/*with_grads=*/true);
+  if (!lead()) {
+    --st_.epoch;
+    return;
+  }
   if (improved) {
     save_weights((out_ / "weights" / "best.safetensors").string(), graph_, ema_->tensor_map());
     nn::write_file_atomic_with(
@@ -549,16 +722,23 @@ TrainSummary Run::train() {
   setup_data();
   setup_model();
   if (!opt_.resume.empty()) restore_checkpoint();
-  std::fprintf(stderr, "training %s (%s, %lld params) on %zu images, %lld batches/epoch of %d, %d epochs, out %s\n",
-               mcfg_.name.c_str(), mcfg_.variant_tag().c_str(), static_cast<long long>(graph_.trainable_parameters()),
-               train_ds_->images.size(), static_cast<long long>(nb_), h.batch, h.epochs, out_.string().c_str());
+  if (lead())
+    std::fprintf(stderr, "training %s (%s, %lld params) on %zu images, %lld batches/epoch of %d, %d epochs, out %s%s\n",
+                 mcfg_.name.c_str(), mcfg_.variant_tag().c_str(), static_cast<long long>(graph_.trainable_parameters()),
+                 train_ds_->images.size(), static_cast<long long>(nb_), h.batch, h.epochs, out_.string().c_str(),
+                 distributed() ? (", " + std::to_string(comm_->size()) + " ranks x " + std::to_string(h.batch / comm_->size()) +
+                                  " images, " + (h.sync_bn ? "synchronized BN" : "per-rank BN"))
+                                     .c_str()
+                               : "");
   for (; st_.epoch < h.epochs; ++st_.epoch) {
     const auto t_epoch = std::chrono::steady_clock::now();
     int64_t images = 0;
     bool stop_after_epoch = false;
     if (auto s = train_epoch(&images, &stop_after_epoch)) return *s;
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+    report_allreduce(images);
     finish_epoch(end_epoch_row(images, secs));
+    check_ranks_agree();
     if (stop_after_epoch && st_.epoch + 1 < h.epochs)
       return stopped(TrainStatus::Interrupted,
                      "interrupted after epoch " + std::to_string(st_.epoch + 1) +
@@ -569,6 +749,9 @@ TrainSummary Run::train() {
                                  "done: " + std::to_string(h.epochs) + " epochs; best fitness " +
                                      std::to_string(st_.best_fitness) + "; weights in " + (out_ / "weights").string(),
                                  h.epochs);
+  if (distributed())  // each rank's own line: what it holds, for the logs (and the tests) to compare
+    std::fprintf(stderr, "rank %d of %d: final state hash %016llx\n", comm_->rank(), comm_->size(),
+                 static_cast<unsigned long long>(full_state_hash()));
   return summary;
 }
 

@@ -1,5 +1,6 @@
 // aerolite-train: train AeroLite-MDNet from scratch (SPEC section 3).
 #include <csignal>
+#include <memory>
 #include <algorithm>
 #include <cstdio>
 #include <map>
@@ -44,6 +45,8 @@ std::vector<std::string> hyp_overrides(const CLI::App& app, const std::vector<CL
 
 int main(int argc, char** argv) {
   nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
+  // Under mpirun (a build with MPI): this process's rank; else one process, MPI never initialised.
+  std::unique_ptr<Comm> comm = world_comm(&argc, &argv);
   nn::keep_freed_memory_for_reuse();
   nn::use_huge_pages_for_big_buffers(true);  // training steps: see alloc_tuning.h
   TrainOptions opt;
@@ -97,11 +100,18 @@ int main(int argc, char** argv) {
     std::signal(SIGINT, on_signal);
     std::signal(SIGTERM, on_signal);
     opt.stop_flag = &g_stop;
+    opt.comm = comm.get();
     TrainSummary s = train(opt);
-    std::fprintf(stderr, "aerolite-train: %s\n", s.message.c_str());
+    if (comm->rank() == 0) std::fprintf(stderr, "aerolite-train: %s\n", s.message.c_str());
     return static_cast<int>(s.status);
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "aerolite-train: %s\n", e.what());
-    return 1;
+    if (comm->size() == 1) {
+      std::fprintf(stderr, "aerolite-train: %s\n", e.what());
+      return 1;
+    }
+    // The other ranks may be waiting in a collective this one will never join: stop them all. The
+    // run directory keeps its last complete checkpoint (every file is written atomically).
+    std::fprintf(stderr, "aerolite-train: rank %d of %d: %s\n", comm->rank(), comm->size(), e.what());
+    comm->abort(1);
   }
 }

@@ -9,6 +9,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <random>
 #include <vector>
@@ -77,6 +78,15 @@ class Context {
   bool grad_mode() const { return grad_enabled_; }
   void set_grad_enabled(bool on) { grad_enabled_ = on; }
 
+  // Synchronized BatchNorm (data-parallel training): when set, training-mode BN sums its per-channel
+  // statistics (forward: sums and counts; backward: the gradient sums) over all processes by calling
+  // this with the local values, which it replaces in place by their sum over the processes. Unset
+  // (the default), BN uses this process's batch alone. Every process must run the same BN layers in
+  // the same order, as a collective reduction requires.
+  using StatReducer = std::function<void(double* values, int64_t n)>;
+  void set_stat_reducer(StatReducer r) { stat_reducer_ = std::move(r); }
+  const StatReducer& stat_reducer() const { return stat_reducer_; }
+
   // Random tensors (deterministic for a given seed and call order).
   Tensor randn(const Shape& shape, DType dt = DType::F32, double stddev = 1.0);
   Tensor uniform(const Shape& shape, double lo, double hi, DType dt = DType::F32);
@@ -87,6 +97,7 @@ class Context {
   Arena arena_;
   Tape* tape_ = nullptr;
   bool grad_enabled_ = true;
+  StatReducer stat_reducer_;
 };
 
 // Disables gradient recording for a scope.

@@ -39,6 +39,25 @@ void apply_affine(Context& ctx, const T* x, T* y, int64_t B, int64_t C, int64_t 
     }
   }
 }
+
+// Synchronized BN statistics: the per-channel sums and the value count summed over all processes by
+// the context's reducer, then the squared deviations about that global mean likewise (the same
+// two-pass formula as one process over the whole batch; only the order of the partial sums differs).
+template <class Sum, class SqDev>
+void synced_channel_stats(Context& ctx, int64_t C, double M, Sum channel_sum, SqDev channel_sq_dev,
+                          std::vector<double>& mean, std::vector<double>& var, double& Mg) {
+  std::vector<double> buf(C + 1);  // (C sums, count)
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+  for (int64_t c = 0; c < C; ++c) buf[c] = channel_sum(c);
+  buf[C] = M;
+  ctx.stat_reducer()(buf.data(), C + 1);
+  Mg = buf[C];
+  for (int64_t c = 0; c < C; ++c) mean[c] = buf[c] / Mg;
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+  for (int64_t c = 0; c < C; ++c) buf[c] = channel_sq_dev(c, mean[c]);
+  ctx.stat_reducer()(buf.data(), C);
+  for (int64_t c = 0; c < C; ++c) var[c] = buf[c] / Mg;
+}
 }  // namespace
 
 void batch_norm_scale_shift(const Tensor& gamma, const Tensor& beta, DType dt, const std::vector<double>& mean,
@@ -65,18 +84,20 @@ Tensor batch_norm2d_train(Context& ctx, const Tensor& x_in, const Tensor& gamma,
   NN_CHECK(M > 1, "batch_norm2d: training needs more than one value per channel, input is " + x.str());
   Tensor y = Tensor::empty(x.shape(), x.dtype());
   std::vector<double> mean(C), var(C), invstd(C), scale(C), shift(C);
+  double Mg = static_cast<double>(M);  // values per channel, over all processes with a stat reducer
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
     const T* px = x.data<T>();
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
-    for (int64_t c = 0; c < C; ++c) {
+    auto channel_sum = [&](int64_t c) {
       double s = 0;
       for (int64_t b = 0; b < B; ++b) {
         const T* in = px + (b * C + c) * HW;
         s += lane_sum(HW, [in](int64_t i) { return static_cast<double>(in[i]); });
       }
-      const double m = s / M;
-      double v = 0;  // two-pass variance: exact enough in float32 for large activations
+      return s;
+    };
+    auto channel_sq_dev = [&](int64_t c, double m) {  // two-pass variance: exact enough in float32 for large activations
+      double v = 0;
       for (int64_t b = 0; b < B; ++b) {
         const T* in = px + (b * C + c) * HW;
         v += lane_sum(HW, [in, m](int64_t i) {
@@ -84,8 +105,16 @@ Tensor batch_norm2d_train(Context& ctx, const Tensor& x_in, const Tensor& gamma,
           return d * d;
         });
       }
-      mean[c] = m;
-      var[c] = v / M;
+      return v;
+    };
+    if (ctx.stat_reducer()) {
+      synced_channel_stats(ctx, C, static_cast<double>(M), channel_sum, channel_sq_dev, mean, var, Mg);
+    } else {
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+      for (int64_t c = 0; c < C; ++c) {
+        mean[c] = channel_sum(c) / M;
+        var[c] = channel_sq_dev(c, mean[c]) / M;
+      }
     }
     for (int64_t c = 0; c < C; ++c) invstd[c] = 1.0 / std::sqrt(var[c] + p.eps);
     batch_norm_scale_shift(gamma, beta, x.dtype(), mean, invstd, scale, shift);
@@ -99,7 +128,7 @@ Tensor batch_norm2d_train(Context& ctx, const Tensor& x_in, const Tensor& gamma,
     NN_CHECK(running_mean.is_contiguous() && running_var.is_contiguous(), "batch_norm2d: running stats must be contiguous");
     for (int64_t c = 0; c < C; ++c) {
       rm[c] = static_cast<R>((1 - p.momentum) * rm[c] + p.momentum * mean[c]);
-      rv[c] = static_cast<R>((1 - p.momentum) * rv[c] + p.momentum * var[c] * M / (M - 1));
+      rv[c] = static_cast<R>((1 - p.momentum) * rv[c] + p.momentum * var[c] * Mg / (Mg - 1));
     }
   });
   if (saved_mean) {

@@ -58,6 +58,38 @@ void write_affine_grads(BatchNormGrads& r, const Tensor& gamma, const std::vecto
   });
 }
 
+// Synchronized BN (a context with a stat reducer): the input gradient needs the channel sums and the
+// count over all processes' batches, as the forward's statistics were; gamma's and beta's gradients
+// stay this process's sums (the data-parallel gradient reduction sums them over the processes).
+// Returns the global count; sg/sgx (local) are left as they are, gsg/gsgx get the global sums.
+double reduce_grad_sums(Context& ctx, const std::vector<double>& sg, const std::vector<double>& sgx, double M,
+                        std::vector<double>& gsg, std::vector<double>& gsgx) {
+  const size_t C = sg.size();
+  std::vector<double> buf(2 * C + 1);  // (C sums of gz, C sums of gz * xhat, count)
+  std::copy(sg.begin(), sg.end(), buf.begin());
+  std::copy(sgx.begin(), sgx.end(), buf.begin() + C);
+  buf[2 * C] = M;
+  ctx.stat_reducer()(buf.data(), static_cast<int64_t>(buf.size()));
+  gsg.assign(buf.begin(), buf.begin() + C);
+  gsgx.assign(buf.begin() + C, buf.begin() + 2 * C);
+  return buf[2 * C];
+}
+
+// The synchronized training-mode input gradient of every channel from gz (gy, or the fused backward's
+// gz already in po): local sums, their reduction over the processes, then gx.
+template <class T>
+void synced_train_input_grad(Context& ctx, const T* px, const T* gz, T* po, int64_t B, int64_t C, int64_t HW,
+                             const std::vector<double>& g, const std::vector<double>& mean,
+                             const std::vector<double>& inv, std::vector<double>& sg, std::vector<double>& sgx) {
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+  for (int64_t c = 0; c < C; ++c) bn_channel_sums(px, gz, B, C, HW, c, mean[c], inv[c], sg[c], sgx[c]);
+  std::vector<double> gsg, gsgx;
+  const double Mg = reduce_grad_sums(ctx, sg, sgx, static_cast<double>(B * HW), gsg, gsgx);
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+  for (int64_t c = 0; c < C; ++c)
+    bn_train_input_grad(px, gz, po, B, C, HW, c, g[c] * inv[c], Mg, mean[c], inv[c], gsg[c], gsgx[c]);
+}
+
 }  // namespace
 
 BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x_in, const Tensor& gamma, const Tensor& mean_t,
@@ -74,6 +106,10 @@ BatchNormGrads batch_norm2d_backward(Context& ctx, const Tensor& x_in, const Ten
     const T* px = x.data<T>();
     const T* pg = gy.data<T>();
     T* po = r.x.data<T>();
+    if (training && ctx.stat_reducer()) {
+      synced_train_input_grad(ctx, px, pg, po, B, C, HW, g, mean, inv, sg, sgx);
+      return;
+    }
 #pragma omp parallel for num_threads(ctx.threads()) schedule(static)
     for (int64_t c = 0; c < C; ++c) {
       bn_channel_sums(px, pg, B, C, HW, c, mean[c], inv[c], sg[c], sgx[c]);
@@ -109,10 +145,8 @@ BatchNormGrads batch_norm2d_silu_backward(Context& ctx, const Tensor& x_in, cons
     const T* px = x.data<T>();
     const T* pg = gy.data<T>();
     T* po = r.x.data<T>();
-    // Per channel (its B planes stay in cache between the passes): gz = gy * silu'(z) into the
-    // output, z recomputed as the forward computed it; then the sums and gx in place.
-#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
-    for (int64_t c = 0; c < C; ++c) {
+    // gz = gy * silu'(z) of channel c into the output, z recomputed as the forward computed it.
+    auto silu_gz = [&](int64_t c) {
       const T s = static_cast<T>(scale[c]), t = static_cast<T>(shift[c]);
       for (int64_t b = 0; b < B; ++b) {
         const T* xi = px + (b * C + c) * HW;
@@ -120,6 +154,17 @@ BatchNormGrads batch_norm2d_silu_backward(Context& ctx, const Tensor& x_in, cons
         T* oi = po + (b * C + c) * HW;
         for (int64_t i = 0; i < HW; ++i) oi[i] = silu_grad(gi[i], bn_affine(xi[i], s, t));
       }
+    };
+    if (ctx.stat_reducer()) {  // synchronized BN: all channels' gz, then the reduced sums and gx
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+      for (int64_t c = 0; c < C; ++c) silu_gz(c);
+      synced_train_input_grad(ctx, px, static_cast<const T*>(po), po, B, C, HW, g, mean, inv, sg, sgx);
+      return;
+    }
+    // Per channel (its B planes stay in cache between the passes): gz, then the sums and gx in place.
+#pragma omp parallel for num_threads(ctx.threads()) schedule(static)
+    for (int64_t c = 0; c < C; ++c) {
+      silu_gz(c);
       bn_channel_sums(px, static_cast<const T*>(po), B, C, HW, c, mean[c], inv[c], sg[c], sgx[c]);
       bn_train_input_grad(px, static_cast<const T*>(po), po, B, C, HW, c, g[c] * inv[c], M, mean[c], inv[c], sg[c],
                           sgx[c]);

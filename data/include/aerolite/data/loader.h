@@ -43,6 +43,11 @@ struct LoaderConfig {
   // Resume inside start_epoch: the first batch delivered is batch `start_batch` of that epoch, the
   // earlier ones are never built (samples depend only on (seed, epoch, index), so this is exact).
   int64_t start_batch = 0;
+  // Distributed sampler (data-parallel training): batch_size is the global batch; this loader builds
+  // rank `rank`'s slice of each global batch of the epoch order, which is the same for any world size.
+  // Of a global batch of b images, rank r takes positions [r*b/world, (r+1)*b/world). A last batch
+  // with fewer images than ranks is dropped (every rank needs an image).
+  int rank = 0, world = 1;
   // OpenCV's own thread count inside the workers (cv::setNumThreads is process-wide): -1 leaves it
   // alone; the default 1 keeps OpenCV from competing with the workers and the training kernels.
   int opencv_threads = 1;
@@ -79,7 +84,9 @@ class BatchLoader {
  private:
   struct Slot;
   void worker_loop();
-  int64_t batch_size_of(int64_t k) const;
+  int64_t global_batch_size_of(int64_t k) const;
+  int64_t batch_size_of(int64_t k) const;  // this rank's slice
+  int64_t slice_begin(int64_t k) const;    // of the slice within global batch k
   const std::vector<size_t>& order_for(int64_t epoch);  // under mu_
 
   std::shared_ptr<const Pipeline> pipeline_;

@@ -20,6 +20,9 @@ struct TrainConfig {
   double warmup_epochs = 3.0, warmup_momentum = 0.8, warmup_bias_lr = 0.1;
   int nbs = 64;  // nominal batch size: gradients accumulate over ceil(nbs / batch) batches
   bool cos_lr = true;
+  // Data-parallel runs (mpirun): BatchNorm statistics over the global batch (synchronized BN) instead of
+  // each rank's micro-batch (the default, as PyTorch DDP). No effect in one process.
+  bool sync_bn = false;
   double ema_decay = 0.9999, ema_tau = 2000;
   // losses
   double box = 0.05, obj = 1.0, cls = 0.5, anchor_t = 4.0, fl_gamma = 1.5, fl_alpha = 0.25, lambda_seg = 1.0;

@@ -8,6 +8,7 @@
 #include <functional>
 #include <string>
 
+#include "aerolite/train/comm.h"
 #include "aerolite/train/train_config.h"
 
 namespace aerolite {
@@ -33,6 +34,10 @@ struct TrainOptions {
   std::atomic<bool>* stop_flag = nullptr;
   // Asked after every batch (epoch and batch are 0-based); true stops as the flag does (tests).
   std::function<bool(int epoch, int batch)> should_stop;
+  // The ranks of a data-parallel run (null: one process). Each rank trains on its slice of every
+  // global batch (--batch stays the global batch), the gradients are summed over the ranks, rank 0
+  // alone validates and writes the run directory, and every rank reads it on --resume.
+  Comm* comm = nullptr;
 };
 
 enum class TrainStatus { Finished = 0, Interrupted = 130, NonFinite = 3 };

@@ -1,0 +1,44 @@
+// The processes of a data-parallel training run, as the trainer sees them: a rank in a world of
+// size() processes and the few collective operations it needs. One implementation is a single process
+// (every collective a no-op or a copy); the other is MPI's (train/src/comm_mpi.cpp, built only when
+// CMake finds MPI), so the trainer has no MPI code and the binary without MPI no MPI symbols.
+// Every collective must be called by every rank, in the same order, with the same sizes.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+
+namespace aerolite {
+
+class Comm {
+ public:
+  virtual ~Comm() = default;
+  virtual int rank() const = 0;
+  virtual int size() const = 0;
+  // In place: v becomes the element-wise sum of every rank's v (the same result on every rank).
+  virtual void allreduce_sum(double* v, int64_t n) = 0;
+  // Starts an in-place sum of n floats and returns at once (MPI_Iallreduce): v must stay untouched
+  // until wait(), which completes every sum started since the last wait().
+  virtual void start_allreduce_sum(float* v, int64_t n) = 0;
+  virtual void wait() = 0;
+  // Rank 0's v to every rank.
+  virtual void broadcast(double* v, int64_t n) = 0;
+  // Every rank's n floats to rank 0, rank after rank: recv holds size() * n floats there (ignored elsewhere).
+  virtual void gather(const float* send, int64_t n, float* recv) = 0;
+  // Stops every rank of the job (MPI_Abort): a failing rank's way out, so the others do not wait forever
+  // in a collective it will never join.
+  [[noreturn]] virtual void abort(int code) = 0;
+};
+
+// One process: rank 0 of 1.
+std::unique_ptr<Comm> single_process_comm();
+
+// This process's world: MPI's when this binary was built with MPI and started by an MPI launcher
+// (mpirun sets OMPI_COMM_WORLD_SIZE, PMI_SIZE or PMIX_RANK), else a single process, without
+// initialising MPI at all. Call once, at the start of main; the Comm finalizes MPI when destroyed.
+std::unique_ptr<Comm> world_comm(int* argc, char*** argv);
+
+// Whether this binary can run data-parallel (was built with MPI).
+bool comm_has_mpi();
+
+}  // namespace aerolite
