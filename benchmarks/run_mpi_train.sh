@@ -9,15 +9,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 imgsz=320 batch=8 images=96 epochs=2 cfg=models/aerolite-mdnet.json
-while (($#)); do
-  case "$1" in
-    --imgsz) imgsz="$2"; shift 2 ;;
-    --batch) batch="$2"; shift 2 ;;
-    --images) images="$2"; shift 2 ;;
-    --epochs) epochs="$2"; shift 2 ;;
-    --cfg) cfg="$2"; shift 2 ;;
-    *) echo "usage: benchmarks/run_mpi_train.sh [--imgsz N] [--batch B] [--images N] [--epochs E] [--cfg MODEL.json]" >&2; exit 2 ;;
-  esac
+usage() { echo "usage: benchmarks/run_mpi_train.sh [--imgsz N] [--batch B] [--images N] [--epochs E] [--cfg MODEL.json]" >&2; exit 2; }
+while (($#)); do  # --NAME VALUE for the variables above
+  (($# >= 2)) || usage
+  case "${1#--}" in imgsz | batch | images | epochs | cfg) printf -v "${1#--}" '%s' "$2" ;; *) usage ;; esac
+  shift 2
 done
 ((batch % 2 == 0)) || { echo "--batch $batch: the global batch must split over the 2 ranks" >&2; exit 2; }
 BUILD=${BUILD_DIR:-build-bench}
@@ -44,6 +40,7 @@ echo "1 process x 2 threads: $one images/s"
 echo "2 ranks x 1 thread:    $two images/s ($ratio x)"
 echo "allreduce (last epoch): $allreduce"
 echo
-echo "| imgsz | global batch | 1 process x 2 threads | 2 ranks x 1 thread | ratio | allreduce per optimizer step |"
+echo "| imgsz | global batch | 1 process x 2 threads | 2 ranks x 1 thread | ratio | allreduce per optimizer step (of it waiting) |"
 echo "|---|---|---|---|---|---|"
-echo "| $imgsz | $batch | $one images/s | $two images/s | ${ratio}x | ${allreduce%% per optimizer step*} |"
+cell=$(sed -E 's/^([0-9.]+) ms per optimizer step, ([0-9.]+) ms of it waiting.*/\1 ms (\2 ms)/' <<< "$allreduce")
+echo "| $imgsz | $batch | $one images/s | $two images/s | ${ratio}x | $cell |"

@@ -28,6 +28,8 @@ void GradReducer::sum_grads() {
   std::vector<double> defined(params_.size());
   for (size_t i = 0; i < params_.size(); ++i) defined[i] = params_[i].grad().defined() ? 1 : 0;
   comm_.allreduce_sum(defined.data(), static_cast<int64_t>(defined.size()));
+  const auto t1 = std::chrono::steady_clock::now();
+  wait_seconds_ += std::chrono::duration<double>(t1 - t0).count();
   for (size_t b = 0; b < buckets_.size(); ++b) {
     float* p = buffers_[b].data();
     for (size_t i : buckets_[b]) {
@@ -78,16 +80,16 @@ bool ranks_agree(Comm& comm, uint64_t hash) {
   return differ == 0;
 }
 
-void average_over_ranks(Comm& comm, const std::vector<nn::Tensor*>& tensors) {
-  std::vector<double> all;
+void append_values(std::vector<double>& v, const std::vector<nn::Tensor*>& tensors) {
   for (const nn::Tensor* t : tensors) {
-    NN_CHECK(t->dtype() == nn::DType::F32 && t->is_contiguous(), "average_over_ranks: float32 contiguous tensors only");
-    all.insert(all.end(), t->data<float>(), t->data<float>() + t->numel());
+    NN_CHECK(t->dtype() == nn::DType::F32 && t->is_contiguous(), "append_values: float32 contiguous tensors only");
+    v.insert(v.end(), t->data<float>(), t->data<float>() + t->numel());
   }
-  comm.allreduce_sum(all.data(), static_cast<int64_t>(all.size()));
-  size_t k = 0;
+}
+
+void assign_scaled(const std::vector<double>& v, size_t offset, double scale, const std::vector<nn::Tensor*>& tensors) {
   for (nn::Tensor* t : tensors)
-    for (int64_t i = 0; i < t->numel(); ++i) t->data<float>()[i] = static_cast<float>(all[k++] / comm.size());
+    for (int64_t i = 0; i < t->numel(); ++i) t->data<float>()[i] = static_cast<float>(v[offset++] * scale);
 }
 
 }  // namespace aerolite

@@ -217,21 +217,24 @@ class Run {
   // This rank's pending gradients from a checkpoint: its own when the checkpoint has the same number of
   // ranks (bit for bit), else the sum of all saved ranks' on rank 0 (the same sum in another order).
   void restore_grads();
-  // The data-parallel agreements of a batch (no-ops in one process): the loss terms as their mean over
-  // the ranks, whether any rank's loss is non-finite, and whether any rank was asked to stop.
-  bool agree_on_loss(double parts[4], bool finite, int64_t* images);
-  bool agree_on_stop(bool stop);
+  // One small collective a batch, after its forward pass (in one process: nothing to agree on). The
+  // loss terms become their mean over the ranks (what is logged), images all ranks' count; true when no
+  // rank's loss is non-finite. stop_after_batch_: whether any rank was asked to stop (the ranks must stop
+  // after the same batch). With per-rank BN, the running statistics become their mean over the ranks, so
+  // every rank keeps the same buffers and EMA.
+  bool agree_on_batch(double parts[4], bool finite, bool stop, int64_t* images);
   void share_validation(EpochRow& row);  // rank 0's validation numbers to every rank
   void check_ranks_agree() const;        // every rank holds rank 0's weights, or an error
   uint64_t full_state_hash() const;      // weights, BN buffers, EMA and optimiser state
-  void report_allreduce(int64_t images);  // the epoch's gradient allreduce time (rank 0's line)
+  void report_allreduce();  // the epoch's gradient allreduce time (rank 0's line)
   bool lead() const { return comm_->rank() == 0; }  // rank 0: validates, logs and writes the run directory
   bool distributed() const { return comm_->size() > 1; }
   // One epoch's batches from st_.batch on; a summary when the run stops inside it (interrupted, or a
   // non-finite loss), with *stop_after_epoch set when a stop came on the epoch's last batch.
   std::optional<TrainSummary> train_epoch(int64_t* images, bool* stop_after_epoch);
-  // false: a non-finite loss on any rank (nothing applied). images: in, this rank's; out, all ranks'.
-  bool train_batch(data::Batch& b, double parts[4], int64_t* images);
+  // false: a non-finite loss on any rank (nothing applied). stop: this rank was asked to stop after the
+  // batch (agreed in stop_after_batch_). images: in, this rank's; out, all ranks'.
+  bool train_batch(data::Batch& b, double parts[4], bool stop, int64_t* images);
   EpochRow end_epoch_row(int64_t images, double secs);  // training means, and validation when due
   void validate_into(EpochRow& row);
   void finish_epoch(const EpochRow& row);  // history, checkpoint, best weights, results files
@@ -260,6 +263,7 @@ class Run {
   Comm* comm_ = nullptr;
   std::unique_ptr<GradReducer> reducer_;  // data-parallel runs
   std::vector<nn::Tensor*> bn_buffers_;    // per-rank BN: averaged over the ranks after every batch
+  bool stop_after_batch_ = false;
   Progress bar_;
 };
 
@@ -492,20 +496,19 @@ void Run::restore_grads() {
                  saved, N);
 }
 
-bool Run::agree_on_loss(double parts[4], bool finite, int64_t* images) {
+bool Run::agree_on_batch(double parts[4], bool finite, bool stop, int64_t* images) {
+  stop_after_batch_ = stop;
   if (!distributed()) return finite;
-  double v[6] = {parts[0], parts[1], parts[2], parts[3], finite ? 0.0 : 1.0, static_cast<double>(*images)};
-  comm_->allreduce_sum(v, 6);
-  for (int k = 0; k < 4; ++k) parts[k] = v[k] / comm_->size();
-  *images = static_cast<int64_t>(v[5]);
+  std::vector<double> v = {parts[0], parts[1], parts[2], parts[3], finite ? 0.0 : 1.0, stop ? 1.0 : 0.0,
+                           static_cast<double>(*images)};
+  append_values(v, bn_buffers_);
+  comm_->allreduce_sum(v.data(), static_cast<int64_t>(v.size()));
+  const double N = comm_->size();
+  for (int k = 0; k < 4; ++k) parts[k] = v[k] / N;
+  stop_after_batch_ = v[5] > 0;
+  *images = static_cast<int64_t>(v[6]);
+  assign_scaled(v, 7, 1.0 / N, bn_buffers_);
   return v[4] == 0;
-}
-
-bool Run::agree_on_stop(bool stop) {
-  if (!distributed()) return stop;
-  double v = stop ? 1 : 0;
-  comm_->allreduce_sum(&v, 1);
-  return v > 0;
 }
 
 void Run::share_validation(EpochRow& row) {
@@ -537,13 +540,14 @@ void Run::check_ranks_agree() const {
                     std::to_string(st_.epoch + 1) + " (the ranks no longer train the same model)");
 }
 
-void Run::report_allreduce(int64_t images) {
+void Run::report_allreduce() {
   if (!reducer_) return;
   if (lead() && reducer_->calls() > 0)
     std::fprintf(stderr,
-                 "  allreduce: %.2f ms per optimizer step (%lld steps, %zu buckets, %d ranks; %.2f ms per 100 images)\n",
-                 1e3 * reducer_->seconds() / reducer_->calls(), static_cast<long long>(reducer_->calls()),
-                 reducer_->buckets(), comm_->size(), 1e5 * reducer_->seconds() / std::max<int64_t>(images, 1));
+                 "  allreduce: %.2f ms per optimizer step, %.2f ms of it waiting for the slowest rank (%lld steps, %zu "
+                 "buckets, %d ranks)\n",
+                 1e3 * reducer_->seconds() / reducer_->calls(), 1e3 * reducer_->wait_seconds() / reducer_->calls(),
+                 static_cast<long long>(reducer_->calls()), reducer_->buckets(), comm_->size());
   reducer_->reset_stats();
 }
 
@@ -558,7 +562,7 @@ TrainSummary Run::stopped(TrainStatus status, const std::string& message, int ep
 
 // Forward, losses and backward of one batch; an optimiser step (and EMA update) when the nominal
 // batch is complete. parts: the batch's loss terms (box, obj, cls, seg).
-bool Run::train_batch(data::Batch& b, double parts[4], int64_t* images) {
+bool Run::train_batch(data::Batch& b, double parts[4], bool stop, int64_t* images) {
   const TrainConfig& h = opt_.hyp;
   const int64_t ni = st_.batch + nb_ * static_cast<int64_t>(st_.epoch);
   int accumulate = accumulate_nominal_;
@@ -570,12 +574,11 @@ bool Run::train_batch(data::Batch& b, double parts[4], int64_t* images) {
   TotalLoss L = total_loss(*ctx_, outs, b.targets, b.masks, mcfg_, h.imgsz, lcfg_);
   parts[0] = L.det.box, parts[1] = L.det.obj, parts[2] = L.det.cls;
   parts[3] = L.seg.total.defined() ? L.seg.total.item() : 0.0;
-  if (!agree_on_loss(parts, std::isfinite(L.total.item()), images)) {
+  if (!agree_on_batch(parts, std::isfinite(L.total.item()), stop, images)) {
     ctx_->tape()->clear();
     return false;
   }
   ctx_->backward(L.total);
-  if (!bn_buffers_.empty()) average_over_ranks(*comm_, bn_buffers_);  // per-rank BN: the ranks' running means
   if (ni - st_.last_opt_step >= accumulate) {
     if (reducer_) reducer_->sum_grads();  // the global batch's gradient on every rank
     optim_->step();
@@ -595,7 +598,8 @@ std::optional<TrainSummary> Run::train_epoch(int64_t* images, bool* stop_after_e
     if (!b) break;
     double parts[4];
     int64_t batch_images = b->images.size(0);
-    if (!train_batch(*b, parts, &batch_images)) {
+    const bool asked = (opt_.stop_flag && opt_.stop_flag->load()) || (opt_.should_stop && opt_.should_stop(st_.epoch, st_.batch));
+    if (!train_batch(*b, parts, asked, &batch_images)) {
       bar_.end_line();
       char m[256];
       std::snprintf(m, sizeof m,
@@ -617,8 +621,7 @@ std::optional<TrainSummary> Run::train_epoch(int64_t* images, bool* stop_after_e
                   std::string(width - fill, ' ').c_str(), st_.sums[0] / st_.seen, st_.sums[1] / st_.seen,
                   st_.sums[2] / st_.seen, st_.sums[3] / st_.seen, ips, hms((nb_ - done) * h.batch / std::max(ips, 1e-9)).c_str());
     bar_.update(line, static_cast<double>(done) / nb_, done == nb_);
-    const bool stop = agree_on_stop((opt_.stop_flag && opt_.stop_flag->load()) ||
-                                    (opt_.should_stop && opt_.should_stop(st_.epoch, st_.batch)));
+    const bool stop = stop_after_batch_;
     if (stop && st_.batch + 1 >= nb_) {
       // The epoch's last batch: finish the epoch (validation, history, checkpoint) and stop after it.
       *stop_after_epoch = true;
@@ -736,7 +739,7 @@ TrainSummary Run::train() {
     bool stop_after_epoch = false;
     if (auto s = train_epoch(&images, &stop_after_epoch)) return *s;
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
-    report_allreduce(images);
+    report_allreduce();
     finish_epoch(end_epoch_row(images, secs));
     check_ranks_agree();
     if (stop_after_epoch && st_.epoch + 1 < h.epochs)

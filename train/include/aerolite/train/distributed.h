@@ -26,8 +26,11 @@ class GradReducer {
   // undefined on some ranks only, it counts as zero there.
   void sum_grads();
   double seconds() const { return seconds_; }  // spent in sum_grads since the last reset
+  // Of seconds(): in the first, tiny collective, i.e. waiting for the slowest rank to finish its backward
+  // pass (load imbalance, not transfer).
+  double wait_seconds() const { return wait_seconds_; }
   int64_t calls() const { return calls_; }
-  void reset_stats() { seconds_ = 0, calls_ = 0; }
+  void reset_stats() { seconds_ = wait_seconds_ = 0, calls_ = 0; }
   size_t buckets() const { return buckets_.size(); }
 
  private:
@@ -35,7 +38,7 @@ class GradReducer {
   std::vector<nn::Var> params_;
   std::vector<std::vector<size_t>> buckets_;  // parameter indices, in order
   std::vector<std::vector<float>> buffers_;   // one packed buffer a bucket
-  double seconds_ = 0;
+  double seconds_ = 0, wait_seconds_ = 0;
   int64_t calls_ = 0;
 };
 
@@ -45,7 +48,9 @@ uint64_t state_hash(const std::map<std::string, nn::Tensor>& tensors);
 // True when every rank's hash equals rank 0's (a collective).
 bool ranks_agree(Comm& comm, uint64_t hash);
 
-// The float32 tensors' values replaced by their mean over the ranks (a collective; sizes must match).
-void average_over_ranks(Comm& comm, const std::vector<nn::Tensor*>& tensors);
+// Float32 tensors through a collective of doubles: their values appended to v, and replaced by
+// v[offset...] * scale (the same tensors in the same order).
+void append_values(std::vector<double>& v, const std::vector<nn::Tensor*>& tensors);
+void assign_scaled(const std::vector<double>& v, size_t offset, double scale, const std::vector<nn::Tensor*>& tensors);
 
 }  // namespace aerolite
