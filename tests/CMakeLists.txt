@@ -64,9 +64,9 @@ else()
   aerolite_skipped_test(train_sigint_resume "the training loop (aerolite_trainer) needs OpenCV")
 endif()
 # Data-parallel training under mpirun, 2 ranks on the toy dataset (tests/mpi/check_mpi_train.sh MODE): the
-# equivalence with one process (per-rank and synchronized BN), exact resume, a failing rank, a non-finite loss.
+# equivalence with one process (per-rank and synchronized BN), exact resume, a failing rank, a killed rank, a non-finite loss.
 # ctest -L mpi selects them; Skipped where aerolite-train was built without MPI.
-foreach(_mode IN ITEMS per-rank-bn sync-bn resume rank-fails nan)
+foreach(_mode IN ITEMS per-rank-bn sync-bn resume rank-fails rank-killed nan)
   if(TARGET aerolite_trainer AND AEROLITE_HAVE_MPI AND MPIEXEC_EXECUTABLE)
     add_test(NAME mpi_train_${_mode}
              COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi/check_mpi_train.sh ${_mode} $<TARGET_FILE:aerolite-train>

@@ -24,7 +24,7 @@ if(TARGET aerolite_data)
   endif()
   if(MPI_CXX_FOUND AND NOT AEROLITE_MPI STREQUAL "OFF")
     target_sources(aerolite_trainer PRIVATE src/comm_mpi.cpp)
-    target_link_libraries(aerolite_trainer PUBLIC MPI::MPI_CXX)
+    target_link_libraries(aerolite_trainer PRIVATE MPI::MPI_CXX)  # only comm_mpi.cpp includes mpi.h
     set(AEROLITE_HAVE_MPI ON CACHE INTERNAL "aerolite-train runs data-parallel under mpirun")
   else()
     target_sources(aerolite_trainer PRIVATE src/comm_single_world.cpp)

@@ -7,6 +7,7 @@
 #   resume       2 ranks interrupted (SIGINT to mpirun) and resumed under mpirun = 2 ranks uninterrupted, bit for bit
 #   rank-fails   a rank that fails (an image it cannot decode) stops the job with its message; the last
 #                checkpoint stays good (the run resumes from it)
+#   rank-killed  a rank killed by a signal stops the job (mpirun names it); the last checkpoint resumes
 #   nan          a non-finite loss stops every rank (exit 3) and writes no checkpoint after it
 set -euo pipefail
 mode="$1" train="$2" make="$3" mpiexec="$4"
@@ -38,17 +39,23 @@ same_rank_hashes() {
   [[ $(grep "final state hash" "$1" | awk '{print $NF}' | sort -u | wc -l) -eq 1 ]] || { cat "$1"; fail "the ranks hold different weights"; }
   echo "both ranks hold identical weights: $(grep -m1 "final state hash" "$1")"
 }
-# Starts a 2-rank run of 40 epochs and interrupts it (SIGINT to mpirun, which forwards it to the ranks)
-# once its first checkpoint exists: 39 epochs remain then, so the signal lands while it trains.
-interrupted_run() {
+# Starts a 2-rank run of 40 epochs in the background (mpirun's pid in $pid) and waits for its first checkpoint:
+# 39 epochs remain then, so a signal sent next lands while it trains.
+start_run() {
   local out="$1"; shift
   "${mpi[@]}" "$train" "${common[@]}" --out "$out" --epochs 40 "$@" > "$out.log" 2>&1 &
-  local pid=$!
+  pid=$!
   for _ in $(seq 1 600); do
-    [[ -f "$out/weights/last.state.safetensors" ]] && break
+    [[ -f "$out/weights/last.state.safetensors" ]] && return 0
     kill -0 "$pid" 2>/dev/null || { cat "$out.log"; fail "the run ended before its first checkpoint"; }
     sleep 0.1
   done
+  fail "no checkpoint after 60 s"
+}
+# The same run interrupted: SIGINT to mpirun, which forwards it to the ranks.
+interrupted_run() {
+  local out="$1"
+  start_run "$@"
   kill -INT "$pid"
   wait "$pid" || true
   grep -q "resumable checkpoint saved: --resume" "$out.log" || { cat "$out.log"; fail "no resumable checkpoint after SIGINT"; }
@@ -111,6 +118,7 @@ case "$mode" in
     # with each rank's accumulated gradient in the checkpoint.
     run "$dir/a.log" "${mpi[@]}" "$train" "${common[@]}" --out "$dir/a" --epochs 40 --batch 4 --set nbs=8 --set val_every=20
     interrupted_run "$dir/b" --batch 4 --set nbs=8 --set val_every=20
+    cp -r "$dir/b" "$dir/one"  # the same checkpoint, continued by one process below
     run "$dir/b2.log" "${mpi[@]}" "$train" --resume "$dir/b" --no-progress
     grep -q "resuming" "$dir/b2.log" || { cat "$dir/b2.log"; fail "did not resume"; }
     same_rank_hashes "$dir/b2.log"
@@ -120,6 +128,11 @@ case "$mode" in
     epochs=$(python3 -c "import json; print(len(json.load(open('$dir/b/results.json'))['epochs']))")
     [[ "$epochs" == 40 ]] || fail "expected 40 epochs in results.json after resume, got $epochs"
     echo "interrupted and resumed under mpirun: the same weights, BN buffers, EMA and optimiser state, bit for bit"
+    # Another number of processes may continue it: the ranks' pending gradients as their sum (not bit for bit,
+    # and one process normalizes batches of 4 where the ranks normalized 2 + 2: only that it runs is checked).
+    run "$dir/one.log" "$train" --resume "$dir/one" --no-progress
+    grep -q "written by 2 rank(s), this run has 1" "$dir/one.log" && grep -q "done: 40 epochs" "$dir/one.log" ||
+      { cat "$dir/one.log"; fail "one process did not continue the 2-rank checkpoint"; }
     ;;
   rank-fails)
     # No mosaic: a sample reads its own image only, so exactly one rank meets the broken image.
@@ -142,6 +155,25 @@ case "$mode" in
     run "$dir/r.log" "${mpi[@]}" "$train" --resume "$dir/b" --no-progress
     grep -q "resuming" "$dir/r.log" && grep -q "done: 40 epochs" "$dir/r.log" || { cat "$dir/r.log"; fail "no resume after the failure"; }
     echo "one rank failed: the job stopped (exit $rc) with its message, and its last checkpoint resumed to the end"
+    ;;
+  rank-killed)
+    # A rank dies of a signal (SIGKILL: no handler runs): mpirun stops the other and names the rank.
+    start_run "$dir/k" --batch 4 --set nbs=4
+    victim=$(ps -o pid= --ppid "$pid" | tail -1)  # one of mpirun's children: a rank
+    [[ -n "$victim" ]] || fail "no rank process under mpirun $pid"
+    kill -KILL $victim
+    for _ in $(seq 1 1200); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
+    kill -0 "$pid" 2>/dev/null && { kill -KILL "$pid"; fail "the job hung after a rank was killed"; }
+    set +e
+    wait "$pid"
+    rc=$?
+    set -e
+    grep -vE "^(epoch|  allreduce)" "$dir/k.log"
+    [[ $rc -ne 0 ]] || fail "the job succeeded with a killed rank"
+    grep -qE "process rank [01] .*exited on signal 9" "$dir/k.log" || fail "mpirun did not name the killed rank"
+    run "$dir/r.log" "${mpi[@]}" "$train" --resume "$dir/k" --no-progress
+    grep -q "done: 40 epochs" "$dir/r.log" || { cat "$dir/r.log"; fail "no resume after the killed rank"; }
+    echo "a killed rank stopped the job (exit $rc), and its last checkpoint resumed to the end"
     ;;
   nan)
     set +e

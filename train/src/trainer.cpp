@@ -14,8 +14,8 @@
 #include <unistd.h>
 
 #include "aerolite/data/loader.h"
-#include "aerolite/train/distributed.h"
 #include "aerolite/infer_model.h"
+#include "aerolite/train/distributed.h"
 #include "aerolite/train/loss.h"
 #include "aerolite/train/plots.h"
 #include "aerolite/train/validator.h"
