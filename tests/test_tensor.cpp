@@ -2,7 +2,10 @@
 #include <algorithm>
 #include <catch2/catch.hpp>
 #include <cmath>
+#include <condition_variable>
 #include <cstring>
+#include <mutex>
+#include <thread>
 #include <vector>
 
 #include "nn/gemm.h"
@@ -831,5 +834,96 @@ TEST_CASE("batch_norm2d_silu equals batch_norm2d then silu bit for bit", "[ops][
     CHECK(same(ga1.grad(), ga2.grad()));
     CHECK(same(be1.grad(), be2.grad()));
     CHECK_FALSE(same(x1.grad(), gy));  // the gradient really went through the op
+  }
+}
+
+namespace {
+// Two threads standing for two processes of a data-parallel run: the Context stat reducer of each sums
+// its values with the other's (a two-party allreduce), as the MPI Comm does across processes.
+class TwoPartySum {
+ public:
+  void operator()(double* v, int64_t n) {
+    std::unique_lock<std::mutex> lk(m_);
+    cv_.wait(lk, [&] { return reading_ == 0; });  // the previous round has been read by both
+    if (arrived_ == 0) acc_.assign(v, v + n);
+    else for (int64_t i = 0; i < n; ++i) acc_[static_cast<size_t>(i)] += v[i];
+    const int64_t round = round_;
+    if (++arrived_ == 2) {
+      arrived_ = 0, reading_ = 2, ++round_;
+      cv_.notify_all();
+    } else {
+      cv_.wait(lk, [&] { return round_ != round; });
+    }
+    std::copy(acc_.begin(), acc_.end(), v);
+    if (--reading_ == 0) cv_.notify_all();
+  }
+
+ private:
+  std::mutex m_;
+  std::condition_variable cv_;
+  std::vector<double> acc_;
+  int arrived_ = 0, reading_ = 0;
+  int64_t round_ = 0;
+};
+}  // namespace
+
+// Synchronized BN (Context::set_stat_reducer): two halves of a batch normalised with the statistics of
+// the whole batch, in two contexts whose reducer sums over both, give what one context computes on the
+// whole batch: outputs, running statistics and input gradients; gamma's and beta's gradients stay each
+// half's own and add up to the whole batch's (the data-parallel gradient sum adds them). Float64, so the
+// only difference, the order of the partial sums, stays at 1e-12.
+TEST_CASE("synchronized batch_norm2d over two halves equals one batch", "[ops][batch_norm][distributed]") {
+  auto close = [](const Tensor& a, const Tensor& b) {
+    const auto x = a.to_vector(), y = b.to_vector();
+    if (x.size() != y.size()) return false;
+    double scale = 1e-300, d = 0;
+    for (size_t i = 0; i < x.size(); ++i) scale = std::max(scale, std::abs(x[i])), d = std::max(d, std::abs(x[i] - y[i]));
+    return d <= 1e-12 * scale;
+  };
+  for (bool fused : {false, true}) {
+    INFO((fused ? "batch_norm2d_silu" : "batch_norm2d"));
+    GradContext c(1, 7);
+    const Tensor x0 = c.uniform({4, 3, 5, 6}, -3, 3, DType::F64), gy = c.randn({4, 3, 5, 6}, DType::F64);
+    const Tensor g0 = c.uniform({3}, 0.5, 1.5, DType::F64), b0 = c.randn({3}, DType::F64);
+    const Tensor rm0 = c.randn({3}, DType::F64), rv0 = c.uniform({3}, 0.5, 2, DType::F64);
+    struct Part {
+      Part(Tensor x_in, Tensor gy_in) : x(std::move(x_in)), gy(std::move(gy_in)) {}
+      Tensor x, gy, rm, rv, y, gx, gg, gb;  // inputs; running statistics, output and gradients after the step
+    };
+    auto run = [&](Part& p, const Context::StatReducer& reduce) {
+      GradContext ctx(1, 1);
+      ctx.set_stat_reducer(reduce);
+      Var x(p.x.clone(), true), ga(g0.clone(), true), be(b0.clone(), true);
+      p.rm = rm0.clone(), p.rv = rv0.clone();
+      const Var y = fused ? batch_norm2d_silu(ctx, x, ga, be, p.rm, p.rv, BatchNormParams{})
+                          : batch_norm2d(ctx, x, ga, be, p.rm, p.rv, BatchNormParams{}, true);
+      ctx.backward(sum(ctx, mul(ctx, y, Var(p.gy))));
+      p.y = y.value(), p.gx = x.grad(), p.gg = ga.grad(), p.gb = be.grad();
+    };
+    Part whole(x0, gy);
+    run(whole, nullptr);
+    Part half[2] = {Part(x0.slice(0, 0, 2).clone(), gy.slice(0, 0, 2).clone()),
+                    Part(x0.slice(0, 2, 4).clone(), gy.slice(0, 2, 4).clone())};
+    TwoPartySum reducer;
+    auto reduce = [&reducer](double* v, int64_t n) { reducer(v, n); };
+    std::thread other([&] { run(half[1], reduce); });
+    run(half[0], reduce);
+    other.join();
+    for (int h = 0; h < 2; ++h) {
+      INFO("half " << h);
+      CHECK(close(half[h].y, whole.y.slice(0, 2 * h, 2 * h + 2)));
+      CHECK(close(half[h].gx, whole.gx.slice(0, 2 * h, 2 * h + 2)));
+      CHECK(close(half[h].rm, whole.rm));
+      CHECK(close(half[h].rv, whole.rv));
+      CHECK_FALSE(close(half[h].gg, whole.gg));  // each half's own share ...
+    }
+    Tensor gg = half[0].gg.clone(), gb = half[0].gb.clone();
+    gg.add_(half[1].gg), gb.add_(half[1].gb);
+    CHECK(close(gg, whole.gg));  // ... adding up to the whole batch's
+    CHECK(close(gb, whole.gb));
+    // Without the reducer each half is normalised alone: a different result (the test can tell).
+    Part alone(half[0].x, half[0].gy);
+    run(alone, nullptr);
+    CHECK_FALSE(close(alone.y, half[0].y));
   }
 }
