@@ -60,7 +60,11 @@ int main(int argc, char** argv) {
              "Hyperparameters: the defaults (train/hyp.scratch.json), then --hyp, then --set and the shortcuts from\n"
              "the --options file, then those of the command line in their order (docs/TRAINING.md).\n"
              "Ctrl-C stops after the current batch and saves a checkpoint that --resume continues exactly\n"
-             "(exit status 130); a non-finite loss stops the run with exit status 3.");
+             "(exit status 130); a non-finite loss stops the run with exit status 3.\n" +
+                 std::string(comm_has_mpi()
+                                 ? "Under mpirun, data-parallel: one rank a process, --batch the global batch, rank 0 writes the run\n"
+                                   "(docs/TRAINING.md, Training on several machines)."
+                                 : "This build has no MPI: configure with MPI installed (AEROLITE_MPI) to train under mpirun."));
   cli::add_options_file(app);
   app.add_option("--data", opt.data,
                  "Dataset folder (annotations/instances_{train,val}.json, images/{train,val}/) or a JSON file\n"
