@@ -114,10 +114,13 @@ case "$mode" in
     compare "$dir/a" "$dir/c" params "$TOL_STEP" "${steps[@]}" --expect-differ || fail "synchronized BN made no difference"
     ;;
   resume)
-    # nbs 8 over global batches of 4: the interrupt may fall between the two batches of an optimizer step,
-    # with each rank's accumulated gradient in the checkpoint.
-    run "$dir/a.log" "${mpi[@]}" "$train" "${common[@]}" --out "$dir/a" --epochs 40 --batch 4 --set nbs=8 --set val_every=20
-    interrupted_run "$dir/b" --batch 4 --set nbs=8 --set val_every=20
+    # nbs 12 over global batches of 4: an optimizer step every 3 batches, 2 batches an epoch, so 2 in 3 epoch-end
+    # checkpoints and 2 in 3 interrupts fall inside a step, with each rank's accumulated gradient in the checkpoint.
+    run "$dir/a.log" "${mpi[@]}" "$train" "${common[@]}" --out "$dir/a" --epochs 40 --batch 4 --set nbs=12 --set val_every=20
+    interrupted_run "$dir/b" --batch 4 --set nbs=12 --set val_every=20
+    python3 -c "import sys; sys.path.insert(0, sys.argv[1]); from embedded_tools import St
+print('pending gradients in the checkpoint:', sum(n.startswith('grad.') for n in St(sys.argv[2]).names()))" \
+      "$here/../embedded" "$dir/b/weights/last.state.safetensors"
     cp -r "$dir/b" "$dir/one"  # the same checkpoint, continued by one process below
     run "$dir/b2.log" "${mpi[@]}" "$train" --resume "$dir/b" --no-progress
     grep -q "resuming" "$dir/b2.log" || { cat "$dir/b2.log"; fail "did not resume"; }

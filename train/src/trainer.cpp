@@ -440,6 +440,11 @@ void Run::add_grads(std::map<std::string, nn::Tensor>& t) {
       if (v.grad().defined()) t["grad." + name] = v.grad();
     return;
   }
+  // Right after an optimizer step no rank has a pending gradient: nothing to gather.
+  double pending = 0;
+  for (auto& [name, v] : params) pending += v.grad().defined() ? 1 : 0;
+  comm_->allreduce_sum(&pending, 1);
+  if (pending == 0) return;
   // One buffer a rank: a "defined" flag per parameter, then every gradient (zeros where undefined).
   const size_t P = params.size();
   int64_t n = static_cast<int64_t>(P);
