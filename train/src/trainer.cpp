@@ -744,8 +744,9 @@ TrainSummary Run::train() {
     bool stop_after_epoch = false;
     if (auto s = train_epoch(&images, &stop_after_epoch)) return *s;
     const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
-    report_allreduce();
-    finish_epoch(end_epoch_row(images, secs));
+    const EpochRow row = end_epoch_row(images, secs);
+    report_allreduce();  // under the epoch's line
+    finish_epoch(row);
     check_ranks_agree();
     if (stop_after_epoch && st_.epoch + 1 < h.epochs)
       return stopped(TrainStatus::Interrupted,
