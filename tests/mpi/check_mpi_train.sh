@@ -13,7 +13,12 @@ set -euo pipefail
 mode="$1" train="$2" make="$3" mpiexec="$4"
 here=$(cd "$(dirname "$0")" && pwd)
 dir=$(mktemp -d /tmp/mpi-check.XXXXXX)
-trap 'rm -rf "$dir"' EXIT
+pid=""  # a background mpirun (start_run): stopped on the way out, whatever happened
+cleanup() {
+  if [[ -n "$pid" ]] && kill -0 "$pid" 2>/dev/null; then kill -TERM "$pid"; wait "$pid" 2>/dev/null || true; fi
+  rm -rf "$dir"
+}
+trap cleanup EXIT
 # mpirun refuses root unless told (CI runs as root); --oversubscribe: 2 ranks on a machine with fewer
 # free slots than that. One thread a rank, as the processes share the cores.
 if [[ $(id -u) -eq 0 ]]; then export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1; fi
@@ -162,7 +167,10 @@ print('pending gradients in the checkpoint:', sum(n.startswith('grad.') for n in
   rank-killed)
     # A rank dies of a signal (SIGKILL: no handler runs): mpirun stops the other and names the rank.
     start_run "$dir/k" --batch 4 --set nbs=4
-    victim=$(ps -o pid= --ppid "$pid" | tail -1)  # one of mpirun's children: a rank
+    # One of mpirun's children, i.e. a rank (from /proc: procps may be missing on a minimal machine).
+    victim=$(for p in /proc/[0-9]*; do
+      if [[ $(awk '/^PPid:/ {print $2}' "$p/status" 2>/dev/null) == "$pid" ]]; then echo "${p#/proc/}"; fi
+    done | tail -1)
     [[ -n "$victim" ]] || fail "no rank process under mpirun $pid"
     kill -KILL $victim
     for _ in $(seq 1 1200); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
