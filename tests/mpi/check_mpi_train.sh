@@ -85,8 +85,10 @@ LR=0.001  # the recipe's lr0 (train/hyp.scratch.json); 8 images, global batch 4,
 steps=(--lr "$LR" --steps 4)
 case "$mode" in
   per-rank-bn)
-    run "$dir/a.log" "${mpi[@]}" "$train" "${common[@]}" --out "$dir/a" --epochs 2 --batch 4 --set nbs=4
+    # Buckets of 64 KB: the toy model's 0.57 MB of gradients go through the allreduce in several.
+    run "$dir/a.log" "${mpi[@]}" "$train" "${common[@]}" --out "$dir/a" --epochs 2 --batch 4 --set nbs=4 --set bucket_mb=0.0625
     same_rank_hashes "$dir/a.log"
+    grep -qE "allreduce: .* \(2 steps, ([2-9]|[1-9][0-9]+) buckets" "$dir/a.log" || { cat "$dir/a.log"; fail "expected several buckets"; }
     # One process, batches of 2 accumulated two at a time (nbs 4): batch 2k and 2k+1 of the epoch order are
     # the slices of ranks 0 and 1 of global batch k, so it sees the same images in the same BN groups.
     run "$dir/b.log" "$train" "${common[@]}" --out "$dir/b" --epochs 2 --batch 2 --set nbs=4

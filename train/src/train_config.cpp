@@ -53,7 +53,7 @@ const std::map<std::string, Field>& fields() {
       {"weight_decay", field(&TrainConfig::weight_decay)}, {"warmup_epochs", field(&TrainConfig::warmup_epochs)},
       {"warmup_momentum", field(&TrainConfig::warmup_momentum)}, {"warmup_bias_lr", field(&TrainConfig::warmup_bias_lr)},
       {"nbs", field(&TrainConfig::nbs)}, {"cos_lr", field(&TrainConfig::cos_lr)},
-      {"sync_bn", field(&TrainConfig::sync_bn)},
+      {"sync_bn", field(&TrainConfig::sync_bn)}, {"bucket_mb", field(&TrainConfig::bucket_mb)},
       {"ema_decay", field(&TrainConfig::ema_decay)}, {"ema_tau", field(&TrainConfig::ema_tau)},
       {"box", field(&TrainConfig::box)}, {"obj", field(&TrainConfig::obj)}, {"cls", field(&TrainConfig::cls)},
       {"anchor_t", field(&TrainConfig::anchor_t)}, {"fl_gamma", field(&TrainConfig::fl_gamma)},
@@ -88,6 +88,7 @@ void validate(const TrainConfig& c, const std::string& src) {
   if (!(c.lrf > 0 && c.lrf <= 1)) bad("lrf", "must be in (0, 1]");
   if (c.nbs < 1) bad("nbs", "must be at least 1");
   if (c.val_every < 1) bad("val_every", "must be at least 1");
+  if (!(c.bucket_mb > 0)) bad("bucket_mb", "must be positive");
   if (!(c.fl_gamma >= 0)) bad("fl_gamma", "must be >= 0");
   if (!(c.fl_alpha > 0 && c.fl_alpha < 1)) bad("fl_alpha", "must be in (0, 1)");
 }

@@ -380,7 +380,7 @@ void Run::setup_model() {
   if (distributed()) {
     std::vector<nn::Var> ps;
     for (const auto& [name, v] : model_->parameters()) ps.push_back(v);
-    reducer_ = std::make_unique<GradReducer>(*comm_, ps);
+    reducer_ = std::make_unique<GradReducer>(*comm_, ps, static_cast<int64_t>(h.bucket_mb * (1 << 20)));
     if (h.sync_bn) {
       Comm* c = comm_;
       ctx_->set_stat_reducer([c](double* v, int64_t n) { c->allreduce_sum(v, n); });

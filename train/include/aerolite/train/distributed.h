@@ -21,7 +21,7 @@ namespace aerolite {
 // learning rate and weight decay. (DDP averages and YOLOv5 multiplies the loss by WORLD_SIZE: the same.)
 class GradReducer {
  public:
-  GradReducer(Comm& comm, std::vector<nn::Var> params, int64_t bucket_bytes = int64_t(4) << 20);
+  GradReducer(Comm& comm, std::vector<nn::Var> params, int64_t bucket_bytes);
   // A gradient undefined on every rank stays undefined (the optimiser skips it, as in one process);
   // undefined on some ranks only, it counts as zero there.
   void sum_grads();

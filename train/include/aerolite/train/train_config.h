@@ -23,6 +23,9 @@ struct TrainConfig {
   // Data-parallel runs (mpirun): BatchNorm statistics over the global batch (synchronized BN) instead of
   // each rank's micro-batch (the default, as PyTorch DDP). No effect in one process.
   bool sync_bn = false;
+  // Data-parallel runs: the gradients go through the allreduce in buckets of about this many MB (DDP's
+  // bucket_cap_mb). Speed only: the sum is the same for any bucket size.
+  double bucket_mb = 4.0;
   double ema_decay = 0.9999, ema_tau = 2000;
   // losses
   double box = 0.05, obj = 1.0, cls = 0.5, anchor_t = 4.0, fl_gamma = 1.5, fl_alpha = 0.25, lambda_seg = 1.0;
