@@ -12,8 +12,7 @@ class SingleComm final : public Comm {
   int rank() const override { return 0; }
   int size() const override { return 1; }
   void allreduce_sum(double*, int64_t) override {}
-  void start_allreduce_sum(float*, int64_t) override {}
-  void wait() override {}
+  void allreduce_sum(float*, int64_t) override {}
   void broadcast(double*, int64_t) override {}
   void gather(const float* send, int64_t n, float* recv) override {
     if (n > 0) std::memcpy(recv, send, static_cast<size_t>(n) * sizeof(float));

@@ -40,10 +40,7 @@ class MpiComm final : public Comm {
     // Errors come back as codes (then exceptions naming the call) instead of aborting inside MPI.
     MPI_Comm_set_errhandler(MPI_COMM_WORLD, MPI_ERRORS_RETURN);
   }
-  ~MpiComm() override {
-    wait_quietly();
-    MPI_Finalize();
-  }
+  ~MpiComm() override { MPI_Finalize(); }
   int rank() const override { return rank_; }
   int size() const override { return size_; }
   void allreduce_sum(double* v, int64_t n) override {
@@ -51,17 +48,10 @@ class MpiComm final : public Comm {
       check(MPI_Allreduce(MPI_IN_PLACE, v + off, c, MPI_DOUBLE, MPI_SUM, MPI_COMM_WORLD), "MPI_Allreduce");
     });
   }
-  void start_allreduce_sum(float* v, int64_t n) override {
+  void allreduce_sum(float* v, int64_t n) override {
     in_chunks(n, [&](int64_t off, int c) {
-      pending_.emplace_back();
-      check(MPI_Iallreduce(MPI_IN_PLACE, v + off, c, MPI_FLOAT, MPI_SUM, MPI_COMM_WORLD, &pending_.back()),
-            "MPI_Iallreduce");
+      check(MPI_Allreduce(MPI_IN_PLACE, v + off, c, MPI_FLOAT, MPI_SUM, MPI_COMM_WORLD), "MPI_Allreduce");
     });
-  }
-  void wait() override {
-    std::vector<MPI_Request> p;
-    p.swap(pending_);
-    check(MPI_Waitall(static_cast<int>(p.size()), p.data(), MPI_STATUSES_IGNORE), "MPI_Waitall");
   }
   void broadcast(double* v, int64_t n) override {
     in_chunks(n, [&](int64_t off, int c) { check(MPI_Bcast(v + off, c, MPI_DOUBLE, 0, MPI_COMM_WORLD), "MPI_Bcast"); });
@@ -78,12 +68,7 @@ class MpiComm final : public Comm {
   }
 
  private:
-  void wait_quietly() {
-    if (!pending_.empty()) MPI_Waitall(static_cast<int>(pending_.size()), pending_.data(), MPI_STATUSES_IGNORE);
-    pending_.clear();
-  }
   int rank_ = 0, size_ = 1;
-  std::vector<MPI_Request> pending_;
 };
 
 bool under_mpi_launcher() {

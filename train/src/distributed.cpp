@@ -39,9 +39,8 @@ void GradReducer::sum_grads() {
       else std::memset(p, 0, static_cast<size_t>(n) * sizeof(float));
       p += n;
     }
-    comm_.start_allreduce_sum(buffers_[b].data(), static_cast<int64_t>(buffers_[b].size()));
+    comm_.allreduce_sum(buffers_[b].data(), static_cast<int64_t>(buffers_[b].size()));
   }
-  comm_.wait();
   for (size_t b = 0; b < buckets_.size(); ++b) {
     const float* p = buffers_[b].data();
     for (size_t i : buckets_[b]) {

@@ -17,10 +17,7 @@ class Comm {
   virtual int size() const = 0;
   // In place: v becomes the element-wise sum of every rank's v (the same result on every rank).
   virtual void allreduce_sum(double* v, int64_t n) = 0;
-  // Starts an in-place sum of n floats and returns at once (MPI_Iallreduce): v must stay untouched
-  // until wait(), which completes every sum started since the last wait().
-  virtual void start_allreduce_sum(float* v, int64_t n) = 0;
-  virtual void wait() = 0;
+  virtual void allreduce_sum(float* v, int64_t n) = 0;
   // Rank 0's v to every rank.
   virtual void broadcast(double* v, int64_t n) = 0;
   // Every rank's n floats to rank 0, rank after rank: recv holds size() * n floats there (ignored elsewhere).
