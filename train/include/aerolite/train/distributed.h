@@ -13,13 +13,14 @@
 
 namespace aerolite {
 
-// Sums the parameters' gradients over the ranks, in place, one MPI_Allreduce a bucket of about
-// bucket_bytes (contiguous copies of consecutive parameters' gradients). Blocking calls: MPI_Iallreduce
-// (libnbc) took about twice as long for the default model's 31 MB on the 2-core machine, and nothing
-// would overlap it (the sum runs after the backward pass; see docs/TRAINING.md). Why a sum and not a mean: every rank's loss is scaled by its own
-// micro-batch size (YOLOv5's loss * bs), so the sum over the ranks is the gradient of one process that
-// accumulated the ranks' micro-batches, and --batch stays the global batch with the single-process
-// learning rate and weight decay. (DDP averages and YOLOv5 multiplies the loss by WORLD_SIZE: the same.)
+// Sums the parameters' gradients over the ranks, in place, one allreduce a bucket of about bucket_bytes
+// (contiguous copies of consecutive parameters' gradients). Blocking calls: MPI_Iallreduce (libnbc) took
+// about twice as long for the default model's 31 MB on the 2-core machine, and nothing would overlap it
+// (the sum runs after the backward pass; docs/TRAINING.md says why).
+// Why a sum and not a mean: every rank's loss is scaled by its own micro-batch size (YOLOv5's loss * bs),
+// so the sum over the ranks is the gradient of one process that accumulated the ranks' micro-batches,
+// and --batch stays the global batch with the single-process learning rate and weight decay. (DDP
+// averages and YOLOv5 multiplies the loss by WORLD_SIZE: the same.)
 class GradReducer {
  public:
   GradReducer(Comm& comm, std::vector<nn::Var> params, int64_t bucket_bytes);
