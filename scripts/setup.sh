@@ -4,7 +4,7 @@
 # reference tools (only needed to regenerate fixtures or run the PyTorch benchmark comparison).
 #   scripts/setup.sh          everything: the tools and the whole test suite (scripts/test.sh)
 #   scripts/setup.sh --main   only what the main job builds with (scripts/main-job.sh): a fresh
-#                             machine skips the test-only packages (cross compiler, qemu, GStreamer)
+#                             machine skips the test-only packages (cross compiler, qemu, GStreamer, MPI)
 # The full set also tries clang and its libFuzzer runtime for the fuzz test (scripts/fuzz.sh); if they cannot be
 # installed, setup still succeeds and that test reports itself skipped.
 set -euo pipefail
@@ -21,13 +21,13 @@ PKGS=(
   libcurl4-openssl-dev   # webhook alerts
   libmosquitto-dev       # MQTT alerts
   libonnx-dev libprotobuf-dev   # the ONNX export (aerolite-export; optional in CMake)
-  libopenmpi-dev openmpi-bin    # data-parallel training under mpirun (AEROLITE_MPI; optional in CMake)
 )
 case "${1:-}" in
   --main) ;;
   "")
     PKGS+=(
       catch2                 # unit tests (Catch2 v2)
+      libopenmpi-dev openmpi-bin    # data-parallel training under mpirun and its tests (AEROLITE_MPI; optional in CMake)
       mosquitto mosquitto-clients   # broker and mosquitto_sub for the alerts integration test
       python3-gi gir1.2-gstreamer-1.0 gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-base gstreamer1.0-plugins-good
                              # the local RTSP server of the stream test (tests/stream/rtsp_server.py)
