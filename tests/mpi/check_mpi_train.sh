@@ -71,14 +71,16 @@ interrupted_run() {
 # the batch; a convolution's weight gradient as two GEMMs over 2 images against one over 4), and float32 sums
 # in another order differ in their last bits (6e-8 relative per rounding).
 # - Gradients and BN statistics: 1e-5 of each tensor's largest value. Rounding of the order of 1e-7 per term,
-#   over the few hundred terms of a sum that do not cancel, stays below 1e-6 (measured: 1.3e-6 at worst);
-#   1e-5 allows for that with margin and is 1e5 times below the control (per-rank BN: differences of O(1)).
+#   over the few hundred terms of a sum that do not cancel, stays of the order of 1e-6 (measured: 1.3e-6 at
+#   worst); 1e-5 leaves a margin of 8 and is 1e5 times below the control (per-rank BN: differences of O(1)).
 # - Weights after K optimizer steps: 1e-3 of LR x K. An Adam step moves a weight by LR x m/sqrt(v), a ratio
 #   of gradient moments, so a relative error d in a gradient component changes its step by about d x LR.
 #   Components down to 1e-3 of their tensor's largest gradient carry relative errors of at most about
-#   1e-6 / 1e-3 = 1e-3 (above); smaller ones hardly move their weight. (Relative to the weights themselves
-#   there is no fixed bound: the deformable offsets start at 0.) Measured: 1.6e-4 with synchronized BN, 0 with
-#   per-rank BN (there each gradient is the same two-term sum in another order, exact); control: about 5.
+#   1e-6 / 1e-3 = 1e-3 (above). Smaller ones may deviate more in principle (Adam normalises every component,
+#   so a tiny gradient still moves its weight by up to LR): for them the bound is the measurement, 1.6e-4 of
+#   LR x K with synchronized BN (a margin of 6), 0 with per-rank BN (there each gradient is the same two-term
+#   sum in another order, which is exact). Relative to the weights themselves there is no fixed bound (the
+#   deformable offsets start at 0). Control: about 1.5 of LR x K, 1500 times the tolerance.
 TOL_GRAD=1e-5
 TOL_STEP=1e-3
 LR=0.001  # the recipe's lr0 (train/hyp.scratch.json); 8 images, global batch 4, nbs 4, 2 epochs: 4 steps
