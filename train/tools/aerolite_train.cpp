@@ -1,5 +1,6 @@
 // aerolite-train: train AeroLite-MDNet from scratch (SPEC section 3).
 #include <csignal>
+#include <memory>
 #include <algorithm>
 #include <cstdio>
 #include <map>
@@ -44,6 +45,8 @@ std::vector<std::string> hyp_overrides(const CLI::App& app, const std::vector<CL
 
 int main(int argc, char** argv) {
   nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
+  // Under mpirun (a build with MPI): this process's rank; else one process, MPI never initialised.
+  std::unique_ptr<Comm> comm = world_comm(&argc, &argv);
   nn::keep_freed_memory_for_reuse();
   nn::use_huge_pages_for_big_buffers(true);  // training steps: see alloc_tuning.h
   TrainOptions opt;
@@ -57,7 +60,11 @@ int main(int argc, char** argv) {
              "Hyperparameters: the defaults (train/hyp.scratch.json), then --hyp, then --set and the shortcuts from\n"
              "the --options file, then those of the command line in their order (docs/TRAINING.md).\n"
              "Ctrl-C stops after the current batch and saves a checkpoint that --resume continues exactly\n"
-             "(exit status 130); a non-finite loss stops the run with exit status 3.");
+             "(exit status 130); a non-finite loss stops the run with exit status 3.\n" +
+                 std::string(comm_has_mpi()
+                                 ? "Under mpirun, data-parallel: one rank a process, --batch the global batch, rank 0 writes the run\n"
+                                   "(docs/TRAINING.md, Training on several machines)."
+                                 : "This build has no MPI: configure with MPI installed (AEROLITE_MPI) to train under mpirun."));
   cli::add_options_file(app);
   app.add_option("--data", opt.data,
                  "Dataset folder (annotations/instances_{train,val}.json, images/{train,val}/) or a JSON file\n"
@@ -97,11 +104,18 @@ int main(int argc, char** argv) {
     std::signal(SIGINT, on_signal);
     std::signal(SIGTERM, on_signal);
     opt.stop_flag = &g_stop;
+    opt.comm = comm.get();
     TrainSummary s = train(opt);
-    std::fprintf(stderr, "aerolite-train: %s\n", s.message.c_str());
+    if (comm->rank() == 0) std::fprintf(stderr, "aerolite-train: %s\n", s.message.c_str());
     return static_cast<int>(s.status);
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "aerolite-train: %s\n", e.what());
-    return 1;
+    if (comm->size() == 1) {
+      std::fprintf(stderr, "aerolite-train: %s\n", e.what());
+      return 1;
+    }
+    // The other ranks may be waiting in a collective this one will never join: stop them all. The
+    // run directory keeps its last complete checkpoint (every file is written atomically).
+    std::fprintf(stderr, "aerolite-train: rank %d of %d: %s\n", comm->rank(), comm->size(), e.what());
+    comm->abort(1);
   }
 }
