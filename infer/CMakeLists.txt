@@ -81,3 +81,34 @@ if(TARGET aerolite_alerts AND TARGET aerolite_stream)
   target_link_libraries(aerolite-infer PRIVATE aerolite_alerts)
   target_compile_definitions(aerolite-infer PRIVATE AEROLITE_WITH_ALERTS)
 endif()
+
+# The operator console (aerolite-infer --serve; docs/WARNING.md): an HTTP server (cpp-httplib, Debian
+# libcpp-httplib-dev) with the page of infer/console/web/ embedded in the binary. Its own library, built only when
+# httplib and the OpenCV frame pipeline are there; the embedded build (no OpenCV) never has it. The request checks
+# (console_request.cpp: address, token, routes, the acknowledgement's body) need neither, for the tests and the fuzzer.
+add_library(aerolite_console_request STATIC console/src/console_request.cpp)
+target_include_directories(aerolite_console_request PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/console/include)
+target_link_libraries(aerolite_console_request PRIVATE nlohmann_json::nlohmann_json)
+if(PKG_CONFIG_FOUND)
+  pkg_check_modules(HTTPLIB QUIET IMPORTED_TARGET cpp-httplib)
+endif()
+if(HTTPLIB_FOUND AND TARGET aerolite_stream)
+  set(_web ${CMAKE_CURRENT_SOURCE_DIR}/console/web)
+  set(_web_files ${_web}/index.html ${_web}/console.js ${_web}/console.css)
+  set(_assets ${CMAKE_CURRENT_BINARY_DIR}/console_assets.cpp)
+  string(REPLACE ";" "|" _web_list "${_web_files}")  # one argument through the shell
+  add_custom_command(OUTPUT ${_assets}
+                     COMMAND ${CMAKE_COMMAND} -DOUT=${_assets} -DNAMESPACE=aerolite::console "-DFILES=${_web_list}"
+                             -P ${PROJECT_SOURCE_DIR}/cmake/embed_files.cmake
+                     DEPENDS ${_web_files} ${PROJECT_SOURCE_DIR}/cmake/embed_files.cmake
+                     COMMENT "Embedding the console page (infer/console/web)" VERBATIM)
+  add_library(aerolite_console STATIC console/src/console.cpp ${_assets})
+  target_include_directories(aerolite_console PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/console/include
+                                              PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/console/src)
+  target_link_libraries(aerolite_console PUBLIC aerolite_stream PRIVATE aerolite_console_request PkgConfig::HTTPLIB
+                                                nlohmann_json::nlohmann_json Threads::Threads)
+  target_link_libraries(aerolite-infer PRIVATE aerolite_console)
+  target_compile_definitions(aerolite-infer PRIVATE AEROLITE_WITH_CONSOLE)
+else()
+  message(STATUS "aerolite_console (aerolite-infer --serve) skipped: needs cpp-httplib (libcpp-httplib-dev: ${HTTPLIB_FOUND}) and OpenCV")
+endif()

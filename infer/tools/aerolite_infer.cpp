@@ -41,6 +41,18 @@
 #ifdef AEROLITE_WITH_ALERTS
 #include "aerolite/alerts.h"
 #endif
+#ifdef AEROLITE_WITH_CONSOLE
+#include <mutex>
+#include <thread>
+
+#include "aerolite/console.h"
+#include "aerolite/landing_truth.h"
+#ifndef AEROLITE_WITH_ALERTS
+namespace aerolite {
+class AlertDispatcher;  // the console without the alert sinks (no libcurl/libmosquitto): acknowledgements stay local
+}
+#endif
+#endif
 #if !defined(AEROLITE_WITH_OPENCV) && defined(AEROLITE_WITH_STB)
 #include <filesystem>
 
@@ -137,6 +149,8 @@ struct SourceArgs {
   std::string webhook, mqtt;  // "" = off
   std::string spool = "aerolite-undelivered-alerts.jsonl";
   double alert_drain_s = 5;
+  std::string serve, serve_token, truth;  // the operator console; "" = off
+  double serve_linger_s = 0;
 };
 
 #if defined(AEROLITE_WITH_OPENCV) || defined(AEROLITE_WITH_STB)
@@ -202,6 +216,8 @@ int run_source_images(const InferModel& model, const ModelConfig& cfg, const Sou
     throw nn::Error("--save-video " + a.video_out + ": needs the OpenCV build (this binary is the minimal one: JSON lines only)");
   if (!a.webhook.empty() || !a.mqtt.empty())
     throw nn::Error("--webhook/--mqtt need the OpenCV build with libcurl and libmosquitto (this binary is the minimal one)");
+  if (!a.serve.empty() || !a.truth.empty())
+    throw nn::Error("--serve/--truth need the OpenCV build with cpp-httplib (this binary is the minimal one)");
   const std::vector<std::string> images = list_image_source(a.source);
   const SourceSetup setup = source_setup(cfg, a);
   const int imgsz = setup.imgsz;
@@ -247,6 +263,62 @@ int run_source_images(const InferModel& model, const ModelConfig& cfg, const Sou
 }
 #endif
 
+#ifdef AEROLITE_WITH_CONSOLE
+std::mutex g_stdout_m;  // alert and acknowledgement lines on stdout: the main loop and the console's HTTP threads
+
+// The acknowledgement of alert alert_id from the console (docs/ALERTS.md, "Acknowledgements"): on stderr, on
+// stdout (when frames go to a file, as the alerts) and, journaled with the alert, to every sink.
+AckResult acknowledge(AlertDispatcher* alerts, const SourceArgs& a, const std::string& alert_id,
+                      const std::string& alert_json, const std::string& remote) {
+  const nlohmann::json alert = nlohmann::json::parse(alert_json);
+  nlohmann::json ack = {{"type", "ack"},        {"ack_of", alert_id},        {"source", a.source},
+                        {"wall_time", utc_now_iso()}, {"by", "operator console"}, {"remote", remote},
+                        {"alert", {{"type", alert.value("type", "")}, {"frame", alert.value("frame", nlohmann::json())},
+                                   {"wall_time", alert.value("wall_time", "")}}}};
+  AckResult r;
+  r.json = ack.dump();
+#ifdef AEROLITE_WITH_ALERTS
+  if (alerts) r.ack_id = alerts->post_ack(r.json, alert_id);  // throws after shutdown: the page is told
+#endif
+  std::lock_guard<std::mutex> lock(g_stdout_m);
+  std::fprintf(stderr, "ACK alert %s by the operator console (%s)%s\n", alert_id.c_str(), remote.c_str(),
+               r.ack_id.empty() ? "" : (", sent as " + r.ack_id).c_str());
+  if (a.json_out != "-") std::cout << r.json << "\n" << std::flush;
+  return r;
+}
+
+std::unique_ptr<ConsoleServer> start_console(const SourceArgs& a, const ModelConfig& cfg, AlertDispatcher* alerts) {
+  if (a.serve.empty()) {
+    if (!a.serve_token.empty()) throw nn::Error("--serve-token needs --serve HOST:PORT");
+    return nullptr;
+  }
+  ConsoleOptions o;
+  o.bind = a.serve;
+  o.token = a.serve_token;
+  o.names = cfg.names;
+  o.source = a.source;
+  std::unique_ptr<ConsoleServer> c;
+  try {
+    c = std::make_unique<ConsoleServer>(o);
+  } catch (const std::exception& e) {
+    throw nn::Error(e.what());
+  }
+  c->set_ack_handler([alerts, &a](const std::string& id, const std::string& alert, const std::string& remote) {
+    return acknowledge(alerts, a, id, alert, remote);
+  });
+  std::fprintf(stderr, "aerolite-infer: operator console at %s\n", c->url().c_str());
+  return c;
+}
+
+// Per frame index, the landing stage of a truth file (aerolite-synth landing's landing_NNN.json); empty without one.
+std::vector<int> load_stages(const std::string& path, const ModelConfig& cfg) {
+  std::vector<int> stages;
+  if (path.empty()) return stages;
+  for (const LandingTruthFrame& f : load_landing_truth(path, cfg.names).frames) stages.push_back(f.stage);
+  return stages;
+}
+#endif
+
 int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs& a) {
 #ifdef AEROLITE_WITH_OPENCV
   const SourceSetup setup = source_setup(cfg, a);
@@ -254,8 +326,28 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
   FramePipeline pipe(model, setup.nms, setup.dc, imgsz, a.threads, a.crop);
 #ifdef AEROLITE_WITH_ALERTS
   std::unique_ptr<AlertDispatcher> alerts;
-  if (!a.webhook.empty() || !a.mqtt.empty()) {
-    alerts = std::make_unique<AlertDispatcher>(RetryPolicy{}, a.spool);
+  if (!a.webhook.empty() || !a.mqtt.empty()) alerts = std::make_unique<AlertDispatcher>(RetryPolicy{}, a.spool);
+#endif
+#ifdef AEROLITE_WITH_CONSOLE
+  // Declared after the dispatcher, so it is destroyed first: its HTTP threads post acknowledgements to it.
+#ifdef AEROLITE_WITH_ALERTS
+  const std::unique_ptr<ConsoleServer> console = start_console(a, cfg, alerts.get());
+#else
+  const std::unique_ptr<ConsoleServer> console = start_console(a, cfg, nullptr);
+#endif
+  const std::vector<int> stages = load_stages(a.truth, cfg);
+#ifdef AEROLITE_WITH_ALERTS
+  if (console && alerts)  // before add_sink: the sinks' workers report to it
+    alerts->set_delivery_observer([c = console.get()](const AlertDispatcher::DeliveryEvent& e) {
+      c->delivery(e.alert_id, e.sink, e.delivered, e.error);
+    });
+#endif
+#else
+  if (!a.serve.empty() || !a.truth.empty())
+    throw nn::Error("--serve/--truth need the build with cpp-httplib (libcpp-httplib-dev; scripts/setup.sh installs it)");
+#endif
+#ifdef AEROLITE_WITH_ALERTS
+  if (alerts) {
     if (!a.webhook.empty()) {
       WebhookConfig wc;
       wc.url = a.webhook;
@@ -263,6 +355,9 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
     }
     if (!a.mqtt.empty()) alerts->add_sink(make_mqtt_sink(parse_mqtt_url(a.mqtt)));
   }
+#ifdef AEROLITE_WITH_CONSOLE
+  if (console && alerts) console->set_sinks(alerts->sink_names());
+#endif
 #else
   if (!a.webhook.empty() || !a.mqtt.empty())
     throw nn::Error("--webhook/--mqtt need the build with libcurl and libmosquitto (scripts/setup.sh installs them)");
@@ -286,12 +381,27 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
     FrameResult r = pipe.process(cf.bgr, cf.index, cf.time_s);
     r.dropped = cf.dropped;
     out << frame_json(r, cfg.names, a.source) << "\n" << std::flush;
+#ifdef AEROLITE_WITH_CONSOLE
+    if (console)
+      console->publish(r, src.captured(), src.dropped(),
+                       r.index < static_cast<int64_t>(stages.size()) ? stages[static_cast<size_t>(r.index)] : 0);
+#endif
     auto send = [&](const char* type) {
       const std::string j = alert_json(type, r, a.source);
-      if (a.json_out != "-") std::cout << j << "\n" << std::flush;  // frames go to the file: alerts still reach stdout
-#ifdef AEROLITE_WITH_ALERTS
-      if (alerts) alerts->post(j);
+      std::string id;  // the alert's journal id, "" without sinks
+      {
+#ifdef AEROLITE_WITH_CONSOLE
+        std::lock_guard<std::mutex> lock(g_stdout_m);
 #endif
+        if (a.json_out != "-") std::cout << j << "\n" << std::flush;  // frames go to the file: alerts still reach stdout
+      }
+#ifdef AEROLITE_WITH_ALERTS
+      if (alerts) id = alerts->post(j);
+#endif
+#ifdef AEROLITE_WITH_CONSOLE
+      if (console) console->add_alert(id, j);
+#endif
+      (void)id;
     };
     if (r.alert) {
       ++alerts_fired;
@@ -312,6 +422,20 @@ int run_source(const InferModel& model, const ModelConfig& cfg, const SourceArgs
     ++n;
   }
   writer.release();  // finalises the container even after a signal
+#ifdef AEROLITE_WITH_CONSOLE
+  if (console) {
+    if (a.serve_linger_s > 0 && !g_stop) {
+      std::fprintf(stderr, "aerolite-infer: the source ended; serving the console for %.0f s more (SIGINT ends it)\n", a.serve_linger_s);
+      const auto until = std::chrono::steady_clock::now() + std::chrono::duration<double>(a.serve_linger_s);
+      while (!g_stop && std::chrono::steady_clock::now() < until) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+    console->stop();  // before the dispatcher shuts down: no acknowledgement can come after it
+    const ConsoleServer::Stats cs = console->stats();
+    std::fprintf(stderr, "aerolite-infer: console: %lld frames published, %lld drawn and encoded, %lld sent, %lld skipped by slow clients\n",
+                 static_cast<long long>(cs.published), static_cast<long long>(cs.encoded), static_cast<long long>(cs.sent),
+                 static_cast<long long>(cs.skipped));
+  }
+#endif
   const bool stopped = g_stop;
   std::string nobody_warned;  // set when alerts were posted and no sink took one: an error after the summary
 #ifdef AEROLITE_WITH_ALERTS
@@ -399,6 +523,13 @@ int main(int argc, char** argv) {
   app.add_option("--mqtt", sa.mqtt, "Publish every alert to this broker and topic")->type_name("mqtt://[user:pass@]host[:port]/topic");
   app.add_option("--alert-spool", sa.spool, "Journal of the alerts not yet delivered")->type_name("FILE");
   app.add_option("--alert-drain", sa.alert_drain_s, "At the end, wait up to S seconds for pending alerts")->type_name("S");
+  app.add_option("--serve", sa.serve, "Serve the operator console here (docs/WARNING.md); a non-loopback address needs --serve-token")
+      ->type_name("HOST:PORT");
+  app.add_option("--serve-token", sa.serve_token, "Every console request must carry this token (Bearer header or ?token=)")
+      ->type_name("T");
+  app.add_option("--serve-linger", sa.serve_linger_s, "Keep serving the console S seconds after the source ends")->type_name("S");
+  app.add_option("--truth", sa.truth, "The landing's truth file (aerolite-synth landing): the console shows the stage")
+      ->type_name("LANDING.json");
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   if (sa.source.empty() && input.empty())
     return cli::usage_error(app, "give --source SOURCE, or --input-tensor X.safetensors --dump-raw OUT.safetensors");

@@ -59,6 +59,7 @@ struct Queued {
   std::string id;
   std::string alert;
   bool journaled;  // its journal record is on disk (false: no journal, or writing it failed)
+  std::string ack_of;  // an acknowledgement: the alert_id it acknowledges (kept by every compaction)
 };
 
 std::string format_seconds(double s) {
@@ -95,9 +96,11 @@ std::string make_run_token() {
   return buf;
 }
 
-std::string alert_line(const std::string& sink, const std::string& id, const std::string& alert) {
+std::string alert_line(const std::string& sink, const std::string& id, const std::string& alert,
+                       const std::string& ack_of) {
   // The alert is already compact JSON, so it is spliced in rather than parsed again.
-  return "{\"sink\":" + json(sink).dump() + ",\"alert_id\":" + json(id).dump() + ",\"alert\":" + alert + "}\n";
+  const std::string ack = ack_of.empty() ? "" : ",\"ack_of\":" + json(ack_of).dump();
+  return "{\"sink\":" + json(sink).dump() + ",\"alert_id\":" + json(id).dump() + ack + ",\"alert\":" + alert + "}\n";
 }
 
 std::string delivered_line(const std::string& sink, const std::string& id) {
@@ -138,7 +141,7 @@ std::string rewrite_journal(const std::string& path, const std::vector<SpoolEntr
     return "";
   }
   std::string data;
-  for (const auto& e : entries) data += alert_line(e.sink, e.id, e.alert);
+  for (const auto& e : entries) data += alert_line(e.sink, e.id, e.alert, e.ack_of);
   try {
     // 0600 as the journal is opened; a failed directory fsync after the rename still leaves the new
     // journal in place (reporting it unwritten would re-send delivered alerts after a restart)
@@ -168,6 +171,7 @@ struct AlertDispatcher::Impl {
   std::string spool_path;  // the journal; empty: alerts live in memory only
   std::function<void(const std::string&)> log_fn;
   std::mutex log_m;
+  std::function<void(const DeliveryEvent&)> observer;  // set before the workers start; never changed after
 
   // Lock order: shutdown_m, journal_m, m, Channel::m. The log callback is never called with any of them held except
   // shutdown_m, so it may call stats().
@@ -186,6 +190,8 @@ struct AlertDispatcher::Impl {
 
   void log(const std::string& line);
   void log_all(const std::vector<std::string>& lines);
+  void observe(const Channel& ch, const std::string& id, bool ok, const std::string& error);
+  std::string post(const std::string& json, const std::string& ack_of);
   std::string new_id();
   void load_journal();
   bool open_journal(std::string& error);
@@ -216,6 +222,14 @@ void AlertDispatcher::Impl::log(const std::string& line) {
 
 void AlertDispatcher::Impl::log_all(const std::vector<std::string>& lines) {
   for (const auto& l : lines) log(l);
+}
+
+void AlertDispatcher::Impl::observe(const Channel& ch, const std::string& id, bool ok, const std::string& error) {
+  if (!observer) return;
+  try {  // an observer that throws must not take a worker thread down
+    observer(DeliveryEvent{ch.name, id, ok, error});
+  } catch (...) {
+  }
 }
 
 std::string AlertDispatcher::Impl::new_id() { return run_token + "-" + std::to_string(next_seq++); }
@@ -289,7 +303,7 @@ std::vector<SpoolEntry> AlertDispatcher::Impl::snapshot() {
   std::vector<SpoolEntry> entries = spooled;
   for (auto& ch : channels) {
     std::lock_guard<std::mutex> ch_lock(ch->m);
-    for (const auto& q : ch->queue) entries.push_back({ch->name, q.id, q.alert});
+    for (const auto& q : ch->queue) entries.push_back({ch->name, q.id, q.alert, q.ack_of});
   }
   return entries;
 }
@@ -332,7 +346,7 @@ size_t AlertDispatcher::Impl::restore_spooled(Channel& ch) {
   size_t restored = 0;
   for (auto& e : spooled) {
     if (e.sink == ch.name) {
-      ch.queue.push_back({std::move(e.id), std::move(e.alert), true});
+      ch.queue.push_back({std::move(e.id), std::move(e.alert), true, std::move(e.ack_of)});
       ++restored;
     } else {
       keep.push_back(std::move(e));
@@ -357,9 +371,9 @@ bool AlertDispatcher::Impl::attempt(Channel& ch, const std::string& alert, std::
 
 void AlertDispatcher::Impl::delivered(Channel& ch, int failures) {
   std::vector<std::string> logs;
+  std::string id;
   {
     std::lock_guard<std::mutex> journal_lock(journal_m);
-    std::string id;
     bool journaled;
     {
       // Only this worker pops, so the front is still the alert just delivered.
@@ -386,6 +400,7 @@ void AlertDispatcher::Impl::delivered(Channel& ch, int failures) {
     if (ch.queue.empty()) ch.drained.notify_all();
   }
   log_all(logs);
+  observe(ch, id, true, "");
   if (failures > 0) log(ch.name + ": delivered after " + std::to_string(failures + 1) + " attempts");
 }
 
@@ -393,12 +408,15 @@ void AlertDispatcher::Impl::failed(Channel& ch, int failures, const std::string&
   const double delay = backoff_delay(retry, failures);
   bool stopping;
   size_t waiting;
+  std::string id;
   {
     std::lock_guard<std::mutex> lock(ch.m);
     ++ch.stats.failed_attempts;
     stopping = ch.stop;
     waiting = ch.queue.size();
+    id = ch.queue.front().id;  // only this worker pops: the alert that just failed
   }
+  observe(ch, id, false, error.empty() ? "unknown error" : error);
   const std::string head = ch.name + ": attempt " + std::to_string(failures) + " failed: " +
                            (error.empty() ? "unknown error" : error) + " (" + std::to_string(waiting) +
                            " alerts queued); ";
@@ -543,7 +561,21 @@ void AlertDispatcher::add_sink(std::unique_ptr<AlertSink> sink) {
     impl_->log(name + ": re-queued " + std::to_string(restored) + " alerts from spool " + impl_->spool_path);
 }
 
-void AlertDispatcher::post(const std::string& alert) {
+std::string AlertDispatcher::post(const std::string& alert) { return impl_->post(alert, ""); }
+
+std::string AlertDispatcher::post_ack(const std::string& ack, const std::string& alert_id) {
+  if (alert_id.empty()) throw std::invalid_argument("AlertDispatcher::post_ack: empty alert_id");
+  return impl_->post(ack, alert_id);
+}
+
+void AlertDispatcher::set_delivery_observer(std::function<void(const DeliveryEvent&)> observer) {
+  std::lock_guard<std::mutex> lock(impl_->m);
+  if (!impl_->channels.empty())
+    throw std::logic_error("AlertDispatcher::set_delivery_observer after add_sink (the workers would race it)");
+  impl_->observer = std::move(observer);
+}
+
+std::string AlertDispatcher::Impl::post(const std::string& alert, const std::string& ack_of) {
   json j = json::parse(alert, nullptr, /*allow_exceptions=*/false);
   if (j.is_discarded()) throw std::invalid_argument("AlertDispatcher::post: not valid JSON");
   if (!j.is_object()) throw std::invalid_argument("AlertDispatcher::post: the alert must be a JSON object");
@@ -552,29 +584,30 @@ void AlertDispatcher::post(const std::string& alert) {
   std::string id;
   {
     // journal_m is held from the append to the push, so the journal and the queues see posts in the same order.
-    std::lock_guard<std::mutex> journal_lock(impl_->journal_m);
-    std::lock_guard<std::mutex> lock(impl_->m);
-    if (impl_->closed) throw std::logic_error("AlertDispatcher::post after shutdown");
-    if (impl_->channels.empty()) return;
-    id = impl_->new_id();
+    std::lock_guard<std::mutex> journal_lock(journal_m);
+    std::lock_guard<std::mutex> lock(m);
+    if (closed) throw std::logic_error("AlertDispatcher::post after shutdown");
+    if (channels.empty()) return "";
+    id = new_id();
     bool journaled = false;
-    if (!impl_->spool_path.empty()) {
+    if (!spool_path.empty()) {
       std::string lines;
-      for (auto& ch : impl_->channels) lines += alert_line(ch->name, id, compact);
-      journaled = impl_->append(lines, journal_error);
+      for (auto& ch : channels) lines += alert_line(ch->name, id, compact, ack_of);
+      journaled = append(lines, journal_error);
     }
-    for (auto& ch : impl_->channels) {
+    for (auto& ch : channels) {
       {
         std::lock_guard<std::mutex> ch_lock(ch->m);
-        ch->queue.push_back({id, compact, journaled});
+        ch->queue.push_back({id, compact, journaled, ack_of});
         ++ch->stats.posted;
       }
       ch->wake.notify_one();
     }
   }
   if (!journal_error.empty())
-    impl_->log("cannot record alert " + id + " in the spool (" + journal_error +
+    log("cannot record alert " + id + " in the spool (" + journal_error +
                "); it is queued in memory only and lost if the process dies");
+  return id;
 }
 
 void AlertDispatcher::shutdown(double drain_s) {

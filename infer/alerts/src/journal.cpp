@@ -28,7 +28,7 @@ std::string parse_journal_line(const std::string& line, Record& out) {
   if (done != j.end()) {
     if (!done->is_string() || done->get<std::string>().empty()) return "bad \"delivered\" alert_id";
     out.delivered = true;
-    out.entry = {sink->get<std::string>(), done->get<std::string>(), ""};
+    out.entry = {sink->get<std::string>(), done->get<std::string>(), "", ""};
     return "";
   }
   auto alert = j.find("alert");
@@ -39,8 +39,14 @@ std::string parse_journal_line(const std::string& line, Record& out) {
     if (!id_it->is_string() || id_it->get<std::string>().empty()) return "bad \"alert_id\"";
     id = id_it->get<std::string>();
   }
+  std::string ack_of;  // optional (acknowledgements only; journals written before it have none)
+  auto ack_it = j.find("ack_of");
+  if (ack_it != j.end()) {
+    if (!ack_it->is_string() || ack_it->get<std::string>().empty()) return "bad \"ack_of\" alert_id";
+    ack_of = ack_it->get<std::string>();
+  }
   out.delivered = false;
-  out.entry = {sink->get<std::string>(), std::move(id), alert->dump()};
+  out.entry = {sink->get<std::string>(), std::move(id), alert->dump(), std::move(ack_of)};
   return "";
 }
 

@@ -13,6 +13,7 @@ struct SpoolEntry {
   std::string sink;
   std::string id;     // alert_id: the same for every sink of one post() and across restarts
   std::string alert;  // compact JSON object
+  std::string ack_of;  // an acknowledgement: the alert_id of the alert it acknowledges; "" for an alert
 };
 
 struct Scan {

@@ -78,7 +78,24 @@ class AlertDispatcher {
   // returns), queues it on every sink and returns without touching the network. json must be a JSON object
   // (std::invalid_argument otherwise); sinks receive it re-serialised on one line, unchanged. If the journal cannot be
   // written the alert is still queued, in memory only, and that is logged. std::logic_error after shutdown.
-  void post(const std::string& json);
+  // Returns the alert's journal id ("<run>-<n>", the alert_id of its journal records; docs/ALERTS.md), or "" when no
+  // sink has been added (the alert then goes nowhere).
+  std::string post(const std::string& json);
+  // An operator's acknowledgement of the alert alert_id (what post() returned): posted like an alert (journaled,
+  // queued on every sink, same guarantees), its journal records carrying "ack_of":alert_id so the journal ties the
+  // acknowledgement to its alert. std::invalid_argument for an empty alert_id or json that is not an object.
+  std::string post_ack(const std::string& json, const std::string& alert_id);
+
+  // What happened to one alert at one sink, for a live view of the deliveries (the operator console). delivered
+  // false: an attempt failed (error says why) and the alert will be retried.
+  struct DeliveryEvent {
+    std::string sink, alert_id;
+    bool delivered = false;
+    std::string error;
+  };
+  // Called from the sinks' worker threads after every delivery and every failed attempt, with no lock held. Set it
+  // before add_sink(); it must not block (it runs on the delivery path) and must not throw (exceptions are dropped).
+  void set_delivery_observer(std::function<void(const DeliveryEvent&)> observer);
 
   // Waits up to drain_s seconds for every queue to empty, then stops the workers (a backoff sleep ends at once; an
   // attempt in progress finishes, which takes at most the sink's timeout) and compacts the journal atomically to the
