@@ -108,6 +108,16 @@ else()
   aerolite_skipped_test(test_alerts "the alert sinks need libcurl and libmosquitto (libcurl4-openssl-dev, libmosquitto-dev)")
   aerolite_skipped_test(alerts_integration "the alert sinks need libcurl and libmosquitto")
 endif()
+# The operator console (aerolite-infer --serve): the request checks, a real server against malformed requests, the
+# token, and slow and stalled clients (test_console); the page in headless Chromium against aerolite-infer --serve on
+# a simulated deviating landing over RTSP, the acknowledgement at the journal and at mosquitto
+# (tests/console/check_console_browser.sh; Skipped without chromium).
+if(TARGET aerolite_console)
+  aerolite_test(test_console test_console.cpp)
+  target_link_libraries(test_console PRIVATE aerolite_console aerolite_console_request nlohmann_json::nlohmann_json)
+else()
+  aerolite_skipped_test(test_console "the console needs cpp-httplib (libcpp-httplib-dev) and OpenCV")
+endif()
 # The warning system on a real RTSP stream (GStreamer RTSP server) with a stall, a reconnect, a clean SIGINT stop
 # and the alert at a real webhook receiver and a real mosquitto broker (tests/stream/check_stream_alerts.sh).
 if(TARGET aerolite_alerts AND TARGET aerolite_stream AND TARGET aerolite-synth)

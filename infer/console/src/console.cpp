@@ -196,6 +196,12 @@ void ConsoleServer::Impl::configure() {
   svr.set_keep_alive_timeout(2);  // an idle keep-alive connection gives its thread back soon
   svr.set_keep_alive_max_count(100);
   svr.set_payload_max_length(o.max_body);
+  // SO_REUSEADDR only: httplib's default adds SO_REUSEPORT, with which a second process could bind the same port and
+  // take the operator's connections.
+  svr.set_socket_options([](socket_t sock) {
+    int yes = 1;
+    ::setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);
+  });
   // The page loads nothing from elsewhere and is never framed; nothing is cached (a token may be in the URL).
   svr.set_default_headers({{"Content-Security-Policy",
                             "default-src 'self'; img-src 'self'; connect-src 'self'; frame-ancestors 'none'"},
@@ -374,7 +380,9 @@ void ConsoleServer::Impl::serve_events(httplib::Response& res) {
           }
         }
         const auto now = std::chrono::steady_clock::now();
-        if (out.empty() && now - seen->last_write > std::chrono::seconds(10)) out = ": keep-alive\n\n";
+        // A comment line every second when idle: only a write finds out that the client has gone (its thread and
+        // its stream slot are then freed within about two seconds), and proxies do not time the stream out.
+        if (out.empty() && now - seen->last_write > std::chrono::seconds(1)) out = ": keep-alive\n\n";
         if (out.empty()) return true;
         seen->last_write = now;
         return sink.write(out.data(), out.size());
@@ -471,6 +479,8 @@ ConsoleServer::ConsoleServer(ConsoleOptions options) : impl_(std::make_unique<Im
                                    : (s.port = s.bind.port, s.svr.bind_to_port(s.bind.host, s.bind.port));
   if (!ok) throw std::runtime_error("--serve " + s.o.bind + ": cannot listen there (in use, or not an address of this machine)");
   s.listener = std::thread([&s] { s.svr.listen_after_bind(); });
+  // Server::stop() does nothing before the accept loop runs, so a stop() right after this would leave it running.
+  while (!s.svr.is_running()) std::this_thread::sleep_for(std::chrono::milliseconds(1));
   s.encoder = std::thread([&s] { s.encode_loop(); });
 }
 

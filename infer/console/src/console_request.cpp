@@ -133,6 +133,12 @@ const char* route_asset(Route r) {
 
 Verdict check_request(const RequestView& r, const std::string& token) {
   if (suspicious_path(r.path)) return reject(400, "bad path");
+  // The token before the routes: without it, a client learns nothing, not even which paths exist.
+  if (!token.empty()) {
+    const bool header_ok = token_matches(bearer_token(r.authorization), token);
+    const bool query_ok = r.has_query_token && token_matches(r.query_token, token);
+    if (!header_ok && !query_ok) return reject(401, "missing or wrong token (Authorization: Bearer T, or ?token=T)");
+  }
   const RouteEntry* found = nullptr;
   bool other_method = false;
   for (const RouteEntry& e : kRoutes) {
@@ -143,11 +149,6 @@ Verdict check_request(const RequestView& r, const std::string& token) {
       other_method = true;
   }
   if (!found) return other_method ? reject(405, "method not allowed") : reject(404, "not found");
-  if (!token.empty()) {
-    const bool header_ok = token_matches(bearer_token(r.authorization), token);
-    const bool query_ok = r.has_query_token && token_matches(r.query_token, token);
-    if (!header_ok && !query_ok) return reject(401, "missing or wrong token (Authorization: Bearer T, or ?token=T)");
-  }
   if (found->route == Route::Ack && !is_json_content_type(r.content_type))
     return reject(415, "POST /api/ack takes Content-Type: application/json");
   return Verdict{200, found->route, ""};

@@ -52,10 +52,11 @@ struct Verdict {
   std::string error;  // why, for the response body (never repeats the token)
 };
 
-// Routing and access, in this order: a path with "..", a backslash or a control character is 400; an unknown path
-// 404; a known path with another method 405; with a token set, a request without "Authorization: Bearer TOKEN" or
-// "?token=TOKEN" matching it 401; a POST /api/ack whose Content-Type is not application/json 415 (a cross-site form
-// cannot send that without the browser asking first, which the console never allows). token "": no token check.
+// Routing and access, in this order: a path with "..", a backslash or a control character is 400; with a token set,
+// a request without "Authorization: Bearer TOKEN" or "?token=TOKEN" matching it 401; an unknown path 404; a known
+// path with another method 405 (HEAD is taken where GET is); a POST /api/ack whose Content-Type is not
+// application/json 415 (a cross-site form cannot send that without the browser asking first, which the console never
+// allows). token "": no token check.
 Verdict check_request(const RequestView& r, const std::string& token);
 
 // The body of POST /api/ack: a JSON object with a non-empty string "alert_id" of at most 128 characters (other keys
