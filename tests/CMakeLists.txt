@@ -118,6 +118,15 @@ if(TARGET aerolite_console)
 else()
   aerolite_skipped_test(test_console "the console needs cpp-httplib (libcpp-httplib-dev) and OpenCV")
 endif()
+if(TARGET aerolite_console AND TARGET aerolite_alerts AND TARGET aerolite-synth)
+  add_test(NAME console_browser
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/console/check_console_browser.sh $<TARGET_FILE:aerolite-infer>
+                   $<TARGET_FILE:aerolite-synth> $<TARGET_FILE:aerolite-info> ${PROJECT_SOURCE_DIR}
+                   ${CMAKE_CURRENT_BINARY_DIR}/console_browser)
+  set_tests_properties(console_browser PROPERTIES TIMEOUT 240 SKIP_RETURN_CODE 77)
+else()
+  aerolite_skipped_test(console_browser "needs the console, the alert sinks and the simulator")
+endif()
 # The warning system on a real RTSP stream (GStreamer RTSP server) with a stall, a reconnect, a clean SIGINT stop
 # and the alert at a real webhook receiver and a real mosquitto broker (tests/stream/check_stream_alerts.sh).
 if(TARGET aerolite_alerts AND TARGET aerolite_stream AND TARGET aerolite-synth)

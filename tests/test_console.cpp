@@ -242,6 +242,11 @@ TEST_CASE("ConsoleServer refuses a non-loopback address without a token", "[cons
   CHECK(status_of(http(s.port(), "GET", "/api/state", "Authorization: Bearer tok\r\n")) == 200);
   CHECK(status_of(http(s.port(), "GET", "/api/state?token=tok")) == 200);
   CHECK(status_of(http(s.port(), "GET", "/?token=nope")) == 401);
+  // The page's own script and style links carry the token, as every request must.
+  const std::string page = http(s.port(), "GET", "/?token=tok");
+  CHECK(page.find("src=\"console.js?token=tok\"") != std::string::npos);
+  CHECK(page.find("href=\"console.css?token=tok\"") != std::string::npos);
+  CHECK(page.find("{{TOKEN_QUERY}}") == std::string::npos);
   CHECK(s.url().find("?token=tok") != std::string::npos);
 }
 
@@ -265,6 +270,7 @@ TEST_CASE("ConsoleServer serves the embedded page and survives malformed request
   const std::string page = http(port, "GET", "/");
   REQUIRE(status_of(page) == 200);
   CHECK(page.find("I have control") != std::string::npos);
+  CHECK(page.find("src=\"console.js\"") != std::string::npos);  // no token: plain links
   CHECK(page.find("Content-Security-Policy") != std::string::npos);
   CHECK(status_of(http(port, "GET", "/console.js")) == 200);
   CHECK(status_of(http(port, "GET", "/console.css")) == 200);

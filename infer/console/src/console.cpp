@@ -133,6 +133,7 @@ struct ConsoleServer::Impl {
   httplib::Server svr;
   int port = 0;
   std::thread listener, encoder;
+  std::string page;  // index.html with the token's query on its script and style links
 
   // Guards everything below. Never held while writing to a socket or encoding: readers copy shared_ptrs and leave.
   mutable std::mutex m;
@@ -187,7 +188,19 @@ void ConsoleServer::Impl::apply_early(const std::string& id, std::map<std::strin
   early.erase(it);
 }
 
+// The page links its script and style with {{TOKEN_QUERY}}: with a token they must carry it like every request.
+static std::string make_page(const std::string& token) {
+  const console::Asset* a = console::find_asset("index.html");
+  if (!a) throw std::logic_error("the embedded console has no index.html");
+  std::string html(reinterpret_cast<const char*>(a->data), a->size);
+  const std::string mark = "{{TOKEN_QUERY}}";
+  const std::string query = token.empty() ? "" : "?token=" + httplib::detail::encode_query_param(token);
+  for (size_t at; (at = html.find(mark)) != std::string::npos;) html.replace(at, mark.size(), query);
+  return html;
+}
+
 void ConsoleServer::Impl::configure() {
+  page = make_page(o.token);
   const size_t threads = static_cast<size_t>(std::max(2, o.threads));
   svr.new_task_queue = [threads] { return new httplib::ThreadPool(threads); };
   const auto io = std::chrono::duration<double>(o.io_timeout_s);
@@ -239,6 +252,10 @@ httplib::Server::HandlerResponse ConsoleServer::Impl::route(const httplib::Reque
   const console::Verdict verdict = console::check_request(v, o.token);
   if (verdict.status != 200) {
     respond_error(res, verdict.status, verdict.error);
+    return HR::Handled;
+  }
+  if (verdict.route == console::Route::Page) {
+    res.set_content(page, "text/html; charset=utf-8");
     return HR::Handled;
   }
   if (const char* name = console::route_asset(verdict.route)) {

@@ -17,9 +17,11 @@ const STATE_TEXT = { safe: 'ON TARGET', deviating: 'DEVIATING', target_lost: 'TA
 let alerts = [];         // the alert log, newest last (the server's rows)
 let timeline = [];       // [frame, time, deviating, active, fired, rule]
 let timelineNext = 0;
+const firstSeen = {};     // alert id -> Date.now() when this page first showed it (the browser test reads it)
 
 function showState(s) {
   const state = s.state || 'unknown';
+  if (document.body.dataset.state !== state) document.body.dataset.stateSince = Date.now();
   document.body.dataset.state = state;
   $('state').className = 'state-' + state;
   $('state').textContent = STATE_TEXT[state] || 'WAITING';
@@ -67,6 +69,7 @@ function showAlerts(rows) {
     tr.className = 'alert-row ' + a.type;
     tr.dataset.id = a.id;
     tr.dataset.acked = a.acked ? 'yes' : 'no';
+    tr.dataset.seenMs = firstSeen[a.id] = firstSeen[a.id] || Date.now();
     tr.append(cell(a.wall_time), cell(a.type === 'deviation_alert' ? 'DEVIATION ALERT' : 'alert cleared'),
               cell(a.frame), cell(a.reason), statusCell(a.delivery));
     const ack = a.acked ? statusCell(a.ack_delivery) : cell(a.type === 'deviation_alert' ? 'not yet' : '');
@@ -100,11 +103,11 @@ async function acknowledge() {
   }
 }
 
-const COLORS = { safe: '#43a047', deviating: '#e53935', target_lost: '#7f0000', nothing: '#757575' };
+const COLORS = { safe: '#43a047', deviating: '#e53935', target_lost: '#7f0000', nothing: '#ef9a9a' };
 function entryColor(e) {
   if (e[5] === 'target_lost') return COLORS.target_lost;
   if (!e[2]) return COLORS.safe;
-  return e[5] === 'nothing' ? COLORS.nothing : COLORS.deviating;
+  return e[5] === 'nothing' ? COLORS.nothing : COLORS.deviating;  // deviating: nothing recognised, or off target
 }
 
 // Like aerolite-warn-eval's timelines: the decision band over the landing's time, the alerts as red triangles.
@@ -117,7 +120,7 @@ function drawTimeline() {
   for (let i = 0; i < timeline.length; ++i) {
     const e = timeline[i], next = i + 1 < timeline.length ? timeline[i + 1][1] : e[1] + 0.1;
     g.fillStyle = entryColor(e);
-    g.fillRect(x(e[1]), 30, Math.max(1, x(next) - x(e[1])), 40);
+    g.fillRect(Math.floor(x(e[1])), 30, Math.max(1, Math.ceil(x(next) - x(e[1]))), 40);
     if (e[4]) {
       g.fillStyle = '#ff1744';
       g.beginPath(); g.moveTo(x(e[1]), 28); g.lineTo(x(e[1]) - 7, 12); g.lineTo(x(e[1]) + 7, 12); g.fill();
