@@ -985,3 +985,82 @@ TEST_CASE("alerts: mqtt sink validates its config", "[alerts][mqtt]") {
   port.port = 0;
   CHECK_THROWS_WITH(make_mqtt_sink(port), Contains("port"));
 }
+
+TEST_CASE("alerts: post returns the journal id and post_ack journals the acknowledgement with ack_of",
+          "[alerts][journal]") {
+  TempDir dir;
+  const fs::path journal = dir.path / "journal.jsonl";
+  std::string id, ack_id;
+  {
+    AlertDispatcher d(fast_retry(), journal.string(), [](const std::string&) {});
+    CHECK(d.post(alert(0)).empty());  // no sink yet: the alert goes nowhere and has no id
+    d.add_sink(fake("a", script(kNever)));
+    id = d.post(alert(1));
+    REQUIRE(std::regex_match(id, std::regex("[0-9a-f]{16}-[0-9]+")));
+    ack_id = d.post_ack(R"({"type":"ack","id":2})", id);
+    CHECK(ack_id != id);
+    CHECK_THROWS_AS(d.post_ack(R"({"type":"ack"})", ""), std::invalid_argument);
+    CHECK_THROWS_AS(d.post_ack("[1]", id), std::invalid_argument);
+    const auto lines = read_lines(journal);
+    REQUIRE(lines.size() == 2);
+    CHECK(lines[0] == R"({"sink":"a","alert_id":")" + id + R"(","alert":{"id":1}})");
+    CHECK(lines[1] == R"({"sink":"a","alert_id":")" + ack_id + R"(","ack_of":")" + id + R"(","alert":{"id":2,"type":"ack"}})");
+    d.shutdown(0);
+  }
+  // Kept, with its ack_of, by the shutdown compaction and by the next dispatcher's re-read and delivery order.
+  const auto kept = read_lines(journal);
+  REQUIRE(kept.size() == 2);
+  CHECK(kept[1].find(R"("ack_of":")" + id + "\"") != std::string::npos);
+  auto a = script();
+  {
+    AlertDispatcher d(fast_retry(), journal.string(), [](const std::string&) {});
+    d.add_sink(fake("a", a));
+    d.shutdown(5);
+  }
+  CHECK(a->delivered_ids() == std::vector<int>{1, 2});
+  CHECK_FALSE(fs::exists(journal));
+}
+
+TEST_CASE("alerts: a bad ack_of is a malformed journal line", "[alerts][journal]") {
+  TempDir dir;
+  const fs::path spool = dir.path / "spool.jsonl";
+  {
+    std::ofstream out(spool);
+    out << R"({"sink":"a","alert_id":"r-1","ack_of":"","alert":{"id":1}})" << "\n"
+        << R"({"sink":"a","alert_id":"r-2","ack_of":7,"alert":{"id":2}})" << "\n"
+        << R"({"sink":"a","alert_id":"r-3","ack_of":"r-0","alert":{"id":3}})" << "\n";
+  }
+  LogCapture log;
+  auto a = script();
+  {
+    AlertDispatcher d(fast_retry(), spool.string(), log.fn());
+    d.add_sink(fake("a", a));
+    d.shutdown(5);
+  }
+  CHECK(log.contains(spool.string() + ":1: malformed spool line skipped (bad \"ack_of\" alert_id)"));
+  CHECK(log.contains(spool.string() + ":2: malformed spool line skipped (bad \"ack_of\" alert_id)"));
+  CHECK(a->delivered_ids() == std::vector<int>{3});
+}
+
+TEST_CASE("alerts: the delivery observer sees every failed attempt and the delivery with the alert id", "[alerts]") {
+  std::mutex m;
+  std::vector<AlertDispatcher::DeliveryEvent> events;
+  AlertDispatcher d(fast_retry(), "", [](const std::string&) {});
+  d.set_delivery_observer([&](const AlertDispatcher::DeliveryEvent& e) {
+    std::lock_guard<std::mutex> lock(m);
+    events.push_back(e);
+  });
+  d.add_sink(fake("a", script(2)));
+  CHECK_THROWS_AS(d.set_delivery_observer({}), std::logic_error);  // the workers are running
+  const std::string id = d.post(alert(1));
+  REQUIRE(wait_for([&] { return d.stats("a").delivered == 1; }, 5));
+  d.shutdown(1);
+  std::lock_guard<std::mutex> lock(m);
+  REQUIRE(events.size() == 3);
+  for (size_t i = 0; i < 3; ++i) {
+    CHECK(events[i].sink == "a");
+    CHECK(events[i].alert_id == id);
+    CHECK(events[i].delivered == (i == 2));
+  }
+  CHECK(events[0].error == "scripted failure");
+}

@@ -24,28 +24,10 @@ CHROMIUM=${CHROMIUM:-$(command -v chromium || command -v chromium-browser || tru
 command -v node > /dev/null || { echo "SKIPPED: no node (apt-get install nodejs; scripts/setup.sh)"; exit 77; }
 source "$SRC/tests/lib/net_helpers.sh"
 mkdir -p "$ART"
-WORK=$(mktemp -d)
-PIDS=()
-cleanup() {
-  local p
-  for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done
-  wait 2>/dev/null || true
-  rm -rf "$WORK"
-}
-trap cleanup EXIT
-fail() {
-  echo "check_console_browser: FAIL: $*" >&2
-  for f in "$WORK"/*.log; do [[ -f $f ]] && { echo "----- $(basename "$f")" >&2; tail -n 25 "$f" >&2; }; done
-  exit 1
-}
+start_work check_console_browser
 cd "$WORK"
 
-"$PY" - "$SRC/models/aerolite-mdnet.json" tiny.json <<'PYEOF'
-import json, sys
-c = json.load(open(sys.argv[1])); c.update(width_multiple=0.0625, imgsz=128)
-json.dump(c, open(sys.argv[2], "w"))
-PYEOF
-"$INFO" --config tiny.json --save-init w.safetensors --seed 1 > info.log 2>&1 || fail "aerolite-info --save-init"
+make_tiny_model "$INFO" "$SRC"
 FPS=10 CONFIRM=3
 "$SYNTH" landing --out land --videos 1 --fps $FPS --max-frames 100 --width 320 --height 240 --deviate-share 1 --quiet \
   --seed 3 > synth.log 2>&1 || fail "aerolite-synth landing"

@@ -14,29 +14,11 @@ SYNTH=${2:?}
 INFO=${3:?}
 SRC=${4:?}
 source "$SRC/tests/lib/net_helpers.sh"
-WORK=$(mktemp -d)
-PIDS=()
-cleanup() {
-  local p
-  for p in "${PIDS[@]}"; do kill "$p" 2>/dev/null || true; done
-  wait 2>/dev/null || true
-  rm -rf "$WORK"
-}
-trap cleanup EXIT
-fail() {
-  echo "check_stream_alerts: FAIL: $*" >&2
-  for f in "$WORK"/*.log; do [[ -f $f ]] && { echo "----- $(basename "$f")" >&2; tail -n 25 "$f" >&2; }; done
-  exit 1
-}
+start_work check_stream_alerts
 cd "$WORK"
 
 # Small model and a short landing keep this quick: width 1/16 at 128 px on 320x240 frames.
-"$PY" - "$SRC/models/aerolite-mdnet.json" tiny.json <<'EOF'
-import json, sys
-c = json.load(open(sys.argv[1])); c.update(width_multiple=0.0625, imgsz=128)
-json.dump(c, open(sys.argv[2], "w"))
-EOF
-"$INFO" --config tiny.json --save-init w.safetensors --seed 1 > info.log 2>&1 || fail "aerolite-info --save-init"
+make_tiny_model "$INFO" "$SRC"
 "$SYNTH" landing --out land --videos 1 --fps 10 --max-frames 60 --width 320 --height 240 --quiet --seed 3 > synth.log 2>&1 ||
   fail "aerolite-synth landing"
 
