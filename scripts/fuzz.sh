@@ -6,7 +6,8 @@
 #     --seconds N   fuzz each harness for N seconds (default 60)
 #     --runs N      fuzz each harness for N executions instead (libFuzzer -runs: the replay of the corpus counts;
 #                   the documented long run: --runs 1000000)
-#     --only NAMES  only these harnesses (safetensors, coco, model_config, train_config, landing_truth, alert_journal)
+#     --only NAMES  only these harnesses (safetensors, coco, model_config, train_config, landing_truth, alert_journal,
+#                   console_request)
 # Prints per harness the executions, executions per second and the corpus size. Exit 0: nothing found; 1: a harness
 # found something (crash, sanitizer report, uncaught exception, timeout, out of memory), its input kept under
 # BUILD_DIR/fuzz-findings/NAME/; 77: clang or its libFuzzer runtime is missing (scripts/setup.sh installs them);
@@ -16,7 +17,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 
-ALL=(safetensors coco model_config train_config landing_truth alert_journal)
+ALL=(safetensors coco model_config train_config landing_truth alert_journal console_request)
 SECONDS_EACH=60
 RUNS=""
 ONLY=""

@@ -20,6 +20,7 @@ PKGS=(
   python3                # small test and report scripts (standard library only)
   libcurl4-openssl-dev   # webhook alerts
   libmosquitto-dev       # MQTT alerts
+  libcpp-httplib-dev     # the operator console (aerolite-infer --serve; optional in CMake)
   libonnx-dev libprotobuf-dev   # the ONNX export (aerolite-export; optional in CMake)
 )
 case "${1:-}" in
@@ -30,10 +31,12 @@ case "${1:-}" in
       mosquitto mosquitto-clients   # broker and mosquitto_sub for the alerts integration test
       python3-gi gir1.2-gstreamer-1.0 gir1.2-gst-rtsp-server-1.0 gstreamer1.0-plugins-base gstreamer1.0-plugins-good
                              # the local RTSP server of the stream test (tests/stream/rtsp_server.py)
+      chromium               # headless browser of the console test (tests/console; Skipped without it)
       g++-aarch64-linux-gnu  # embedded build: aarch64 cross compiler (tests/embedded)
       qemu-user              # qemu-aarch64 runs the aarch64 binary (tests/embedded)
     )
-    # node + npm: the ONNX parity test runs the exported file in onnxruntime-node (tests/check_onnx_export.sh).
+    # node + npm: the ONNX parity test runs the exported file in onnxruntime-node (tests/check_onnx_export.sh); the
+    # console test drives chromium from node (tests/console/console_browser.js, no npm package).
     # Skipped where a node with npm is already installed (e.g. NodeSource's nodejs, which bundles npm).
     if ! command -v node > /dev/null || ! command -v npm > /dev/null; then PKGS+=(nodejs npm); fi
     ;;

@@ -25,3 +25,7 @@ target_include_directories(fuzz_landing_truth PRIVATE ${PROJECT_SOURCE_DIR}/infe
 aerolite_fuzzer(fuzz_alert_journal SOURCES ${PROJECT_SOURCE_DIR}/infer/alerts/src/journal.cpp
                 LIBS nlohmann_json::nlohmann_json)
 target_include_directories(fuzz_alert_journal PRIVATE ${PROJECT_SOURCE_DIR}/infer/alerts/src)
+# The console's request handling (routes, token, the acknowledgement's body, the --serve address): no sockets.
+aerolite_fuzzer(fuzz_console_request SOURCES ${PROJECT_SOURCE_DIR}/infer/console/src/console_request.cpp
+                LIBS nlohmann_json::nlohmann_json)
+target_include_directories(fuzz_console_request PRIVATE ${PROJECT_SOURCE_DIR}/infer/console/include)
