@@ -19,6 +19,8 @@ function(aerolite_configure_summary)
       "OpenCV core/imgproc/imgcodecs/videoio not found" TARGET aerolite_stream)
   row("alert sinks (webhook, MQTT)" "libcurl or libmosquitto not found: Debian libcurl4-openssl-dev, libmosquitto-dev"
       TARGET aerolite_alerts)
+  row("operator console (aerolite-infer --serve)" "cpp-httplib or OpenCV not found: Debian libcpp-httplib-dev"
+      TARGET aerolite_console)
   row("ONNX export aerolite-export" "the ONNX library or protobuf not found: Debian libonnx-dev, libprotobuf-dev"
       TARGET aerolite-export)
   row("landing simulator aerolite-synth" "needs OpenCV videoio" TARGET aerolite_synth)

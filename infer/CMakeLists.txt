@@ -5,6 +5,8 @@
 #   stream/   what a --source names, and frames from images, videos, cameras, streams (OpenCV)
 #                                                                           -> aerolite_infer / aerolite_stream
 #   alerts/   alert delivery: the dispatcher, its journal, webhook and MQTT -> aerolite_alerts
+#   console/  the operator console of aerolite-infer --serve (cpp-httplib)  -> aerolite_console (request checks:
+#             aerolite_console_request)
 #   plot/     nice axis ticks and the atomic PNG write                      -> aerolite_plot
 # A folder includes only the folders its target links: runtime nothing of the others, warning the
 # runtime, stream the warning system. The lean inference runtime (the embedded binary) is
