@@ -87,14 +87,14 @@ endif()
 # The operator console (aerolite-infer --serve; docs/WARNING.md): an HTTP server (cpp-httplib, Debian
 # libcpp-httplib-dev) with the page of infer/console/web/ embedded in the binary. Its own library, built only when
 # httplib and the OpenCV frame pipeline are there; the embedded build (no OpenCV) never has it. The request checks
-# (console_request.cpp: address, token, routes, the acknowledgement's body) need neither, for the tests and the fuzzer.
-add_library(aerolite_console_request STATIC console/src/console_request.cpp)
-target_include_directories(aerolite_console_request PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/console/include)
-target_link_libraries(aerolite_console_request PRIVATE nlohmann_json::nlohmann_json)
+# (console_request.cpp: address, token, routes, the acknowledgement's body) need neither: the fuzzer compiles them alone.
 if(PKG_CONFIG_FOUND)
   pkg_check_modules(HTTPLIB QUIET IMPORTED_TARGET cpp-httplib)
 endif()
 if(HTTPLIB_FOUND AND TARGET aerolite_stream)
+  add_library(aerolite_console_request STATIC console/src/console_request.cpp)
+  target_include_directories(aerolite_console_request PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/console/include)
+  target_link_libraries(aerolite_console_request PRIVATE nlohmann_json::nlohmann_json)
   set(_web ${CMAKE_CURRENT_SOURCE_DIR}/console/web)
   set(_web_files ${_web}/index.html ${_web}/console.js ${_web}/console.css)
   set(_assets ${CMAKE_CURRENT_BINARY_DIR}/console_assets.cpp)

@@ -6,7 +6,9 @@
 #include <sys/syscall.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <condition_variable>
@@ -120,9 +122,13 @@ int64_t since_param(const httplib::Request& req) {
 }
 
 void lower_this_thread_priority() {
-  // Drawing and encoding compete with inference for the cores; inference wins (a thread's nice value is its own
-  // on Linux). Failure is harmless: the thread then runs at the process's priority.
-  setpriority(PRIO_PROCESS, static_cast<id_t>(::syscall(SYS_gettid)), 10);
+  // Drawing and encoding compete with inference for the cores; inference wins: this thread gets 10 more nice than
+  // the process (a thread's nice value is its own on Linux). Relative, never an absolute value: under nice 19 an
+  // absolute 10 would raise it above inference. Failure is harmless: the thread keeps the process's priority.
+  const id_t tid = static_cast<id_t>(::syscall(SYS_gettid));
+  errno = 0;
+  const int now = getpriority(PRIO_PROCESS, tid);
+  if (errno == 0) setpriority(PRIO_PROCESS, tid, std::min(19, now + 10));
 }
 
 }  // namespace
@@ -141,7 +147,9 @@ struct ConsoleServer::Impl {
   bool stopping = false;
   std::shared_ptr<const Snapshot> latest;
   std::shared_ptr<const Jpeg> jpeg;
-  int watchers = 0;  // MJPEG clients and /frame.jpg requests waiting: the encoder runs only while > 0
+  // Clients waiting for a newer JPEG than the one they have (inside wait_jpeg): the encoder runs only while > 0, so a
+  // client that is not ready (a stalled one blocked in its write, a slow one still sending) costs no encoding.
+  int waiting = 0;
   std::deque<TimelineEntry> timeline;
   int64_t timeline_base = 0;  // index of timeline.front() since the start
   std::deque<AlertRow> alerts;
@@ -168,8 +176,8 @@ struct ConsoleServer::Impl {
   std::shared_ptr<const Jpeg> wait_jpeg(int64_t after, std::chrono::milliseconds timeout);
   void respond_error(httplib::Response& res, int status, const std::string& why);
   httplib::Server::HandlerResponse route(const httplib::Request& req, httplib::Response& res);
-  bool open_stream(httplib::Response& res, bool video);
-  void close_stream(bool video);
+  bool open_stream(httplib::Response& res);
+  void close_stream();
   void serve_stream(httplib::Response& res);
   void serve_frame(httplib::Response& res);
   void serve_events(httplib::Response& res);
@@ -280,7 +288,7 @@ void ConsoleServer::Impl::encode_loop() {
     std::shared_ptr<const Snapshot> snap;
     {
       std::unique_lock<std::mutex> lock(m);
-      cv.wait(lock, [&] { return stopping || (watchers > 0 && latest && (!jpeg || jpeg->seq != latest->seq)); });
+      cv.wait(lock, [&] { return stopping || (waiting > 0 && latest && (!jpeg || jpeg->seq != latest->seq)); });
       if (stopping) return;
       snap = latest;
     }
@@ -301,19 +309,20 @@ void ConsoleServer::Impl::encode_loop() {
 // The newest JPEG if it is newer than `after`, waiting up to timeout for one; nullptr on timeout or stop.
 std::shared_ptr<const Jpeg> ConsoleServer::Impl::wait_jpeg(int64_t after, std::chrono::milliseconds timeout) {
   std::unique_lock<std::mutex> lock(m);
+  ++waiting;
+  cv.notify_all();  // the encoder may have a frame to draw now
   cv.wait_for(lock, timeout, [&] { return stopping || (jpeg && jpeg->seq > after); });
+  --waiting;
   if (stopping || !jpeg || jpeg->seq <= after) return nullptr;
   return jpeg;
 }
 
 // Counts a long-lived client; false (answered 503) when max_streams are connected already.
-bool ConsoleServer::Impl::open_stream(httplib::Response& res, bool video) {
+bool ConsoleServer::Impl::open_stream(httplib::Response& res) {
   {
     std::lock_guard<std::mutex> lock(m);
     if (streams < o.max_streams) {
       ++streams;
-      if (video) ++watchers;
-      cv.notify_all();  // the encoder may have a frame to draw now
       return true;
     }
   }
@@ -321,14 +330,13 @@ bool ConsoleServer::Impl::open_stream(httplib::Response& res, bool video) {
   return false;
 }
 
-void ConsoleServer::Impl::close_stream(bool video) {
+void ConsoleServer::Impl::close_stream() {
   std::lock_guard<std::mutex> lock(m);
   --streams;
-  if (video) --watchers;
 }
 
 void ConsoleServer::Impl::serve_stream(httplib::Response& res) {
-  if (!open_stream(res, true)) return;
+  if (!open_stream(res)) return;
   auto last = std::make_shared<int64_t>(0);
   res.set_chunked_content_provider(
       std::string("multipart/x-mixed-replace; boundary=") + kBoundary,
@@ -346,7 +354,7 @@ void ConsoleServer::Impl::serve_stream(httplib::Response& res) {
         ++sent;
         return true;
       },
-      [this](bool) { close_stream(true); });
+      [this](bool) { close_stream(); });
 }
 
 void ConsoleServer::Impl::serve_frame(httplib::Response& res) {
@@ -355,20 +363,14 @@ void ConsoleServer::Impl::serve_frame(httplib::Response& res) {
     std::lock_guard<std::mutex> lock(m);
     if (!latest) return respond_error(res, 503, "no frame yet");
     want = latest->seq - 1;  // the newest frame, or a newer one
-    ++watchers;
-    cv.notify_all();
   }
   const std::shared_ptr<const Jpeg> j = wait_jpeg(want, std::chrono::milliseconds(2000));
-  {
-    std::lock_guard<std::mutex> lock(m);
-    --watchers;
-  }
   if (!j) return respond_error(res, 503, "no frame encoded in time");
   res.set_content(j->data, "image/jpeg");
 }
 
 void ConsoleServer::Impl::serve_events(httplib::Response& res) {
-  if (!open_stream(res, false)) return;
+  if (!open_stream(res)) return;
   struct Seen {
     int64_t state = -1, alerts = -1;
     std::chrono::steady_clock::time_point last_write = std::chrono::steady_clock::now();
@@ -404,7 +406,7 @@ void ConsoleServer::Impl::serve_events(httplib::Response& res) {
         seen->last_write = now;
         return sink.write(out.data(), out.size());
       },
-      [this](bool) { close_stream(false); });
+      [this](bool) { close_stream(); });
 }
 
 void ConsoleServer::Impl::serve_json(httplib::Response& res, console::Route r, const httplib::Request& req) {

@@ -4,9 +4,10 @@
 //
 // The inference thread only publishes: publish() stores the newest frame result in a "latest" slot (a shared_ptr
 // swapped under a mutex held for the swap alone) and appends one entry to the timeline. Everything else runs on the
-// console's own threads: an encoder thread draws and JPEG-encodes the newest frame at most once per published frame,
-// and only while someone watches; each client is served by a thread of the HTTP pool, which sends the newest frame
-// and skips (counts) the ones it was too slow for. A slow or stalled client therefore never waits inference; it is
+// console's own threads: an encoder thread (10 nice levels below the process) draws and JPEG-encodes the newest
+// frame at most once per published frame, and only while a client is ready for a newer one; each client is served by
+// a thread of the HTTP pool, which sends the newest frame and skips (counts) the ones it was too slow for. A slow or
+// stalled client therefore never makes inference wait, and costs encoding only at the pace it takes frames; it is
 // disconnected after io_timeout_s without progress.
 #pragma once
 #include <cstdint>
