@@ -4,7 +4,7 @@
 //   2. waits until the DOM shows the state "deviating" and an alert row, and records when each first appeared;
 //   3. clicks "I have control" with a real mouse event at the button and waits until the row is acknowledged;
 //   4. saves a screenshot and prints one JSON line with what it saw.
-// usage: node console_browser.js CHROMIUM URL SCREENSHOT.png [TIMEOUT_S]
+// usage: node console_browser.js CHROMIUM URL SCREENSHOT.png [TIMEOUT_S]   (environment: SHOT_SCALE, default 1)
 'use strict';
 const { spawn } = require('child_process');
 const fs = require('fs');
@@ -103,7 +103,10 @@ async function main() {
   // Let the view and the timeline catch up for the picture.
   await waitFor('a frame in the view', `$('view').naturalWidth > 0`);
   await sleep(1500);
-  const { data } = await page('Page.captureScreenshot', { format: 'png' });
+  // SHOT_SCALE (e.g. 0.7): a smaller picture, for the docs.
+  const scale = Number(process.env.SHOT_SCALE || 1);
+  const { data } = await page('Page.captureScreenshot',
+    { format: 'png', clip: { x: 0, y: 0, width: 1280, height: 1100, scale } });
   fs.writeFileSync(shot, Buffer.from(data, 'base64'));
   const dom = await evaluate(`({ state: document.body.dataset.state, reason: $('reason').textContent,
     stage: $('stage').textContent, counters: $('counters').textContent,
