@@ -430,3 +430,35 @@ TEST_CASE("A slow MJPEG client gets the newest frame and skips the others", "[co
   reader.join();
   ::close(slow);
 }
+
+TEST_CASE("ConsoleServer serves the state the timeline and the newest frame", "[console]") {
+  ConsoleServer s(local_options());
+  std::mt19937 rng(3);
+  for (int64_t i = 0; i < 3; ++i) {
+    FrameResult r = noise_frame(10 + i, 64, rng);
+    r.alert = i == 2;
+    r.alert_active = i == 2;
+    r.latency_ms = 10.0 * (i + 1);
+    s.publish(r, 20 + i, 5, 3);
+  }
+  auto body = [](const std::string& reply) { return reply.substr(reply.find("\r\n\r\n") + 4); };
+  const nlohmann::json st = nlohmann::json::parse(body(http(s.port(), "GET", "/api/state")));
+  CHECK(st.at("frame") == 12);
+  CHECK(st.at("state") == "deviating");  // the default decision: nothing recognised
+  CHECK(st.at("processed") == 3);
+  CHECK(st.at("captured") == 22);
+  CHECK(st.at("dropped") == 5);
+  CHECK(st.at("stage") == "P3 approaching the nest");
+  CHECK(st.at("latency_mean_ms").get<double>() == Approx(20.0));
+  const nlohmann::json tl = nlohmann::json::parse(body(http(s.port(), "GET", "/api/timeline?since=1")));
+  CHECK(tl.at("from") == 1);
+  CHECK(tl.at("next") == 3);
+  REQUIRE(tl.at("entries").size() == 2);
+  CHECK(tl.at("entries")[0][0] == 11);
+  CHECK(tl.at("entries")[1][4] == true);  // the alert fired on the last frame
+  CHECK(nlohmann::json::parse(body(http(s.port(), "GET", "/api/timeline?since=abc"))).at("from") == 0);
+  const std::string jpg = http(s.port(), "GET", "/frame.jpg");
+  REQUIRE(status_of(jpg) == 200);
+  CHECK(body(jpg).substr(0, 2) == "\xff\xd8");  // a JPEG
+  CHECK(s.stats().encoded >= 1);
+}

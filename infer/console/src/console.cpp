@@ -379,24 +379,29 @@ void ConsoleServer::Impl::serve_events(httplib::Response& res) {
   res.set_chunked_content_provider(
       "text/event-stream",
       [this, seen](size_t, httplib::DataSink& sink) {
-        std::string out;
+        // Copies under the lock, JSON outside it: publish() never waits for a client's formatting.
+        std::shared_ptr<const Snapshot> state;
+        std::deque<AlertRow> rows;
+        bool rows_changed = false;
         {
           std::unique_lock<std::mutex> lock(m);
           cv.wait_for(lock, std::chrono::milliseconds(500), [&] {
             return stopping || (latest && latest->seq != seen->state) || alerts_version != seen->alerts;
           });
           if (stopping) return false;
-          if (latest && latest->seq != seen->state) {
-            // the newest state only: a client that fell behind skips to it
-            out += "event: state\ndata: " + state_json(*latest, o.source, skipped.load()).dump() + "\n\n";
-            seen->state = latest->seq;
-          }
-          if (alerts_version != seen->alerts) {
-            json rows = json::array();
-            for (const AlertRow& a : alerts) rows.push_back(row_json(a));
-            out += "event: alerts\ndata: " + rows.dump() + "\n\n";
-            seen->alerts = alerts_version;
-          }
+          if (latest && latest->seq != seen->state) state = latest;  // the newest only: a client behind skips to it
+          if (alerts_version != seen->alerts) rows = alerts, rows_changed = true;
+          seen->alerts = alerts_version;
+        }
+        std::string out;
+        if (state) {
+          out += "event: state\ndata: " + state_json(*state, o.source, skipped.load()).dump() + "\n\n";
+          seen->state = state->seq;
+        }
+        if (rows_changed) {
+          json j = json::array();
+          for (const AlertRow& a : rows) j.push_back(row_json(a));
+          out += "event: alerts\ndata: " + j.dump() + "\n\n";
         }
         const auto now = std::chrono::steady_clock::now();
         // A comment line every second when idle: only a write finds out that the client has gone (its thread and
@@ -410,23 +415,34 @@ void ConsoleServer::Impl::serve_events(httplib::Response& res) {
 }
 
 void ConsoleServer::Impl::serve_json(httplib::Response& res, console::Route r, const httplib::Request& req) {
-  json j;
+  // Copies under the lock, JSON outside it (as for the events).
+  std::shared_ptr<const Snapshot> state;
+  std::deque<AlertRow> rows;
+  std::vector<TimelineEntry> entries;
+  int64_t since = 0, next = 0;
   {
     std::lock_guard<std::mutex> lock(m);
     if (r == console::Route::State) {
-      j = latest ? state_json(*latest, o.source, skipped.load()) : json({{"state", nullptr}, {"source", o.source}});
+      state = latest;
     } else if (r == console::Route::Alerts) {
-      j = json::array();
-      for (const AlertRow& a : alerts) j.push_back(row_json(a));
-    } else {  // Timeline: [frame, time, deviating, alert active, alert fired, rule] per processed frame
-      const int64_t since = std::max(since_param(req), timeline_base);
-      json entries = json::array();
-      for (int64_t i = since - timeline_base; i < static_cast<int64_t>(timeline.size()); ++i) {
-        const TimelineEntry& e = timeline[static_cast<size_t>(i)];
-        entries.push_back({e.frame, std::round(e.t * 1000) / 1000, e.deviating, e.active, e.fired, case_name(e.rule)});
-      }
-      j = {{"from", since}, {"next", timeline_base + static_cast<int64_t>(timeline.size())}, {"entries", entries}};
+      rows = alerts;
+    } else {  // Timeline
+      since = std::max(since_param(req), timeline_base);
+      next = timeline_base + static_cast<int64_t>(timeline.size());
+      if (since < next) entries.assign(timeline.begin() + (since - timeline_base), timeline.end());
     }
+  }
+  json j;
+  if (r == console::Route::State) {
+    j = state ? state_json(*state, o.source, skipped.load()) : json({{"state", nullptr}, {"source", o.source}});
+  } else if (r == console::Route::Alerts) {
+    j = json::array();
+    for (const AlertRow& a : rows) j.push_back(row_json(a));
+  } else {  // [frame, time, deviating, alert active, alert fired, rule] per processed frame
+    json e = json::array();
+    for (const TimelineEntry& t : entries)
+      e.push_back({t.frame, std::round(t.t * 1000) / 1000, t.deviating, t.active, t.fired, case_name(t.rule)});
+    j = {{"from", since}, {"next", next}, {"entries", e}};
   }
   res.set_content(j.dump(), "application/json");
 }
