@@ -5,7 +5,9 @@ set -euo pipefail
 bin="$1"
 [[ -x "$bin" ]] || { echo "no such binary: $bin"; exit 1; }
 syms=$(nm -C "$bin")
-bad=$(echo "$syms" | grep -E "nn::Tape|nn::Var\b|nn::VarImpl|_backward|nn::Optimizer|nn::Adam|nn::SGD|ModelEMA|TrainModel|kernels::(focal_bce|ciou|dice_loss|bce_with_logits)" || true)
+# std::move_backward (and its helper __copy_move_backward_a1, used by std::deque) is not a backward kernel: its
+# name is removed before matching, so a symbol that also names a training type still fails.
+bad=$(echo "$syms" | sed -E 's/std::(__copy_)?move_backward[A-Za-z0-9_]*//g' | grep -E "nn::Tape|nn::Var\b|nn::VarImpl|_backward|nn::Optimizer|nn::Adam|nn::SGD|ModelEMA|TrainModel|kernels::(focal_bce|ciou|dice_loss|bce_with_logits)" || true)
 if [[ -n "$bad" ]]; then
   echo "$bin links training-only code:"
   echo "$bad" | head -20
