@@ -72,6 +72,12 @@ foreach(_mode IN ITEMS per-rank-bn sync-bn resume rank-fails rank-killed nan)
              COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi/check_mpi_train.sh ${_mode} $<TARGET_FILE:aerolite-train>
                      $<TARGET_FILE:make_toy_dataset> ${MPIEXEC_EXECUTABLE})
     set_tests_properties(mpi_train_${_mode} PROPERTIES TIMEOUT 600 PROCESSORS 2)
+    if(AEROLITE_SANITIZE)
+      # OpenMPI 4.1 leaks its MCA components' allocations at MPI_Finalize and dlcloses them, so LeakSanitizer's
+      # stacks end in "<unknown module>" and cannot be suppressed by name. Leak checking stays on for every
+      # single-process test of the same trainer; ASan's memory errors and UBSan stay on here.
+      set_tests_properties(mpi_train_${_mode} PROPERTIES ENVIRONMENT "ASAN_OPTIONS=detect_leaks=0:abort_on_error=1")
+    endif()
   else()
     aerolite_skipped_test(mpi_train_${_mode}
                           "aerolite-train without MPI (AEROLITE_MPI; Debian libopenmpi-dev, openmpi-bin) or without the training loop")

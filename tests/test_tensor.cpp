@@ -4,6 +4,7 @@
 #include <cmath>
 #include <condition_variable>
 #include <cstring>
+#include <limits>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -654,6 +655,23 @@ TEST_CASE("float32 sigmoid and SiLU match float64 within 1e-6 over the whole ran
   CHECK(worst_sg < 1e-6);
   CHECK(worst_si < 1e-6);
   CHECK(worst_dsi < 1e-6);
+}
+
+// A NaN logit stays NaN through the float32 exp (the trainer's non-finite-loss check depends on it), and the
+// NaN never reaches exp's float-to-int conversion (undefined behaviour; the sanitizer build caught it there).
+TEST_CASE("float32 sigmoid and focal BCE keep a NaN input NaN", "[ops][forward]") {
+  Context c;
+  const float qnan = std::numeric_limits<float>::quiet_NaN();
+  const Tensor x = Tensor::from_data({4}, std::vector<float>{qnan, 0.0f, -qnan, 3.0f});
+  const Tensor sg = kernels::unary(c, x, UnaryOp::Sigmoid);
+  CHECK(std::isnan(sg.data<float>()[0]));
+  CHECK(sg.data<float>()[1] == 0.5f);
+  CHECK(std::isnan(sg.data<float>()[2]));
+  CHECK(std::abs(sg.data<float>()[3] - 1 / (1 + std::exp(-3.0))) < 1e-6);
+  const Tensor l = kernels::focal_bce(c, x, Tensor::full({4}, 1.0f, DType::F32), /*gamma=*/1.5, /*alpha=*/0.25);
+  CHECK(std::isnan(l.data<float>()[0]));
+  CHECK(std::isfinite(l.data<float>()[1]));
+  CHECK(std::isnan(l.data<float>()[2]));
 }
 
 // The BCE losses' float path (log1p and exp without libm calls, so the loops vectorise) against

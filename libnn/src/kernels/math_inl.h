@@ -26,8 +26,11 @@ inline T sigmoid_t(T x) {
 // about 2 ulp over the clamped range [-87.3, 88.376] (2^n stays a normal float: n in [-126, 127]);
 // outside it the result saturates at the range ends (e^-87.3 = 1.2e-38, e^88.376 = 2.4e38: the
 // last 0.35 below float's overflow at 88.72 are given up), so sigmoid_f32 stays finite.
-inline float exp_f32(float x) {
-  x = x < -87.3f ? -87.3f : (x > 88.376f ? 88.376f : x);
+// A NaN stays NaN (a non-finite loss must stay visible to the trainer's check), without ever reaching the
+// float-to-int conversion and the shift below with it (undefined behaviour, found by UBSan).
+inline float exp_f32(float x_in) {
+  const bool nan = x_in != x_in;
+  const float x = nan ? 0.0f : (x_in < -87.3f ? -87.3f : (x_in > 88.376f ? 88.376f : x_in));
   const float n = std::nearbyint(x * 1.44269504088896341f);
   float r = x - n * 0.693359375f;
   r = r - n * -2.12194440e-4f;
@@ -41,7 +44,7 @@ inline float exp_f32(float x) {
   const int32_t bits = (static_cast<int32_t>(n) + 127) << 23;
   float scale;
   std::memcpy(&scale, &bits, sizeof scale);
-  return p * scale;
+  return nan ? x_in : p * scale;
 }
 
 // 1 / (1 + e^-x) on exp_f32: relative error below 1e-6 down to x = -87.3 (below, the true value is
