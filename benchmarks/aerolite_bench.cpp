@@ -161,6 +161,7 @@ int main(int argc, char** argv) {
   int imgsz = 0, batch = 0, threads = 2, iters = 5;  // imgsz, batch 0: the task's default
   bool profile = false, unfused = false;
   int profile_top = 20;
+  std::string precision = "fp32";
   std::string cfg_path = std::string(AEROLITE_SOURCE_DIR) + "/models/aerolite-mdnet.json", weights_path;
   CLI::App app{"Times this project's forward pass (inference path, BN fused) or full training step (forward, losses,\n"
                "backward, Adam) on random input after warm-up, and ends with one JSON line:\n"
@@ -189,11 +190,16 @@ int main(int argc, char** argv) {
   app.add_flag("--unfused", unfused,
                "infer only: without the load-time weight packing and layer fusions (InferOptions::fuse_layers = false), "
                "to measure what they bring");
+  app.add_option("--precision", precision,
+                 "train only: the GEMMs' arithmetic, fp32 or bf16 (bfloat16 products, float32 sums; AVX512_BF16), as "
+                 "aerolite-train --set precision=...")
+      ->check(CLI::IsMember({"fp32", "bf16"}));
   if (auto rc = cli::parse(app, argc, argv)) return *rc;
   const std::string task = infer->parsed() ? "infer" : train->parsed() ? "train" : "peak";
   if (o_top->count()) profile = true;
   if (unfused && task != "infer") return cli::usage_error(app, "--unfused is for the infer task only");
   if (profile && task == "peak") return cli::usage_error(app, "--profile is for the infer and train tasks");
+  if (precision != "fp32" && task != "train") return cli::usage_error(app, "--precision is for the train task only");
   if (imgsz == 0) imgsz = task == "infer" ? 640 : 320;
   if (batch == 0) batch = task == "infer" ? 1 : 8;
   try {
@@ -208,6 +214,7 @@ int main(int argc, char** argv) {
     const ModelConfig cfg = ModelConfig::load(cfg_path);
     const Graph g = build_graph(cfg);
     nn::GradContext ctx(threads, 1);
+    if (precision == "bf16") ctx.set_gemm_precision(nn::GemmPrecision::BF16);
     const Weights w = weights_path.empty() ? init_weights(g, ctx) : load_weights(g, weights_path);
     // Work per iteration from the graph's own count (forward); a training step is counted as 3x the
     // forward (input and weight gradients each cost about one forward), as is usual.
@@ -305,9 +312,10 @@ int main(int argc, char** argv) {
     const double med = times[times.size() / 2];
     std::printf("{\"task\":\"%s\",\"impl\":\"aerolite\",\"imgsz\":%d,\"batch\":%d,\"threads\":%d,\"ms_per_iter\":%.2f,"
                 "\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f,\"gflop_per_iter\":%.3f,\"conv_gflop_per_iter\":%.3f,\"gflops\":%.1f,"
-                "\"omp_wait_policy\":\"%s\"}\n",
+                "\"omp_wait_policy\":\"%s\",\"precision\":\"%s\"}\n",
                 task.c_str(), imgsz, batch, threads, med, batch * 1000.0 / med, peak_rss_mb(), gflop, conv_gflop,
-                gflop / (med * 1e-3), std::getenv("OMP_WAIT_POLICY") ? std::getenv("OMP_WAIT_POLICY") : "default");
+                gflop / (med * 1e-3), std::getenv("OMP_WAIT_POLICY") ? std::getenv("OMP_WAIT_POLICY") : "default",
+                precision.c_str());
   } catch (const std::exception& e) {
     std::fprintf(stderr, "aerolite-bench: %s\n", e.what());
     return 1;

@@ -8,6 +8,7 @@ set(NN_CORE_SOURCES
   src/context.cpp
   src/gemm.cpp
   src/sgemm_avx512.cpp
+  src/sbgemm_avx512.cpp
   src/silu_avx512.cpp
   src/kernels/elementwise.cpp
   src/kernels/reduce.cpp

@@ -32,6 +32,10 @@ function(aerolite_skipped_test name reason)
 endfunction()
 
 aerolite_test(test_tensor test_tensor.cpp)
+aerolite_test(test_bf16 test_bf16.cpp)
+# the refusal on a CPU without AVX512_BF16, as the library sees it with this variable
+add_test(NAME bf16_refused_without_cpu_feature COMMAND test_bf16 "[refusal]")
+set_tests_properties(bf16_refused_without_cpu_feature PROPERTIES ENVIRONMENT "AEROLITE_CPU_NO_BF16=1")
 aerolite_test(test_gradcheck test_gradcheck.cpp)
 aerolite_test(test_torch_fixtures test_torch_fixtures.cpp)
 aerolite_test(test_safetensors test_safetensors.cpp)

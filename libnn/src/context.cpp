@@ -1,8 +1,16 @@
 #include "nn/context.h"
 
 #include "nn/dispatch.h"
+#include "nn/gemm.h"
 
 namespace nn {
+
+void Context::set_gemm_precision(GemmPrecision p) {
+  NN_CHECK(p != GemmPrecision::BF16 || gemm_bf16_available(),
+           "bf16 GEMM precision needs a CPU with AVX-512F and AVX512_BF16 (vdpbf16ps); this CPU lacks them: "
+           "use float32 (precision=fp32)");
+  gemm_precision_ = p;
+}
 
 void* Arena::alloc_bytes(size_t bytes) {
   bytes = ((bytes + 63) / 64) * 64;

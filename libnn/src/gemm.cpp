@@ -7,10 +7,12 @@
 #endif
 #include <Eigen/Core>
 #include <algorithm>
+#include <cstdlib>
 #include <string>
 #include <type_traits>
 
 #include "nn/tensor.h"
+#include "sbgemm_avx512.h"
 #include "sgemm_avx512.h"
 
 namespace nn {
@@ -27,17 +29,21 @@ using MMap = Eigen::Map<RowMat<T>, 0, Eigen::OuterStride<>>;
 // One panel: rows [m0, m0+mm) and columns [n0, n0+nn) of C.
 template <class T>
 void gemm_panel(bool ta, bool tb, int64_t m0, int64_t mm, int64_t n0, int64_t nn, int64_t K, T alpha,
-                const T* A, int64_t lda, const T* B, int64_t ldb, T beta, T* C, int64_t ldc) {
+                const T* A, int64_t lda, const T* B, int64_t ldb, T beta, T* C, int64_t ldc,
+                GemmPrecision prec = GemmPrecision::F32) {
   MMap<T> c(C + m0 * ldc + n0, mm, nn, Eigen::OuterStride<>(ldc));
   // Float products with alpha 1 (all the model's) on the packed AVX-512 kernel when the CPU has
-  // it (beta 0: the kernel writes C instead of zeroing it first); doubles, other alphas and other
-  // CPUs on Eigen (also the tests' oracle).
+  // it (beta 0: the kernel writes C instead of zeroing it first), or on the bf16 kernel; doubles,
+  // other alphas and other CPUs on Eigen (also the tests' oracle).
   if constexpr (std::is_same_v<T, float>) {
-    if (alpha == T(1) && K > 0 && detail::sgemm_avx512_available()) {
+    const bool bf16 = prec == GemmPrecision::BF16;
+    NN_CHECK(!bf16 || alpha == T(1), "gemm: bf16 precision supports alpha 1 only (alpha " + std::to_string(alpha) + ")");
+    if (alpha == T(1) && K > 0 && (bf16 || detail::sgemm_avx512_available())) {
       if (beta != T(0) && beta != T(1)) c *= beta;
       const T* a0 = ta ? A + m0 : A + m0 * lda;  // first row of the panel in op(A)
       const T* b0 = tb ? B + n0 * ldb : B + n0;  // first column of the panel in op(B)
-      detail::sgemm_avx512(ta, tb, mm, nn, K, a0, lda, b0, ldb, C + m0 * ldc + n0, ldc, beta == T(0));
+      if (bf16) detail::sbgemm_avx512(ta, tb, mm, nn, K, a0, lda, b0, ldb, C + m0 * ldc + n0, ldc, beta == T(0));
+      else detail::sgemm_avx512(ta, tb, mm, nn, K, a0, lda, b0, ldb, C + m0 * ldc + n0, ldc, beta == T(0));
       return;
     }
   }
@@ -66,14 +72,23 @@ void gemm_panel(bool ta, bool tb, int64_t m0, int64_t mm, int64_t n0, int64_t nn
 
 }  // namespace
 
+bool gemm_bf16_available() {
+  static const bool ok = [] {
+    const char* no = std::getenv("AEROLITE_CPU_NO_BF16");
+    return detail::sbgemm_avx512_available() && !(no && std::string(no) == "1");
+  }();
+  return ok;
+}
+
 template <class T>
 void gemm(Context& ctx, bool ta, bool tb, int64_t M, int64_t N, int64_t K, T alpha, const T* A, int64_t lda,
           const T* B, int64_t ldb, T beta, T* C, int64_t ldc) {
   if (M <= 0 || N <= 0) return;
   const int threads = ctx.threads();
+  const GemmPrecision prec = ctx.gemm_precision();
   const double flops = 2.0 * M * N * K;
   if (threads <= 1 || flops < 2e5) {
-    gemm_panel<T>(ta, tb, 0, M, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
+    gemm_panel<T>(ta, tb, 0, M, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc, prec);
     return;
   }
   // Split the larger output dimension into `threads` panels (multiples of 16 keep SIMD widths whole).
@@ -85,8 +100,8 @@ void gemm(Context& ctx, bool ta, bool tb, int64_t M, int64_t N, int64_t K, T alp
 #pragma omp parallel for num_threads(threads) schedule(static)
   for (int64_t p = 0; p < parts; ++p) {
     const int64_t s = p * chunk, len = std::min(chunk, D - s);
-    if (split_n) gemm_panel<T>(ta, tb, 0, M, s, len, K, alpha, A, lda, B, ldb, beta, C, ldc);
-    else gemm_panel<T>(ta, tb, s, len, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
+    if (split_n) gemm_panel<T>(ta, tb, 0, M, s, len, K, alpha, A, lda, B, ldb, beta, C, ldc, prec);
+    else gemm_panel<T>(ta, tb, s, len, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc, prec);
   }
 }
 
@@ -97,10 +112,13 @@ void gemm_serial(bool ta, bool tb, int64_t M, int64_t N, int64_t K, T alpha, con
   gemm_panel<T>(ta, tb, 0, M, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
 }
 
-PackedGemmA::PackedGemmA(bool ta, int64_t M, int64_t K, const float* A, int64_t lda, float* storage)
-    : ta_(ta), M_(M), K_(K), lda_(lda), A_(A), packed_(nullptr) {
+PackedGemmA::PackedGemmA(bool ta, int64_t M, int64_t K, const float* A, int64_t lda, float* storage,
+                         GemmPrecision prec)
+    : ta_(ta), bf16_(prec == GemmPrecision::BF16), M_(M), K_(K), lda_(lda), A_(A), packed_(nullptr) {
+  NN_CHECK(!bf16_ || storage, "PackedGemmA: bf16 precision needs packing storage");
   if (floats(M, K) > 0 && storage) {
-    detail::sgemm_avx512_pack_a(ta, M, K, A, lda, storage);
+    if (bf16_) detail::sbgemm_avx512_pack_a(ta, M, K, A, lda, reinterpret_cast<uint32_t*>(storage));
+    else detail::sgemm_avx512_pack_a(ta, M, K, A, lda, storage);
     packed_ = storage;
   }
 }
@@ -132,7 +150,12 @@ void gemm_serial_packed_a_rows(const PackedGemmA& A, int64_t m0, int64_t mr, int
     return;
   }
   if (beta != 0.f && beta != 1.f) c *= beta;
-  detail::sgemm_avx512_prepacked_rows(A.M_, m0, mr, N, A.K_, A.packed_, false, B, ldb, C + m0 * ldc, ldc, beta == 0.f);
+  if (A.bf16_)
+    detail::sbgemm_avx512_prepacked_rows(A.M_, m0, mr, N, A.K_, reinterpret_cast<const uint32_t*>(A.packed_), false, B,
+                                         ldb, C + m0 * ldc, ldc, beta == 0.f);
+  else
+    detail::sgemm_avx512_prepacked_rows(A.M_, m0, mr, N, A.K_, A.packed_, false, B, ldb, C + m0 * ldc, ldc,
+                                        beta == 0.f);
 }
 
 template void gemm_serial<float>(bool, bool, int64_t, int64_t, int64_t, float, const float*, int64_t, const float*,

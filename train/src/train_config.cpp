@@ -24,6 +24,8 @@ Field field(T TrainConfig::*m) {
   return {[m](TrainConfig& c, const json& v, const std::string& where) {
             if constexpr (std::is_same_v<T, bool>) {
               if (!v.is_boolean()) throw nn::Error(where + ": must be true or false, got " + v.dump());
+            } else if constexpr (std::is_same_v<T, std::string>) {
+              if (!v.is_string()) throw nn::Error(where + ": must be a string, got " + v.dump());
             } else if constexpr (std::is_integral_v<T>) {
               if (!v.is_number_integer()) throw nn::Error(where + ": must be an integer, got " + v.dump());
               // get<T>() would wrap a value out of T's range silently (4294967297 epochs read as 1)
@@ -54,6 +56,7 @@ const std::map<std::string, Field>& fields() {
       {"warmup_momentum", field(&TrainConfig::warmup_momentum)}, {"warmup_bias_lr", field(&TrainConfig::warmup_bias_lr)},
       {"nbs", field(&TrainConfig::nbs)}, {"cos_lr", field(&TrainConfig::cos_lr)},
       {"sync_bn", field(&TrainConfig::sync_bn)}, {"bucket_mb", field(&TrainConfig::bucket_mb)},
+      {"precision", field(&TrainConfig::precision)},
       {"ema_decay", field(&TrainConfig::ema_decay)}, {"ema_tau", field(&TrainConfig::ema_tau)},
       {"box", field(&TrainConfig::box)}, {"obj", field(&TrainConfig::obj)}, {"cls", field(&TrainConfig::cls)},
       {"anchor_t", field(&TrainConfig::anchor_t)}, {"fl_gamma", field(&TrainConfig::fl_gamma)},
@@ -89,6 +92,7 @@ void validate(const TrainConfig& c, const std::string& src) {
   if (c.nbs < 1) bad("nbs", "must be at least 1");
   if (c.val_every < 1) bad("val_every", "must be at least 1");
   if (!(c.bucket_mb > 0)) bad("bucket_mb", "must be positive");
+  if (c.precision != "fp32" && c.precision != "bf16") bad("precision", "must be \"fp32\" or \"bf16\", got \"" + c.precision + "\"");
   if (!(c.fl_gamma >= 0)) bad("fl_gamma", "must be >= 0");
   if (!(c.fl_alpha > 0 && c.fl_alpha < 1)) bad("fl_alpha", "must be in (0, 1)");
 }

@@ -198,6 +198,10 @@ std::string exact_decimal(double v) {
 
 namespace {
 
+nn::GemmPrecision train_gemm_precision(const TrainConfig& h) {
+  return h.precision == "bf16" ? nn::GemmPrecision::BF16 : nn::GemmPrecision::F32;
+}
+
 // One training run: train() below is its steps in order. Each method is one stage of SPEC section 3's
 // loop (resume, data, model and parameter groups, one epoch, end of epoch); the members are what the
 // stages share.
@@ -350,6 +354,7 @@ void Run::setup_data() {
 void Run::setup_model() {
   const TrainConfig& h = opt_.hyp;
   ctx_ = std::make_unique<nn::GradContext>(h.threads, h.seed);
+  ctx_->set_gemm_precision(train_gemm_precision(h));  // refuses bf16 on a CPU without it, before any work
   graph_ = build_graph(mcfg_);
   Weights init;
   if (!opt_.init_weights.empty()) init = load_weights(graph_, opt_.init_weights);
@@ -657,6 +662,8 @@ void Run::validate_into(EpochRow& row) {
   vo.max_images = h.val_images;
   vo.keep_images = h.plot_images;
   Progress vbar(opt_.progress);
+  // the model as it is deployed: float32 products whatever the training precision
+  const nn::GemmPrecisionGuard fp32(*ctx_, nn::GemmPrecision::F32);
   ValResult v = validate(*ctx_, em, *val_pipe_, vo, [&](int d, int t) {
     vbar.update("  validating " + std::to_string(d) + "/" + std::to_string(t), static_cast<double>(d) / t, d == t);
   });

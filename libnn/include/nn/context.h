@@ -20,6 +20,11 @@ namespace nn {
 
 class Tape;
 
+// The arithmetic of the float32 GEMMs (convolutions, deformable convolutions, linear layers): F32,
+// or BF16: the operands rounded to bfloat16 as they are packed, float32 products and sums
+// (AVX512_BF16; the bf16 training mode, `--set precision=bf16`). Everything else stays float32.
+enum class GemmPrecision : uint8_t { F32, BF16 };
+
 // Bump allocator for temporaries. mark() / release(mark) bracket a kernel's scratch use;
 // pointers stay valid until the matching release. Memory is reused across calls, so the hot
 // loop does not allocate once the arena has grown to the largest request.
@@ -65,6 +70,10 @@ class Context {
   int threads() const { return threads_; }
   void set_threads(int t) { threads_ = t < 1 ? 1 : t; }
 
+  GemmPrecision gemm_precision() const { return gemm_precision_; }
+  // Throws (naming the CPU feature) when BF16 is asked for on a CPU without AVX512_BF16.
+  void set_gemm_precision(GemmPrecision p);
+
   std::mt19937_64& rng() { return rng_; }
   void seed(uint64_t s) { rng_.seed(s); }
   Arena& scratch() { return arena_; }
@@ -97,6 +106,7 @@ class Context {
   Arena arena_;
   Tape* tape_ = nullptr;
   bool grad_enabled_ = true;
+  GemmPrecision gemm_precision_ = GemmPrecision::F32;
   StatReducer stat_reducer_;
 };
 
@@ -109,6 +119,19 @@ class NoGradGuard {
  private:
   Context& ctx_;
   bool prev_;
+};
+
+// Sets a GEMM precision for a scope (float32 validation inside a bf16 training run).
+class GemmPrecisionGuard {
+ public:
+  GemmPrecisionGuard(Context& c, GemmPrecision p) : ctx_(c), prev_(c.gemm_precision()) { c.set_gemm_precision(p); }
+  ~GemmPrecisionGuard() { ctx_.set_gemm_precision(prev_); }
+  GemmPrecisionGuard(const GemmPrecisionGuard&) = delete;
+  GemmPrecisionGuard& operator=(const GemmPrecisionGuard&) = delete;
+
+ private:
+  Context& ctx_;
+  GemmPrecision prev_;
 };
 
 }  // namespace nn

@@ -12,6 +12,16 @@
 
 namespace nn {
 
+// True when GemmPrecision::BF16 can run here (AVX-512F and AVX512_BF16). The environment variable
+// AEROLITE_CPU_NO_BF16=1 makes it false, so the refusal can be tested on any CPU.
+bool gemm_bf16_available();
+
+// The rounding of float32 to bfloat16 (round to nearest even; the bits of the bfloat16; a NaN stays
+// a quiet NaN) that the bf16 GEMM applies to its operands, for tests and reference kernels.
+uint16_t bf16_round(float x);
+
+// ctx.gemm_precision() chooses the arithmetic of a float product (GemmPrecision); doubles are
+// always double.
 template <class T>
 void gemm(Context& ctx, bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, T alpha, const T* A,
           int64_t lda, const T* B, int64_t ldb, T beta, T* C, int64_t ldc);
@@ -27,15 +37,17 @@ void gemm_serial(bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, T 
 class PackedGemmA {
  public:
   // Holds a pointer to A: A must outlive this object and stay unchanged. storage: floats(M, K)
-  // floats, or nullptr (nothing packed: the products use A as stored).
-  PackedGemmA(bool trans_a, int64_t M, int64_t K, const float* A, int64_t lda, float* storage);
+  // floats, or nullptr (nothing packed: the products use A as stored). prec BF16: packed as
+  // bfloat16 pairs for the bf16 kernel (which fits in the same storage).
+  PackedGemmA(bool trans_a, int64_t M, int64_t K, const float* A, int64_t lda, float* storage,
+              GemmPrecision prec = GemmPrecision::F32);
   static int64_t floats(int64_t M, int64_t K);  // storage needed; 0: nothing is packed
   int64_t rows() const { return M_; }
 
  private:
   friend void gemm_serial_packed_a_rows(const PackedGemmA&, int64_t, int64_t, int64_t, const float*, int64_t, float,
                                         float*, int64_t);
-  bool ta_;
+  bool ta_, bf16_ = false;
   int64_t M_, K_, lda_;
   const float* A_;
   const float* packed_;

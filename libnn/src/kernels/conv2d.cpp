@@ -108,7 +108,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       for (int64_t g = 0; g < G; ++g) {
         std::optional<PackedGemmA> wg;
-        const PackedGemmA* wa = group_weights(fusion, g, OCg, K, pw + g * OCg * K, packed_w, wg);
+        const PackedGemmA* wa = group_weights(ctx, fusion, g, OCg, K, pw + g * OCg * K, packed_w, wg);
 #pragma omp parallel num_threads(threads) if (items > 1 && 2.0 * OCg * N * K * B > tiling::kConvParallelMinFlops)
         {
           int tid = 0;

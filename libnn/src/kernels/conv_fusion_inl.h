@@ -100,14 +100,16 @@ void scatter_block_rows(const ColumnBlock& blk, int64_t N, int64_t OC, int64_t o
 }
 
 // The packed weights (M, K) of group g for the float GEMM kernel: packed at load time
-// (fusion.packed), or packed here from w into `storage` and held by `local`. Null for other types,
-// which multiply w as stored.
+// (fusion.packed, float32 products), or packed here from w into `storage` for ctx's GEMM precision
+// and held by `local`. Null for other types, which multiply w as stored.
 template <class T>
-const PackedGemmA* group_weights(const ConvFusion& fusion, int64_t g, int64_t M, int64_t K, const T* w,
-                                 float* storage, std::optional<PackedGemmA>& local) {
+const PackedGemmA* group_weights(const Context& ctx, const ConvFusion& fusion, int64_t g, int64_t M, int64_t K,
+                                 const T* w, float* storage, std::optional<PackedGemmA>& local) {
   if constexpr (std::is_same_v<T, float>) {
+    NN_CHECK(!fusion.packed || ctx.gemm_precision() == GemmPrecision::F32,
+             "conv: weights packed at load time are float32; bf16 precision packs per call");
     if (fusion.packed) return &fusion.packed->group(g);
-    local.emplace(false, M, K, w, K, storage);
+    local.emplace(false, M, K, w, K, storage, ctx.gemm_precision());
     return &*local;
   } else {
     return nullptr;

@@ -82,7 +82,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
       const int64_t packed_floats = std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OC, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       std::optional<PackedGemmA> wp;
-      const PackedGemmA* wa = group_weights(fusion, 0, OC, K, w.data<T>(), packed_w, wp);
+      const PackedGemmA* wa = group_weights(ctx, fusion, 0, OC, K, w.data<T>(), packed_w, wp);
 #pragma omp parallel num_threads(threads) if (2.0 * OC * N * K * B > tiling::kConvParallelMinFlops)
       {
         int tid = 0;

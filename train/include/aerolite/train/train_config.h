@@ -26,6 +26,10 @@ struct TrainConfig {
   // Data-parallel runs: the gradients go through the allreduce in buckets of about this many MB (DDP's
   // bucket_cap_mb). Speed only: the sum is the same for any bucket size.
   double bucket_mb = 4.0;
+  // The arithmetic of the convolutions' GEMMs in training (forward and backward): "fp32", or "bf16"
+  // (bfloat16 products, float32 sums, float32 master weights, losses, BatchNorm and optimiser; needs
+  // AVX512_BF16). Validation and every exported model run float32 either way.
+  std::string precision = "fp32";
   double ema_decay = 0.9999, ema_tau = 2000;
   // losses
   double box = 0.05, obj = 1.0, cls = 0.5, anchor_t = 4.0, fl_gamma = 1.5, fl_alpha = 0.25, lambda_seg = 1.0;
