@@ -60,6 +60,10 @@ if(TARGET aerolite_trainer)
   add_executable(make_toy_dataset make_toy_dataset.cpp)
   target_link_libraries(make_toy_dataset PRIVATE aerolite_cli nlohmann_json::nlohmann_json ${OpenCV_LIBS})
   target_include_directories(make_toy_dataset PRIVATE ${OpenCV_INCLUDE_DIRS})
+  # --set precision=bf16 on a CPU without AVX512_BF16 (as the library sees it with this variable):
+  # refused with exit 1 and the feature named, before any data is read
+  add_test(NAME train_bf16_refused
+           COMMAND bash -c "out=$(AEROLITE_CPU_NO_BF16=1 \"$1\" --data /nonexistent --cfg \"$2\" --set precision=bf16 2>&1); rc=$?; echo \"$out\"; [ $rc = 1 ] && grep -q AVX512_BF16 <<< \"$out\"" _ $<TARGET_FILE:aerolite-train> ${PROJECT_SOURCE_DIR}/models/aerolite-mdnet.json)
   add_test(NAME train_sigint_resume
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_sigint.sh $<TARGET_FILE:aerolite-train> $<TARGET_FILE:make_toy_dataset>)
   set_tests_properties(train_sigint_resume PROPERTIES TIMEOUT 600)

@@ -15,6 +15,7 @@
 #include "aerolite/train/trainer.h"
 #include "aerolite/train/validator.h"
 #include "aerolite/weights.h"
+#include "nn/gemm.h"
 #include "nn/safetensors.h"
 #include "toy_dataset.h"
 
@@ -94,6 +95,29 @@ TEST_CASE("a small model overfits a handful of synthetic images (box mAP50 >= 0.
                            "weights/last.safetensors", "weights/best.safetensors", "weights/last.state.safetensors",
                            "hyp.json", "model.json"})
     CHECK(fs::exists(dir / "run" / file));
+}
+
+// The bf16 GEMM precision (--set precision=bf16) learns the same handful of images as float32 does
+// above; on a CPU without AVX512_BF16 the run is refused before any work instead.
+TEST_CASE("a small model overfits a handful of synthetic images in bf16 precision too", "[train][learning][bf16]") {
+  const fs::path dir = temp_dir("overfit_bf16");
+  make_toy_dataset(dir / "data", 8, 128, 7);
+  TrainOptions o;
+  o.data = (dir / "data").string();
+  o.model_cfg = tiny_model(dir, 0.125).string();
+  o.out_dir = (dir / "run").string();
+  o.hyp = overfit_hyp(300);
+  o.hyp.precision = "bf16";
+  o.progress = false;
+  if (!nn::gemm_bf16_available()) {
+    REQUIRE_THROWS_WITH(train(o), Contains("AVX512_BF16"));
+    return;
+  }
+  TrainSummary s = train(o);
+  REQUIRE(s.status == TrainStatus::Finished);
+  const auto r = last_row(dir / "run");
+  INFO("last epoch: " << r.dump());
+  CHECK(r["mAP50"].get<double>() >= 0.9);
 }
 
 TEST_CASE("resume after an interruption continues bit for bit", "[train][resume]") {
@@ -277,4 +301,12 @@ TEST_CASE("training hyperparameters: the recipe file, overrides, and refusals", 
   CHECK(c.crop == 640);
   CHECK(TrainConfig::from_json_text(c.to_json_text(), "hyp.json").crop == 640);  // a resumed run keeps it
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"crop": -1})", "h.json"), Contains("h.json") && Contains("crop"));
+  // precision: a word on the command line (no JSON quotes), a string in the file, one of two values.
+  CHECK(c.precision == "fp32");
+  c.set("precision=bf16");
+  CHECK(c.precision == "bf16");
+  CHECK(TrainConfig::from_json_text(c.to_json_text(), "hyp.json").precision == "bf16");
+  REQUIRE_THROWS_WITH(c.set("precision=fp16"), Contains("precision") && Contains("fp16") && Contains("bf16"));
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"precision": 16})", "h.json"),
+                      Contains("h.json") && Contains("precision") && Contains("string"));
 }

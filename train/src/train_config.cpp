@@ -17,6 +17,7 @@ namespace {
 struct Field {
   std::function<void(TrainConfig&, const json&, const std::string&)> read;
   std::function<json(const TrainConfig&)> write;
+  bool text = false;  // a string: an override's value is the text itself (precision=bf16), not JSON
 };
 
 template <class T>
@@ -42,7 +43,7 @@ Field field(T TrainConfig::*m) {
             }
             c.*m = v.get<T>();
           },
-          [m](const TrainConfig& c) { return json(c.*m); }};
+          [m](const TrainConfig& c) { return json(c.*m); }, std::is_same_v<T, std::string>};
 }
 
 const std::map<std::string, Field>& fields() {
@@ -145,7 +146,7 @@ void TrainConfig::set(const std::string& a) {
   if (f == fields().end()) throw nn::Error("override \"" + a + "\": unknown key \"" + key + "\" (known: " + known_keys() + ")");
   json v;
   try {
-    v = json::parse(val);
+    v = f->second.text ? json(val) : json::parse(val);
   } catch (const json::exception&) {  // parse_error, or out_of_range (1e309)
     throw nn::Error("override \"" + a + "\": cannot parse value \"" + val + "\"");
   }

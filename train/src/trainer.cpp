@@ -283,6 +283,8 @@ Run::Run(const TrainOptions& opt_in)
     // The weights remember the size they were trained at: aerolite-infer runs them at it by default.
     mcfg_.imgsz = opt_.hyp.imgsz;
   }
+  // a precision this CPU cannot run is refused before any data is read or anything written
+  nn::Context(1).set_gemm_precision(train_gemm_precision(opt_.hyp));
   out_ = opt_.out_dir;
   if (!lead()) return;
   fs::create_directories(out_ / "weights");
