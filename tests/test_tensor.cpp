@@ -380,6 +380,51 @@ TEST_CASE("conv2d and deform_conv2d row blocks give the values of whole tiles", 
 // alone (with the packed float kernel every sum's order depends on K only: bit for bit; with Eigen
 // within rounding), with the SiLU epilogue and a fused residual; backward, the input gradients too,
 // and the weight gradient equals the per-image sum (another order of the same sums: 1e-5).
+// The weight gradient runs per work item of images (libnn/src/kernels/conv2d_backward.cpp,
+// weight_grad): big images chunk by chunk (here 96x96 outputs: two column chunks), small ones side
+// by side (an odd batch: items of 2, 2 and 1 images), 1x1 on the input itself, strided; against
+// the naive sum in float64, and in float32 the same bits on 1 and 2 threads.
+TEST_CASE("conv2d weight gradient over chunks and image groups matches the naive sum", "[conv2d][backward]") {
+  struct Case { int64_t B, C, H, OC, k, s; };
+  const Case cases[] = {{3, 4, 96, 8, 3, 1}, {2, 8, 40, 16, 1, 1}, {5, 16, 10, 32, 3, 1}, {3, 4, 50, 8, 3, 2}};
+  for (const Case& q : cases) {
+    INFO("B " << q.B << " C " << q.C << " H " << q.H << " OC " << q.OC << " k " << q.k << " s " << q.s);
+    Conv2dParams p;
+    p.stride = {q.s, q.s};
+    p.padding = {q.k / 2, q.k / 2};
+    Context c(2, 17);
+    const Tensor x = c.randn({q.B, q.C, q.H, q.H}, DType::F64), w = c.randn({q.OC, q.C, q.k, q.k}, DType::F64);
+    const int64_t OH = (q.H + 2 * (q.k / 2) - q.k) / q.s + 1;
+    const Tensor gy = c.randn({q.B, q.OC, OH, OH}, DType::F64);
+    const Tensor gw = kernels::conv2d_backward(c, x, w, gy, p, false, true, false).w;
+    const double* px = x.data<double>();
+    const double* pg = gy.data<double>();
+    double worst = 0;
+    for (int64_t o = 0; o < q.OC; ++o)
+      for (int64_t ci = 0; ci < q.C; ++ci)
+        for (int64_t kh = 0; kh < q.k; ++kh)
+          for (int64_t kw = 0; kw < q.k; ++kw) {
+            double s = 0;
+            for (int64_t b = 0; b < q.B; ++b)
+              for (int64_t oh = 0; oh < OH; ++oh)
+                for (int64_t ow = 0; ow < OH; ++ow) {
+                  const int64_t ih = oh * q.s - q.k / 2 + kh, iw = ow * q.s - q.k / 2 + kw;
+                  if (ih < 0 || iw < 0 || ih >= q.H || iw >= q.H) continue;
+                  s += pg[((b * q.OC + o) * OH + oh) * OH + ow] * px[((b * q.C + ci) * q.H + ih) * q.H + iw];
+                }
+            worst = std::max(worst, std::abs(s - gw.data<double>()[((o * q.C + ci) * q.k + kh) * q.k + kw]));
+          }
+    CHECK(worst < 1e-9);
+    Tensor gw32[2];
+    for (int threads : {1, 2}) {
+      Context ct(threads, 1);
+      gw32[threads - 1] = kernels::conv2d_backward(ct, x.to(DType::F32), w.to(DType::F32), gy.to(DType::F32), p, false,
+                                                   true, false).w;
+    }
+    CHECK(std::memcmp(gw32[0].raw_data(), gw32[1].raw_data(), gw32[0].numel() * sizeof(float)) == 0);
+  }
+}
+
 TEST_CASE("batched small-output convs give each image's values", "[conv2d][deform_conv2d]") {
   const bool packed_kernel = PackedGemmA::floats(8, 8) > 0;
   auto image = [](const Tensor& t, int64_t b) { return t.slice(0, b, b + 1).contiguous(); };

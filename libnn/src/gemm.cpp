@@ -107,9 +107,9 @@ void gemm(Context& ctx, bool ta, bool tb, int64_t M, int64_t N, int64_t K, T alp
 
 template <class T>
 void gemm_serial(bool ta, bool tb, int64_t M, int64_t N, int64_t K, T alpha, const T* A, int64_t lda, const T* B,
-                 int64_t ldb, T beta, T* C, int64_t ldc) {
+                 int64_t ldb, T beta, T* C, int64_t ldc, GemmPrecision prec) {
   if (M <= 0 || N <= 0) return;
-  gemm_panel<T>(ta, tb, 0, M, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc);
+  gemm_panel<T>(ta, tb, 0, M, 0, N, K, alpha, A, lda, B, ldb, beta, C, ldc, prec);
 }
 
 PackedGemmA::PackedGemmA(bool ta, int64_t M, int64_t K, const float* A, int64_t lda, float* storage,
@@ -159,9 +159,9 @@ void gemm_serial_packed_a_rows(const PackedGemmA& A, int64_t m0, int64_t mr, int
 }
 
 template void gemm_serial<float>(bool, bool, int64_t, int64_t, int64_t, float, const float*, int64_t, const float*,
-                                 int64_t, float, float*, int64_t);
+                                 int64_t, float, float*, int64_t, GemmPrecision);
 template void gemm_serial<double>(bool, bool, int64_t, int64_t, int64_t, double, const double*, int64_t,
-                                  const double*, int64_t, double, double*, int64_t);
+                                  const double*, int64_t, double, double*, int64_t, GemmPrecision);
 template void gemm<float>(Context&, bool, bool, int64_t, int64_t, int64_t, float, const float*, int64_t,
                           const float*, int64_t, float, float*, int64_t);
 template void gemm<double>(Context&, bool, bool, int64_t, int64_t, int64_t, double, const double*, int64_t,

@@ -26,10 +26,11 @@ template <class T>
 void gemm(Context& ctx, bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, T alpha, const T* A,
           int64_t lda, const T* B, int64_t ldb, T beta, T* C, int64_t ldc);
 
-// The same product on the calling thread only (for callers that parallelise over tiles themselves).
+// The same product on the calling thread only (for callers that parallelise over tiles themselves),
+// in the given precision (a float product; the caller passes its context's).
 template <class T>
 void gemm_serial(bool trans_a, bool trans_b, int64_t M, int64_t N, int64_t K, T alpha, const T* A, int64_t lda,
-                 const T* B, int64_t ldb, T beta, T* C, int64_t ldc);
+                 const T* B, int64_t ldb, T beta, T* C, int64_t ldc, GemmPrecision prec = GemmPrecision::F32);
 
 // op(A) packed once for many serial float products with it (a conv's weights times each of its
 // column tiles: packing per tile costs as much as a sixth of a 3x3 conv). Empty (floats() == 0)
