@@ -205,10 +205,13 @@ int main(int argc, char** argv) {
     }
     if (imgsz % 32 || imgsz <= 0) throw nn::Error("--imgsz must be a positive multiple of 32");
     nn::use_huge_pages_for_big_buffers(task == "train");  // as aerolite-train does (and the inference tools do not)
-    const ModelConfig cfg = ModelConfig::load(cfg_path);
+    // --weights: a float or an int8 file (aerolite-quantize) of the --cfg model
+    const ModelFile mf = weights_path.empty() ? ModelFile{} : load_model_file(weights_path, cfg_path);
+    if (mf.int8() && task != "infer") throw nn::Error(weights_path + ": an int8 model is for the infer task only");
+    const ModelConfig cfg = weights_path.empty() ? ModelConfig::load(cfg_path) : mf.cfg;
     const Graph g = build_graph(cfg);
     nn::GradContext ctx(threads, 1);
-    const Weights w = weights_path.empty() ? init_weights(g, ctx) : load_weights(g, weights_path);
+    const Weights w = weights_path.empty() ? init_weights(g, ctx) : mf.weights;
     // Work per iteration from the graph's own count (forward); a training step is counted as 3x the
     // forward (input and weight gradients each cost about one forward), as is usual.
     double gflop = 0, conv_gflop = 0;
@@ -227,6 +230,7 @@ int main(int argc, char** argv) {
     if (task == "infer") {
       InferOptions io;
       io.fuse_layers = !unfused;
+      io.int8 = mf.quant;
       InferModel m(g, w, io);
       InferStats stats;
       const std::vector<double>& node_ms = stats.node_ms;
@@ -305,9 +309,10 @@ int main(int argc, char** argv) {
     const double med = times[times.size() / 2];
     std::printf("{\"task\":\"%s\",\"impl\":\"aerolite\",\"imgsz\":%d,\"batch\":%d,\"threads\":%d,\"ms_per_iter\":%.2f,"
                 "\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f,\"gflop_per_iter\":%.3f,\"conv_gflop_per_iter\":%.3f,\"gflops\":%.1f,"
-                "\"omp_wait_policy\":\"%s\"}\n",
+                "\"omp_wait_policy\":\"%s\",\"int8\":%s}\n",
                 task.c_str(), imgsz, batch, threads, med, batch * 1000.0 / med, peak_rss_mb(), gflop, conv_gflop,
-                gflop / (med * 1e-3), std::getenv("OMP_WAIT_POLICY") ? std::getenv("OMP_WAIT_POLICY") : "default");
+                gflop / (med * 1e-3), std::getenv("OMP_WAIT_POLICY") ? std::getenv("OMP_WAIT_POLICY") : "default",
+                mf.int8() ? "true" : "false");
   } catch (const std::exception& e) {
     std::fprintf(stderr, "aerolite-bench: %s\n", e.what());
     return 1;

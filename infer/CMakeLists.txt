@@ -12,7 +12,8 @@
 # runtime, stream the warning system. The lean inference runtime (the embedded binary) is
 # aerolite_runtime + aerolite_infer: nn_core kernels and the model definition, no autograd, no OpenCV.
 find_package(nlohmann_json 3 REQUIRED)
-add_library(aerolite_runtime STATIC runtime/src/infer_model.cpp runtime/src/postprocess.cpp)
+add_library(aerolite_runtime STATIC runtime/src/infer_model.cpp runtime/src/postprocess.cpp runtime/src/quant.cpp
+                                    runtime/src/calibrate.cpp)
 target_include_directories(aerolite_runtime PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/runtime/include)
 target_link_libraries(aerolite_runtime PUBLIC aerolite_model nn_core)
 
@@ -60,6 +61,9 @@ if(OpenCV_FOUND)
   target_link_libraries(aerolite_stream PUBLIC Threads::Threads)
   add_executable(aerolite-warn-eval tools/aerolite_warn_eval.cpp)
   target_link_libraries(aerolite-warn-eval PRIVATE aerolite_stream aerolite_cli nlohmann_json::nlohmann_json)
+  # Post-training int8 quantization: calibration images (a folder or a COCO dataset) -> W.int8.safetensors
+  add_executable(aerolite-quantize tools/aerolite_quantize.cpp)
+  target_link_libraries(aerolite-quantize PRIVATE aerolite_stream aerolite_cli nlohmann_json::nlohmann_json)
 endif()
 
 # Alert delivery: webhook (libcurl) and MQTT (libmosquitto) sinks behind a non-blocking dispatcher (docs/ALERTS.md).

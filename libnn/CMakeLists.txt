@@ -8,6 +8,8 @@ set(NN_CORE_SOURCES
   src/context.cpp
   src/gemm.cpp
   src/sgemm_avx512.cpp
+  src/gemm_int8.cpp
+  src/qgemm_x86.cpp
   src/silu_avx512.cpp
   src/kernels/elementwise.cpp
   src/kernels/reduce.cpp
@@ -15,6 +17,7 @@ set(NN_CORE_SOURCES
   src/kernels/pool.cpp
   src/kernels/linear.cpp
   src/kernels/conv2d.cpp
+  src/kernels/conv2d_int8.cpp
   src/kernels/deform_conv2d.cpp
   src/kernels/batch_norm.cpp
   src/io/atomic_file.cpp

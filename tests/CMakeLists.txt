@@ -39,6 +39,8 @@ aerolite_test(test_optim test_optim.cpp)
 aerolite_test(test_model test_model.cpp)
 target_link_libraries(test_model PRIVATE aerolite_model_train aerolite_infer)
 aerolite_test(test_blocks test_blocks.cpp)
+aerolite_test(test_int8 test_int8.cpp)
+target_link_libraries(test_int8 PRIVATE aerolite_infer)
 target_link_libraries(test_blocks PRIVATE aerolite_model_train aerolite_infer)
 target_compile_definitions(test_model PRIVATE AEROLITE_INFER_BIN="$<TARGET_FILE:aerolite-infer>")
 add_dependencies(test_model aerolite-infer)
@@ -185,7 +187,7 @@ foreach(_check IN ITEMS
     "aerolite-info|--imgsz" "aerolite-train|--epochs|--options-file" "aerolite-val|--imgsz" "aerolite-select|--pool"
     "aerolite-data|show|--coco" "aerolite-synth|still|--width|--options-file" "aerolite-synth|bench|--frames"
     "bench_synth|--frames" "bench_loader|--workers" "aerolite-infer|--threads|--options-file" "aerolite-export|--imgsz"
-    "aerolite-warn-eval|--landings" "aerolite-bench|--imgsz" "bench_ops|--threads" "make_toy_dataset|-"
+    "aerolite-warn-eval|--landings" "aerolite-quantize|--calib" "aerolite-bench|--imgsz" "bench_ops|--threads" "make_toy_dataset|-"
     "alerts_driver|--count")
   string(REPLACE "|" ";" _args "${_check}")
   list(POP_FRONT _args _tool)

@@ -151,7 +151,9 @@ TEST_CASE("fused-BN inference equals unfused inference and the training executor
     Graph g = build_graph(cfg);
     Weights w = lively_weights(g, ctx);
     nn::Tensor x = ctx.uniform({2, 3, 64, 64}, 0, 1);
-    InferModel fused(g, w), unfused(g, w, InferOptions{false});
+    InferOptions no_fold;
+    no_fold.fuse_bn = false;
+    InferModel fused(g, w), unfused(g, w, no_fold);
     auto a = fused.run(ctx, x), b = unfused.run(ctx, x);
     TrainModel tm(g, w);
     nn::NoGradGuard ng(ctx);

@@ -536,20 +536,15 @@ int main(int argc, char** argv) {
   const int threads = sa.threads;
   const bool fuse = !no_fuse;
   try {
-    nn::TensorFile wf = nn::load_safetensors(weights);
-    ModelConfig cfg;
-    if (!config.empty()) {
-      cfg = ModelConfig::load(config);
-    } else if (wf.metadata.count("config")) {
-      cfg = ModelConfig::from_json_text(wf.metadata.at("config"), weights + " (metadata \"config\")");
-    } else {
-      throw nn::Error(weights + ": no model config in the file's metadata; pass --config");
-    }
-    Graph g = build_graph(cfg);
-    Weights w;
-    for (auto& [name, t] : wf.tensors) w[name] = t;
-    check_weights(g, w, weights);
-    InferModel model(g, w, InferOptions{fuse});
+    const ModelFile mf = load_model_file(weights, config);  // float or int8 (.int8.safetensors: aerolite-quantize)
+    const ModelConfig& cfg = mf.cfg;
+    const Graph& g = mf.graph;
+    InferOptions io;
+    io.fuse_bn = fuse;
+    const InferModel model = make_infer_model(mf, io);
+    if (mf.int8())
+      std::fprintf(stderr, "aerolite-infer: int8 model, %d convs on the int8 path (%s kernel)\n", model.int8_convs(),
+                   nn::int8_kernel_name(nn::int8_kernel_best()));
     if (!sa.source.empty()) return run_source(model, cfg, sa);
     nn::TensorFile in = nn::load_safetensors(input);
     const nn::Tensor& x = in.get("input");

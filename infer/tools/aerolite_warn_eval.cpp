@@ -137,14 +137,10 @@ int main(int argc, char** argv) {
     dc.landing_reset_after_s = 0;  // each landing is reset explicitly
     if (a.coast_s < 0) throw nn::Error("--coast: must be >= 0 seconds");
     if (!a.oracle) {
-      nn::TensorFile wf = nn::load_safetensors(a.weights);
-      if (!wf.metadata.count("config")) throw nn::Error(a.weights + ": no model config in the file's metadata");
-      cfg = ModelConfig::from_json_text(wf.metadata.at("config"), a.weights + " (metadata \"config\")");
-      Graph g = build_graph(cfg);
-      Weights w;
-      for (auto& [name, t] : wf.tensors) w[name] = t;
-      check_weights(g, w, a.weights);
-      model = std::make_unique<InferModel>(g, w, InferOptions{});
+      const ModelFile mf = load_model_file(a.weights);  // float or int8 (aerolite-quantize)
+      cfg = mf.cfg;
+      model = std::make_unique<InferModel>(make_infer_model(mf));
+      if (mf.int8()) std::fprintf(stderr, "aerolite-warn-eval: int8 model, %d convs on the int8 path\n", model->int8_convs());
       NmsConfig nms;
       nms.conf = static_cast<float>(a.conf);
       nms.iou = static_cast<float>(a.iou);
@@ -249,6 +245,12 @@ int main(int argc, char** argv) {
                {"weights", a.weights}, {"landings_dir", a.landings},
                {"delta", a.delta}, {"confirm_frames", a.confirm}, {"crop", a.crop},
                {"mean_latency_ms", lat_n ? lat_sum / lat_n : 0.0}, {"offline", json::parse(warning_metrics_json(m))}};
+    // every frame's decision (offline), one string per landing ('1': deviating): two models' runs compare frame by frame
+    for (const auto& e : evals) {
+      std::string d;
+      for (const auto& f : e.record.frames) d += f.predicted == FramePrediction::Deviating ? '1' : '0';
+      js["decisions"][e.record.name] = d;
+    }
     plot_stage_compare((fs::path(a.out) / "stage_compare.png").string(), m, "Warning metrics per stage, " + std::string(a.oracle ? "oracle" : "model") + ", every frame");
     plot_timelines((fs::path(a.out) / "timelines.png").string(), offline);
     if (a.realtime) {

@@ -52,11 +52,13 @@ Weights init_weights(const Graph& g, nn::Context& ctx) {
   return w;
 }
 
-void check_weights(const Graph& g, const Weights& w, const std::string& source, bool allow_extra) {
+void check_weights(const Graph& g, const Weights& w, const std::string& source, bool allow_extra,
+                   const std::set<std::string>& may_be_absent) {
   std::set<std::string> needed;
   for (const ParamSpec& p : g.params()) {
     needed.insert(p.name);
     auto it = w.find(p.name);
+    if (it == w.end() && may_be_absent.count(p.name)) continue;
     if (it == w.end())
       throw nn::Error(source + ": tensor \"" + p.name + "\" is missing (model " + g.config.variant_tag() + ")");
     if (it->second.shape() != p.shape)

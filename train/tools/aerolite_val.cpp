@@ -51,11 +51,8 @@ int main(int argc, char** argv) {
   try {
     if (imgsz <= 0 || imgsz % 32) throw nn::Error("--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
     if (crop < 0) throw nn::Error("--crop " + std::to_string(crop) + ": must be a positive crop side (or 0: --imgsz)");
-    nn::TensorFile wf = nn::load_safetensors(weights);
-    if (!wf.metadata.count("config")) throw nn::Error(weights + ": no model config in the metadata");
-    const ModelConfig cfg = ModelConfig::from_json_text(wf.metadata.at("config"), weights);
-    const Graph g = build_graph(cfg);
-    const Weights w = load_weights(g, weights);
+    const ModelFile mf = load_model_file(weights);  // float or int8 (aerolite-quantize)
+    const ModelConfig& cfg = mf.cfg;
     if (!data.empty()) {
       const DatasetPaths p = DatasetPaths::resolve(data);
       coco = p.val_annotations, images = p.val_images;
@@ -70,7 +67,8 @@ int main(int argc, char** argv) {
     pc.augment = false;
     const data::Pipeline pipe(ds, pc);
     nn::Context ctx(threads);
-    const InferModel model(g, w);
+    const InferModel model = make_infer_model(mf);
+    if (mf.int8()) std::fprintf(stderr, "aerolite-val: int8 model, %d convs on the int8 path\n", model.int8_convs());
     ValOptions vo;
     vo.batch = batch, vo.conf = conf, vo.iou = iou, vo.collect_predictions = true, vo.keep_images = 8;
     ValResult v = validate(ctx, model, pipe, vo, [](int d, int t) {

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <set>
 
 #include "nn/kernels.h"
 
@@ -42,27 +43,20 @@ size_t idx(int i) { return static_cast<size_t>(i); }
 }  // namespace
 
 InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std::move(g)), opt_(opt) {
-  check_weights(graph_, w, "InferModel", /*allow_extra=*/true);
+  if (opt_.int8)
+    NN_CHECK(opt_.fuse_bn && opt_.dtype == nn::DType::F32,
+             "InferModel: an int8 model runs with BatchNorm folded, in float32 (fuse_bn on, dtype F32)");
+  const std::set<std::string> replaced = opt_.int8 ? quantized_params(graph_, *opt_.int8) : std::set<std::string>();
+  check_weights(graph_, w, "InferModel", /*allow_extra=*/true, replaced);
   const Program prog = lower(graph_);
   prims_ = prog.prims.size();
-  auto get = [&](int param) { return w.at(prog.params[idx(param)].name).to(opt_.dtype).contiguous(); };
-  for (const Prim& p : prog.prims) {
-    Step s;
-    s.kind = p.kind, s.inputs = p.inputs, s.node = p.node;
-    s.k = p.k, s.s = p.s, s.p = p.p, s.start = p.start, s.end = p.end, s.factor = p.factor;
-    if (p.kind == PrimKind::BatchNorm) {
-      s.bn_g = get(p.params[0]), s.bn_b = get(p.params[1]), s.bn_m = get(p.params[2]), s.bn_v = get(p.params[3]);
-    } else if (!p.params.empty()) {
-      s.w = get(p.params[0]);
-      if (p.params.size() > 1) s.b = get(p.params[1]);
-    }
-    steps_.push_back(std::move(s));
-  }
+  load_steps(prog, w);
   node_step_ = prog.node_value;
   output_steps_ = prog.outputs;
   if (opt_.fuse_bn) {
     fold_batch_norms();
     silu_into_epilogues();
+    if (opt_.int8) quantize_convs();
     if (opt_.fuse_layers) pack_and_fuse_adds();
   }
   consumers_ = readers();
@@ -70,6 +64,30 @@ InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std
   for (size_t i = 0; i < steps_.size(); ++i)
     for (int j : steps_[i].inputs) last_use_[idx(j)] = static_cast<int>(i);
   for (int o : output_steps_) last_use_[idx(o)] = static_cast<int>(steps_.size());
+}
+
+// The program's primitives as steps with their weights; a conv of the int8 table takes its entry
+// instead (its float weight and the BatchNorm after it are not loaded).
+void InferModel::load_steps(const Program& prog, const Weights& w) {
+  auto get = [&](int param) { return w.at(prog.params[idx(param)].name).to(opt_.dtype).contiguous(); };
+  for (const Prim& p : prog.prims) {
+    Step s;
+    s.kind = p.kind, s.inputs = p.inputs, s.node = p.node;
+    s.k = p.k, s.s = p.s, s.p = p.p, s.start = p.start, s.end = p.end, s.factor = p.factor;
+    if (is_conv(p.kind)) s.weight = prog.params[idx(p.params[0])].name;
+    if (p.kind == PrimKind::Conv && opt_.int8 && opt_.int8->count(s.weight)) {
+      s.quant = &opt_.int8->at(s.weight);
+      s.b = s.quant->bias;
+    } else if (p.kind == PrimKind::BatchNorm && steps_[idx(p.inputs[0])].quant) {
+      // folded into the int8 conv before it (fold_batch_norms drops it)
+    } else if (p.kind == PrimKind::BatchNorm) {
+      s.bn_g = get(p.params[0]), s.bn_b = get(p.params[1]), s.bn_m = get(p.params[2]), s.bn_v = get(p.params[3]);
+    } else if (!p.params.empty()) {
+      s.w = get(p.params[0]);
+      if (p.params.size() > 1) s.b = get(p.params[1]);
+    }
+    steps_.push_back(std::move(s));
+  }
 }
 
 std::vector<std::vector<int>> InferModel::readers() const {
@@ -111,9 +129,12 @@ void InferModel::fold_batch_norms() {
     if (bn.kind != PrimKind::BatchNorm) continue;
     const int c = bn.inputs[0];
     Step& conv = steps_[idx(c)];
-    if (!is_conv(conv.kind) || r[idx(c)].size() != 1 || is_output(c)) continue;
-    fold_bn(conv.w, conv.b, bn.bn_g, bn.bn_b, bn.bn_m, bn.bn_v, &conv.w, &conv.b);
-    absorbed[i] = 1;
+    if (!is_conv(conv.kind) || r[idx(c)].size() != 1 || is_output(c)) {
+      NN_CHECK(!conv.quant, "InferModel: int8 conv " + conv.weight + ": its BatchNorm cannot be folded into it");
+      continue;
+    }
+    if (!conv.quant) fold_bn(conv.w, conv.b, bn.bn_g, bn.bn_b, bn.bn_m, bn.bn_v, &conv.w, &conv.b);
+    absorbed[i] = 1;  // an int8 conv's table holds the folded weights already
   }
   compact(absorbed);
 }
@@ -134,13 +155,43 @@ void InferModel::silu_into_epilogues() {
   compact(absorbed);
 }
 
+bool InferModel::int8_candidate(const Step& s) const {
+  return s.kind == PrimKind::Conv && s.epilogue == k::ConvEpilogue::SiLU && (s.quant || s.w.defined());
+}
+
+// The table's convs: each must be a candidate (BN folded, SiLU in the epilogue); int8 weights
+// packed for the int8 GEMM once, here.
+void InferModel::quantize_convs() {
+  for (Step& s : steps_) {
+    if (!s.quant) continue;
+    NN_CHECK(int8_candidate(s), "InferModel: int8 conv " + s.weight +
+                                    " is not a conv + BatchNorm + SiLU: only those run on the int8 path");
+    s.int8 = std::make_shared<const k::Int8ConvWeights>(s.quant->q, s.quant->scale, opt_.int8_kernel);
+  }
+}
+
+std::vector<Int8Candidate> InferModel::int8_candidates() const {
+  std::vector<Int8Candidate> c;
+  for (size_t i = 0; i < steps_.size(); ++i)
+    if (int8_candidate(steps_[i]) && !steps_[i].quant)
+      c.push_back({static_cast<int>(i), steps_[i].weight, steps_[i].w, steps_[i].b});
+  return c;
+}
+
+int InferModel::int8_convs() const {
+  int n = 0;
+  for (const Step& s : steps_) n += s.int8 != nullptr;
+  return n;
+}
+
 // Float32 weights packed for the GEMM kernel; y = a + h with h a k>1 conv read by this Add alone and
 // a computed before h: h's epilogue adds a (bit-identical: the same sum, on each tile in cache).
 void InferModel::pack_and_fuse_adds() {
   const auto r = readers();
   for (size_t i = 0; i < steps_.size(); ++i) {
     Step& s = steps_[i];
-    if (opt_.dtype == nn::DType::F32 && is_conv(s.kind)) s.packed = std::make_shared<const k::PackedConvWeights>(s.w, 1);
+    if (opt_.dtype == nn::DType::F32 && is_conv(s.kind) && !s.int8)
+      s.packed = std::make_shared<const k::PackedConvWeights>(s.w, 1);
     if (s.kind != PrimKind::Add || s.inputs.size() != 2) continue;
     for (int side = 0; side < 2; ++side) {
       const int h = s.inputs[idx(side)], a = s.inputs[idx(1 - side)];
@@ -182,19 +233,28 @@ std::vector<Tensor> InferModel::run(nn::Context& ctx, const Tensor& x_in, InferS
   return run_nodes(ctx, x_in, graph_.outputs, stats);
 }
 
+std::vector<Tensor> InferModel::run_observed(nn::Context& ctx, const Tensor& x, const StepInputObserver& observer) const {
+  return run_nodes(ctx, x, graph_.outputs, nullptr, &observer);
+}
+
 // One step's kernel (Upsample, Add and Input are handled by run_nodes).
 Tensor InferModel::run_step(nn::Context& ctx, size_t i, const std::vector<Tensor>& act,
-                            const std::vector<char>& is_wanted) const {
+                            const std::vector<char>& is_wanted, const StepInputObserver* observer) const {
   const Step& S = steps_[i];
   auto in = [&](size_t j) -> const Tensor& { return act[idx(S.inputs[j])]; };
   switch (S.kind) {
     case PrimKind::Conv: {
+      if (observer && int8_candidate(S)) (*observer)(static_cast<int>(i), in(0));
       k::ConvFusion f;
       f.packed = S.packed.get();
       if (S.fused_add >= 0 && !is_wanted[i]) {  // the shortcut of the Add after it, unless this conv was asked for
         const Step& add = steps_[idx(S.fused_add)];
         f.residual = &act[idx(add.inputs[0] == static_cast<int>(i) ? add.inputs[1] : add.inputs[0])];
       }
+      // x (B,C,H,W) float, quantized to u8 by the int8 conv itself; w (OC,C,k,k) int8, packed at load
+      if (S.int8)
+        return k::conv2d_int8(ctx, in(0), *S.int8, S.b, S.quant->input, strided<nn::Conv2dParams>(S), S.epilogue,
+                              f.residual);
       return k::conv2d(ctx, in(0), S.w, S.b, strided<nn::Conv2dParams>(S), S.epilogue, f);
     }
     case PrimKind::DeformConv: {
@@ -232,7 +292,7 @@ Tensor InferModel::run_step(nn::Context& ctx, size_t i, const std::vector<Tensor
 }
 
 std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, const std::vector<int>& wanted_nodes,
-                                          InferStats* stats) const {
+                                          InferStats* stats, const StepInputObserver* observer) const {
   NN_CHECK(x_in.dim() == 4 && x_in.size(1) == 3, "model input must be (B,3,H,W), got " + x_in.str());
   NN_CHECK(x_in.size(2) % 32 == 0 && x_in.size(3) % 32 == 0,
            "model input " + x_in.str() + ": height and width must be multiples of 32");
@@ -301,15 +361,15 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
           live -= bytes(act[i]);  // counted again below as act[i]
           act[idx(h)] = Tensor();  // empty, so its release after this step subtracts nothing
         } else {
-          act[i] = run_step(ctx, i, act, is_wanted);
+          act[i] = run_step(ctx, i, act, is_wanted, observer);
         }
         break;
       }
       case PrimKind::Slice:
-        act[i] = run_step(ctx, i, act, is_wanted);
+        act[i] = run_step(ctx, i, act, is_wanted, observer);
         alias[i] = 1;  // a view of its input
         break;
-      default: act[i] = run_step(ctx, i, act, is_wanted); break;
+      default: act[i] = run_step(ctx, i, act, is_wanted, observer); break;
     }
     const size_t node = idx(S.node);
     st.input_scales[node] = std::max(st.input_scales[node], in_up);
@@ -329,6 +389,11 @@ std::vector<Tensor> InferModel::run_nodes(nn::Context& ctx, const Tensor& x_in, 
   std::vector<Tensor> out;
   for (int s : wanted) out.push_back(act[idx(s)]);
   return out;
+}
+
+InferModel make_infer_model(const ModelFile& file, InferOptions opt) {
+  opt.int8 = file.quant;
+  return InferModel(file.graph, file.weights, opt);
 }
 
 }  // namespace aerolite

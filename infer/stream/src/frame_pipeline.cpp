@@ -17,6 +17,14 @@ cv::Mat center_crop_or_pad(const cv::Mat& bgr, int size) {
   return out;
 }
 
+cv::Mat model_input_rgb(const cv::Mat& frame_bgr, int crop_side, int imgsz) {
+  cv::Mat crop = center_crop_or_pad(frame_bgr, crop_side);
+  if (crop_side != imgsz) cv::resize(crop, crop, cv::Size(imgsz, imgsz), 0, 0, cv::INTER_AREA);
+  cv::Mat rgb;
+  cv::cvtColor(crop, rgb, cv::COLOR_BGR2RGB);  // a new, continuous S x S x 3 image
+  return rgb;
+}
+
 FramePipeline::FramePipeline(const InferModel& model, NmsConfig nms, DeviationConfig dc, int imgsz, int threads, int crop)
     : core_(model, nms, dc, imgsz, threads, crop) {
   core_.set_keep_class_masks(true);
@@ -26,9 +34,7 @@ FrameResult FramePipeline::process(const cv::Mat& frame_bgr, int64_t index, doub
   const auto t0 = std::chrono::steady_clock::now();
   const int S = core_.imgsz(), C = core_.crop();
   FrameResult r;
-  cv::Mat crop = center_crop_or_pad(frame_bgr, C);
-  if (C != S) cv::resize(crop, crop, cv::Size(S, S), 0, 0, cv::INTER_AREA);
-  cv::cvtColor(crop, r.crop, cv::COLOR_BGR2RGB);  // a new, continuous S x S x 3 image
+  r.crop = model_input_rgb(frame_bgr, C, S);
   static_cast<FrameOutput&>(r) = core_.process(r.crop.data, index, time_s);
   const size_t plane = static_cast<size_t>(S) * S;
   for (size_t c = 0; c < r.class_mask_planes.size() / plane; ++c) {

@@ -186,6 +186,17 @@ std::vector<uint8_t> resize_area_rgb(const uint8_t* src, int sw, int sh, int dw,
   return out;
 }
 
+nn::Tensor rgb_to_input(const uint8_t* rgb, int S) {
+  nn::Tensor x = nn::Tensor::empty({1, 3, S, S});
+  float* px = x.data<float>();
+  for (int y = 0; y < S; ++y) {
+    const uint8_t* row = rgb + static_cast<size_t>(y) * S * kCn;
+    for (int xx = 0; xx < S; ++xx)
+      for (int c = 0; c < 3; ++c) px[(static_cast<int64_t>(c) * S + y) * S + xx] = row[3 * xx + c] / 255.f;
+  }
+  return x;
+}
+
 FrameCore::FrameCore(const InferModel& model, NmsConfig nms, DeviationConfig dc, int imgsz, int threads, int crop)
     : model_(model), nms_(nms), dc_(dc), imgsz_(imgsz), crop_(crop > 0 ? crop : imgsz), ctx_(threads),
       memory_(dc), confirm_(dc.confirm_frames) {}
@@ -198,14 +209,7 @@ FrameOutput FrameCore::process(const uint8_t* rgb, int64_t index, double time_s)
   r.scale = static_cast<double>(crop_) / imgsz_;
   r.input_size = imgsz_;
   const int S = imgsz_;
-  nn::Tensor x = nn::Tensor::empty({1, 3, S, S});
-  float* px = x.data<float>();
-  for (int y = 0; y < S; ++y) {
-    const uint8_t* row = rgb + static_cast<size_t>(y) * S * kCn;
-    for (int xx = 0; xx < S; ++xx)
-      for (int c = 0; c < 3; ++c) px[(static_cast<int64_t>(c) * S + y) * S + xx] = row[3 * xx + c] / 255.f;
-  }
-  auto outs = model_.run(ctx_, x);
+  auto outs = model_.run(ctx_, rgb_to_input(rgb, S));
   r.dets = postprocess({outs[0], outs[1], outs[2]}, model_.graph().config, nms_)[0];
   const int nc = model_.graph().config.nc;
   std::vector<float> prob;

@@ -12,6 +12,7 @@
 
 #include "nn/context.h"
 #include "nn/gemm.h"
+#include "nn/gemm_int8.h"
 #include "nn/tensor.h"
 
 namespace nn {
@@ -142,6 +143,48 @@ struct ConvFusion {
 
 Tensor conv2d(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dParams& p,
               ConvEpilogue ep, const ConvFusion& fusion = {});
+// ---- int8 convolution (the int8 inference path: docs/PERFORMANCE.md, "Int8 inference") ----------
+// Activations as unsigned 8-bit with a zero point, one (scale, zero) per tensor:
+//   q = clamp(round_half_up(x / scale) + zero, 0, 255), x ~ scale * (q - zero); 0 is exact (q = zero).
+struct Int8Quant {
+  float scale = 1.f;
+  int32_t zero = 0;
+};
+// x (n) float -> out (n) u8 (NaN -> 0), split over the context's threads.
+void quantize_u8(Context& ctx, const float* x, int64_t n, Int8Quant q, uint8_t* out);
+// The (scale, zero) of the range [lo, hi] (widened to hold 0): scale (hi - lo) / 255.
+Int8Quant int8_quant_of_range(double lo, double hi);
+
+// Conv weights as per-output-channel symmetric int8 (w ~ scale[o] * q, q in [-127, 127]), packed
+// once for the int8 GEMM (nn/gemm_int8.h) when a model is loaded. Not copyable; hold it by pointer.
+class Int8ConvWeights {
+ public:
+  // q (OC,C,KH,KW) float32 holding integers in [-127, 127]; scale (OC), positive.
+  Int8ConvWeights(const Tensor& q, const Tensor& scale, Int8Kernel kernel = Int8Kernel::Auto);
+  Int8ConvWeights(const Int8ConvWeights&) = delete;
+  Int8ConvWeights& operator=(const Int8ConvWeights&) = delete;
+  // The symmetric per-channel quantization of float weights w (OC,...): scale = max|w[o]| / 127
+  // (1 for an all-zero channel), q = round(w / scale). Writes q (as float32) and scale (OC).
+  static void quantize(const Tensor& w, Tensor* q, Tensor* scale);
+  const Shape& shape() const { return shape_; }
+  const std::vector<float>& scales() const { return scale_; }
+  const PackedS8A& packed() const { return packed_; }
+  Tensor dequantized() const;  // scale[o] * q, float32 (OC,C,KH,KW)
+
+ private:
+  Shape shape_;
+  std::vector<int8_t> q_;
+  std::vector<float> scale_;
+  PackedS8A packed_;
+};
+
+// y (B,OC,OH,OW) float32 = epilogue(xq.scale * w.scale[o] * sum (qx - xq.zero) * qw + bias[o]) (+ residual):
+// x (B,C,H,W) float32 quantized with xq (zero padding is qx = xq.zero), int8 im2col (1x1 stride-1
+// convs: the quantized plane itself), the int8 GEMM on cache-sized tiles, and the dequantization,
+// bias, SiLU and the residual add on each tile in cache. Groups 1. bias (OC) or undefined.
+Tensor conv2d_int8(Context& ctx, const Tensor& x, const Int8ConvWeights& w, const Tensor& bias, Int8Quant xq,
+                   const Conv2dParams& p, ConvEpilogue ep, const Tensor* residual = nullptr);
+
 struct Conv2dGrads {
   Tensor x, w, bias;
 };

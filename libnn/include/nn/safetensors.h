@@ -25,7 +25,8 @@ namespace nn {
 
 // Storage dtype on save. Keep: each tensor in its own dtype (F32 or F64).
 // F16 and BF16 round to nearest, ties to even (directly from F64 data, without double rounding).
-enum class StoreType { Keep, F32, F16, BF16, F64 };
+// I8: integer values in [-128, 127] only (an int8 model's weights); any other value is an error.
+enum class StoreType { Keep, F32, F16, BF16, F64, I8 };
 
 struct TensorFile {
   std::string path;                             // for error messages
@@ -38,8 +39,9 @@ struct TensorFile {
   const Tensor& get(const std::string& name, const Shape& expect = {}) const;
 };
 
-// Reads F16, BF16, F32 and F64 tensors: F16/BF16 are converted to F32, F32 stays F32, F64 stays
-// F64. Other safetensors dtypes (I64, I32, U8, BOOL, ...) throw nn::Error naming the dtype.
+// Reads F16, BF16, F32, F64 and I8 tensors: F16/BF16 and I8 (exact integers) are converted to F32,
+// F32 stays F32, F64 stays F64. Other safetensors dtypes (I64, I32, U8, BOOL, ...) throw nn::Error
+// naming the dtype.
 // Every returned tensor is contiguous and owns its storage.
 TensorFile load_safetensors(const std::string& path);
 // The same parser over bytes in memory (the whole file's content); `source` names them in messages
@@ -50,10 +52,11 @@ TensorFile parse_safetensors(const void* data, size_t size, const std::string& s
 // over `path`, and the directory is fsync'ed. On failure the temporary file is removed and
 // nn::Error names the path and the OS error; `path` is then either untouched or (if it did not
 // exist) still absent. Tensors may have any layout (non-contiguous views are written densely).
-// The name "__metadata__" is reserved and rejected.
+// The name "__metadata__" is reserved and rejected. per_tensor: a tensor listed there is stored as
+// given instead of `store`.
 void save_safetensors(const std::string& path, const std::map<std::string, Tensor>& tensors,
                       const std::map<std::string, std::string>& metadata = {},
-                      StoreType store = StoreType::Keep);
+                      StoreType store = StoreType::Keep, const std::map<std::string, StoreType>& per_tensor = {});
 
 // The 16-bit converters used by the loader and the writer, exposed for tests and tools.
 // to_*: round to nearest, ties to even; overflow gives +-inf, NaN stays NaN (quiet, sign and top

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -86,7 +87,7 @@ uint16_t narrow_from_double(double v) {
 // ---------------------------------------------------------------------------------------------
 // dtypes as they appear in files
 
-enum class FileDType { F16, BF16, F32, F64 };
+enum class FileDType { F16, BF16, F32, F64, I8 };
 
 struct FileDTypeInfo {
   const char* name;
@@ -95,10 +96,11 @@ struct FileDTypeInfo {
 };
 
 constexpr FileDTypeInfo kSupported[] = {
-    {"F16", FileDType::F16, 2}, {"BF16", FileDType::BF16, 2}, {"F32", FileDType::F32, 4}, {"F64", FileDType::F64, 8}};
+    {"F16", FileDType::F16, 2}, {"BF16", FileDType::BF16, 2}, {"F32", FileDType::F32, 4}, {"F64", FileDType::F64, 8},
+    {"I8", FileDType::I8, 1}};
 
 // Valid safetensors dtypes that libnn does not load.
-constexpr const char* kUnsupported[] = {"BOOL", "U8", "I8", "I16", "U16", "I32", "U32", "I64", "U64",
+constexpr const char* kUnsupported[] = {"BOOL", "U8", "I16", "U16", "I32", "U32", "I64", "U64",
                                         "F8_E4M3", "F8_E5M2", "F8_E8M0", "F4", "F6_E2M3", "F6_E3M2", "C64"};
 
 const FileDTypeInfo& info_of(FileDType dt) {
@@ -298,6 +300,7 @@ void write_converted(AtomicFile& out, const S* src, int64_t n, FileDType dt) {
           std::memcpy(b + i * 8, &d, 8);
           break;
         }
+        case FileDType::I8: b[i] = static_cast<unsigned char>(static_cast<int8_t>(v)); break;  // checked by the caller
       }
     }
     out.write(b, static_cast<size_t>(m) * esize);
@@ -470,6 +473,14 @@ TensorFile parse_bytes(Bytes& f, const std::string& path) {
         }
         break;
       }
+      case FileDType::I8: {
+        t = Tensor::empty(e.shape, DType::F32);
+        std::vector<int8_t> buf(static_cast<size_t>(nbytes));
+        f.read("tensor " + squote(e.name), pos, buf.data(), nbytes);
+        float* dst = t.data<float>();
+        for (size_t i = 0; i < buf.size(); ++i) dst[i] = buf[i];
+        break;
+      }
     }
     tf.tensors.emplace(e.name, std::move(t));
   }
@@ -488,8 +499,20 @@ TensorFile parse_safetensors(const void* data, size_t size, const std::string& s
   return parse_bytes(b, source);
 }
 
+namespace {
+// I8 storage holds integers in [-128, 127] only: anything else is an error naming the tensor.
+void check_int8_values(const std::string& path, const std::string& name, const Tensor& t) {
+  const std::vector<double> v = t.to_vector();
+  for (size_t i = 0; i < v.size(); ++i)
+    if (!(v[i] == std::nearbyint(v[i]) && v[i] >= -128 && v[i] <= 127))
+      save_fail(path, "tensor " + squote(name) + " stored as I8 holds " + std::to_string(v[i]) + " at element " +
+                          std::to_string(i) + " (not an integer in [-128, 127])");
+}
+}  // namespace
+
 void save_safetensors(const std::string& path, const std::map<std::string, Tensor>& tensors,
-                      const std::map<std::string, std::string>& metadata, StoreType store) {
+                      const std::map<std::string, std::string>& metadata, StoreType store_all,
+                      const std::map<std::string, StoreType>& per_tensor) {
   struct Item {
     const std::string* name;
     Tensor t;
@@ -506,12 +529,18 @@ void save_safetensors(const std::string& path, const std::map<std::string, Tenso
     if (name == "__metadata__") save_fail(path, "tensor name '__metadata__' is reserved for the metadata");
     if (!t.defined()) save_fail(path, "tensor " + squote(name) + " is undefined");
     FileDType dt = FileDType::F32;
+    const auto own = per_tensor.find(name);
+    const StoreType store = own != per_tensor.end() ? own->second : store_all;
     switch (store) {
       case StoreType::Keep: dt = t.dtype() == DType::F64 ? FileDType::F64 : FileDType::F32; break;
       case StoreType::F32: dt = FileDType::F32; break;
       case StoreType::F16: dt = FileDType::F16; break;
       case StoreType::BF16: dt = FileDType::BF16; break;
       case StoreType::F64: dt = FileDType::F64; break;
+      case StoreType::I8:
+        check_int8_values(path, name, t);
+        dt = FileDType::I8;
+        break;
     }
     const uint64_t nbytes = static_cast<uint64_t>(t.numel()) * info_of(dt).size;
     ojson e = ojson::object();

@@ -7,10 +7,6 @@
 // tiles for the threads, each tile's output channels are also split into row blocks (equal values
 // with the packed float kernel, whose sums depend on K only; Eigen's may round differently). Outputs
 // too small for a tile per thread take the whole-matrix path with the GEMM split across threads.
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-
 #include <algorithm>
 #include <optional>
 #include <type_traits>
@@ -111,10 +107,7 @@ Tensor conv2d(Context& ctx, const Tensor& x_in, const Tensor& w_in, const Tensor
         const PackedGemmA* wa = group_weights(fusion, g, OCg, K, pw + g * OCg * K, packed_w, wg);
 #pragma omp parallel num_threads(threads) if (items > 1 && 2.0 * OCg * N * K * B > tiling::kConvParallelMinFlops)
         {
-          int tid = 0;
-#ifdef _OPENMP
-          tid = omp_get_thread_num();
-#endif
+          const int tid = team_thread();
           T* colbuf = bufs ? bufs + tid * K * ldcol : nullptr;
           T* ybuf = ybufs ? ybufs + tid * OCg * ldcol : nullptr;
 #pragma omp for schedule(static)

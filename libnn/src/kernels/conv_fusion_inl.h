@@ -2,6 +2,10 @@
 // the per-tile GEMM + epilogue (internal header).
 #pragma once
 
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
 #include <algorithm>
 #include <optional>
 #include <string>
@@ -15,6 +19,15 @@
 #include "tiling.h"
 
 namespace nn::kernels {
+
+// The calling thread's index in the current OpenMP team (0 without OpenMP): its scratch buffers.
+inline int team_thread() {
+#ifdef _OPENMP
+  return omp_get_thread_num();
+#else
+  return 0;
+#endif
+}
 
 // The fusion's packed weights and residual must belong to this call: same weights, output shape.
 inline void check_conv_fusion(const char* op, const ConvFusion& f, const Tensor& w, int64_t groups,

@@ -5,10 +5,6 @@
 // tables, columns, GEMM with the weights packed once, epilogue), threads taking whole tiles: the
 // columns never go out to memory; small outputs with a batch put several whole images in one tile
 // (column_blocks). A single small image takes the whole-matrix path.
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-
 #include <algorithm>
 #include <optional>
 #include <type_traits>
@@ -85,10 +81,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
       const PackedGemmA* wa = group_weights(fusion, 0, OC, K, w.data<T>(), packed_w, wp);
 #pragma omp parallel num_threads(threads) if (2.0 * OC * N * K * B > tiling::kConvParallelMinFlops)
       {
-        int tid = 0;
-#ifdef _OPENMP
-        tid = omp_get_thread_num();
-#endif
+        const int tid = team_thread();
         T* colt = bufs + tid * K * ldcol;
         T* ybuf = ybufs ? ybufs + tid * OC * ldcol : nullptr;
         std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * ldcol));

@@ -47,10 +47,10 @@ void im2col(Context& ctx, const T* im, int64_t C, int64_t H, int64_t W, int64_t 
 
 // Columns [n0, n0+nt) of im2col (output positions pos = oh*OW + ow) into tile (C*KH*KW, nt) with
 // leading dimension ldt (default nt), on the calling thread: the conv forward builds and consumes
-// one cache-sized tile at a time.
+// one cache-sized tile at a time. pad: the value of the padding (the int8 path's zero point).
 template <class T>
 void im2col_tile(const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW, const Conv2dParams& p,
-                 int64_t OH, int64_t OW, int64_t n0, int64_t nt, T* tile, int64_t ldt = -1) {
+                 int64_t OH, int64_t OW, int64_t n0, int64_t nt, T* tile, int64_t ldt = -1, T pad = T(0)) {
   const int64_t rows = C * KH * KW, st = p.stride[1];
   if (ldt < 0) ldt = nt;
   for (int64_t r = 0; r < rows; ++r) {
@@ -65,17 +65,17 @@ void im2col_tile(const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64
       T* orow = out + (pos - n0);  // orow[ow - ow0] for ow in [ow0, ow1)
       const int64_t ih = oh * p.stride[0] - p.padding[0] + kh * p.dilation[0];
       if (ih < 0 || ih >= H) {
-        for (int64_t ow = ow0; ow < ow1; ++ow) orow[ow - ow0] = T(0);
+        for (int64_t ow = ow0; ow < ow1; ++ow) orow[ow - ow0] = pad;
       } else {
         const T* irow = plane + ih * W;
         const int64_t a = std::max(ow0, lo), b = std::min(ow1, hi);
-        for (int64_t ow = ow0; ow < std::min(ow1, a); ++ow) orow[ow - ow0] = T(0);
+        for (int64_t ow = ow0; ow < std::min(ow1, a); ++ow) orow[ow - ow0] = pad;
         if (st == 1) {
           if (a < b) std::copy(irow + a + off, irow + b + off, orow + (a - ow0));
         } else {
           for (int64_t ow = a; ow < b; ++ow) orow[ow - ow0] = irow[ow * st + off];
         }
-        for (int64_t ow = std::max(ow0, std::max(a, b)); ow < ow1; ++ow) orow[ow - ow0] = T(0);
+        for (int64_t ow = std::max(ow0, std::max(a, b)); ow < ow1; ++ow) orow[ow - ow0] = pad;
       }
       pos += ow1 - ow0;
     }

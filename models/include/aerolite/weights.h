@@ -2,6 +2,7 @@
 #pragma once
 
 #include <map>
+#include <set>
 #include <string>
 
 #include "aerolite/graph.h"
@@ -19,7 +20,9 @@ Weights init_weights(const Graph& g, nn::Context& ctx);
 
 // Throws nn::Error naming `source` and the tensor on a missing tensor or a shape mismatch; extra
 // tensors are an error too unless allow_extra (e.g. a file holding several variants' weights).
-void check_weights(const Graph& g, const Weights& w, const std::string& source, bool allow_extra = false);
+// may_be_absent: tensors that need not be there (an int8 model's quantized convs, aerolite/quant.h).
+void check_weights(const Graph& g, const Weights& w, const std::string& source, bool allow_extra = false,
+                   const std::set<std::string>& may_be_absent = {});
 
 // Loads the graph's tensors (as float32) from a safetensors file and checks them.
 Weights load_weights(const Graph& g, const std::string& path, bool allow_extra = false);

@@ -2,10 +2,12 @@
 // with plain nn_core kernels, no tape, no gradient buffers. The plan is built once, at load: the
 // program's primitives as steps with their weights, rewritten by fusion passes (BatchNorm folded into
 // the conv or deformable conv before it, SiLU into the conv's epilogue, float32 weights packed for the
-// GEMM kernel, a bottleneck's shortcut add into the conv before it). run() only executes that plan;
+// GEMM kernel, a bottleneck's shortcut add into the conv before it; for an int8 model the convs of its
+// table on the int8 path). run() only executes that plan;
 // it is const and keeps no state, so one InferModel may serve several threads at once.
 #pragma once
 
+#include <functional>
 #include <map>
 #include <memory>
 #include <string>
@@ -13,6 +15,7 @@
 
 #include "aerolite/graph.h"
 #include "aerolite/program.h"
+#include "aerolite/quant.h"
 #include "aerolite/weights.h"
 #include "nn/context.h"
 #include "nn/kernels.h"
@@ -27,7 +30,21 @@ struct InferOptions {
   // the reference executor: one kernel per primitive left after BN folding and SiLU-in-epilogue.
   bool fuse_layers = true;
   nn::DType dtype = nn::DType::F32;  // F64 for numerical cross-checks
+  // An int8 model (aerolite/quant.h): the convs of the table run on the int8 path (needs fuse_bn and
+  // float32); their float weights and BatchNorms need not be in the weights.
+  std::shared_ptr<const QuantTable> int8;
+  nn::Int8Kernel int8_kernel = nn::Int8Kernel::Auto;  // the int8 GEMM kernel (tests pin one)
 };
+
+// A conv the int8 path may run (aerolite-quantize calibrates and quantizes these): a conv with a
+// BatchNorm folded in and SiLU in its epilogue. w, b: its folded float weights.
+struct Int8Candidate {
+  int step = -1;
+  std::string weight;  // the conv's weight name
+  nn::Tensor w, b;
+};
+// Called with each candidate conv's input before it runs (calibration).
+using StepInputObserver = std::function<void(int step, const nn::Tensor& x)>;
 
 // What one run measured (returned, not kept in the model).
 struct InferStats {
@@ -49,7 +66,12 @@ class InferModel {
   std::vector<nn::Tensor> run(nn::Context& ctx, const nn::Tensor& x, InferStats* stats = nullptr) const;
   // The outputs of the given nodes (graph().nodes indices); stops after the last one needed.
   std::vector<nn::Tensor> run_nodes(nn::Context& ctx, const nn::Tensor& x, const std::vector<int>& nodes,
-                                    InferStats* stats = nullptr) const;
+                                    InferStats* stats = nullptr, const StepInputObserver* observer = nullptr) const;
+  // run() that shows every int8 candidate's input to the observer (a float model).
+  std::vector<nn::Tensor> run_observed(nn::Context& ctx, const nn::Tensor& x, const StepInputObserver& observer) const;
+  std::vector<Int8Candidate> int8_candidates() const;
+  // How many convs run on the int8 path (0: a float model).
+  int int8_convs() const;
 
   const Graph& graph() const { return graph_; }
   // How many Add nodes the conv before them computes in its epilogue (0 without fuse_layers), and
@@ -72,10 +94,14 @@ class InferModel {
     nn::kernels::ConvEpilogue epilogue = nn::kernels::ConvEpilogue::None;
     std::shared_ptr<const nn::kernels::PackedConvWeights> packed;  // w packed at load time
     int fused_add = -1;  // Conv: the Add step whose shortcut this conv's epilogue adds, or -1
+    std::string weight;  // Conv, DeformConv: the weight's name
+    const QuantConv* quant = nullptr;  // Conv on the int8 path: its table entry (w undefined, b folded)
+    std::shared_ptr<const nn::kernels::Int8ConvWeights> int8;  // its weights packed at load time
   };
   // The fusion passes over the plan (each drops the steps it absorbs; see compact()).
   void fold_batch_norms();
   void silu_into_epilogues();
+  void quantize_convs();  // the int8 table's convs: int8 weights packed, the folded bias from the table
   void pack_and_fuse_adds();
   // Drops the steps marked in `absorbed` (each replaced by its first input) and renumbers.
   void compact(const std::vector<char>& absorbed);
@@ -85,7 +111,9 @@ class InferModel {
   // The conv whose epilogue computed this Add (see Step::fused_add), or -1.
   int fused_producer(const Step& add, int add_index, const std::vector<char>& is_wanted) const;
   nn::Tensor run_step(nn::Context& ctx, size_t i, const std::vector<nn::Tensor>& act,
-                      const std::vector<char>& is_wanted) const;
+                      const std::vector<char>& is_wanted, const StepInputObserver* observer) const;
+  bool int8_candidate(const Step& s) const;
+  void load_steps(const Program& prog, const Weights& w);
 
   Graph graph_;
   InferOptions opt_;
@@ -96,5 +124,8 @@ class InferModel {
   std::vector<int> last_use_;
   std::vector<std::vector<int>> consumers_;  // per step, the steps that read it
 };
+
+// The model of a file load_model_file read: opt with the file's int8 table when it has one.
+InferModel make_infer_model(const ModelFile& file, InferOptions opt = {});
 
 }  // namespace aerolite

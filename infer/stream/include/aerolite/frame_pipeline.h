@@ -37,6 +37,9 @@ class FramePipeline {
 };
 
 cv::Mat center_crop_or_pad(const cv::Mat& bgr, int size);
+// What the model sees of a BGR frame: center crop (or pad) to crop_side, area resize to imgsz, RGB
+// (imgsz x imgsz x 3, continuous; rgb_to_input makes it the model input).
+cv::Mat model_input_rgb(const cv::Mat& frame_bgr, int crop_side, int imgsz);
 // Boxes, polygons and the target in crop pixels (model-input pixels times r.scale).
 std::string frame_json(const FrameResult& r, const std::vector<std::string>& names, const std::string& source);
 // BGR overlay: masks, boxes, vision-center crosshair, target, state and d/l.

@@ -52,6 +52,8 @@ std::vector<uint8_t> center_crop_or_pad_rgb(const uint8_t* src, int width, int h
 // rounds half up like OpenCV's fast path; other factors: fractional-coverage weights in float;
 // enlarging: OpenCV's INTER_AREA bilinear variant in 11-bit fixed point).
 std::vector<uint8_t> resize_area_rgb(const uint8_t* src, int src_w, int src_h, int dst_w, int dst_h);
+// rgb: S x S x 3 interleaved RGB8 -> the model input (1,3,S,S) float32 in [0,1] (value / 255).
+nn::Tensor rgb_to_input(const uint8_t* rgb, int S);
 
 class FrameCore {
  public:

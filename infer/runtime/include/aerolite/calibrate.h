@@ -1,0 +1,29 @@
+// Post-training quantization of a float model (aerolite-quantize): the int8 candidates' weights
+// per output channel from their BN-folded float weights, their inputs' u8 ranges from calibration
+// images run through the float model (aerolite/quant.h has the scheme and the file).
+#pragma once
+
+#include <functional>
+#include <string>
+
+#include "aerolite/infer_model.h"
+#include "aerolite/quant.h"
+
+namespace aerolite {
+
+enum class CalibMethod { MinMax, Percentile };
+
+struct CalibOptions {
+  CalibMethod method = CalibMethod::MinMax;
+  // Percentile: each input's range is [the (100 - p)-th, the p-th percentile] of its values over all
+  // calibration images (a histogram of kBins bins over the min-max range of a first pass).
+  double percentile = 99.99;
+  static constexpr int kBins = 2048;
+};
+
+// image(i), i < n: the i-th calibration image, (1,3,H,W) float in [0,1] as the model runs it.
+// Percentile asks for every image twice (min-max pass, then the histogram). threads: the kernels'.
+QuantTable calibrate(const InferModel& float_model, const std::function<nn::Tensor(int)>& image, int n,
+                     const CalibOptions& opt, int threads);
+
+}  // namespace aerolite

@@ -1,0 +1,150 @@
+// aerolite-quantize: post-training int8 quantization of a float model with calibration images.
+//   aerolite-quantize --weights W.safetensors --calib DIR_OR_COCO [--n 200] [--method minmax|percentile]
+//                     [--percentile 99.99] [--crop 640] [--imgsz N] [--threads 2] --out W.int8.safetensors
+// The calibration images go through the warning system's crop + resize (model_input_rgb) and the
+// float model; the scheme and the file are described in aerolite/quant.h.
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+
+#include "aerolite/calibrate.h"
+#include "aerolite/cli.h"
+#include "aerolite/frame_core.h"
+#include "aerolite/frame_pipeline.h"
+#include "aerolite/infer_model.h"
+#include "aerolite/quant.h"
+#include "nn/alloc_tuning.h"
+#include "nn/omp_wait.h"
+#include "nn/safetensors.h"
+
+using namespace aerolite;
+namespace fs = std::filesystem;
+
+namespace {
+
+const char* const kAbout =
+    "Post-training int8 quantization: BN folded, per-output-channel symmetric int8 weights, each quantized\n"
+    "conv's input as u8 with a zero point from calibration images.\n"
+    "  aerolite-quantize --weights W.safetensors --calib DIR_OR_COCO --out W.int8.safetensors [options]";
+const char* const kFooter =
+    "--calib: a folder of images, or a COCO dataset folder (its images/train/, else images/). The first --n images\n"
+    "in name order are cropped and resized as the warning system does (--crop, --imgsz: default the model's size)\n"
+    "and run through the float model. --method minmax (default): each input's range is the min and max seen;\n"
+    "percentile: the (100 - P)-th and P-th percentiles (--percentile P), which clips rare outliers (on the shipped\n"
+    "model it clipped the QR codes' strong activations: docs/PERFORMANCE.md). The float layers are stored as\n"
+    "float16 when that is lossless (weights that came from a float16 file), else float32. aerolite-infer,\n"
+    "aerolite-warn-eval, aerolite-val and aerolite-bench run the written file on the int8 path (docs/PERFORMANCE.md).";
+
+struct Args {
+  std::string weights, calib, out, method = "minmax";
+  int n = 200, crop = 640, imgsz = 0, threads = 2;
+  double percentile = 99.99;
+};
+
+bool is_image(const fs::path& p) {
+  std::string e = p.extension().string();
+  std::transform(e.begin(), e.end(), e.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  return e == ".png" || e == ".jpg" || e == ".jpeg" || e == ".bmp";
+}
+
+// The first n images of the folder (or of a COCO dataset's images/train/, images/), in name order.
+std::vector<fs::path> calibration_images(const std::string& calib, int n) {
+  fs::path dir = calib;
+  if (!fs::is_directory(dir)) throw nn::Error("--calib " + calib + ": not a folder");
+  for (const char* sub : {"images/train", "images"})
+    if (fs::is_directory(dir / sub)) {
+      dir /= sub;
+      break;
+    }
+  std::vector<fs::path> files;
+  for (const auto& e : fs::directory_iterator(dir))
+    if (e.is_regular_file() && is_image(e.path())) files.push_back(e.path());
+  std::sort(files.begin(), files.end());
+  if (files.empty()) throw nn::Error("--calib " + calib + ": no images (.png, .jpg, .bmp) in " + dir.string());
+  if (static_cast<int>(files.size()) > n) files.resize(static_cast<size_t>(n));
+  return files;
+}
+
+// Whether every float weight survives float16 storage exactly (weights read from a float16 file do).
+bool float16_lossless(const Weights& w) {
+  for (const auto& [name, t] : w)
+    for (double v : t.to_vector())
+      if (static_cast<double>(nn::f16_to_float(nn::f16_from_double(v))) != v) return false;
+  return true;
+}
+
+std::string summary_json(const Args& a, const ModelFile& mf, int imgsz, size_t images, size_t convs) {
+  nlohmann::json j;
+  j["method"] = a.method;
+  if (a.method == "percentile") j["percentile"] = a.percentile;
+  j["images"] = images, j["calib"] = a.calib, j["crop"] = a.crop, j["imgsz"] = imgsz;
+  j["source"] = fs::path(a.weights).filename().string(), j["variant"] = mf.cfg.variant_tag();
+  j["weights"] = "s8 symmetric per output channel, BatchNorm folded";
+  j["activations"] = "u8 with a zero point, one scale per conv input";
+  j["int8_convs"] = convs;
+  return j.dump();
+}
+
+int run(const Args& a) {
+  const ModelFile mf = load_model_file(a.weights);
+  if (mf.int8()) throw nn::Error(a.weights + ": is an int8 model already; quantize its float weights");
+  const int imgsz = a.imgsz > 0 ? a.imgsz : mf.cfg.imgsz;
+  if (imgsz <= 0 || imgsz % 32) throw nn::Error("--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
+  const int crop = a.crop > 0 ? a.crop : imgsz;
+  const std::vector<fs::path> files = calibration_images(a.calib, a.n);
+  const InferModel model = make_infer_model(mf);
+  CalibOptions co;
+  co.method = a.method == "minmax" ? CalibMethod::MinMax : CalibMethod::Percentile;
+  co.percentile = a.percentile;
+  std::fprintf(stderr, "aerolite-quantize: %zu calibration images from %s at %d (crop %d), %s, %zu convs\n",
+               files.size(), a.calib.c_str(), imgsz, crop, a.method.c_str(), model.int8_candidates().size());
+  int seen = 0;
+  auto image = [&](int i) {
+    const std::string path = files[static_cast<size_t>(i)].string();
+    const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
+    if (bgr.empty()) throw nn::Error("--calib: cannot read image " + path);
+    const cv::Mat rgb = model_input_rgb(bgr, crop, imgsz);
+    if (++seen % 20 == 0) std::fprintf(stderr, "\r  %d images run", seen);
+    return rgb_to_input(rgb.data, imgsz);
+  };
+  const QuantTable table = calibrate(model, image, static_cast<int>(files.size()), co, a.threads);
+  std::fprintf(stderr, "\n");
+  save_int8_model(a.out, mf.graph, mf.weights, table, summary_json(a, mf, imgsz, files.size(), table.size()),
+                  float16_lossless(mf.weights) ? nn::StoreType::F16 : nn::StoreType::F32);
+  std::fprintf(stderr, "aerolite-quantize: wrote %s (%zu int8 convs, %.1f MB)\n", a.out.c_str(), table.size(),
+               static_cast<double>(fs::file_size(a.out)) / 1e6);
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
+  nn::keep_freed_memory_for_reuse();
+  Args a;
+  CLI::App app{kAbout, "aerolite-quantize"};
+  cli::setup(app, kFooter);
+  app.add_option("--weights", a.weights, "Float weights (safetensors with the model config)")->required()->type_name("W");
+  app.add_option("--calib", a.calib, "Calibration images: a folder or a COCO dataset folder")->required()->type_name("DIR_OR_COCO");
+  app.add_option("--out", a.out, "The int8 model to write (W.int8.safetensors)")->required()->type_name("FILE");
+  app.add_option("--n", a.n, "Calibration images to use (the first N)")->type_name("N")->check(CLI::PositiveNumber);
+  app.add_option("--method", a.method, "Activation ranges: minmax or percentile")
+      ->type_name("M")
+      ->check(CLI::IsMember({"minmax", "percentile"}));
+  app.add_option("--percentile", a.percentile, "Percentile of --method percentile (50, 100]")->type_name("P");
+  app.add_option("--crop", a.crop, "Center crop to N before resizing to --imgsz (0: --imgsz)")->type_name("N");
+  app.add_option("--imgsz", a.imgsz, "Model input size (0: the size the weights were trained at)")->type_name("N");
+  app.add_option("--threads", a.threads, "Threads")->type_name("T");
+  if (auto rc = cli::parse(app, argc, argv)) return *rc;
+  try {
+    return run(a);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "aerolite-quantize: %s\n", e.what());
+    return 1;
+  }
+}
