@@ -222,10 +222,11 @@ TEST_CASE("int8 conv: equals the exact integer conv to float rounding on odd sha
       REQUIRE(yv.size() == e.v.size());
       int bad = 0;
       for (size_t i = 0; i < yv.size(); ++i) {
-        // float(S) and the fma each round once (2^-24 relative); SiLU's float kernel adds 2.4e-7 relative
+        // float(S), the multiply and the add each round once (2^-24 relative: 2 |S s| + |v|, fused or
+        // not); SiLU's float kernel adds 2.4e-7 relative
         const bool act = ep == kernels::ConvEpilogue::SiLU;
         const double want = act ? silu(e.v[i]) : e.v[i];
-        const double bound = 1.1 * std::ldexp(e.mag[i] + std::abs(e.v[i]), -24) * (act ? 1.1 : 1.0) +
+        const double bound = 1.1 * std::ldexp(2 * e.mag[i] + std::abs(e.v[i]), -24) * (act ? 1.1 : 1.0) +
                              (act ? 2.5e-7 * std::abs(want) : 0.0);
         bad += std::abs(yv[i] - want) > bound;
       }
@@ -363,6 +364,7 @@ struct Int8Fixture {
     const aerolite::InferModel fm(g, w);
     aerolite::CalibOptions co;
     co.method = aerolite::CalibMethod::MinMax;
+    co.int8_deform = true;  // the deformable convs' int8 GEMM too (aerolite-quantize --int8-deform)
     table = std::make_shared<const aerolite::QuantTable>(
         aerolite::calibrate(fm, [&](int i) { return calib[static_cast<size_t>(i)]; }, 6, co, 2));
   }
@@ -378,13 +380,19 @@ struct Int8Fixture {
 
 // The shipped model (its trained weights and BatchNorms) at 64x64, min-max calibration on six smooth
 // images, a seventh as input. The bound: each output's RMS error within 15 % of its variation over
-// the image (relative_rms; measured 1.9-6.9 %) and its largest error within 5 % of its largest value
-// (measured 0.9-1.8 %); the int8 path really ran (every candidate conv on it, outputs not float's).
+// the image (relative_rms; measured 1.9-9.0 %) and its largest error within 8 % of its largest value
+// (measured 0.7-4.1 %); the int8 path really ran (every candidate conv on it, the deformable convs'
+// GEMMs included, outputs not float's).
 TEST_CASE("int8 model: whole model within the stated bound of float32 of the same weights", "[int8][model]") {
   Int8Fixture f(true);
   const aerolite::InferModel fm(f.g, f.w), qm = f.int8_model();
   CHECK(qm.int8_convs() == static_cast<int>(fm.int8_candidates().size()));
-  CHECK(qm.int8_convs() > 50);
+  CHECK(qm.int8_convs() == 70);  // 66 convs + the 4 deformable convs of the default model
+  // without int8_deform (aerolite-quantize's default) the deformable convs stay float
+  const aerolite::QuantTable plain = aerolite::calibrate(fm, [&](int i) { return f.calib[static_cast<size_t>(i)]; }, 1, {}, 2);
+  CHECK(plain.size() == 66);
+  CHECK_FALSE(plain.count("backbone.down1.weight"));
+  CHECK(f.table->count("backbone.down1.weight"));
   std::mt19937 rng(33);
   const Tensor x = smooth_image(rng, 64);  // not one of the calibration images
   const auto a = qm.run(f.ctx, x), b = fm.run(f.ctx, x);
@@ -394,7 +402,7 @@ TEST_CASE("int8 model: whole model within the stated bound of float32 of the sam
     INFO(f.g.output_names[i] << " relative rms " << rms << " max rel " << testutil::rel_error(a[i], b[i]));
     CHECK(rms < 0.15);
     CHECK(rms > 0);
-    CHECK(testutil::rel_error(a[i], b[i]) < 0.05);
+    CHECK(testutil::rel_error(a[i], b[i]) < 0.08);
   }
 }
 
@@ -450,6 +458,7 @@ TEST_CASE("int8 calibration: percentile ranges lie within the min-max ranges and
   aerolite::CalibOptions co;
   co.method = aerolite::CalibMethod::Percentile;
   co.percentile = 99.9;
+  co.int8_deform = true;
   const aerolite::QuantTable pct =
       aerolite::calibrate(fm, [&](int i) { return f.calib[static_cast<size_t>(i)]; }, 6, co, 2);
   REQUIRE(pct.size() == f.table->size());

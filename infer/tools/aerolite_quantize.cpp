@@ -37,13 +37,15 @@ const char* const kFooter =
     "and run through the float model. --method minmax (default): each input's range is the min and max seen;\n"
     "percentile: the (100 - P)-th and P-th percentiles (--percentile P), which clips rare outliers (on the shipped\n"
     "model it clipped the QR codes' strong activations: docs/PERFORMANCE.md). The float layers are stored as\n"
-    "float16 when that is lossless (weights that came from a float16 file), else float32. aerolite-infer,\n"
+    "float16 when that is lossless (weights that came from a float16 file), else float32. The deformable convs stay\n"
+    "float (--int8-deform: their GEMMs on int8, the bilinear sampling still float). aerolite-infer,\n"
     "aerolite-warn-eval, aerolite-val and aerolite-bench run the written file on the int8 path (docs/PERFORMANCE.md).";
 
 struct Args {
   std::string weights, calib, out, method = "minmax";
   int n = 200, crop = 640, imgsz = 0, threads = 2;
   double percentile = 99.99;
+  bool int8_deform = false;
 };
 
 bool is_image(const fs::path& p) {
@@ -87,6 +89,7 @@ std::string summary_json(const Args& a, const ModelFile& mf, int imgsz, size_t i
   j["weights"] = "s8 symmetric per output channel, BatchNorm folded";
   j["activations"] = "u8 with a zero point, one scale per conv input";
   j["int8_convs"] = convs;
+  j["int8_deform"] = a.int8_deform;
   return j.dump();
 }
 
@@ -101,6 +104,7 @@ int run(const Args& a) {
   CalibOptions co;
   co.method = a.method == "minmax" ? CalibMethod::MinMax : CalibMethod::Percentile;
   co.percentile = a.percentile;
+  co.int8_deform = a.int8_deform;
   std::fprintf(stderr, "aerolite-quantize: %zu calibration images from %s at %d (crop %d), %s, %zu convs\n",
                files.size(), a.calib.c_str(), imgsz, crop, a.method.c_str(), model.int8_candidates().size());
   int seen = 0;
@@ -137,6 +141,8 @@ int main(int argc, char** argv) {
       ->type_name("M")
       ->check(CLI::IsMember({"minmax", "percentile"}));
   app.add_option("--percentile", a.percentile, "Percentile of --method percentile (50, 100]")->type_name("P");
+  app.add_flag("--int8-deform", a.int8_deform,
+               "The deformable convs' GEMMs on int8 too (their sampling stays float): faster, at some accuracy");
   app.add_option("--crop", a.crop, "Center crop to N before resizing to --imgsz (0: --imgsz)")->type_name("N");
   app.add_option("--imgsz", a.imgsz, "Model input size (0: the size the weights were trained at)")->type_name("N");
   app.add_option("--threads", a.threads, "Threads")->type_name("T");

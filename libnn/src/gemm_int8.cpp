@@ -7,6 +7,9 @@
 #include <algorithm>
 #include <cstring>
 #include <string>
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
 
 #include "nn/gemm.h"
 #include "nn/tensor.h"
@@ -35,22 +38,45 @@ detail::QgemmTile tile_fn(Int8Kernel k) {
   return detail::qgemm_tile_portable;
 }
 
+// dst[4 j + t] = row t of B at column j, for j < n (the 4 rows of one k group interleaved).
+void interleave4(const uint8_t* r0, const uint8_t* r1, const uint8_t* r2, const uint8_t* r3, int64_t n, uint8_t* dst) {
+  int64_t j = 0;
+#ifdef __SSE2__
+  // 16 columns at a time: bytes of rows 0/1 and 2/3 paired, then the pairs paired (baseline x86-64)
+  for (; j + 16 <= n; j += 16) {
+    const __m128i a = _mm_loadu_si128(reinterpret_cast<const __m128i*>(r0 + j));
+    const __m128i b = _mm_loadu_si128(reinterpret_cast<const __m128i*>(r1 + j));
+    const __m128i c = _mm_loadu_si128(reinterpret_cast<const __m128i*>(r2 + j));
+    const __m128i d = _mm_loadu_si128(reinterpret_cast<const __m128i*>(r3 + j));
+    const __m128i ab_lo = _mm_unpacklo_epi8(a, b), ab_hi = _mm_unpackhi_epi8(a, b);
+    const __m128i cd_lo = _mm_unpacklo_epi8(c, d), cd_hi = _mm_unpackhi_epi8(c, d);
+    __m128i* out = reinterpret_cast<__m128i*>(dst + 4 * j);
+    _mm_storeu_si128(out, _mm_unpacklo_epi16(ab_lo, cd_lo));
+    _mm_storeu_si128(out + 1, _mm_unpackhi_epi16(ab_lo, cd_lo));
+    _mm_storeu_si128(out + 2, _mm_unpacklo_epi16(ab_hi, cd_hi));
+    _mm_storeu_si128(out + 3, _mm_unpackhi_epi16(ab_hi, cd_hi));
+  }
+#endif
+  for (; j < n; ++j) dst[4 * j] = r0[j], dst[4 * j + 1] = r1[j], dst[4 * j + 2] = r2[j], dst[4 * j + 3] = r3[j];
+}
+
 // Rows [k0, k0 + kc) x columns [j0, j0 + nc) of B -> panels of NR columns: panel p holds kc/4
 // groups of NR columns x 4 bytes (k values past K and columns past N are zero).
 void pack_b(int64_t K, int64_t k0, int64_t kc, int64_t j0, int64_t nc, const uint8_t* B, int64_t ldb, uint8_t* out) {
+  static const uint8_t zeros[NR] = {};
   const int64_t groups = round_up(kc, KG) / KG;
   for (int64_t p = 0; p < nc; p += NR) {
     uint8_t* panel = out + p * groups * KG;
     const int64_t nr = std::min(NR, nc - p);
     for (int64_t g = 0; g < groups; ++g) {
       uint8_t* dst = panel + g * NR * KG;
-      std::memset(dst, 0, NR * KG);
+      const uint8_t* rows[KG];
       for (int64_t t = 0; t < KG; ++t) {
         const int64_t k = k0 + g * KG + t;
-        if (k >= K) break;
-        const uint8_t* src = B + k * ldb + j0 + p;
-        for (int64_t j = 0; j < nr; ++j) dst[j * KG + t] = src[j];
+        rows[t] = k < K ? B + k * ldb + j0 + p : zeros;
       }
+      interleave4(rows[0], rows[1], rows[2], rows[3], nr, dst);
+      if (nr < NR) std::memset(dst + nr * KG, 0, static_cast<size_t>((NR - nr) * KG));
     }
   }
 }

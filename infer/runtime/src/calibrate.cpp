@@ -56,8 +56,10 @@ void calibration_pass(const InferModel& m, const std::function<nn::Tensor(int)>&
   for (int i = 0; i < n; ++i) {
     const nn::Tensor x = image(i);
     m.run_observed(ctx, x, [&](int step, const nn::Tensor& in) {
+      const auto it = at.find(step);
+      if (it == at.end()) return;  // a candidate left float (a deformable conv without int8_deform)
       const nn::Tensor c = in.contiguous();  // (a channel slice is a view)
-      add(at.at(step), c.data<float>(), c.numel());
+      add(it->second, c.data<float>(), c.numel());
     });
   }
 }
@@ -70,7 +72,9 @@ QuantTable calibrate(const InferModel& m, const std::function<nn::Tensor(int)>& 
   NN_CHECK(n >= 1, "calibrate: needs at least one calibration image, got " + std::to_string(n));
   NN_CHECK(opt.method == CalibMethod::MinMax || (opt.percentile > 50 && opt.percentile <= 100),
            "calibrate: percentile " + std::to_string(opt.percentile) + " must be in (50, 100]");
-  const std::vector<Int8Candidate> cands = m.int8_candidates();
+  std::vector<Int8Candidate> cands;
+  for (const Int8Candidate& c : m.int8_candidates())
+    if (opt.int8_deform || !c.deformable) cands.push_back(c);
   std::map<int, size_t> at;
   for (size_t i = 0; i < cands.size(); ++i) at[cands[i].step] = i;
   std::vector<InputStats> stats(cands.size());

@@ -75,7 +75,7 @@ void InferModel::load_steps(const Program& prog, const Weights& w) {
     s.kind = p.kind, s.inputs = p.inputs, s.node = p.node;
     s.k = p.k, s.s = p.s, s.p = p.p, s.start = p.start, s.end = p.end, s.factor = p.factor;
     if (is_conv(p.kind)) s.weight = prog.params[idx(p.params[0])].name;
-    if (p.kind == PrimKind::Conv && opt_.int8 && opt_.int8->count(s.weight)) {
+    if (is_conv(p.kind) && opt_.int8 && opt_.int8->count(s.weight)) {
       s.quant = &opt_.int8->at(s.weight);
       s.b = s.quant->bias;
     } else if (p.kind == PrimKind::BatchNorm && steps_[idx(p.inputs[0])].quant) {
@@ -156,7 +156,7 @@ void InferModel::silu_into_epilogues() {
 }
 
 bool InferModel::int8_candidate(const Step& s) const {
-  return s.kind == PrimKind::Conv && s.epilogue == k::ConvEpilogue::SiLU && (s.quant || s.w.defined());
+  return is_conv(s.kind) && s.epilogue == k::ConvEpilogue::SiLU && (s.quant || s.w.defined());
 }
 
 // The table's convs: each must be a candidate (BN folded, SiLU in the epilogue); int8 weights
@@ -167,6 +167,7 @@ void InferModel::quantize_convs() {
     NN_CHECK(int8_candidate(s), "InferModel: int8 conv " + s.weight +
                                     " is not a conv + BatchNorm + SiLU: only those run on the int8 path");
     s.int8 = std::make_shared<const k::Int8ConvWeights>(s.quant->q, s.quant->scale, opt_.int8_kernel);
+    if (s.kind == PrimKind::DeformConv) s.w = s.int8->dequantized();  // deform_conv2d's shapes and checks
   }
 }
 
@@ -174,7 +175,8 @@ std::vector<Int8Candidate> InferModel::int8_candidates() const {
   std::vector<Int8Candidate> c;
   for (size_t i = 0; i < steps_.size(); ++i)
     if (int8_candidate(steps_[i]) && !steps_[i].quant)
-      c.push_back({static_cast<int>(i), steps_[i].weight, steps_[i].w, steps_[i].b});
+      c.push_back({static_cast<int>(i), steps_[i].weight, steps_[i].w, steps_[i].b,
+                   steps_[i].kind == PrimKind::DeformConv});
   return c;
 }
 
@@ -258,8 +260,10 @@ Tensor InferModel::run_step(nn::Context& ctx, size_t i, const std::vector<Tensor
       return k::conv2d(ctx, in(0), S.w, S.b, strided<nn::Conv2dParams>(S), S.epilogue, f);
     }
     case PrimKind::DeformConv: {
+      if (observer && int8_candidate(S)) (*observer)(static_cast<int>(i), in(0));
       k::ConvFusion f;
       f.packed = S.packed.get();
+      if (S.int8) f.int8 = S.int8.get(), f.int8_input = S.quant->input;  // the sampling stays float
       return k::deform_conv2d(ctx, in(0), in(1), S.inputs.size() > 2 ? in(2) : Tensor(), S.w, S.b,
                               strided<nn::DeformConv2dParams>(S), S.epilogue, f);
     }

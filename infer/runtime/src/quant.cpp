@@ -24,7 +24,7 @@ std::set<std::string> quantized_params(const Graph& g, const QuantTable& table) 
   std::vector<char> quantized(prog.prims.size(), 0);
   for (size_t i = 0; i < prog.prims.size(); ++i) {
     const Prim& p = prog.prims[i];
-    if (p.kind == PrimKind::Conv && table.count(param_name(prog, p.params[0]))) {
+    if ((p.kind == PrimKind::Conv || p.kind == PrimKind::DeformConv) && table.count(param_name(prog, p.params[0]))) {
       quantized[i] = 1;
       found.insert(param_name(prog, p.params[0]));
       for (int q : p.params) out.insert(param_name(prog, q));

@@ -134,15 +134,6 @@ class PackedConvWeights {
   std::vector<PackedGemmA> groups_;
 };
 
-// Inference-only fusions of conv2d and deform_conv2d; results equal the unfused sequence bit for bit.
-struct ConvFusion {
-  const PackedConvWeights* packed = nullptr;  // w packed at load time (must be built from this call's w)
-  const Tensor* residual = nullptr;  // y = epilogue(conv(x) + bias) + residual, residual shaped as y
-                                     // (a bottleneck's shortcut, added to each tile in cache)
-};
-
-Tensor conv2d(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dParams& p,
-              ConvEpilogue ep, const ConvFusion& fusion = {});
 // ---- int8 convolution (the int8 inference path: docs/PERFORMANCE.md, "Int8 inference") ----------
 // Activations as unsigned 8-bit with a zero point, one (scale, zero) per tensor:
 //   q = clamp(round_half_up(x / scale) + zero, 0, 255), x ~ scale * (q - zero); 0 is exact (q = zero).
@@ -178,6 +169,20 @@ class Int8ConvWeights {
   PackedS8A packed_;
 };
 
+// Inference-only fusions of conv2d and deform_conv2d; results equal the unfused sequence bit for bit.
+struct ConvFusion {
+  const PackedConvWeights* packed = nullptr;  // w packed at load time (must be built from this call's w)
+  // deform_conv2d, float32: the GEMM on int8 (the int8 inference path): the sampled columns quantized
+  // with int8_input (bilinear weights and the mask are in [0, 1], so a sampled value stays in the
+  // input's range and 0), times int8 (w's shape), with conv2d_int8's epilogue. The sampling stays float.
+  const Int8ConvWeights* int8 = nullptr;
+  Int8Quant int8_input;
+  const Tensor* residual = nullptr;  // y = epilogue(conv(x) + bias) + residual, residual shaped as y
+                                     // (a bottleneck's shortcut, added to each tile in cache)
+};
+
+Tensor conv2d(Context& ctx, const Tensor& x, const Tensor& w, const Tensor& bias, const Conv2dParams& p,
+              ConvEpilogue ep, const ConvFusion& fusion = {});
 // y (B,OC,OH,OW) float32 = epilogue(xq.scale * w.scale[o] * sum (qx - xq.zero) * qw + bias[o]) (+ residual):
 // x (B,C,H,W) float32 quantized with xq (zero padding is qx = xq.zero), int8 im2col (1x1 stride-1
 // convs: the quantized plane itself), the int8 GEMM on cache-sized tiles, and the dequantization,

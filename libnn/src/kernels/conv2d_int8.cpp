@@ -2,13 +2,15 @@
 // per cache-sized tile of output positions (and block of output channels, when there are few tiles
 // for the threads: row_blocks, as conv2d) the int8 im2col (1x1 stride-1 convs: the quantized plane
 // is the column matrix), the int8 GEMM into int32 and the epilogue while the tile is in cache:
-//   y = fma(float(acc - zero * row_sum[o]), x_scale * w_scale[o], bias[o]), SiLU, + residual.
+//   y = float(acc - zero * row_sum[o]) * (x_scale * w_scale[o]) + bias[o], SiLU, + residual.
 // The int32 sums are exact, so the result does not depend on the kernel, tiles or thread count.
+#include <algorithm>
 #include <cmath>
 #include <string>
 
 #include "conv_fusion_inl.h"
 #include "im2col_inl.h"
+#include "int8_conv_inl.h"
 #include "math_inl.h"
 #include "nn/kernels.h"
 #include "tiling.h"
@@ -16,12 +18,6 @@
 namespace nn::kernels {
 
 namespace {
-inline uint8_t quantize_one(float x, float inv_scale, float zero) {
-  const float v = x * inv_scale + zero;
-  const float c = v > 0.f ? (v < 255.f ? v : 255.f) : 0.f;  // NaN -> 0
-  return static_cast<uint8_t>(static_cast<int32_t>(c + 0.5f));
-}
-
 void check_int8_conv_args(const Tensor& x, const Int8ConvWeights& w, const Tensor& bias, const Conv2dParams& p,
                           const Tensor* residual, const Shape& y_shape) {
   const Shape& ws = w.shape();
@@ -39,21 +35,6 @@ void check_int8_conv_args(const Tensor& x, const Int8ConvWeights& w, const Tenso
              "conv2d_int8: residual " + residual->str() + " must be " + shape_str(y_shape) + " float32");
 }
 
-// Rows [m0, m1) of a tile: acc (rows, nt) int32 at row m0 -> y (leading dimension ldy, row 0).
-void int8_epilogue(const Int8ConvWeights& w, Int8Quant xq, const float* bias, ConvEpilogue ep, int64_t m0,
-                   int64_t m1, int64_t nt, const int32_t* acc, const float* res, float* y, int64_t ldy) {
-  const std::vector<int32_t>& rs = w.packed().row_sums();
-  for (int64_t o = m0; o < m1; ++o) {
-    const float s = xq.scale * w.scales()[static_cast<size_t>(o)], b = bias ? bias[o] : 0.f;
-    const int32_t corr = xq.zero * rs[static_cast<size_t>(o)];
-    const int32_t* a = acc + (o - m0) * nt;
-    float* row = y + o * ldy;
-    for (int64_t j = 0; j < nt; ++j) row[j] = std::fma(static_cast<float>(a[j] - corr), s, b);
-    if (ep == ConvEpilogue::SiLU) silu_inplace(row, nt);
-    if (res)
-      for (int64_t j = 0; j < nt; ++j) row[j] += res[o * ldy + j];
-  }
-}
 }  // namespace
 
 Int8Quant int8_quant_of_range(double lo, double hi) {

@@ -13,6 +13,7 @@
 #include "conv_fusion_inl.h"
 #include "deform_inl.h"
 #include "im2col_inl.h"
+#include "int8_conv_inl.h"
 #include "math_inl.h"
 #include "nn/dispatch.h"
 #include "nn/gemm.h"
@@ -55,6 +56,9 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
   const int64_t B = x.size(0), OC = w.size(0), KK = g.KH * g.KW, K = g.C * KK, N = g.OH * g.OW;
   Tensor y = Tensor::empty({B, OC, g.OH, g.OW}, x.dtype());
   check_conv_fusion("deform_conv2d", fusion, w, 1, y.shape());
+  NN_CHECK(!fusion.int8 || (x.dtype() == DType::F32 && fusion.int8->shape() == w.shape()),
+           "deform_conv2d: the int8 weights " + (fusion.int8 ? shape_str(fusion.int8->shape()) : std::string()) +
+               " must have the shape of weight " + w.str() + ", input float32 " + x.str());
   const Tensor res = fusion.residual ? fusion.residual->contiguous() : Tensor();
   dispatch(x.dtype(), [&](auto tag_T) {
     using T = NN_TYPE(tag_T);
@@ -71,11 +75,16 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
     const int64_t nblocks = static_cast<int64_t>(blocks.size());
     const RowBlocks rb = row_blocks(threads, nblocks, OC, 64);
     const int64_t mstep8 = rb.step, mchunks = rb.count, items = nblocks * mchunks;
-    if (multi ? items >= threads : nblocks / B >= 2 * threads) {
+    // (the int8 GEMM runs on tiles only)
+    if (fusion.int8 || (multi ? items >= threads : nblocks / B >= 2 * threads)) {
       const int64_t ldcol = multi ? blocks.front().cols() : std::min(N, cap);  // the widest block's columns
       T* bufs = scratch.alloc<T>(threads * K * ldcol);
       T* ybufs = multi ? scratch.alloc<T>(threads * OC * ldcol) : nullptr;
-      const int64_t packed_floats = std::is_same_v<T, float> && !fusion.packed ? PackedGemmA::floats(OC, K) : 0;
+      // int8: per thread the quantized columns and the int32 rows of a work item
+      uint8_t* qbufs = fusion.int8 ? scratch.alloc<uint8_t>(threads * K * ldcol) : nullptr;
+      int32_t* accbufs = fusion.int8 ? scratch.alloc<int32_t>(threads * mstep8 * ldcol) : nullptr;
+      const int64_t packed_floats =
+          std::is_same_v<T, float> && !fusion.packed && !fusion.int8 ? PackedGemmA::floats(OC, K) : 0;
       float* packed_w = packed_floats > 0 ? scratch.alloc<float>(packed_floats) : nullptr;
       std::optional<PackedGemmA> wp;
       const PackedGemmA* wa = group_weights(fusion, 0, OC, K, w.data<T>(), packed_w, wp);
@@ -97,13 +106,17 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
             deform_gather(g, x.data<T>() + b * g.C * g.H * g.W, blk.nt, 0, g.C, idx.data(), wt.data(), blk.nt,
                           colt + j * N, ld);
           }
-          if (blk.nb > 1) {
-            tile_rows(wa, w.data<T>(), K, m0, m1, colt, ld, ld, pb, ep, static_cast<const T*>(nullptr), ybuf, ld);
-            scatter_block_rows(blk, N, OC, 0, m0, m1, ybuf, pr, y.data<T>());
-            continue;
+          // y = epilogue(W col + bias) (+ residual) of rows [m0, m1): into ybuf (several images) or y
+          T* yt = blk.nb > 1 ? ybuf : y.data<T>() + blk.b0 * OC * N + blk.n0;
+          const int64_t ldy = blk.nb > 1 ? ld : N;
+          const T* rt = pr && blk.nb == 1 ? pr + blk.b0 * OC * N + blk.n0 : nullptr;
+          if constexpr (std::is_same_v<T, float>) {
+            if (fusion.int8)
+              int8_tile_rows(*fusion.int8, fusion.int8_input, colt, K, ld, ld, qbufs + tid * K * ldcol,
+                             accbufs + tid * mstep8 * ldcol, m0, m1, pb, ep, rt, yt, ldy);
           }
-          const T* rb0 = pr ? pr + blk.b0 * OC * N + blk.n0 : nullptr;
-          tile_rows(wa, w.data<T>(), K, m0, m1, colt, ld, ld, pb, ep, rb0, y.data<T>() + blk.b0 * OC * N + blk.n0, N);
+          if (!fusion.int8) tile_rows(wa, w.data<T>(), K, m0, m1, colt, ld, ld, pb, ep, rt, yt, ldy);
+          if (blk.nb > 1) scatter_block_rows(blk, N, OC, 0, m0, m1, ybuf, pr, y.data<T>());
         }
       }
       return;

@@ -36,12 +36,13 @@ struct InferOptions {
   nn::Int8Kernel int8_kernel = nn::Int8Kernel::Auto;  // the int8 GEMM kernel (tests pin one)
 };
 
-// A conv the int8 path may run (aerolite-quantize calibrates and quantizes these): a conv with a
-// BatchNorm folded in and SiLU in its epilogue. w, b: its folded float weights.
+// A conv the int8 path may run (aerolite-quantize calibrates and quantizes these): a conv or
+// deformable conv with a BatchNorm folded in and SiLU in its epilogue. w, b: its folded float weights.
 struct Int8Candidate {
   int step = -1;
   std::string weight;  // the conv's weight name
   nn::Tensor w, b;
+  bool deformable = false;  // a deformable conv: only its GEMM can run on int8
 };
 // Called with each candidate conv's input before it runs (calibration).
 using StepInputObserver = std::function<void(int step, const nn::Tensor& x)>;
