@@ -10,9 +10,16 @@
 # and, when the OpenCV build's aerolite-infer is given, that the minimal (stb_image) build writes the
 # same JSON lines as the OpenCV build, latency aside.
 #
-# usage: check_aarch64.sh SOURCE_DIR WORK_DIR [AEROLITE_INFO] [OPENCV_AEROLITE_INFER]
+# With AEROLITE_QUANTIZE, the same weights quantized to int8 (calibrated on the frames) run on both: the
+# native binary on its best int8 kernel (AVX512-VNNI here), the aarch64 one on the portable kernel. The
+# int32 sums are exact on both; only the float layers and epilogues round differently by ISA, as above, so
+# the int8 outputs are held to the float comparisons' tolerances (raw 1e-4 x max; measured 1e-7 to 3e-7).
+# A u8 code that rounded the other way on one ISA (possible for other weights) would show as ~1e-3.
+#
+# usage: check_aarch64.sh SOURCE_DIR WORK_DIR [AEROLITE_INFO] [OPENCV_AEROLITE_INFER] [AEROLITE_QUANTIZE]
 #   AEROLITE_INFO          aerolite-info used to write fresh weights (default: built in WORK_DIR/native)
 #   OPENCV_AEROLITE_INFER  optional: the default build's aerolite-infer (with OpenCV)
+#   AEROLITE_QUANTIZE      optional: the default build's aerolite-quantize (the int8 runs)
 # Environment:
 #   AEROLITE_TEST_WEIGHTS  trained weights to use instead of calibrated random ones (slow under qemu
 #                          for the full model: about a minute per 640x640 frame; 3 inferences are run)
@@ -26,6 +33,7 @@ mkdir -p "$2"
 work=$(cd "$2" && pwd)
 info=${3:-}
 ocv_infer=${4:-}
+quantize=${5:-}
 PY=/usr/bin/python3
 tools="$src/tests/embedded/embedded_tools.py"
 t0=$SECONDS
@@ -155,12 +163,30 @@ touch "$work/run/clip.mp4"
 if qemu-aarch64 "$A" --weights "$w" --source "$work/run/clip.mp4" >/dev/null 2>"$work/run/refused.err"; then fail "a video was accepted"; fi
 grep -q "clip.mp4: a video file needs the OpenCV build" "$work/run/refused.err" || { cat "$work/run/refused.err"; fail "video refusal message"; }
 
+# The int8 model of the same weights (docs/PERFORMANCE.md, "Int8 inference"), calibrated on the frames.
+if [[ -n "$quantize" && -x "$quantize" ]]; then
+  step "int8: quantizing and running both binaries"
+  "$quantize" --weights "$w" --calib "$frames" --crop "$crop" --imgsz "$imgsz" --threads 1 \
+    --out "$work/run/w.int8.safetensors" >/dev/null 2>"$work/run/quantize.err" || { cat "$work/run/quantize.err"; fail "aerolite-quantize"; }
+  run_both int8 --weights "$work/run/w.int8.safetensors" --imgsz "$imgsz" --confirm 2 --threads 1 --source "$frames" --crop "$crop"
+  grep -q "int8 model, .* convs on the int8 path (avx512-vnni\|avx2\|portable" "$work/run/int8.native.err" || fail "native: no int8 path"
+  grep -q "int8 model, .* convs on the int8 path (portable kernel)" "$work/run/int8.aarch64.err" || fail "aarch64: not the portable int8 kernel"
+  "$N" --weights "$work/run/w.int8.safetensors" --input-tensor "$work/run/x.safetensors" --dump-raw "$work/run/raw8.native.safetensors" --threads 2 2>/dev/null
+  qemu-aarch64 "$A" --weights "$work/run/w.int8.safetensors" --input-tensor "$work/run/x.safetensors" --dump-raw "$work/run/raw8.aarch64.safetensors" --threads 2 2>/dev/null
+  echo "   $(grep -o "int8 model.*" "$work/run/int8.native.err" | head -1) / aarch64: $(grep -o "([a-z0-9-]* kernel)" "$work/run/int8.aarch64.err" | head -1)"
+fi
+
 # -- 6. Comparisons -----------------------------------------------------------------------------
 step "native vs aarch64"
 ok=1
 "$PY" "$tools" compare-json "$work/run/folder.native.jsonl" "$work/run/folder.aarch64.jsonl" --min-detections "$min_dets" || ok=0
 "$PY" "$tools" compare-json "$work/run/image.native.jsonl" "$work/run/image.aarch64.jsonl" || ok=0
 "$PY" "$tools" compare-raw "$work/run/raw.native.safetensors" "$work/run/raw.aarch64.safetensors" 1e-4 || ok=0
+if [[ -n "$quantize" && -x "$quantize" ]]; then
+  step "int8: native vs aarch64"
+  "$PY" "$tools" compare-json "$work/run/int8.native.jsonl" "$work/run/int8.aarch64.jsonl" --min-detections "$min_dets" || ok=0
+  "$PY" "$tools" compare-raw "$work/run/raw8.native.safetensors" "$work/run/raw8.aarch64.safetensors" 1e-4 || ok=0
+fi
 if [[ -n "$ocv_infer" && -x "$ocv_infer" ]]; then
   step "minimal (stb_image) build vs the OpenCV build ($ocv_infer)"
   "$ocv_infer" "${common[@]}" --source "$frames" --crop "$crop" --json-lines "$work/run/folder.opencv.jsonl" >/dev/null 2>&1 ||

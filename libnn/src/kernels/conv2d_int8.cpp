@@ -109,6 +109,7 @@ Tensor Int8ConvWeights::dequantized() const {
   return Tensor::from_data(shape_, v).to(DType::F32);
 }
 
+// x (B,C,H,W) float32, w (OC,C,KH,KW) int8 packed, bias (OC), residual (B,OC,OH,OW) -> y (B,OC,OH,OW)
 Tensor conv2d_int8(Context& ctx, const Tensor& x_in, const Int8ConvWeights& w, const Tensor& bias_in, Int8Quant xq,
                    const Conv2dParams& p, ConvEpilogue ep, const Tensor* residual) {
   const Shape& ws = w.shape();
@@ -128,7 +129,7 @@ Tensor conv2d_int8(Context& ctx, const Tensor& x_in, const Int8ConvWeights& w, c
                       p.padding[1] == 0;
   Tensor y = Tensor::empty(y_shape, DType::F32);
   ScratchScope scratch(ctx.scratch());
-  uint8_t* qx = scratch.alloc<uint8_t>(static_cast<size_t>(x.numel()));
+  uint8_t* qx = scratch.alloc<uint8_t>(static_cast<size_t>(x.numel()));  // qx (B,C,H,W) u8
   quantize_u8(ctx, x.data<float>(), x.numel(), xq, qx);
   const float* pb = bias.defined() ? bias.data<float>() : nullptr;
   const float* pr = res.defined() ? res.data<float>() : nullptr;
