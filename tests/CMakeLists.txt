@@ -42,10 +42,10 @@ aerolite_test(test_blocks test_blocks.cpp)
 aerolite_test(test_int8 test_int8.cpp)
 target_link_libraries(test_int8 PRIVATE aerolite_infer)
 # aerolite-quantize -> aerolite-infer / aerolite-bench on the int8 file, and the tools' errors (tests/check_int8_tools.sh)
-if(TARGET aerolite-quantize AND AEROLITE_BUILD_BENCHMARKS)
+if(TARGET aerolite-quantize AND TARGET aerolite-synth AND AEROLITE_BUILD_BENCHMARKS)
   add_test(NAME int8_tools COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_int8_tools.sh ${PROJECT_SOURCE_DIR}
-                                   $<TARGET_FILE:aerolite-quantize>
-                                   $<TARGET_FILE:aerolite-infer> $<TARGET_FILE:aerolite-bench>)
+                                   $<TARGET_FILE:aerolite-quantize> $<TARGET_FILE:aerolite-infer>
+                                   $<TARGET_FILE:aerolite-bench> $<TARGET_FILE:aerolite-synth>)
   set_tests_properties(int8_tools PROPERTIES TIMEOUT 300)
 endif()
 target_link_libraries(test_blocks PRIVATE aerolite_model_train aerolite_infer)

@@ -2,9 +2,10 @@
 # The int8 tools end to end (docs/PERFORMANCE.md, "Int8 inference"): aerolite-quantize on the shipped model with
 # calibration PNGs writes an int8 file that aerolite-infer detects and runs (its outputs close to the float
 # model's on the same input) and that aerolite-bench infer runs; the errors name the file or option.
-#   check_int8_tools.sh SOURCE_DIR AEROLITE_QUANTIZE AEROLITE_INFER AEROLITE_BENCH
+# Calibration from video frames (a small aerolite-synth landing) too.
+#   check_int8_tools.sh SOURCE_DIR AEROLITE_QUANTIZE AEROLITE_INFER AEROLITE_BENCH AEROLITE_SYNTH
 set -uo pipefail
-src=$1 quantize=$2 infer=$3 bench=$4
+src=$1 quantize=$2 infer=$3 bench=$4 synth=$5
 work=$(mktemp -d /tmp/aerolite-int8-tools.XXXXXX)
 trap 'rm -rf "$work"' EXIT
 fails=0
@@ -65,6 +66,16 @@ EOF
 "$bench" infer --weights "$work/w.int8.safetensors" --cfg "$src/models/aerolite-mdnet.json" --imgsz 128 --iters 1 --threads 1 \
   >"$work/b.out" 2>"$work/b.err" || { cat "$work/b.err"; fail "aerolite-bench infer on the int8 file"; }
 grep -q '"int8":true' "$work/b.out" || fail "aerolite-bench did not run int8: $(cat "$work/b.out")"
+
+# calibration on video frames: a folder of landing videos, --n frames spread over them
+"$synth" landing --out "$work/land" --videos 1 --fps 1 --width 320 --height 180 --seed 3 --workers 1 >/dev/null 2>&1 ||
+  fail "aerolite-synth landing"
+"$quantize" --weights "$work/w.safetensors" --calib "$work/land" --n 10 --crop 160 --imgsz 128 --out "$work/v.int8.safetensors" \
+  2>"$work/v.err" || { cat "$work/v.err"; fail "aerolite-quantize on videos"; }
+grep -q "10 calibration video frames" "$work/v.err" || fail "video calibration: $(cat "$work/v.err")"
+"$quantize" --weights "$work/w.safetensors" --calib "$work/land/landing_000.mp4" --n 5 --crop 160 --imgsz 128 \
+  --out "$work/v1.int8.safetensors" 2>"$work/v1.err" || { cat "$work/v1.err"; fail "aerolite-quantize on a video"; }
+grep -q "5 calibration video frames" "$work/v1.err" || fail "one video: $(cat "$work/v1.err")"
 
 # errors name the file or option
 "$quantize" --weights "$work/w.int8.safetensors" --calib "$work/calib" --out "$work/again.safetensors" 2>"$work/e1" &&

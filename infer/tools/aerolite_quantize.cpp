@@ -11,6 +11,7 @@
 
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/videoio.hpp>
 
 #include "aerolite/calibrate.h"
 #include "aerolite/cli.h"
@@ -32,8 +33,9 @@ const char* const kAbout =
     "conv's input as u8 with a zero point from calibration images.\n"
     "  aerolite-quantize --weights W.safetensors --calib DIR_OR_COCO --out W.int8.safetensors [options]";
 const char* const kFooter =
-    "--calib: a folder of images, or a COCO dataset folder (its images/train/, else images/). The first --n images\n"
-    "in name order are cropped and resized as the warning system does (--crop, --imgsz: default the model's size)\n"
+    "--calib: a folder of images, or a COCO dataset folder (its images/train/, else images/): the first --n images in\n"
+    "name order; or a video, or a folder of videos (aerolite-synth landing): --n frames spread evenly over them. They\n"
+    "are cropped and resized as the warning system does (--crop, --imgsz: default the model's size)\n"
     "and run through the float model. --method minmax (default): each input's range is the min and max seen;\n"
     "percentile: the (100 - P)-th and P-th percentiles (--percentile P), which clips rare outliers (on the shipped\n"
     "model it clipped the QR codes' strong activations: docs/PERFORMANCE.md). The float layers are stored as\n"
@@ -48,29 +50,77 @@ struct Args {
   bool int8_deform = false;
 };
 
-bool is_image(const fs::path& p) {
+bool has_extension(const fs::path& p, std::initializer_list<const char*> exts) {
   std::string e = p.extension().string();
   std::transform(e.begin(), e.end(), e.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
-  return e == ".png" || e == ".jpg" || e == ".jpeg" || e == ".bmp";
+  for (const char* x : exts)
+    if (e == x) return true;
+  return false;
 }
+bool is_image(const fs::path& p) { return has_extension(p, {".png", ".jpg", ".jpeg", ".bmp"}); }
+bool is_video(const fs::path& p) { return has_extension(p, {".mp4", ".avi", ".mkv", ".mov"}); }
 
-// The first n images of the folder (or of a COCO dataset's images/train/, images/), in name order.
-std::vector<fs::path> calibration_images(const std::string& calib, int n) {
-  fs::path dir = calib;
-  if (!fs::is_directory(dir)) throw nn::Error("--calib " + calib + ": not a folder");
-  for (const char* sub : {"images/train", "images"})
-    if (fs::is_directory(dir / sub)) {
-      dir /= sub;
-      break;
+// The calibration images: the first n image files of a folder (or of a COCO dataset's images/train/,
+// images/) in name order, read when asked for; or n frames spread evenly over a video or a folder of
+// videos (aerolite-synth landing), decoded here, as the model sees them.
+class CalibSource {
+ public:
+  CalibSource(const std::string& calib, int n, int crop, int imgsz) : crop_(crop), imgsz_(imgsz) {
+    fs::path dir = calib;
+    if (fs::is_regular_file(dir) && is_video(dir)) {
+      read_videos({dir}, n);
+      return;
     }
-  std::vector<fs::path> files;
-  for (const auto& e : fs::directory_iterator(dir))
-    if (e.is_regular_file() && is_image(e.path())) files.push_back(e.path());
-  std::sort(files.begin(), files.end());
-  if (files.empty()) throw nn::Error("--calib " + calib + ": no images (.png, .jpg, .bmp) in " + dir.string());
-  if (static_cast<int>(files.size()) > n) files.resize(static_cast<size_t>(n));
-  return files;
-}
+    if (!fs::is_directory(dir)) throw nn::Error("--calib " + calib + ": not a folder or a video");
+    for (const char* sub : {"images/train", "images"})
+      if (fs::is_directory(dir / sub)) {
+        dir /= sub;
+        break;
+      }
+    std::vector<fs::path> videos;
+    for (const auto& e : fs::directory_iterator(dir)) {
+      if (e.is_regular_file() && is_image(e.path())) images_.push_back(e.path());
+      if (e.is_regular_file() && is_video(e.path())) videos.push_back(e.path());
+    }
+    std::sort(images_.begin(), images_.end());
+    std::sort(videos.begin(), videos.end());
+    if (images_.empty() && !videos.empty()) read_videos(videos, n);
+    if (images_.empty() && frames_.empty())
+      throw nn::Error("--calib " + calib + ": no images (.png, .jpg, .bmp) or videos (.mp4, .avi, .mkv) in " + dir.string());
+    if (static_cast<int>(images_.size()) > n) images_.resize(static_cast<size_t>(n));
+  }
+  int size() const { return static_cast<int>(images_.empty() ? frames_.size() : images_.size()); }
+  std::string kind() const { return images_.empty() ? "video frames" : "images"; }
+  // image i as the model input (1,3,imgsz,imgsz)
+  nn::Tensor input(int i) const {
+    if (!frames_.empty()) return rgb_to_input(frames_[static_cast<size_t>(i)].data, imgsz_);
+    const std::string path = images_[static_cast<size_t>(i)].string();
+    const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
+    if (bgr.empty()) throw nn::Error("--calib: cannot read image " + path);
+    return rgb_to_input(model_input_rgb(bgr, crop_, imgsz_).data, imgsz_);
+  }
+
+ private:
+  void read_videos(const std::vector<fs::path>& videos, int n) {
+    int64_t total = 0;
+    for (const fs::path& v : videos) {
+      cv::VideoCapture cap(v.string());
+      if (!cap.isOpened()) throw nn::Error("--calib: cannot open the video " + v.string());
+      total += static_cast<int64_t>(cap.get(cv::CAP_PROP_FRAME_COUNT));
+    }
+    const int64_t step = std::max<int64_t>(1, total / n);
+    int64_t index = 0;
+    for (const fs::path& v : videos) {
+      cv::VideoCapture cap(v.string());
+      cv::Mat bgr;
+      while (static_cast<int>(frames_.size()) < n && cap.read(bgr))
+        if (index++ % step == 0) frames_.push_back(model_input_rgb(bgr, crop_, imgsz_));
+    }
+  }
+  int crop_, imgsz_;
+  std::vector<fs::path> images_;
+  std::vector<cv::Mat> frames_;
+};
 
 // Whether every float weight survives float16 storage exactly (weights read from a float16 file do).
 bool float16_lossless(const Weights& w) {
@@ -99,26 +149,22 @@ int run(const Args& a) {
   const int imgsz = a.imgsz > 0 ? a.imgsz : mf.cfg.imgsz;
   if (imgsz <= 0 || imgsz % 32) throw nn::Error("--imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
   const int crop = a.crop > 0 ? a.crop : imgsz;
-  const std::vector<fs::path> files = calibration_images(a.calib, a.n);
+  const CalibSource calib(a.calib, a.n, crop, imgsz);
   const InferModel model = make_infer_model(mf);
   CalibOptions co;
   co.method = a.method == "minmax" ? CalibMethod::MinMax : CalibMethod::Percentile;
   co.percentile = a.percentile;
   co.int8_deform = a.int8_deform;
-  std::fprintf(stderr, "aerolite-quantize: %zu calibration images from %s at %d (crop %d), %s, %zu convs\n",
-               files.size(), a.calib.c_str(), imgsz, crop, a.method.c_str(), model.int8_candidates().size());
+  std::fprintf(stderr, "aerolite-quantize: %d calibration %s from %s at %d (crop %d), %s, %zu convs\n", calib.size(),
+               calib.kind().c_str(), a.calib.c_str(), imgsz, crop, a.method.c_str(), model.int8_candidates().size());
   int seen = 0;
   auto image = [&](int i) {
-    const std::string path = files[static_cast<size_t>(i)].string();
-    const cv::Mat bgr = cv::imread(path, cv::IMREAD_COLOR);
-    if (bgr.empty()) throw nn::Error("--calib: cannot read image " + path);
-    const cv::Mat rgb = model_input_rgb(bgr, crop, imgsz);
     if (++seen % 20 == 0) std::fprintf(stderr, "\r  %d images run", seen);
-    return rgb_to_input(rgb.data, imgsz);
+    return calib.input(i);
   };
-  const QuantTable table = calibrate(model, image, static_cast<int>(files.size()), co, a.threads);
+  const QuantTable table = calibrate(model, image, calib.size(), co, a.threads);
   std::fprintf(stderr, "\n");
-  save_int8_model(a.out, mf.graph, mf.weights, table, summary_json(a, mf, imgsz, files.size(), table.size()),
+  save_int8_model(a.out, mf.graph, mf.weights, table, summary_json(a, mf, imgsz, static_cast<size_t>(calib.size()), table.size()),
                   float16_lossless(mf.weights) ? nn::StoreType::F16 : nn::StoreType::F32);
   std::fprintf(stderr, "aerolite-quantize: wrote %s (%zu int8 convs, %.1f MB)\n", a.out.c_str(), table.size(),
                static_cast<double>(fs::file_size(a.out)) / 1e6);
@@ -134,7 +180,7 @@ int main(int argc, char** argv) {
   CLI::App app{kAbout, "aerolite-quantize"};
   cli::setup(app, kFooter);
   app.add_option("--weights", a.weights, "Float weights (safetensors with the model config)")->required()->type_name("W");
-  app.add_option("--calib", a.calib, "Calibration images: a folder or a COCO dataset folder")->required()->type_name("DIR_OR_COCO");
+  app.add_option("--calib", a.calib, "Calibration images: a folder, a COCO dataset folder, a video or a folder of videos")->required()->type_name("DIR_OR_COCO");
   app.add_option("--out", a.out, "The int8 model to write (W.int8.safetensors)")->required()->type_name("FILE");
   app.add_option("--n", a.n, "Calibration images to use (the first N)")->type_name("N")->check(CLI::PositiveNumber);
   app.add_option("--method", a.method, "Activation ranges: minmax or percentile")
