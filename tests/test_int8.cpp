@@ -198,11 +198,14 @@ ExactConv exact_int8_conv(const Tensor& x, const std::vector<uint8_t>& qx, const
 
 TEST_CASE("int8 conv: equals the exact integer conv to float rounding on odd shapes", "[int8][conv]") {
   std::mt19937 rng(24);
-  // 3x3 s2 p1 with edge tiles, 1x1 direct, the stem's 6x6 s2 p2 on 3 channels, K past a GEMM block
+  // 3x3 s2 p1 with edge tiles, 1x1 direct, the stem's 6x6 s2 p2 on 3 channels, K past a GEMM block;
+  // wide stride-2 rows (the 16-byte strided im2col copies and their tails: 40 and 35 outputs per row)
   const std::vector<ConvCase> cases = {{{2, 5, 11, 9}, {7, 5, 3, 3}, 2, 1},
                                        {{1, 13, 10, 10}, {17, 13, 1, 1}, 1, 0},
                                        {{1, 3, 20, 18}, {9, 3, 6, 6}, 2, 2},
-                                       {{1, 130, 6, 7}, {12, 130, 3, 3}, 1, 1}};
+                                       {{1, 130, 6, 7}, {12, 130, 3, 3}, 1, 1},
+                                       {{1, 3, 12, 80}, {5, 3, 6, 6}, 2, 2},
+                                       {{1, 4, 9, 70}, {6, 4, 3, 3}, 2, 1}};
   Context ctx(2);
   for (const ConvCase& c : cases) {
     const Tensor x = random_tensor(c.x, rng, -0.279, 2.0), wf = random_tensor(c.w, rng, -0.5, 0.5);
@@ -478,4 +481,30 @@ TEST_CASE("int8 calibration: percentile ranges lie within the min-max ranges and
   CHECK_THROWS_WITH(aerolite::calibrate(aerolite::InferModel(f.g, f.w), [&](int i) { return f.calib[static_cast<size_t>(i)]; },
                                         0, co, 1),
                     Catch::Matchers::Contains("at least one calibration image"));
+}
+
+TEST_CASE("int8 model: tables and options the int8 path cannot run are refused by name", "[int8][model]") {
+  Int8Fixture f;
+  aerolite::InferOptions o;
+  o.int8 = f.table;
+  o.fuse_bn = false;
+  CHECK_THROWS_WITH(aerolite::InferModel(f.g, f.w, o), Catch::Matchers::Contains("an int8 model runs with BatchNorm folded"));
+  // an entry that is no conv of the model
+  auto bad = std::make_shared<aerolite::QuantTable>(*f.table);
+  (*bad)["backbone.nothing.weight"] = f.table->begin()->second;
+  o = aerolite::InferOptions{};
+  o.int8 = bad;
+  CHECK_THROWS_WITH(aerolite::InferModel(f.g, f.w, o),
+                    Catch::Matchers::Contains("\"backbone.nothing.weight\" is not the weight of a conv"));
+  // a conv without BatchNorm + SiLU (a deformable conv's offset conv) cannot be int8
+  const std::string offset = "backbone.down1.offset.weight";
+  REQUIRE(f.w.count(offset));
+  auto off = std::make_shared<aerolite::QuantTable>(*f.table);
+  aerolite::QuantConv qc;
+  kernels::Int8ConvWeights::quantize(f.w.at(offset), &qc.q, &qc.scale);
+  qc.bias = Tensor::zeros({f.w.at(offset).size(0)});
+  (*off)[offset] = qc;
+  o.int8 = off;
+  CHECK_THROWS_WITH(aerolite::InferModel(f.g, f.w, o),
+                    Catch::Matchers::Contains("int8 conv " + offset + " is not a conv + BatchNorm + SiLU"));
 }

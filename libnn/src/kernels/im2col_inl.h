@@ -6,6 +6,10 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <type_traits>
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
 
 #include "nn/kernels.h"
 #include "tiling.h"
@@ -45,6 +49,27 @@ void im2col(Context& ctx, const T* im, int64_t C, int64_t H, int64_t W, int64_t 
   }
 }
 
+// out[i] = in[i * st] for i < n: the strided rows of im2col. Bytes at stride 2 (the int8 path's stem
+// and stride-2 convs) take 16 at a time, the even bytes of 32 (SSE2, baseline x86-64), while the 32
+// bytes lie within the n values read (in[2 (n - 1)] is the last).
+template <class T>
+inline void strided_copy(const T* in, int64_t st, int64_t n, T* out) {
+  int64_t i = 0;
+#ifdef __SSE2__
+  if constexpr (std::is_same_v<T, uint8_t>) {
+    if (st == 2) {
+      const __m128i even = _mm_set1_epi16(0x00FF);
+      for (; 2 * i + 31 <= 2 * (n - 1); i += 16) {
+        const __m128i lo = _mm_and_si128(_mm_loadu_si128(reinterpret_cast<const __m128i*>(in + 2 * i)), even);
+        const __m128i hi = _mm_and_si128(_mm_loadu_si128(reinterpret_cast<const __m128i*>(in + 2 * i + 16)), even);
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(out + i), _mm_packus_epi16(lo, hi));
+      }
+    }
+  }
+#endif
+  for (; i < n; ++i) out[i] = in[i * st];
+}
+
 // Columns [n0, n0+nt) of im2col (output positions pos = oh*OW + ow) into tile (C*KH*KW, nt) with
 // leading dimension ldt (default nt), on the calling thread: the conv forward builds and consumes
 // one cache-sized tile at a time. pad: the value of the padding (the int8 path's zero point).
@@ -73,7 +98,7 @@ void im2col_tile(const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64
         if (st == 1) {
           if (a < b) std::copy(irow + a + off, irow + b + off, orow + (a - ow0));
         } else {
-          for (int64_t ow = a; ow < b; ++ow) orow[ow - ow0] = irow[ow * st + off];
+          if (a < b) strided_copy(irow + a * st + off, st, b - a, orow + (a - ow0));
         }
         for (int64_t ow = std::max(ow0, std::max(a, b)); ow < ow1; ++ow) orow[ow - ow0] = pad;
       }
