@@ -9,6 +9,8 @@ set(NN_CORE_SOURCES
   src/gemm.cpp
   src/sgemm_avx512.cpp
   src/sbgemm_avx512.cpp
+  src/gemm_int8.cpp
+  src/qgemm_x86.cpp
   src/silu_avx512.cpp
   src/kernels/elementwise.cpp
   src/kernels/reduce.cpp
@@ -16,6 +18,7 @@ set(NN_CORE_SOURCES
   src/kernels/pool.cpp
   src/kernels/linear.cpp
   src/kernels/conv2d.cpp
+  src/kernels/conv2d_int8.cpp
   src/kernels/deform_conv2d.cpp
   src/kernels/batch_norm.cpp
   src/io/atomic_file.cpp

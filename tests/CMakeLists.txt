@@ -43,6 +43,15 @@ aerolite_test(test_optim test_optim.cpp)
 aerolite_test(test_model test_model.cpp)
 target_link_libraries(test_model PRIVATE aerolite_model_train aerolite_infer)
 aerolite_test(test_blocks test_blocks.cpp)
+aerolite_test(test_int8 test_int8.cpp)
+target_link_libraries(test_int8 PRIVATE aerolite_infer)
+# aerolite-quantize -> aerolite-infer / aerolite-bench on the int8 file, and the tools' errors (tests/check_int8_tools.sh)
+if(TARGET aerolite-quantize AND TARGET aerolite-synth AND AEROLITE_BUILD_BENCHMARKS)
+  add_test(NAME int8_tools COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_int8_tools.sh ${PROJECT_SOURCE_DIR}
+                                   $<TARGET_FILE:aerolite-quantize> $<TARGET_FILE:aerolite-infer>
+                                   $<TARGET_FILE:aerolite-bench> $<TARGET_FILE:aerolite-synth>)
+  set_tests_properties(int8_tools PROPERTIES TIMEOUT 300)
+endif()
 target_link_libraries(test_blocks PRIVATE aerolite_model_train aerolite_infer)
 target_compile_definitions(test_model PRIVATE AEROLITE_INFER_BIN="$<TARGET_FILE:aerolite-infer>")
 add_dependencies(test_model aerolite-infer)
@@ -193,7 +202,7 @@ foreach(_check IN ITEMS
     "aerolite-info|--imgsz" "aerolite-train|--epochs|--options-file" "aerolite-val|--imgsz" "aerolite-select|--pool"
     "aerolite-data|show|--coco" "aerolite-synth|still|--width|--options-file" "aerolite-synth|bench|--frames"
     "bench_synth|--frames" "bench_loader|--workers" "aerolite-infer|--threads|--options-file" "aerolite-export|--imgsz"
-    "aerolite-warn-eval|--landings" "aerolite-bench|--imgsz" "bench_ops|--threads" "make_toy_dataset|-"
+    "aerolite-warn-eval|--landings" "aerolite-quantize|--calib" "aerolite-bench|--imgsz" "bench_ops|--threads" "make_toy_dataset|-"
     "alerts_driver|--count")
   string(REPLACE "|" ";" _args "${_check}")
   list(POP_FRONT _args _tool)
