@@ -71,18 +71,24 @@ nlohmann::json last_row(const fs::path& run) {
   return nlohmann::json::parse(f)["epochs"].back();
 }
 
-}  // namespace
-
-TEST_CASE("a small model overfits a handful of synthetic images (box mAP50 >= 0.9)", "[train][learning]") {
-  const fs::path dir = temp_dir("overfit");
+// The overfitting run of the learning tests: 8 toy images, the 1/8-width model, 300 epochs, in dir/run.
+TrainOptions overfit_options(const fs::path& dir, const std::string& precision) {
   make_toy_dataset(dir / "data", 8, 128, 7);
   TrainOptions o;
   o.data = (dir / "data").string();
   o.model_cfg = tiny_model(dir, 0.125).string();
   o.out_dir = (dir / "run").string();
   o.hyp = overfit_hyp(300);
+  o.hyp.precision = precision;
   o.progress = false;
-  TrainSummary s = train(o);
+  return o;
+}
+
+}  // namespace
+
+TEST_CASE("a small model overfits a handful of synthetic images (box mAP50 >= 0.9)", "[train][learning]") {
+  const fs::path dir = temp_dir("overfit");
+  TrainSummary s = train(overfit_options(dir, "fp32"));
   REQUIRE(s.status == TrainStatus::Finished);
   const auto r = last_row(dir / "run");
   INFO("last epoch: " << r.dump());
@@ -101,14 +107,7 @@ TEST_CASE("a small model overfits a handful of synthetic images (box mAP50 >= 0.
 // above; on a CPU without AVX512_BF16 the run is refused before any work instead.
 TEST_CASE("a small model overfits a handful of synthetic images in bf16 precision too", "[train][learning][bf16]") {
   const fs::path dir = temp_dir("overfit_bf16");
-  make_toy_dataset(dir / "data", 8, 128, 7);
-  TrainOptions o;
-  o.data = (dir / "data").string();
-  o.model_cfg = tiny_model(dir, 0.125).string();
-  o.out_dir = (dir / "run").string();
-  o.hyp = overfit_hyp(300);
-  o.hyp.precision = "bf16";
-  o.progress = false;
+  const TrainOptions o = overfit_options(dir, "bf16");
   if (!nn::gemm_bf16_available()) {
     REQUIRE_THROWS_WITH(train(o), Contains("AVX512_BF16"));
     return;
