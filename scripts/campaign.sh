@@ -3,6 +3,7 @@
 # pieces: each piece trains until it is stopped (Ctrl-C, or SIGINT from `stop`, saves a resumable
 # checkpoint) and the next one continues with --resume, bit for bit.
 #
+#   (env: RUN, DATA, INIT, EPOCHS; WARMUP and LR0 for a restart from committed weights, see below)
 #   scripts/campaign.sh data      generate the randomized training set (once; about 4 minutes on 2 cores)
 #   scripts/campaign.sh start     first piece (refuses when the run folder exists: use resume)
 #   scripts/campaign.sh resume    next piece, from the run folder's last checkpoint
@@ -32,8 +33,12 @@ RUN=${RUN:-$RUNS/campaign1}
 # keep), not from scratch: two hours of the two-core budget are not spent learning edges again.
 EPOCHS=${EPOCHS:-30}
 INIT=${INIT:-models/weights/aerolite-mdnet-synth192.fp16.safetensors}
+# A restart from committed weights on a fresh machine (INIT=..., optimiser state lost) may skip the
+# warm-up and start lower on the cosine: WARMUP=0 LR0=0.0005 (default one warm-up epoch, the recipe's lr0).
+WARMUP=${WARMUP:-1}
 TRAIN_ARGS=(--data "$DATA" --cfg models/aerolite-mdnet.json --weights "$INIT" --crop 640 --imgsz 256 --epochs "$EPOCHS"
-            --batch 8 --workers 1 --threads 2 --seed 0 --set nbs=8 --set warmup_epochs=1 --set mosaic=0.3 --set scale=0.3)
+            --batch 8 --workers 1 --threads 2 --seed 0 --set nbs=8 --set warmup_epochs="$WARMUP" --set mosaic=0.3 --set scale=0.3)
+if [ -n "${LR0:-}" ]; then TRAIN_ARGS+=(--set lr0="$LR0"); fi
 
 log_piece() { echo "$(date -u +%FT%TZ) $*" >> "$RUN/pieces.log"; }
 
@@ -120,7 +125,7 @@ case "${1:-}" in
     [ -f "$RUN/pieces.log" ] && tail -n 4 "$RUN/pieces.log" || true
     ;;
   *)
-    sed -n '2,17p' "$SELF" | sed 's/^# \{0,1\}//'
+    sed -n '2,19p' "$SELF" | sed 's/^# \{0,1\}//'
     exit 2
     ;;
 esac
