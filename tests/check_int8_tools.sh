@@ -77,6 +77,26 @@ grep -q "10 calibration video frames" "$work/v.err" || fail "video calibration: 
   --out "$work/v1.int8.safetensors" 2>"$work/v1.err" || { cat "$work/v1.err"; fail "aerolite-quantize on a video"; }
 grep -q "5 calibration video frames" "$work/v1.err" || fail "one video: $(cat "$work/v1.err")"
 
+# --keep-float 3: the sensitivity pass leaves the 3 most sensitive convs float; the file says which
+"$quantize" --weights "$work/w.safetensors" --calib "$work/calib" --crop 0 --imgsz 128 --keep-float 3 \
+  --out "$work/k.int8.safetensors" 2>"$work/k.err" || { cat "$work/k.err"; fail "aerolite-quantize --keep-float 3"; }
+[[ $(grep -c "^  float: " "$work/k.err") == 3 ]] || fail "--keep-float 3 did not list 3 float convs: $(cat "$work/k.err")"
+grep -q "63 int8 convs" "$work/k.err" || fail "--keep-float 3 did not write 63 int8 convs: $(cat "$work/k.err")"
+python3 - "$work/k.int8.safetensors" "$work/k.err" <<'EOF' || fail "the metadata's kept_float is not the 3 convs listed"
+import json, struct, sys
+b = open(sys.argv[1], "rb").read()
+q = json.loads(json.loads(b[8:8 + struct.unpack("<Q", b[:8])[0]])["__metadata__"]["quantization"])
+listed = [l.split()[1] for l in open(sys.argv[2]) if l.startswith("  float: ")]
+print("kept_float", q.get("kept_float"), "listed", listed)
+sys.exit(0 if q.get("kept_float") == listed and len(listed) == 3 and q["int8_convs"] == 63 else 1)
+EOF
+"$infer" --weights "$work/k.int8.safetensors" --input-tensor "$work/x.safetensors" --dump-raw "$work/k.raw" 2>"$work/ki.err" ||
+  fail "aerolite-infer on the --keep-float file"
+grep -q "int8 model, 63 convs on the int8 path" "$work/ki.err" || fail "--keep-float file: $(cat "$work/ki.err")"
+"$quantize" --weights "$work/w.safetensors" --calib "$work/calib" --crop 0 --imgsz 128 --keep-float 66 \
+  --out "$work/k2.int8.safetensors" 2>"$work/e4" && fail "--keep-float 66 (every conv) was accepted"
+grep -q -- "--keep-float 66: the model has only 66 int8 convs" "$work/e4" || fail "--keep-float 66: $(cat "$work/e4")"
+
 # errors name the file or option
 "$quantize" --weights "$work/w.int8.safetensors" --calib "$work/calib" --out "$work/again.safetensors" 2>"$work/e1" &&
   fail "an int8 file was quantized again"
@@ -87,6 +107,6 @@ grep -q -- "--calib $work/none: not a folder" "$work/e2" || fail "missing --cali
 "$quantize" --weights "$work/w.safetensors" --calib "$work/calib" --method entropy --out "$work/x3.safetensors" 2>"$work/e3"
 [[ $? == 2 ]] || fail "--method entropy was not a usage error"
 grep -q -- "--method" "$work/e3" || fail "--method entropy: $(cat "$work/e3")"
-[[ ! -e "$work/x2.safetensors" && ! -e "$work/x3.safetensors" ]] || fail "a failed run left a file"
+[[ ! -e "$work/x2.safetensors" && ! -e "$work/x3.safetensors" && ! -e "$work/k2.int8.safetensors" ]] || fail "a failed run left a file"
 ((fails == 0)) && echo "int8 tools OK"
 exit $((fails > 0))

@@ -8,6 +8,7 @@
 #include <iterator>
 #include <memory>
 #include <random>
+#include <set>
 #include <string>
 #include <unistd.h>
 #include <vector>
@@ -507,4 +508,34 @@ TEST_CASE("int8 model: tables and options the int8 path cannot run are refused b
   o.int8 = off;
   CHECK_THROWS_WITH(aerolite::InferModel(f.g, f.w, o),
                     Catch::Matchers::Contains("int8 conv " + offset + " is not a conv + BatchNorm + SiLU"));
+}
+
+// aerolite-quantize --keep-float: the sensitivity pass ranks every table entry, most sensitive
+// first, and a backbone conv whose input range was made 16x too narrow (most of its input clipped)
+// ranks first. The shipped model's weights: with random ones a backbone conv's error fades out
+// before the outputs, and the convs next to the outputs always rank first.
+TEST_CASE("int8 sensitivity: every conv ranked and a clipped conv first", "[int8][quant]") {
+  Int8Fixture f(true);
+  const std::string victim = "backbone.stage2.cv1.conv.weight";
+  REQUIRE(f.table->count(victim));
+  aerolite::QuantTable table;  // every 6th conv and the victim: a model is built per entry (0.4 s each)
+  int seen = 0;
+  for (const auto& [name, q] : *f.table)
+    if (seen++ % 6 == 0 || name == victim) table[name] = q;
+  table[victim].input.scale /= 16;
+  const auto image = [&](int i) { return f.calib[static_cast<size_t>(i)]; };
+  const std::vector<aerolite::LayerSensitivity> rank = aerolite::layer_sensitivity(f.g, f.w, table, image, 3, 2);
+  REQUIRE(rank.size() == table.size());
+  std::set<std::string> names;
+  for (size_t i = 0; i < rank.size(); ++i) {
+    INFO(rank[i].weight << " noise " << rank[i].noise);
+    names.insert(rank[i].weight);
+    CHECK(rank[i].noise > 0);  // every int8 conv changes the outputs a little
+    if (i > 0) CHECK(rank[i].noise <= rank[i - 1].noise);
+  }
+  CHECK(names.size() == table.size());
+  CHECK(rank[0].weight == victim);
+  CHECK(rank[0].noise > 4 * rank[1].noise);
+  CHECK_THROWS_WITH(aerolite::layer_sensitivity(f.g, f.w, table, image, 0, 1),
+                    Catch::Matchers::Contains("at least one image"));
 }

@@ -1,6 +1,6 @@
 // aerolite-quantize: post-training int8 quantization of a float model with calibration images.
 //   aerolite-quantize --weights W.safetensors --calib DIR_OR_COCO [--n 200] [--method minmax|percentile]
-//                     [--percentile 99.99] [--crop 640] [--imgsz N] [--threads 2] --out W.int8.safetensors
+//                     [--percentile 99.99] [--keep-float N] [--crop 640] [--imgsz N] [--threads 2] --out W.int8.safetensors
 // The calibration images go through the warning system's crop + resize (model_input_rgb) and the
 // float model; the scheme and the file are described in aerolite/quant.h.
 #include <algorithm>
@@ -40,12 +40,13 @@ const char* const kFooter =
     "percentile: the (100 - P)-th and P-th percentiles (--percentile P), which clips rare outliers (on the shipped\n"
     "model it clipped the QR codes' strong activations: docs/PERFORMANCE.md). The float layers are stored as\n"
     "float16 when that is lossless (weights that came from a float16 file), else float32. The deformable convs stay\n"
-    "float (--int8-deform: their GEMMs on int8, the bilinear sampling still float). aerolite-infer,\n"
+    "float (--int8-deform: their GEMMs on int8, the bilinear sampling still float). --keep-float N leaves float the N\n"
+    "convs whose int8 error alone moves the model's outputs most (measured on the first 32 images). aerolite-infer,\n"
     "aerolite-warn-eval, aerolite-val and aerolite-bench run the written file on the int8 path (docs/PERFORMANCE.md).";
 
 struct Args {
   std::string weights, calib, out, method = "minmax";
-  int n = 200, crop = 640, imgsz = 0, threads = 2;
+  int n = 200, crop = 640, imgsz = 0, threads = 2, keep_float = 0;
   double percentile = 99.99;
   bool int8_deform = false;
 };
@@ -130,7 +131,8 @@ bool float16_lossless(const Weights& w) {
   return true;
 }
 
-std::string summary_json(const Args& a, const ModelFile& mf, int imgsz, size_t images, size_t convs) {
+std::string summary_json(const Args& a, const ModelFile& mf, int imgsz, size_t images, size_t convs,
+                         const std::vector<std::string>& kept_float) {
   nlohmann::json j;
   j["method"] = a.method;
   if (a.method == "percentile") j["percentile"] = a.percentile;
@@ -140,7 +142,33 @@ std::string summary_json(const Args& a, const ModelFile& mf, int imgsz, size_t i
   j["activations"] = "u8 with a zero point, one scale per conv input";
   j["int8_convs"] = convs;
   j["int8_deform"] = a.int8_deform;
+  if (a.keep_float > 0) j["kept_float"] = kept_float;  // the convs the sensitivity pass left float
   return j.dump();
+}
+
+// --keep-float N: the N table entries whose int8 error alone moves the outputs most leave the table
+// (they run float); the sensitivity pass uses the first min(n, kSensitivityImages) calibration images.
+constexpr int kSensitivityImages = 32;
+std::vector<std::string> keep_most_sensitive_float(const Args& a, const ModelFile& mf, const CalibSource& calib,
+                                                   QuantTable* table) {
+  if (a.keep_float <= 0) return {};
+  if (a.keep_float >= static_cast<int>(table->size()))
+    throw nn::Error("--keep-float " + std::to_string(a.keep_float) + ": the model has only " +
+                    std::to_string(table->size()) + " int8 convs (fewer than that, or drop the option)");
+  const int n = std::min(calib.size(), kSensitivityImages);
+  std::fprintf(stderr, "aerolite-quantize: sensitivity of %zu convs on %d images\n", table->size(), n);
+  const std::vector<LayerSensitivity> rank =
+      layer_sensitivity(mf.graph, mf.weights, *table, [&](int i) { return calib.input(i); }, n, a.threads);
+  std::vector<std::string> kept;
+  for (int i = 0; i < a.keep_float; ++i) {
+    std::fprintf(stderr, "  float: %-40s output noise %.3g\n", rank[static_cast<size_t>(i)].weight.c_str(),
+                 rank[static_cast<size_t>(i)].noise);
+    kept.push_back(rank[static_cast<size_t>(i)].weight);
+    table->erase(kept.back());
+  }
+  std::fprintf(stderr, "  (the next, int8: %s %.3g)\n", rank[static_cast<size_t>(a.keep_float)].weight.c_str(),
+               rank[static_cast<size_t>(a.keep_float)].noise);
+  return kept;
 }
 
 int run(const Args& a) {
@@ -162,9 +190,11 @@ int run(const Args& a) {
     if (++seen % 20 == 0) std::fprintf(stderr, "\r  %d images run", seen);
     return calib.input(i);
   };
-  const QuantTable table = calibrate(model, image, calib.size(), co, a.threads);
+  QuantTable table = calibrate(model, image, calib.size(), co, a.threads);
   std::fprintf(stderr, "\n");
-  save_int8_model(a.out, mf.graph, mf.weights, table, summary_json(a, mf, imgsz, static_cast<size_t>(calib.size()), table.size()),
+  const std::vector<std::string> kept = keep_most_sensitive_float(a, mf, calib, &table);
+  save_int8_model(a.out, mf.graph, mf.weights, table,
+                  summary_json(a, mf, imgsz, static_cast<size_t>(calib.size()), table.size(), kept),
                   float16_lossless(mf.weights) ? nn::StoreType::F16 : nn::StoreType::F32);
   std::fprintf(stderr, "aerolite-quantize: wrote %s (%zu int8 convs, %.1f MB)\n", a.out.c_str(), table.size(),
                static_cast<double>(fs::file_size(a.out)) / 1e6);
@@ -189,6 +219,10 @@ int main(int argc, char** argv) {
   app.add_option("--percentile", a.percentile, "Percentile of --method percentile (50, 100]")->type_name("P");
   app.add_flag("--int8-deform", a.int8_deform,
                "The deformable convs' GEMMs on int8 too (their sampling stays float): faster, at some accuracy");
+  app.add_option("--keep-float", a.keep_float,
+                 "Leave float the N convs whose int8 error alone moves the outputs most (a sensitivity pass)")
+      ->type_name("N")
+      ->check(CLI::NonNegativeNumber);
   app.add_option("--crop", a.crop, "Center crop to N before resizing to --imgsz (0: --imgsz)")->type_name("N");
   app.add_option("--imgsz", a.imgsz, "Model input size (0: the size the weights were trained at)")->type_name("N");
   app.add_option("--threads", a.threads, "Threads")->type_name("T");

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 #include <map>
+#include <memory>
 
 namespace aerolite {
 
@@ -98,6 +99,57 @@ QuantTable calibrate(const InferModel& m, const std::function<nn::Tensor(int)>& 
     table[c.weight] = std::move(qc);
   }
   return table;
+}
+
+namespace {
+
+// sum (a - b)^2 and sum (b - mean b)^2 over a tensor pair (the int8 and float outputs)
+std::pair<double, double> error_and_variance(const nn::Tensor& a, const nn::Tensor& b) {
+  NN_CHECK(a.shape() == b.shape(), "layer_sensitivity: int8 and float outputs differ in shape");
+  const std::vector<double> x = a.to_vector(), y = b.to_vector();
+  double mean = 0;
+  for (double v : y) mean += v;
+  mean /= static_cast<double>(std::max<size_t>(1, y.size()));
+  double err = 0, var = 0;
+  for (size_t i = 0; i < y.size(); ++i) err += (x[i] - y[i]) * (x[i] - y[i]), var += (y[i] - mean) * (y[i] - mean);
+  return {err, var};
+}
+
+}  // namespace
+
+std::vector<LayerSensitivity> layer_sensitivity(const Graph& g, const Weights& w, const QuantTable& table,
+                                                const std::function<nn::Tensor(int)>& image, int n, int threads) {
+  NN_CHECK(n >= 1, "layer_sensitivity: needs at least one image, got " + std::to_string(n));
+  nn::Context ctx(threads);
+  std::vector<nn::Tensor> inputs;
+  std::vector<std::vector<nn::Tensor>> reference;  // the float model's outputs per image
+  {
+    const InferModel float_model(g, w);
+    for (int i = 0; i < n; ++i) {
+      inputs.push_back(image(i));
+      reference.push_back(float_model.run(ctx, inputs.back()));
+    }
+  }
+  std::vector<LayerSensitivity> out;
+  for (const auto& [name, qc] : table) {
+    InferOptions opt;
+    opt.int8 = std::make_shared<const QuantTable>(QuantTable{{name, qc}});
+    const InferModel one(g, w, opt);
+    std::vector<double> err(reference[0].size(), 0.0), var(reference[0].size(), 0.0);
+    for (size_t i = 0; i < inputs.size(); ++i) {
+      const std::vector<nn::Tensor> y = one.run(ctx, inputs[i]);
+      for (size_t o = 0; o < y.size(); ++o) {
+        const auto [e, v] = error_and_variance(y[o], reference[i][o]);
+        err[o] += e, var[o] += v;
+      }
+    }
+    LayerSensitivity s{name, 0.0};
+    for (size_t o = 0; o < err.size(); ++o) s.noise += var[o] > 0 ? err[o] / var[o] : 0.0;
+    out.push_back(s);
+  }
+  std::stable_sort(out.begin(), out.end(),
+                   [](const LayerSensitivity& a, const LayerSensitivity& b) { return a.noise > b.noise; });
+  return out;
 }
 
 }  // namespace aerolite

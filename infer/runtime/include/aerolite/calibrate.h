@@ -5,6 +5,7 @@
 
 #include <functional>
 #include <string>
+#include <vector>
 
 #include "aerolite/infer_model.h"
 #include "aerolite/quant.h"
@@ -28,5 +29,17 @@ struct CalibOptions {
 // Percentile asks for every image twice (min-max pass, then the histogram). threads: the kernels'.
 QuantTable calibrate(const InferModel& float_model, const std::function<nn::Tensor(int)>& image, int n,
                      const CalibOptions& opt, int threads);
+
+// How much one table entry alone moves the model's outputs: that conv on int8, every other float.
+// noise: over the outputs (det.*, seg) and images, sum ||y_int8 - y||^2 / sum ||y - mean(y)||^2 of
+// each output tensor, added over the outputs (the inverse signal-to-quantization-noise ratio).
+struct LayerSensitivity {
+  std::string weight;  // the conv's weight name (the table's key)
+  double noise = 0;
+};
+// Every entry of `table` (a float model's graph g and weights w), on images 0..n-1, sorted from the
+// most sensitive. aerolite-quantize --keep-float N leaves the first N float.
+std::vector<LayerSensitivity> layer_sensitivity(const Graph& g, const Weights& w, const QuantTable& table,
+                                                const std::function<nn::Tensor(int)>& image, int n, int threads);
 
 }  // namespace aerolite
