@@ -8,11 +8,14 @@
 // execution. Input: uniform [0, 1) from a fixed-seed generator. Timing: median of --iters runs after
 // --warmup warm-up runs. peak_rss_mb: process.resourceUsage().maxRSS / 1024.
 //
-//   node benchmarks/ort_bench.js --model model.onnx --verify X.safetensors --compare REF.safetensors [--tol 1e-4] [--skip seg]
-// (the ONNX parity test, tests/check_onnx_export.sh) runs the tensor "input" of X once and compares every
-// output with the tensor of the same name in REF (aerolite-infer --dump-raw): max |ONNX Runtime - REF|
-// relative to REF's range (max - min) per output, one line each and a JSON line; exit 1 when one exceeds
-// --tol, or an output is missing on either side (--skip: REF's tensors the model may lack) or has another shape.
+//   node benchmarks/ort_bench.js --model model.onnx --verify X.safetensors --compare REF.safetensors [--tol 1e-4]
+//        [--tol-mean T] [--skip seg]
+// (the ONNX parity tests, tests/check_onnx_export.sh) runs the tensor "input" of X once and compares every
+// output with the tensor of the same name in REF (aerolite-infer --dump-raw): max and mean |ONNX Runtime - REF|
+// relative to REF's range (max - min) per output, one line each and a JSON line; exit 1 when the max exceeds
+// --tol or the mean --tol-mean (default: no bound), or an output is missing on either side (--skip: REF's tensors
+// the model may lack) or has another shape. A tolerance is a number, or a default and per-output ones:
+// "5e-3,seg=3e-2".
 // onnxruntime-node comes from benchmarks/node_modules (npm install --ignore-scripts in benchmarks/), or from
 // --node-modules DIR.
 'use strict';
@@ -21,13 +24,14 @@ const path = require('path');
 const safetensors = require('./safetensors.js');
 
 function parseArgs(argv) {
-  const a = {model: null, imgsz: 640, batch: 1, threads: 2, iters: 5, warmup: 1, verify: null, compare: null, tol: 1e-4, skip: [],
+  const a = {model: null, imgsz: 640, batch: 1, threads: 2, iters: 5, warmup: 1, verify: null, compare: null,
+             tol: parseTol('--tol', '1e-4'), tolMean: parseTol('--tol-mean', 'Infinity'), skip: [],
              nodeModules: path.join(__dirname, 'node_modules')};
   for (let i = 0; i < argv.length; i++) {
     const k = argv[i];
     if (k === '-h' || k === '--help') {
       console.log('usage: node ort_bench.js --model M.onnx [--imgsz N] [--batch B] [--threads T] [--iters K] [--warmup W] [--node-modules DIR]\n' +
-                  '       node ort_bench.js --model M.onnx --verify X.safetensors --compare REF.safetensors [--tol T] [--skip NAME,...]');
+                  '       node ort_bench.js --model M.onnx --verify X.safetensors --compare REF.safetensors [--tol T] [--tol-mean T] [--skip NAME,...]');
       process.exit(0);
     }
     if (i + 1 >= argv.length) throw new Error(`missing value after ${k}`);
@@ -38,11 +42,8 @@ function parseArgs(argv) {
       case '--compare': a.compare = v; break;
       case '--skip': a.skip = v.split(',').filter(Boolean); break;
       case '--node-modules': a.nodeModules = v; break;
-      case '--tol': {
-        a.tol = Number(v);
-        if (!(a.tol >= 0)) throw new Error(`bad value for --tol: ${v}`);
-        break;
-      }
+      case '--tol': a.tol = parseTol(k, v); break;
+      case '--tol-mean': a.tolMean = parseTol(k, v); break;
       case '--imgsz': case '--batch': case '--threads': case '--iters': case '--warmup': {
         const n = Number.parseInt(v, 10);
         if (!Number.isFinite(n) || n < 0) throw new Error(`bad value for ${k}: ${v}`);
@@ -56,6 +57,20 @@ function parseArgs(argv) {
   if (a.iters < 1) throw new Error('--iters must be >= 1');
   if (!a.verify !== !a.compare) throw new Error('--verify and --compare go together');
   return a;
+}
+
+// "T" or "T,NAME=T2,...": {def: T, per: {NAME: T2}}; at(name) is the tolerance of an output.
+function parseTol(option, v) {
+  const t = {def: null, per: {}, at(name) { return name in this.per ? this.per[name] : this.def; }};
+  for (const part of v.split(',')) {
+    const [name, num] = part.includes('=') ? part.split('=') : [null, part];
+    const x = Number(num);
+    if (!(x >= 0)) throw new Error(`bad value for ${option}: ${v}`);
+    if (name === null) t.def = x;
+    else t.per[name] = x;
+  }
+  if (t.def === null) throw new Error(`bad value for ${option}: ${v} (no default tolerance)`);
+  return t;
 }
 
 function loadOrt(nodeModules) {
@@ -106,21 +121,26 @@ async function verify(ort, version, session, a) {
       bad++;
       continue;
     }
-    let err = 0, lo = Infinity, hi = -Infinity;
+    let err = 0, sum = 0, lo = Infinity, hi = -Infinity;
     for (let i = 0; i < want.data.length; i++) {
       const d = Math.abs(got.data[i] - want.data[i]);
       err = d > err || Number.isNaN(d) ? d : err;
+      sum += d;
       lo = Math.min(lo, want.data[i]);
       hi = Math.max(hi, want.data[i]);
     }
-    const range = hi - lo, rel = range > 0 ? err / range : (err === 0 ? 0 : Infinity);
-    const ok = rel <= a.tol;  // false for NaN
+    const range = hi - lo, relOf = (e) => (range > 0 ? e / range : (e === 0 ? 0 : Infinity));
+    const rel = relOf(err), relMean = relOf(sum / want.data.length);
+    const tol = a.tol.at(name), tolMean = a.tolMean.at(name);
+    const ok = rel <= tol && relMean <= tolMean;  // false for NaN
     if (!ok) bad++;
+    const mean = Number.isFinite(tolMean)
+      ? `, mean ${relMean.toExponential(3)} ${relMean <= tolMean ? '<=' : '>'} ${tolMean}` : '';
     console.error(`${name} ${want.dims.join('x')}: max |ONNX Runtime - reference| ${err.toExponential(3)}, ` +
-                  `reference range ${range.toPrecision(4)}, relative ${rel.toExponential(3)} ${ok ? '<=' : '>'} ${a.tol}`);
-    outputs[name] = {dims: want.dims, max_abs_err: err, range, rel_err: rel};
+                  `reference range ${range.toPrecision(4)}, relative ${rel.toExponential(3)} ${rel <= tol ? '<=' : '>'} ${tol}${mean}`);
+    outputs[name] = {dims: want.dims, max_abs_err: err, range, rel_err: rel, mean_rel_err: relMean};
   }
-  console.log(JSON.stringify({impl: 'onnxruntime', ort: version, tol: a.tol, ok: bad === 0, outputs}));
+  console.log(JSON.stringify({impl: 'onnxruntime', ort: version, tol: a.tol.def, tol_per_output: a.tol.per, ok: bad === 0, outputs}));
   return bad === 0 ? 0 : 1;
 }
 

@@ -7,7 +7,7 @@ find_package(Protobuf QUIET)
 if(ONNX_FOUND AND Protobuf_FOUND AND TARGET onnx)
   add_library(aerolite_export STATIC src/onnx_export.cpp)
   target_include_directories(aerolite_export PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-  target_link_libraries(aerolite_export PUBLIC aerolite_model PRIVATE aerolite_cli onnx onnx_proto protobuf::libprotobuf
+  target_link_libraries(aerolite_export PUBLIC aerolite_model aerolite_runtime PRIVATE aerolite_cli onnx onnx_proto protobuf::libprotobuf
                                                                       nlohmann_json::nlohmann_json)
   add_executable(aerolite-export tools/aerolite_export.cpp)
   target_link_libraries(aerolite-export PRIVATE aerolite_export aerolite_cli)

@@ -192,7 +192,22 @@ else()
   aerolite_skipped_test(onnx_export_parity "aerolite-export needs the ONNX library and protobuf (libonnx-dev, libprotobuf-dev)")
   aerolite_skipped_test(onnx_export_errors "aerolite-export needs the ONNX library and protobuf (libonnx-dev, libprotobuf-dev)")
 endif()
-set_tests_properties(onnx_export_parity onnx_export_errors PROPERTIES LABELS onnx)
+# aerolite-export --int8 (QDQ) of aerolite-quantize's file: ONNX Runtime against aerolite's int8 path, and the errors
+if(TARGET aerolite-export AND TARGET aerolite-quantize)
+  add_test(NAME onnx_export_int8
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_onnx_export.sh int8 $<TARGET_FILE:aerolite-export>
+                   $<TARGET_FILE:aerolite-infer> $<TARGET_FILE:aerolite-quantize> ${PROJECT_SOURCE_DIR}
+                   ${CMAKE_CURRENT_BINARY_DIR}/onnx_export)
+  set_tests_properties(onnx_export_int8 PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
+  set_tests_properties(onnx_export_int8_errors PROPERTIES TIMEOUT 120)
+  add_test(NAME onnx_export_int8_errors
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_onnx_export.sh int8-errors $<TARGET_FILE:aerolite-export>
+                   $<TARGET_FILE:aerolite-quantize> ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/onnx_export)
+else()
+  aerolite_skipped_test(onnx_export_int8 "needs aerolite-export (libonnx-dev, libprotobuf-dev) and aerolite-quantize (OpenCV)")
+  aerolite_skipped_test(onnx_export_int8_errors "needs aerolite-export (libonnx-dev, libprotobuf-dev) and aerolite-quantize (OpenCV)")
+endif()
+set_tests_properties(onnx_export_parity onnx_export_errors onnx_export_int8 onnx_export_int8_errors PROPERTIES LABELS onnx)
 add_subdirectory(embedded)
 
 # The shared command line (cli/, CLI11) of every tool: --help, --version, an unknown option, a missing value

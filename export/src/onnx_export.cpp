@@ -1,5 +1,6 @@
 #include "aerolite/onnx_export.h"
 
+#include <algorithm>
 #include <cstring>
 #include <map>
 #include <set>
@@ -61,11 +62,21 @@ class OnnxGraph {
   const std::string& weight(const std::string& name, const nn::Tensor& t) {
     if (!weights_.insert(name).second) return name;
     const nn::Tensor c = t.to(nn::DType::F32).contiguous();
-    ox::TensorProto* p = g_->add_initializer();
-    p->set_name(name);
-    p->set_data_type(ox::TensorProto::FLOAT);
-    for (int64_t d : c.shape()) p->add_dims(d);
-    p->set_raw_data(std::string(reinterpret_cast<const char*>(c.data<float>()), static_cast<size_t>(c.numel()) * sizeof(float)));
+    raw(name, ox::TensorProto::FLOAT, c.shape(), c.data<float>(), static_cast<size_t>(c.numel()) * sizeof(float));
+    return name;
+  }
+  // Integer values (held as float, as nn::Tensor holds the int8 weights) as an INT8 or UINT8 tensor;
+  // shape {} for a scalar.
+  const std::string& bytes(const std::string& name, ox::TensorProto::DataType type, const nn::Shape& shape,
+                           const std::vector<double>& v) {
+    std::string b(v.size(), '\0');
+    for (size_t i = 0; i < v.size(); ++i)
+      b[i] = static_cast<char>(type == ox::TensorProto::INT8 ? static_cast<int8_t>(v[i]) : static_cast<uint8_t>(v[i]));
+    raw(name, type, shape, b.data(), b.size());
+    return name;
+  }
+  const std::string& scalar(const std::string& name, float v) {
+    raw(name, ox::TensorProto::FLOAT, {}, &v, sizeof v);
     return name;
   }
   // A constant 1-d tensor (the axes, starts, ends and scales ONNX takes as inputs): int64 or float.
@@ -88,6 +99,14 @@ class OnnxGraph {
   }
 
  private:
+  void raw(const std::string& name, ox::TensorProto::DataType type, const nn::Shape& shape, const void* data, size_t n) {
+    ox::TensorProto* p = g_->add_initializer();
+    p->set_name(name);
+    p->set_data_type(type);
+    for (int64_t d : shape) p->add_dims(d);
+    p->set_raw_data(std::string(static_cast<const char*>(data), n));
+  }
+
   ox::GraphProto* g_;
   std::set<std::string> weights_;
 };
@@ -103,14 +122,39 @@ void value_info(ox::ValueInfoProto* v, const std::string& name, const nn::Shape&
   }
 }
 
+// The table's entry of the conv with weight `name`, or null (a float conv, or no table).
+const QuantConv* quant_entry(const QuantTable* int8, const std::string& name) {
+  if (!int8) return nullptr;
+  const auto it = int8->find(name);
+  return it == int8->end() ? nullptr : &it->second;
+}
+
+// The inputs of an int8 conv (aerolite/quant.h) in QDQ form: its input x quantized to u8 and dequantized
+// with the table's scale and zero point (QuantizeLinear rounds x / s half to even, aerolite x * (1/s) half up:
+// they differ only within float rounding of a tie); its BN-folded int8 weights, named as in the int8 file,
+// dequantized per output channel (axis 0, zero point 0); its folded bias, float.
+std::vector<std::string> qdq_conv_inputs(OnnxGraph& G, const QuantConv& qc, const std::string& weight,
+                                         const std::string& x, const std::string& at) {
+  const std::string xs = G.scalar(at + ".x_scale", qc.input.scale);
+  const std::string xz = G.bytes(at + ".x_zero_point", ox::TensorProto::UINT8, {}, {static_cast<double>(qc.input.zero)});
+  G.node("QuantizeLinear", {x, xs, xz}, {at + ".x_q"}, at + ".x_q");
+  G.node("DequantizeLinear", {at + ".x_q", xs, xz}, {at + ".x_dq"}, at + ".x_dq");
+  const std::string q = "quant." + weight;
+  const int64_t oc = qc.q.size(0);
+  G.bytes(q, ox::TensorProto::INT8, qc.q.shape(), qc.q.to_vector());
+  G.bytes(q + ".zero_point", ox::TensorProto::INT8, {oc}, std::vector<double>(static_cast<size_t>(oc), 0.0));
+  OnnxGraph::integer(G.node("DequantizeLinear", {q, G.weight(q + ".scale", qc.scale), q + ".zero_point"}, {q + ".dq"}, at + ".w_dq"),
+                     "axis", 0);
+  return {at + ".x_dq", q + ".dq", G.weight(q + ".bias", qc.bias)};
+}
+
 // One primitive as ONNX nodes: `in` are its inputs' value names, `out` its output's; `at` names the nodes.
-// A switch without default: a new primitive is a -Wswitch warning here too.
-void emit(OnnxGraph& G, const Prim& p, const Program& prog, const Weights& w, const std::vector<std::string>& in,
-          const std::string& out, const std::string& at) {
-  auto param = [&](size_t i) {
-    const std::string& name = prog.params[static_cast<size_t>(p.params[i])].name;
-    return G.weight(name, w.at(name));
-  };
+// int8: an int8 model's table (its convs as QDQ) or null. A switch without default: a new primitive is a
+// -Wswitch warning here too.
+void emit(OnnxGraph& G, const Prim& p, const Program& prog, const Weights& w, const QuantTable* int8,
+          const std::vector<std::string>& in, const std::string& out, const std::string& at) {
+  auto param_name = [&](size_t i) -> const std::string& { return prog.params[static_cast<size_t>(p.params[i])].name; };
+  auto param = [&](size_t i) { return G.weight(param_name(i), w.at(param_name(i))); };
   auto conv_attrs = [&](ox::NodeProto* n) {
     OnnxGraph::ints(n, "kernel_shape", {p.k, p.k});
     OnnxGraph::ints(n, "strides", {p.s, p.s});
@@ -121,8 +165,13 @@ void emit(OnnxGraph& G, const Prim& p, const Program& prog, const Weights& w, co
   switch (p.kind) {
     case PrimKind::Input: return;  // the graph input itself
     case PrimKind::Conv: {
-      std::vector<std::string> x{in[0], param(0)};
-      if (p.params.size() > 1) x.push_back(param(1));
+      std::vector<std::string> x;
+      if (const QuantConv* q = quant_entry(int8, param_name(0))) {
+        x = qdq_conv_inputs(G, *q, param_name(0), in[0], at);
+      } else {
+        x = {in[0], param(0)};
+        if (p.params.size() > 1) x.push_back(param(1));
+      }
       conv_attrs(G.node("Conv", x, {out}, at));
       return;
     }
@@ -250,6 +299,24 @@ void check(const ox::ModelProto& m) {
   }
 }
 
+// Per primitive, whether it is a conv of the int8 table (all zero without one). Throws naming `source`
+// for a deformable conv of the table.
+std::vector<char> quantized_convs(const Program& prog, const QuantTable* int8, const std::string& source) {
+  std::vector<char> q(prog.prims.size(), 0);
+  for (size_t i = 0; i < prog.prims.size(); ++i) {
+    const Prim& p = prog.prims[i];
+    if (p.kind != PrimKind::Conv && p.kind != PrimKind::DeformConv) continue;
+    const std::string& name = prog.params[static_cast<size_t>(p.params[0])].name;
+    if (!quant_entry(int8, name)) continue;
+    if (p.kind == PrimKind::DeformConv)
+      throw nn::Error(source + ": the deformable conv " + name +
+                      " is on the int8 path (aerolite-quantize --int8-deform), which quantizes its bilinearly sampled "
+                      "columns: ONNX's DeformConv has no such step. Quantize without --int8-deform to export it");
+    q[i] = 1;
+  }
+  return q;
+}
+
 }  // namespace
 
 std::string export_onnx(const Graph& g, const Weights& w, const OnnxExportOptions& opt, const std::string& source,
@@ -259,8 +326,10 @@ std::string export_onnx(const Graph& g, const Weights& w, const OnnxExportOption
                     (opt.opset < kOnnxOpset ? ": DeformConv needs opset 19" : ": not supported (this exporter writes opset 19)"));
   const int imgsz = opt.imgsz > 0 ? opt.imgsz : g.config.imgsz;
   if (imgsz <= 0 || imgsz % 32) throw nn::Error("imgsz " + std::to_string(imgsz) + " is not a positive multiple of 32");
-  check_weights(g, w, source, /*allow_extra=*/false);
+  const QuantTable* int8 = opt.int8.get();
+  check_weights(g, w, source, /*allow_extra=*/false, int8 ? quantized_params(g, *int8) : std::set<std::string>());
   const Program prog = lower(g);
+  const std::vector<char> quantized = quantized_convs(prog, int8, source);
   const std::vector<nn::Shape> shapes = prog.shapes(1, imgsz, imgsz);
 
   // the outputs wanted, and the values they need (without seg, its branch is left out)
@@ -278,7 +347,9 @@ std::string export_onnx(const Graph& g, const Weights& w, const OnnxExportOption
   m.set_producer_name("aerolite-export");
   m.set_producer_version(version());
   m.set_model_version(1);
-  m.set_doc_string(g.config.name + " (" + g.config.variant_tag() + "), AeroLite's primitive program; outputs raw head tensors as aerolite-infer --dump-raw");
+  m.set_doc_string(g.config.name + " (" + g.config.variant_tag() + "), AeroLite's primitive program" +
+                   (int8 ? std::string(", int8 convs as QDQ (aerolite-quantize)") : std::string()) +
+                   "; outputs raw head tensors as aerolite-infer --dump-raw");
   ox::OperatorSetIdProto* op = m.add_opset_import();
   op->set_domain("");
   op->set_version(opt.opset);
@@ -298,7 +369,11 @@ std::string export_onnx(const Graph& g, const Weights& w, const OnnxExportOption
     const Prim& p = prog.prims[i];
     std::vector<std::string> in;
     for (int j : p.inputs) in.push_back(value[static_cast<size_t>(j)]);
-    emit(G, p, prog, w, in, value[i], value[i]);
+    if (p.kind == PrimKind::BatchNorm && quantized[static_cast<size_t>(p.inputs[0])]) {
+      value[i] = in[0];  // folded into the int8 conv before it (never an output: a SiLU reads it)
+      continue;
+    }
+    emit(G, p, prog, w, int8, in, value[i], value[i]);
   }
   value_info(gp->add_input(), "images", {1, 3, imgsz, imgsz});
   for (const auto& o : outputs) value_info(gp->add_output(), o.second, shapes[static_cast<size_t>(o.first)]);
@@ -320,11 +395,17 @@ std::string export_onnx(const Graph& g, const Weights& w, const OnnxExportOption
     return j.dump();
   }());
   meta("config", g.config.to_json_text());
+  if (int8)
+    meta("quantization", nlohmann::json{{"format", "QDQ"},
+                                        {"int8_convs", std::count(quantized.begin(), quantized.end(), 1)},
+                                        {"from", kInt8Format}}
+                             .dump());
 
   check(m);
   if (info) {
     info->nodes = gp->node_size();
     info->deform_convs = G.count("DeformConv");
+    info->int8_convs = static_cast<int>(std::count(quantized.begin(), quantized.end(), 1));
     info->initializers = gp->initializer_size();
     info->imgsz = imgsz;
     info->outputs.clear();
