@@ -199,10 +199,10 @@ if(TARGET aerolite-export AND TARGET aerolite-quantize)
                    $<TARGET_FILE:aerolite-infer> $<TARGET_FILE:aerolite-quantize> ${PROJECT_SOURCE_DIR}
                    ${CMAKE_CURRENT_BINARY_DIR}/onnx_export)
   set_tests_properties(onnx_export_int8 PROPERTIES TIMEOUT 300 SKIP_RETURN_CODE 77)
-  set_tests_properties(onnx_export_int8_errors PROPERTIES TIMEOUT 120)
   add_test(NAME onnx_export_int8_errors
            COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_onnx_export.sh int8-errors $<TARGET_FILE:aerolite-export>
                    $<TARGET_FILE:aerolite-quantize> ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_BINARY_DIR}/onnx_export)
+  set_tests_properties(onnx_export_int8_errors PROPERTIES TIMEOUT 120)
 else()
   aerolite_skipped_test(onnx_export_int8 "needs aerolite-export (libonnx-dev, libprotobuf-dev) and aerolite-quantize (OpenCV)")
   aerolite_skipped_test(onnx_export_int8_errors "needs aerolite-export (libonnx-dev, libprotobuf-dev) and aerolite-quantize (OpenCV)")

@@ -16,7 +16,8 @@
 #   check_onnx_export.sh int8-errors EXPORT QUANTIZE SOURCE_DIR WORK_DIR
 # int8: the shipped model quantized by aerolite-quantize (5 calibration PNGs at 160), exported with --int8 (QDQ);
 # on a real image not among them, ONNX Runtime on the QDQ file against aerolite-infer on the int8 file (the
-# bound and why: below) and against the float model (the quantization error itself). int8-errors: a float file
+# bound and why: below) and against the float model (the quantization error itself); the same without seg
+# (--no-seg). int8-errors: a float file
 # given to --int8, an int8 file without it, an --int8-deform file, an int8 file missing a table tensor: exit
 # status 1, the file named, no file left behind.
 set -uo pipefail
@@ -168,6 +169,11 @@ if [[ "$mode" == int8 ]]; then
   # against the float model (sanity: the quantized model is close to float32); measured max 1.8e-2 to 1.9e-2, mean
   # 2.3e-3 to 3.7e-3; bounds as check_int8_tools.sh allows aerolite's own int8 path (max 10 % of the range)
   ort float qdq.onnx x.safetensors float.ref.safetensors 0.1 --tol-mean 1e-2
+  # --no-seg: without the 13 int8 convs only seg reads; the detection outputs as above
+  "$export_bin" --int8 --weights w.int8.safetensors --onnx noseg.onnx --imgsz 160 --no-seg 2> export-noseg.log \
+    || { fail "aerolite-export --int8 --no-seg: $(tail -2 export-noseg.log)"; exit 1; }
+  grep -q "4 DeformConv, 53 int8 convs as QDQ" export-noseg.log || fail "--int8 --no-seg: not 53 QDQ convs: $(cat export-noseg.log)"
+  ort int8-noseg noseg.onnx x.safetensors int8.ref.safetensors 5e-3 --tol-mean 1e-3 --skip seg
   [[ $fails == 0 ]] && echo "onnx export int8: ONNX Runtime on the QDQ file as aerolite's int8 path (max 5e-3 of the range, seg 3e-2) and near float32"
   exit $((fails > 0))
 fi

@@ -1,6 +1,5 @@
 #include "aerolite/onnx_export.h"
 
-#include <algorithm>
 #include <cstring>
 #include <map>
 #include <set>
@@ -397,7 +396,7 @@ std::string export_onnx(const Graph& g, const Weights& w, const OnnxExportOption
   meta("config", g.config.to_json_text());
   if (int8)
     meta("quantization", nlohmann::json{{"format", "QDQ"},
-                                        {"int8_convs", std::count(quantized.begin(), quantized.end(), 1)},
+                                        {"int8_convs", G.count("QuantizeLinear")},  // one per int8 conv written
                                         {"from", kInt8Format}}
                              .dump());
 
@@ -405,7 +404,7 @@ std::string export_onnx(const Graph& g, const Weights& w, const OnnxExportOption
   if (info) {
     info->nodes = gp->node_size();
     info->deform_convs = G.count("DeformConv");
-    info->int8_convs = static_cast<int>(std::count(quantized.begin(), quantized.end(), 1));
+    info->int8_convs = G.count("QuantizeLinear");
     info->initializers = gp->initializer_size();
     info->imgsz = imgsz;
     info->outputs.clear();

@@ -36,14 +36,15 @@ struct OnnxExportOptions {
 
 // What export_onnx wrote, for the tool's summary line.
 struct OnnxExportInfo {
-  int nodes = 0, deform_convs = 0, initializers = 0, imgsz = 0, int8_convs = 0;
+  int nodes = 0, deform_convs = 0, initializers = 0, imgsz = 0, int8_convs = 0;  // int8_convs: written as QDQ
   std::vector<std::string> outputs;
 };
 
 // The serialized ModelProto: input "images" (batch, 3, imgsz, imgsz), batch dynamic; outputs named as
 // aerolite-infer --dump-raw names them (det.0, det.1, det.2[, seg]); float32 initializers named as the
-// weights; metadata_props names, strides, anchors, imgsz, config (JSON). The model is checked with the
-// ONNX checker before it is returned. Throws nn::Error: weights that do not match the graph (naming
+// weights (an int8 conv's as in the int8 file: quant.W int8, quant.W.scale, quant.W.bias); metadata_props
+// names, strides, anchors, imgsz, config (JSON), for an int8 model quantization (JSON). The model is
+// checked with the ONNX checker before it is returned. Throws nn::Error: weights that do not match the graph (naming
 // `source` and the tensor), an opset other than kOnnxOpset, a bad imgsz, a checker failure, an int8
 // table with a deformable conv (naming `source` and the conv).
 std::string export_onnx(const Graph& g, const Weights& w, const OnnxExportOptions& opt, const std::string& source,
