@@ -7,16 +7,23 @@ Standard library only (works without torch). Lines it reads, one JSON object eac
   {"impl":"aerolite"|"pytorch"|"onnxruntime","task":"infer"|"train",...}   a run (aerolite-bench's keys)
   {"task":"peak","gflops":...,"threads":T,...}                              measured FMA peak (aerolite-bench peak)
   {"section":"scaling",...}                                                 a run of run_model.sh --scaling
+  {"section":"int8","impl":"aerolite"|"onnxruntime",...}                    an int8 run (the int8 table)
   {"note":"..."}                                                            printed under the tables
   {"machine":"..."}                                                         printed above them
 Ratios are AeroLite speed / peer speed (= peer ms per image / AeroLite ms per image), next to the goals of
 the speed issue: inference >= 4x PyTorch and >= 1.5x ONNX Runtime, training >= 4x PyTorch, peak RSS <=
 PyTorch's. "% peak" = conv_gflop_per_iter / (ms / 1000) / peak GFLOP/s, when aerolite-bench reports both.
+The int8 table: AeroLite's int8 file (aerolite-quantize) against ONNX Runtime float32, ONNX Runtime on the same
+model as QDQ (aerolite-export --int8), PyTorch float32 and AeroLite float32 of the same run, next to the int8
+issue's goals (>= 2.5x ORT float32, >= 1.3x ORT int8, >= 10x PyTorch).
 """
 import json
 import sys
 
 GOALS = {"infer": {"pytorch": 4.0, "onnxruntime": 1.5}, "train": {"pytorch": 4.0}}
+# AeroLite int8 against (peer impl, the peer's section): float runs have none
+INT8_PEERS = [("ORT float32", "onnxruntime", None, 2.5), ("ORT int8 (QDQ)", "onnxruntime", "int8", 1.3),
+              ("PyTorch float32", "pytorch", None, 10.0), ("AeroLite float32", "aerolite", None, None)]
 PEER_NAMES = {"pytorch": "PyTorch", "onnxruntime": "ORT"}
 
 
@@ -42,8 +49,17 @@ def ms_per_img(r):
     return r["ms_per_iter"] / r["batch"]
 
 
+def verdict(verdicts):
+    """The goals cell: verdicts are (goal name, met) pairs."""
+    if not verdicts:
+        return "- (no peer)"
+    if all(ok for _, ok in verdicts):
+        return "met"
+    return "NOT met: " + ", ".join(n for n, ok in verdicts if not ok)
+
+
 def main_table(rows, peaks):
-    runs = [r for r in rows if "impl" in r and r.get("task") in ("infer", "train") and r.get("section") != "scaling"]
+    runs = [r for r in rows if "impl" in r and r.get("task") in ("infer", "train") and not r.get("section")]
     keys = []
     for r in runs:
         k = (r["task"], r["imgsz"], r["batch"], r["threads"])
@@ -87,12 +103,7 @@ def main_table(rows, peaks):
             verdicts.append(("RSS", rr <= 1.0))
         else:
             cells.append("-")
-        if not verdicts:
-            cells.append("- (no peer)")
-        elif all(ok for _, ok in verdicts):
-            cells.append("met")
-        else:
-            cells.append("NOT met: " + ", ".join(n for n, ok in verdicts if not ok))
+        cells.append(verdict(verdicts))
         print("| " + " | ".join(cells) + " |")
         # what meeting each speed goal would take, in this run's terms
         for impl, peer in (("pytorch", pt), ("onnxruntime", ort)):
@@ -104,6 +115,35 @@ def main_table(rows, peaks):
     if shortfalls:
         print("\nSpeed goals not met in this run:\n")
         print("\n".join(shortfalls))
+
+
+def int8_table(rows):
+    runs = [r for r in rows if "impl" in r and r.get("task") == "infer" and r.get("section") in (None, "int8")]
+    ours_runs = [r for r in runs if r["impl"] == "aerolite" and r.get("section") == "int8"]
+    if not ours_runs:
+        return
+    print("\nInt8 (AeroLite's int8 file from aerolite-quantize; ONNX Runtime int8 = the same model as QDQ, aerolite-export --int8):\n")
+    print("| input | threads | AeroLite int8 ms | peak RSS MB | " + " | ".join(f"{n} ms | AeroLite int8 / {n} (goal)" for n, _, _, _ in INT8_PEERS)
+          + " | goals |")
+    print("|---|---:|---:|---:|" + "---:|---|" * len(INT8_PEERS) + "---|")
+    for ours in ours_runs:
+        key = (ours["imgsz"], ours["batch"], ours["threads"])
+        cells = [f"{ours['imgsz']}x{ours['imgsz']}, batch {ours['batch']}", str(ours["threads"]), fmt(ours["ms_per_iter"]),
+                 fmt(ours.get("peak_rss_mb"), 0)]
+        verdicts = []
+        for name, impl, section, goal in INT8_PEERS:
+            peer = next((r for r in runs if r["impl"] == impl and r.get("section") == section
+                         and (r["imgsz"], r["batch"], r["threads"]) == key), None)
+            g = f" (>= {goal:g}x)" if goal else ""
+            if peer:
+                ratio = ms_per_img(peer) / ms_per_img(ours)
+                cells += [fmt(peer["ms_per_iter"]), f"{ratio:.2f}x{g}"]
+                if goal:
+                    verdicts.append((name, ratio >= goal))
+            else:
+                cells += ["-", f"-{g}"]
+        cells.append(verdict(verdicts))
+        print("| " + " | ".join(cells) + " |")
 
 
 def scaling_table(rows, peaks):
@@ -152,6 +192,7 @@ def main():
     print()
     if any("impl" in r and r.get("section") != "scaling" for r in rows):
         main_table(rows, peaks)
+        int8_table(rows)
     scaling_table(rows, peaks)
     if peaks:
         desc = ", ".join(f"{g:.1f} GFLOP/s on {t} thread{'s' if t != 1 else ''}" for t, g in sorted(peaks.items()))
