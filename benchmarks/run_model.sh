@@ -3,7 +3,7 @@
 #   benchmarks/run_model.sh [--threads 2] [--iters 5] [--quick] [--tasks infer,train] [--no-torch] [--no-ort] [--out FILE]
 #   benchmarks/run_model.sh --scaling [--threads 2] [--iters 5]
 # Builds build-bench/ in Release with -march=native (targets aerolite-bench, aerolite-info and, when the ONNX
-# library is installed, aerolite-export), writes untrained default-model weights once (aerolite-info --save-init,
+# library is installed, aerolite-export; with OpenCV aerolite-quantize and aerolite-synth for the int8 rows), writes untrained default-model weights once (aerolite-info --save-init,
 # seed 0), exports them once to ONNX with aerolite-export (the graph aerolite-infer runs, DeformConv at opset 19;
 # its parity with aerolite-infer in ONNX Runtime is the test onnx_export_parity), installs onnxruntime-node into
 # benchmarks/node_modules if missing, then runs, each in its own process, with the same weights, input size and thread count:
