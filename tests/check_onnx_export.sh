@@ -156,15 +156,17 @@ if [[ "$mode" == int8 ]]; then
   grep -q "4 DeformConv, 66 int8 convs as QDQ" export.log || fail "aerolite-export --int8: not 66 QDQ convs and 4 float DeformConv"
   grep -aq '"format":"QDQ"' qdq.onnx || fail "qdq.onnx: no quantization metadata"
   # ONNX Runtime on the QDQ file against aerolite's int8 path, same file and input (relative to each output's range).
-  # Not bit for bit: ORT runs the Convs in float on the dequantized values (no QLinearConv: aerolite's int8 convs
-  # output float, there is no QuantizeLinear after them to fuse), so its sums are rounded where aerolite's int32 sums
-  # are exact, and QuantizeLinear rounds x / s half to even where aerolite rounds x * (1/s) half up. A value that
-  # lands on the other side of a rounding boundary changes one u8 code of the next conv's input, and 3x3 convs at
-  # 5x5 to 20x20 and the attention blocks' global pooling spread such flips over the maps. Measured (2026-12-23,
-  # onnxruntime-node 1.31.1, AVX512): det.* max 1.5e-3 to 2.4e-3, mean 2.5e-5 to 2.5e-4 (det.0, det.1: median below 2e-7 of
-  # the range, most values agree to float rounding); seg, 15 int8 convs deeper, max 1.8e-2, mean 2.0e-3. The int8 quantization error itself
-  # (int8 against float32, below) is max 1.8e-2 to 2.1e-2, mean 2.3e-3 (det) and 3.7e-3 (seg), so the mean bounds
-  # (1e-3 det, 3e-3 seg) also say ORT computes aerolite's quantized model, not something near float32.
+  # Not bit for bit: QuantizeLinear rounds x / s half to even where aerolite rounds x * (1/s) half up, and ORT runs
+  # the Convs in float on the dequantized values (no QLinearConv: aerolite's int8 convs output float, there is no
+  # QuantizeLinear after them to fuse) where aerolite's int32 sums are exact. A value that lands on the other side of
+  # a rounding boundary changes one u8 code of the next conv's input, and the 3x3 convs of the 5x5 to 20x20 maps and
+  # the attention blocks' global pooling spread such flips. Measured (2026-12-23, onnxruntime-node 1.31.1, AVX512):
+  # det.* max 1.5e-3 to 2.4e-3, mean 2.5e-5 to 2.5e-4 (det.0, det.1: median below 2e-7, most values agree to float
+  # rounding); seg, 13 int8 convs deeper, max 1.8e-2, mean 2.0e-3 (a portable build, -march x86-64: det max 1.3e-3
+  # to 2.4e-3, mean 8.8e-6 to 1.7e-4; seg max 1.6e-2, mean 2.0e-3). The int8 quantization error itself (int8 against
+  # float32, below) is max 1.8e-2 to 2.1e-2, mean 2.3e-3 (det) and 3.7e-3 (seg), so the mean bounds (1e-3 det, 3e-3
+  # seg) also say ORT computes aerolite's quantized model, not something near float32 (input scales 1 % off: det mean
+  # 1.9e-3 to 2.3e-3, seg 4.1e-3, fails).
   ort int8 qdq.onnx x.safetensors int8.ref.safetensors 5e-3,seg=3e-2 --tol-mean 1e-3,seg=3e-3
   # against the float model (sanity: the quantized model is close to float32); measured max 1.8e-2 to 1.9e-2, mean
   # 2.3e-3 to 3.7e-3; bounds as check_int8_tools.sh allows aerolite's own int8 path (max 10 % of the range)
