@@ -166,8 +166,9 @@ if [[ "$mode" == int8 ]]; then
   # to 2.4e-3, mean 8.8e-6 to 1.7e-4; seg max 1.6e-2, mean 2.0e-3). The int8 quantization error itself (int8 against
   # float32, below) is max 1.8e-2 to 2.1e-2, mean 2.3e-3 (det) and 3.7e-3 (seg), so the mean bounds (1e-3 det, 3e-3
   # seg) also say ORT computes aerolite's quantized model, not something near float32 (input scales 1 % off: det mean
-  # 1.9e-3 to 2.3e-3, seg 4.1e-3, fails).
-  ort int8 qdq.onnx x.safetensors int8.ref.safetensors 5e-3,seg=3e-2 --tol-mean 1e-3,seg=3e-3
+  # 1.9e-3 to 2.3e-3, seg 4.1e-3, fails). The det max bound has room for how the flips fall: the same model
+  # quantized with --keep-float 3 measured det max up to 4.4e-3 (mean 2.5e-4 to 4.6e-4).
+  ort int8 qdq.onnx x.safetensors int8.ref.safetensors 1e-2,seg=3e-2 --tol-mean 1e-3,seg=3e-3
   # against the float model (sanity: the quantized model is close to float32); measured max 1.8e-2 to 1.9e-2, mean
   # 2.3e-3 to 3.7e-3; bounds as check_int8_tools.sh allows aerolite's own int8 path (max 10 % of the range)
   ort float qdq.onnx x.safetensors float.ref.safetensors 0.1 --tol-mean 1e-2
@@ -175,8 +176,8 @@ if [[ "$mode" == int8 ]]; then
   "$export_bin" --int8 --weights w.int8.safetensors --onnx noseg.onnx --imgsz 160 --no-seg 2> export-noseg.log \
     || { fail "aerolite-export --int8 --no-seg: $(tail -2 export-noseg.log)"; exit 1; }
   grep -q "4 DeformConv, 53 int8 convs as QDQ" export-noseg.log || fail "--int8 --no-seg: not 53 QDQ convs: $(cat export-noseg.log)"
-  ort int8-noseg noseg.onnx x.safetensors int8.ref.safetensors 5e-3 --tol-mean 1e-3 --skip seg
-  [[ $fails == 0 ]] && echo "onnx export int8: ONNX Runtime on the QDQ file as aerolite's int8 path (max 5e-3 of the range, seg 3e-2) and near float32"
+  ort int8-noseg noseg.onnx x.safetensors int8.ref.safetensors 1e-2 --tol-mean 1e-3 --skip seg
+  [[ $fails == 0 ]] && echo "onnx export int8: ONNX Runtime on the QDQ file as aerolite's int8 path (max 1e-2 of the range, seg 3e-2; mean 1e-3, seg 3e-3) and near float32"
   exit $((fails > 0))
 fi
 
