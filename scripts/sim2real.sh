@@ -13,8 +13,28 @@
 # 4. prints mAP50 and mIoU on both and the share kept (held-out / in-family), also in OUT/sim2real.json.
 # Defaults: 2000 train / 400 val images, frames of --imgsz px (default 320), 30 epochs. A run or a
 # dataset that exists already is reused.
+#   scripts/sim2real.sh --report OUT [OUT...]   a Markdown table of finished runs' sim2real.json
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if [[ "${1:-}" == "--report" ]]; then
+  shift
+  (($#)) || { echo "sim2real.sh --report: give the runs' --out folders" >&2; exit 2; }
+  exec python3 - "$@" <<'PY'
+import json, os, sys
+print("| held out | in-family mAP50 | held-out mAP50 | kept | in-family mIoU | held-out mIoU | kept | goal (>= 90 % both) |")
+print("|---|---:|---:|---:|---:|---:|---:|---|")
+for out in sys.argv[1:]:
+    path = os.path.join(out, "sim2real.json")
+    if not os.path.isfile(path):
+        sys.exit(f"sim2real.sh --report: {path}: no such file (is the run finished?)")
+    r = json.load(open(path))
+    k = r["kept"]
+    pct = lambda x: "n/a" if x is None else f"{100 * x:.1f} %"
+    met = k["mAP50"] is not None and k["mIoU"] is not None and k["mAP50"] >= 0.9 and k["mIoU"] >= 0.9
+    print(f"| `{r['holdout']}` | {r['infamily']['mAP50']:.3f} | {r['heldout']['mAP50']:.3f} | {pct(k['mAP50'])} | "
+          f"{r['infamily']['mIoU']:.3f} | {r['heldout']['mIoU']:.3f} | {pct(k['mIoU'])} | {'met' if met else '**NOT met**'} |")
+PY
+fi
 HOLDOUT="" NTRAIN=2000 NVAL=400 FRAME="" SEED=1 OUT="" CFG="models/aerolite-mdnet.json" BUILD="${BUILD_DIR:-build}"
 IMGSZ=320 EPOCHS=30
 EXTRA=()
@@ -29,7 +49,7 @@ while (($#)); do
     --cfg) CFG="$2"; shift 2 ;;
     --imgsz) IMGSZ="$2"; shift 2 ;;
     --epochs) EPOCHS="$2"; shift 2 ;;
-    -h|--help) sed -n 2,17p "$0"; exit 0 ;;
+    -h|--help) sed -n 2,16p "$0"; exit 0 ;;
     *) EXTRA+=("$1"); shift ;;
   esac
 done
