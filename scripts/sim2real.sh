@@ -23,6 +23,7 @@ if [[ "${1:-}" == "--report" ]]; then
 import json, os, sys
 print("| held out | in-family mAP50 | held-out mAP50 | kept | in-family mIoU | held-out mIoU | kept | goal (>= 90 % both) |")
 print("|---|---:|---:|---:|---:|---:|---:|---|")
+runs = []
 for out in sys.argv[1:]:
     path = os.path.join(out, "sim2real.json")
     if not os.path.isfile(path):
@@ -33,6 +34,15 @@ for out in sys.argv[1:]:
     met = k["mAP50"] is not None and k["mIoU"] is not None and k["mAP50"] >= 0.9 and k["mIoU"] >= 0.9
     print(f"| `{r['holdout']}` | {r['infamily']['mAP50']:.3f} | {r['heldout']['mAP50']:.3f} | {pct(k['mAP50'])} | "
           f"{r['infamily']['mIoU']:.3f} | {r['heldout']['mIoU']:.3f} | {pct(k['mIoU'])} | {'met' if met else '**NOT met**'} |")
+    runs.append(r)
+per = [r for r in runs if "AP50" in r["infamily"] and "AP50" in r["heldout"]]
+if per:  # per class: box AP50 / mask IoU, in-family -> held-out
+    names = list(per[0]["infamily"]["IoU"])
+    print("\n| held out | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    f = lambda s, c: f"{s['AP50'].get(c, 0):.3f} / {s['IoU'].get(c, 0):.3f}"
+    for r in per:
+        print(f"| `{r['holdout']}` | " + " | ".join(f"{f(r['infamily'], c)} -> {f(r['heldout'], c)}" for c in names) + " |")
 PY
 fi
 HOLDOUT="" NTRAIN=2000 NVAL=400 FRAME="" SEED=1 OUT="" CFG="models/aerolite-mdnet.json" BUILD="${BUILD_DIR:-build}"
@@ -94,17 +104,24 @@ for split in infamily heldout; do
 done
 
 python3 - "$OUT" "$HOLDOUT" <<'PY'
-import json, sys
+import json, os, sys
 out, holdout = sys.argv[1], sys.argv[2]
 m = {s: json.load(open(f"{out}/val_{s}/metrics.json")) for s in ("infamily", "heldout")}
 def kept(key):  # None (JSON null, printed n/a) when the in-family value is 0
     a, b = m["infamily"][key], m["heldout"][key]
     return b / a if a > 0 else None
-res = {"holdout": holdout,
-       "infamily": {"mAP50": m["infamily"]["mAP50"], "mIoU": m["infamily"]["mIoU"], "images": m["infamily"]["images"]},
-       "heldout": {"mAP50": m["heldout"]["mAP50"], "mIoU": m["heldout"]["mIoU"], "images": m["heldout"]["images"]},
+def split(s):  # the means, and per class box AP50 and mask IoU (the held-out class is where the loss shows)
+    x = m[s]
+    r = {"mAP50": x["mAP50"], "mIoU": x["mIoU"], "images": x["images"]}
+    if "AP50_per_class" in x:
+        r["AP50"] = x["AP50_per_class"]
+        r["IoU"] = dict(zip(x["classes"], x["IoU"]))
+    return r
+res = {"holdout": holdout, "infamily": split("infamily"), "heldout": split("heldout"),
        "kept": {"mAP50": kept("mAP50"), "mIoU": kept("mIoU")}}
-json.dump(res, open(f"{out}/sim2real.json", "w"), indent=1)
+tmp = f"{out}/.sim2real.json.tmp"
+json.dump(res, open(tmp, "w"), indent=1)
+os.replace(tmp, f"{out}/sim2real.json")
 def pct(x):
     return "n/a" if x is None else f"{100 * x:.1f} %"
 print(f"sim2real {holdout}:  in-family mAP50 {res['infamily']['mAP50']:.3f} mIoU {res['infamily']['mIoU']:.3f}  |  "

@@ -5,6 +5,7 @@
 #include <cstdio>
 
 #include "nn/alloc_tuning.h"
+#include "nn/atomic_file.h"
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -98,7 +99,10 @@ int main(int argc, char** argv) {
     nlohmann::json m = {{"images", v.images}, {"labels", v.labels}, {"P", v.box.mp}, {"R", v.box.mr}, {"F1", v.box.mf1},
                         {"mAP50", v.box.map50}, {"mAP50-95", v.box.map}, {"mask_mAP50", v.mask.map50},
                         {"mask_mAP50-95", v.mask.map}, {"IoU", v.class_iou}, {"mIoU", v.miou}, {"classes", cfg.names}};
-    std::ofstream(fs::path(out) / "metrics.json") << m.dump(1);
+    nlohmann::json per_class = nlohmann::json::object();  // box AP50 by class name (classes with labels or detections)
+    for (size_t c = 0; c < v.box.classes.size(); ++c) per_class[cfg.names[v.box.classes[c]]] = v.box.ap[c][0];
+    m["AP50_per_class"] = per_class;
+    nn::write_file_atomic((fs::path(out) / "metrics.json").string(), m.dump(1), "write metrics");
     std::ofstream pj(fs::path(out) / "predictions.json");
     pj << "[";
     for (size_t i = 0; i < v.predictions_json.size(); ++i) pj << (i ? ",\n" : "\n") << v.predictions_json[i];
