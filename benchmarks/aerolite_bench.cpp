@@ -13,13 +13,17 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <memory>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "aerolite/cli.h"
 #include "aerolite/infer_model.h"
 #include "aerolite/weights.h"
 #include "fma_peak.h"
+#include "aerolite/train/comm.h"
+#include "aerolite/train/distributed.h"
 #include "aerolite/train/loss.h"
 #include "aerolite/train_model.h"
 #include "nn/alloc_tuning.h"
@@ -153,12 +157,90 @@ double peak_rss_mb() {
   getrusage(RUSAGE_SELF, &u);
   return u.ru_maxrss / 1024.0;  // kilobytes on Linux
 }
+
+// The training step as aerolite-train runs it: forward, losses, backward, Adam. With replicas R > 1,
+// R threads of threads / R threads each, each its own Context, model copy and Adam on batch / R images,
+// the gradients summed over them before the step (aerolite-train --replicas, the same GradReducer).
+struct TrainBench {
+  const Graph& g;
+  const ModelConfig& cfg;
+  const Weights& w;
+  int imgsz, batch, threads, replicas, iters;
+  std::string precision;
+  bool profile;
+};
+
+// Rank 0's milliseconds per step (the gradient sum makes every rank wait for the slowest), after one
+// warm-up step.
+std::vector<double> time_train_steps(const TrainBench& tb) {
+  const int R = tb.replicas, sub = tb.batch / R;
+  std::vector<std::unique_ptr<ReplicaComm>> comms = thread_comms(R);
+  std::vector<double> times;
+  auto since = [](std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
+  };
+  auto replica = [&](int r) {
+    nn::GradContext ctx(tb.threads / R, 1 + static_cast<uint64_t>(r));
+    if (tb.precision == "bf16") ctx.set_gemm_precision(nn::GemmPrecision::BF16);
+    Weights own;  // each replica steps its own copy of the weights
+    for (const auto& [k, t] : tb.w) own[k] = t.clone();
+    TrainModel m(tb.g, own);
+    std::vector<nn::Var> ps;
+    for (auto& [n, v] : m.parameters()) ps.push_back(v);
+    nn::Adam opt(ps, 1e-3, 0.937, 0.999);
+    opt.set_threads(tb.threads / R);  // as aerolite-train sets it
+    std::unique_ptr<GradReducer> reducer;
+    if (R > 1) reducer = std::make_unique<GradReducer>(*comms[static_cast<size_t>(r)], ps, int64_t(4) << 20);
+    const nn::Tensor x = ctx.uniform({sub, 3, tb.imgsz, tb.imgsz}, 0, 1);
+    // A few boxes per image and random masks: the losses do their full work.
+    std::vector<double> t;
+    for (int b = 0; b < sub; ++b)
+      for (int k = 0; k < 4; ++k)
+        t.insert(t.end(), {double(b), double(k % tb.cfg.nc), 0.2 + 0.2 * k, 0.5, 0.1 + 0.05 * k, 0.08 + 0.04 * k});
+    const nn::Tensor targets = nn::Tensor::from_data({sub * 4, 6}, t).to(nn::DType::F32);
+    nn::Tensor masks = ctx.uniform({sub, tb.cfg.nc, tb.imgsz, tb.imgsz}, 0, 1);
+    for (int64_t i = 0; i < masks.numel(); ++i) masks.data<float>()[i] = masks.data<float>()[i] > 0.8f;
+    std::vector<double> node_ms, node_sum(tb.g.nodes.size(), 0.0);
+    nn::TapeProfile tape_prof;
+    double loss_sum = 0, opt_sum = 0;
+    for (int it = 0; it < tb.iters + 1; ++it) {
+      const bool prof = tb.profile && it > 0;  // the first step is warm-up
+      ctx.tape()->set_profile(prof ? &tape_prof : nullptr);
+      const auto t0 = std::chrono::steady_clock::now();
+      auto outs = m.forward(ctx, nn::Var(x), true, prof ? &node_ms : nullptr);
+      const double t_fwd = since(t0);
+      TotalLoss L = total_loss(ctx, outs, targets, masks, tb.cfg, tb.imgsz);
+      const double t_loss = since(t0) - t_fwd;
+      ctx.backward(L.total);
+      if (reducer) reducer->sum_grads();
+      const double t_bwd = since(t0) - t_fwd - t_loss;
+      opt.step();
+      opt.zero_grad();
+      const double ms = since(t0);
+      if (r != 0) continue;
+      if (prof) {
+        for (size_t i = 0; i < node_ms.size(); ++i) node_sum[i] += node_ms[i];
+        loss_sum += t_loss, opt_sum += ms - t_fwd - t_loss - t_bwd;
+      }
+      if (it) times.push_back(ms);
+      std::fprintf(stderr, "iter %d: %.1f ms (forward %.0f, losses %.0f, backward%s %.0f, Adam %.0f; loss %.4f)\n", it, ms,
+                   t_fwd, t_loss, R > 1 ? " and gradient sum" : "", t_bwd, ms - t_fwd - t_loss - t_bwd, L.total.item());
+    }
+    ctx.tape()->set_profile(nullptr);
+    if (tb.profile && r == 0) print_train_profile(tb.g, node_sum, loss_sum, tape_prof, opt_sum, tb.iters, tb.threads);
+  };
+  std::vector<std::thread> ts;
+  for (int r = 1; r < R; ++r) ts.emplace_back(replica, r);
+  replica(0);
+  for (auto& t : ts) t.join();
+  return times;
+}
 }  // namespace
 
 int main(int argc, char** argv) {
   nn::use_passive_openmp_wait(argv);  // see nn/omp_wait.h
   nn::keep_freed_memory_for_reuse();
-  int imgsz = 0, batch = 0, threads = 2, iters = 5;  // imgsz, batch 0: the task's default
+  int imgsz = 0, batch = 0, threads = 2, iters = 5, replicas = 1;  // imgsz, batch 0: the task's default
   bool profile = false, unfused = false;
   int profile_top = 20;
   std::string precision = "fp32";
@@ -190,6 +272,11 @@ int main(int argc, char** argv) {
   app.add_flag("--unfused", unfused,
                "infer only: without the load-time weight packing and layer fusions (InferOptions::fuse_layers = false), "
                "to measure what they bring");
+  app.add_option("--replicas", replicas,
+                 "train only: data-parallel in the process as aerolite-train --replicas R: R model replicas of "
+                 "threads/R threads each, on batch/R images each, their gradients summed before Adam")
+      ->type_name("R")
+      ->check(CLI::PositiveNumber);
   app.add_option("--precision", precision,
                  "train only: the GEMMs' arithmetic, fp32 or bf16 (bfloat16 products, float32 sums; AVX512_BF16), as "
                  "aerolite-train --set precision=...")
@@ -200,8 +287,12 @@ int main(int argc, char** argv) {
   if (unfused && task != "infer") return cli::usage_error(app, "--unfused is for the infer task only");
   if (profile && task == "peak") return cli::usage_error(app, "--profile is for the infer and train tasks");
   if (precision != "fp32" && task != "train") return cli::usage_error(app, "--precision is for the train task only");
+  if (replicas > 1 && task != "train") return cli::usage_error(app, "--replicas is for the train task only");
+  if (replicas > 1 && profile) return cli::usage_error(app, "--profile times one model: use it without --replicas");
+  if (threads % replicas) return cli::usage_error(app, "--threads must be a multiple of --replicas (threads/R each)");
   if (imgsz == 0) imgsz = task == "infer" ? 640 : 320;
   if (batch == 0) batch = task == "infer" ? 1 : 8;
+  if (batch % replicas) return cli::usage_error(app, "--batch must be a multiple of --replicas (batch/R images each)");
   try {
     if (task == "peak") {
       const bench::FmaPeak p = bench::measure_fma_peak(threads);
@@ -270,56 +361,17 @@ int main(int argc, char** argv) {
       if (profile) print_profile(g, shapes, best_ms, done, bench::measure_fma_peak(threads).gflops, threads,
                                 profile_top);
     } else {
-      TrainModel m(g, w);
-      std::vector<nn::Var> ps;
-      for (auto& [n, v] : m.parameters()) ps.push_back(v);
-      nn::Adam opt(ps, 1e-3, 0.937, 0.999);
-      opt.set_threads(threads);  // as aerolite-train sets it
-      // A few boxes per image and random masks: the losses do their full work.
-      std::vector<double> t;
-      for (int b = 0; b < batch; ++b)
-        for (int k = 0; k < 4; ++k) t.insert(t.end(), {double(b), double(k % cfg.nc), 0.2 + 0.2 * k, 0.5, 0.1 + 0.05 * k, 0.08 + 0.04 * k});
-      const nn::Tensor targets = nn::Tensor::from_data({batch * 4, 6}, t).to(nn::DType::F32);
-      nn::Tensor masks = ctx.uniform({batch, cfg.nc, imgsz, imgsz}, 0, 1);
-      for (int64_t i = 0; i < masks.numel(); ++i) masks.data<float>()[i] = masks.data<float>()[i] > 0.8f;
-      auto since = [](std::chrono::steady_clock::time_point t) {
-        return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t).count();
-      };
-      std::vector<double> node_ms, node_sum(g.nodes.size(), 0.0);
-      nn::TapeProfile tape_prof;
-      double loss_sum = 0, opt_sum = 0;
-      for (int it = 0; it < iters + 1; ++it) {
-        const bool prof = profile && it > 0;  // the first step is warm-up
-        ctx.tape()->set_profile(prof ? &tape_prof : nullptr);
-        const auto t0 = std::chrono::steady_clock::now();
-        auto outs = m.forward(ctx, nn::Var(x), true, prof ? &node_ms : nullptr);
-        const double t_fwd = since(t0);
-        TotalLoss L = total_loss(ctx, outs, targets, masks, cfg, imgsz);
-        const double t_loss = since(t0) - t_fwd;
-        ctx.backward(L.total);
-        const double t_bwd = since(t0) - t_fwd - t_loss;
-        opt.step();
-        opt.zero_grad();
-        const double ms = since(t0);
-        if (prof) {
-          for (size_t i = 0; i < node_ms.size(); ++i) node_sum[i] += node_ms[i];
-          loss_sum += t_loss, opt_sum += ms - t_fwd - t_loss - t_bwd;
-        }
-        if (it) times.push_back(ms);
-        std::fprintf(stderr, "iter %d: %.1f ms (forward %.0f, losses %.0f, backward %.0f, Adam %.0f; loss %.4f)\n", it, ms,
-                     t_fwd, t_loss, t_bwd, ms - t_fwd - t_loss - t_bwd, L.total.item());
-      }
-      ctx.tape()->set_profile(nullptr);
-      if (profile) print_train_profile(g, node_sum, loss_sum, tape_prof, opt_sum, iters, threads);
+      TrainBench tb{g, cfg, w, imgsz, batch, threads, replicas, iters, precision, profile};
+      times = time_train_steps(tb);
     }
     std::sort(times.begin(), times.end());
     const double med = times[times.size() / 2];
     std::printf("{\"task\":\"%s\",\"impl\":\"aerolite\",\"imgsz\":%d,\"batch\":%d,\"threads\":%d,\"ms_per_iter\":%.2f,"
                 "\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f,\"gflop_per_iter\":%.3f,\"conv_gflop_per_iter\":%.3f,\"gflops\":%.1f,"
-                "\"omp_wait_policy\":\"%s\",\"int8\":%s,\"precision\":\"%s\"}\n",
+                "\"omp_wait_policy\":\"%s\",\"int8\":%s,\"precision\":\"%s\",\"replicas\":%d}\n",
                 task.c_str(), imgsz, batch, threads, med, batch * 1000.0 / med, peak_rss_mb(), gflop, conv_gflop,
                 gflop / (med * 1e-3), std::getenv("OMP_WAIT_POLICY") ? std::getenv("OMP_WAIT_POLICY") : "default",
-                mf.int8() ? "true" : "false", precision.c_str());
+                mf.int8() ? "true" : "false", precision.c_str(), replicas);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "aerolite-bench: %s\n", e.what());
     return 1;

@@ -106,6 +106,18 @@ foreach(_mode IN ITEMS per-rank-bn sync-bn resume rank-fails rank-killed nan)
   endif()
   set_tests_properties(mpi_train_${_mode} PROPERTIES LABELS mpi)
 endforeach()
+# The same checks for the two ranks as two replicas (threads) of one process (--replicas 2, docs/TRAINING.md):
+# no MPI needed. A replica cannot be killed alone, so rank-killed is MPI's only.
+foreach(_mode IN ITEMS per-rank-bn sync-bn resume rank-fails nan)
+  if(TARGET aerolite_trainer)
+    add_test(NAME replicas_train_${_mode}
+             COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/mpi/check_mpi_train.sh ${_mode} $<TARGET_FILE:aerolite-train>
+                     $<TARGET_FILE:make_toy_dataset> replicas)
+    set_tests_properties(replicas_train_${_mode} PROPERTIES TIMEOUT 600 PROCESSORS 2 LABELS replicas)
+  else()
+    aerolite_skipped_test(replicas_train_${_mode} "the training loop (aerolite_trainer) needs OpenCV")
+  endif()
+endforeach()
 aerolite_test(test_deviation test_deviation.cpp)
 target_link_libraries(test_deviation PRIVATE aerolite_infer)
 aerolite_test(test_landing_memory test_landing_memory.cpp)

@@ -7,11 +7,13 @@
 #include <filesystem>
 #include <fstream>
 #include <set>
+#include <thread>
 
 #include "aerolite/data/coco.h"
 #include "aerolite/data/pipeline.h"
 #include "aerolite/graph.h"
 #include "aerolite/infer_model.h"
+#include "aerolite/train/comm.h"
 #include "aerolite/train/trainer.h"
 #include "aerolite/train/validator.h"
 #include "aerolite/weights.h"
@@ -308,4 +310,65 @@ TEST_CASE("training hyperparameters: the recipe file, overrides, and refusals", 
   REQUIRE_THROWS_WITH(c.set("precision=fp16"), Contains("precision") && Contains("fp16") && Contains("bf16"));
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"precision": 16})", "h.json"),
                       Contains("h.json") && Contains("precision") && Contains("string"));
+  // replicas: threads and batch its multiples, checked once the overrides are all in (any order of --set).
+  TrainConfig r;
+  r.set("replicas=4");
+  r.set("threads=4");
+  CHECK_NOTHROW(r.check_combination("cli"));
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"replicas": 2, "threads": 3})", "h.json"),
+                      Contains("h.json") && Contains("replicas") && Contains("threads (3)"));
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"replicas": 2, "threads": 2, "batch": 5})", "h.json"),
+                      Contains("replicas") && Contains("batch (5)"));
+  REQUIRE_THROWS_WITH(r.set("replicas=0"), Contains("replicas"));
+}
+
+// The ranks of replicas=N (train/src/comm_threads.cpp): the collectives of N threads.
+TEST_CASE("thread ranks: sums in rank order, broadcast, gather, and a failing rank stops the others", "[train][replicas]") {
+  const int n = 3;
+  auto comms = thread_comms(n);
+  std::vector<std::vector<float>> sums(n), gathered(n);
+  std::vector<std::vector<double>> bcast(n);
+  auto rank_main = [&](int r) {
+    Comm& c = *comms[static_cast<size_t>(r)];
+    // Values whose float sum depends on the order: in rank order (1e8 - 1e8) + 1 = 1; (1e8 + 1) - 1e8 would
+    // be 0 (1e8 + 1 rounds to 1e8).
+    const float mine[3] = {1e8f, -1e8f, 1.f};
+    std::vector<float> v(7);
+    for (int i = 0; i < 7; ++i) v[static_cast<size_t>(i)] = mine[r] * static_cast<float>(i + 1);
+    c.allreduce_sum(v.data(), 7);
+    sums[static_cast<size_t>(r)] = v;
+    std::vector<double> b = {double(r), double(10 * r)};
+    c.broadcast(b.data(), 2);
+    bcast[static_cast<size_t>(r)] = b;
+    const float send[2] = {float(r), float(r) + 0.5f};
+    std::vector<float> recv(r == 0 ? 2 * n : 0);
+    c.gather(send, 2, recv.data());
+    gathered[static_cast<size_t>(r)] = recv;
+  };
+  std::vector<std::thread> ts;
+  for (int r = 1; r < n; ++r) ts.emplace_back(rank_main, r);
+  rank_main(0);
+  for (auto& t : ts) t.join();
+  for (int r = 0; r < n; ++r) {
+    for (int i = 0; i < 7; ++i) {
+      const float want = float(i + 1);  // rank order
+      CHECK(sums[static_cast<size_t>(r)][static_cast<size_t>(i)] == want);
+    }
+    CHECK(bcast[static_cast<size_t>(r)] == std::vector<double>{0, 0});
+  }
+  CHECK(gathered[0] == std::vector<float>{0, 0.5f, 1, 1.5f, 2, 2.5f});
+  // A rank that fails: the others throw out of the collective they wait in, naming the failed rank.
+  auto two = thread_comms(2);
+  std::string caught;
+  std::thread waiter([&] {
+    try {
+      double x = 1;
+      two[1]->allreduce_sum(&x, 1);
+    } catch (const std::exception& e) {
+      caught = e.what();
+    }
+  });
+  two[0]->fail();
+  waiter.join();
+  CHECK_THAT(caught, Contains("rank 0 failed"));
 }

@@ -2,13 +2,15 @@
 find_package(nlohmann_json 3 REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 
-add_library(aerolite_train STATIC src/loss.cpp src/metrics.cpp src/train_config.cpp)
+# comm / distributed: the data-parallel pieces without MPI (the benchmark's replicated step uses them too)
+add_library(aerolite_train STATIC src/loss.cpp src/metrics.cpp src/train_config.cpp src/comm.cpp src/comm_threads.cpp
+                                 src/distributed.cpp)
 target_include_directories(aerolite_train PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(aerolite_train PUBLIC aerolite_model_train PRIVATE nlohmann_json::nlohmann_json)
 
 # The loop needs the data pipeline (data/) and the inference executor (validation of the EMA model).
 if(TARGET aerolite_data)
-  add_library(aerolite_trainer STATIC src/validator.cpp src/plots.cpp src/trainer.cpp src/comm.cpp src/distributed.cpp)
+  add_library(aerolite_trainer STATIC src/validator.cpp src/plots.cpp src/trainer.cpp)
   target_link_libraries(aerolite_trainer PUBLIC aerolite_train aerolite_data aerolite_infer aerolite_plot ${OpenCV_LIBS}
                                          PRIVATE nlohmann_json::nlohmann_json)
   # Data-parallel training (docs/TRAINING.md "Training on several machines"): the MPI Comm when MPI is

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Data-parallel training under mpirun (docs/TRAINING.md "Training on several machines"), on a toy dataset.
-#   check_mpi_train.sh MODE AEROLITE_TRAIN MAKE_TOY_DATASET MPIEXEC
+# Data-parallel training under mpirun (docs/TRAINING.md "Training on several machines"), on a toy dataset;
+# or the same checks for the two ranks as two replicas in one process (--replicas 2, LAUNCHER "replicas").
+#   check_mpi_train.sh MODE AEROLITE_TRAIN MAKE_TOY_DATASET MPIEXEC|replicas
 # MODE:
 #   per-rank-bn  2 ranks x 2 images (per-rank BN) = 1 process accumulating the same two micro-batches of 2
 #   sync-bn      2 ranks x 2 images (synchronized BN) = 1 process on the global batch of 4
@@ -8,9 +9,10 @@
 #   rank-fails   a rank that fails (an image it cannot decode) stops the job with its message; the last
 #                checkpoint stays good (the run resumes from it)
 #   rank-killed  a rank killed by a signal stops the job (mpirun names it); the last checkpoint resumes
+#                (mpirun only: a replica is a thread, which no signal kills alone)
 #   nan          a non-finite loss stops every rank (exit 3) and writes no checkpoint after it
 set -euo pipefail
-mode="$1" train="$2" make="$3" mpiexec="$4"
+mode="$1" train="$2" make="$3" launcher="$4"
 here=$(cd "$(dirname "$0")" && pwd)
 dir=$(mktemp -d /tmp/mpi-check.XXXXXX)
 pid=""  # a background mpirun (start_run): stopped on the way out, whatever happened
@@ -22,12 +24,21 @@ trap cleanup EXIT
 # mpirun refuses root unless told (CI runs as root); --oversubscribe: 2 ranks on a machine with fewer
 # free slots than that. One thread a rank, as the processes share the cores.
 if [[ $(id -u) -eq 0 ]]; then export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1; fi
-mpi=("$mpiexec" --oversubscribe -np 2)
+mpi=("$launcher" --oversubscribe -np 2)
+one=("$train" --threads 1)  # one process
+if [[ "$launcher" == replicas ]]; then
+  two=("$train" --threads 2 --replicas 2)  # 2 ranks: replicas of 1 thread each in one process
+  two_resume=("$train")                    # (--resume keeps the run's replicas, a hyperparameter)
+  [[ "$mode" != rank-killed ]] || { echo "rank-killed is for mpirun ranks (processes)"; exit 2; }
+else
+  two=("${mpi[@]}" "$train" --threads 1)
+  two_resume=("${mpi[@]}" "$train")
+fi
 "$make" "$dir/data" 8 64 11
 cat > "$dir/tiny.json" <<'JSON'
 {"width_multiple": 0.0625, "imgsz": 64}
 JSON
-common=(--data "$dir/data" --cfg "$dir/tiny.json" --imgsz 64 --workers 1 --threads 1 --set warmup_epochs=0 --no-progress)
+common=(--data "$dir/data" --cfg "$dir/tiny.json" --imgsz 64 --workers 1 --set warmup_epochs=0 --no-progress)
 compare() {  # compare RUN_A RUN_B WHAT TOL [options]: tests/mpi/compare_weights.py on their checkpoints
   python3 "$here/compare_weights.py" "$1/weights/last.state.safetensors" "$2/weights/last.state.safetensors" "${@:3}"
 }
@@ -48,7 +59,7 @@ same_rank_hashes() {
 # 39 epochs remain then, so a signal sent next lands while it trains.
 start_run() {
   local out="$1"; shift
-  "${mpi[@]}" "$train" "${common[@]}" --out "$out" --epochs 40 "$@" > "$out.log" 2>&1 &
+  "${two[@]}" "${common[@]}" --out "$out" --epochs 40 "$@" > "$out.log" 2>&1 &
   pid=$!
   for _ in $(seq 1 600); do
     [[ -f "$out/weights/last.state.safetensors" ]] && return 0
@@ -88,15 +99,15 @@ steps=(--lr "$LR" --steps 4)
 case "$mode" in
   per-rank-bn)
     # Buckets of 64 KB: the toy model's 0.57 MB of gradients go through the allreduce in several.
-    run "$dir/a.log" "${mpi[@]}" "$train" "${common[@]}" --out "$dir/a" --epochs 2 --batch 4 --set nbs=4 --set bucket_mb=0.0625
+    run "$dir/a.log" "${two[@]}" "${common[@]}" --out "$dir/a" --epochs 2 --batch 4 --set nbs=4 --set bucket_mb=0.0625
     same_rank_hashes "$dir/a.log"
     grep -qE "allreduce: .* \(2 steps, ([2-9]|[1-9][0-9]+) buckets" "$dir/a.log" || { cat "$dir/a.log"; fail "expected several buckets"; }
     # One process, batches of 2 accumulated two at a time (nbs 4): batch 2k and 2k+1 of the epoch order are
     # the slices of ranks 0 and 1 of global batch k, so it sees the same images in the same BN groups.
-    run "$dir/b.log" "$train" "${common[@]}" --out "$dir/b" --epochs 2 --batch 2 --set nbs=4
+    run "$dir/b.log" "${one[@]}" "${common[@]}" --out "$dir/b" --epochs 2 --batch 2 --set nbs=4
     compare "$dir/a" "$dir/b" params "$TOL_STEP" "${steps[@]}" || fail "2 ranks differ from 1 process accumulating their micro-batches"
     # Control: one process on the whole batch of 4 normalizes other groups and must differ.
-    run "$dir/c.log" "$train" "${common[@]}" --out "$dir/c" --epochs 2 --batch 4 --set nbs=4
+    run "$dir/c.log" "${one[@]}" "${common[@]}" --out "$dir/c" --epochs 2 --batch 4 --set nbs=4
     compare "$dir/a" "$dir/c" params "$TOL_STEP" "${steps[@]}" --expect-differ || fail "the comparison cannot tell BN groups apart"
     ;;
   sync-bn)
@@ -106,32 +117,32 @@ case "$mode" in
     sync=(--set sync_bn=true)
     # 1. The first global batch's gradient, before any step (nbs 8: it is still pending in the checkpoint),
     #    and the BN running statistics of its forward pass.
-    one=("${common[@]}" "${loss[@]}" --epochs 1 --max-batches 1 --batch 4 --set nbs=8)
-    run "$dir/g2.log" "${mpi[@]}" "$train" "${one[@]}" "${sync[@]}" --out "$dir/g2"
-    run "$dir/g1.log" "$train" "${one[@]}" --out "$dir/g1"
+    first=("${common[@]}" "${loss[@]}" --epochs 1 --max-batches 1 --batch 4 --set nbs=8)
+    run "$dir/g2.log" "${two[@]}" "${first[@]}" "${sync[@]}" --out "$dir/g2"
+    run "$dir/g1.log" "${one[@]}" "${first[@]}" --out "$dir/g1"
     compare "$dir/g2" "$dir/g1" grads "$TOL_GRAD" || fail "the synchronized-BN gradient differs from 1 process's"
     compare "$dir/g2" "$dir/g1" model "$TOL_GRAD" || fail "the synchronized-BN running statistics differ from 1 process's"
-    run "$dir/g3.log" "${mpi[@]}" "$train" "${one[@]}" --out "$dir/g3"
+    run "$dir/g3.log" "${two[@]}" "${first[@]}" --out "$dir/g3"
     compare "$dir/g3" "$dir/g1" grads "$TOL_GRAD" --expect-differ || fail "per-rank BN gave the global batch's gradient"
     # 2. The weights after 4 steps.
-    run "$dir/a.log" "${mpi[@]}" "$train" "${common[@]}" "${loss[@]}" "${sync[@]}" --out "$dir/a" --epochs 2 --batch 4 --set nbs=4
+    run "$dir/a.log" "${two[@]}" "${common[@]}" "${loss[@]}" "${sync[@]}" --out "$dir/a" --epochs 2 --batch 4 --set nbs=4
     same_rank_hashes "$dir/a.log"
     grep -q "synchronized BN" "$dir/a.log" || fail "the run did not use synchronized BN"
-    run "$dir/b.log" "$train" "${common[@]}" "${loss[@]}" --out "$dir/b" --epochs 2 --batch 4 --set nbs=4
+    run "$dir/b.log" "${one[@]}" "${common[@]}" "${loss[@]}" --out "$dir/b" --epochs 2 --batch 4 --set nbs=4
     compare "$dir/a" "$dir/b" params "$TOL_STEP" "${steps[@]}" || fail "2 ranks with synchronized BN differ from 1 process on the global batch"
-    run "$dir/c.log" "${mpi[@]}" "$train" "${common[@]}" "${loss[@]}" --out "$dir/c" --epochs 2 --batch 4 --set nbs=4
+    run "$dir/c.log" "${two[@]}" "${common[@]}" "${loss[@]}" --out "$dir/c" --epochs 2 --batch 4 --set nbs=4
     compare "$dir/a" "$dir/c" params "$TOL_STEP" "${steps[@]}" --expect-differ || fail "synchronized BN made no difference"
     ;;
   resume)
     # nbs 12 over global batches of 4: an optimizer step every 3 batches, 2 batches an epoch, so 2 in 3 epoch-end
     # checkpoints and 2 in 3 interrupts fall inside a step, with each rank's accumulated gradient in the checkpoint.
-    run "$dir/a.log" "${mpi[@]}" "$train" "${common[@]}" --out "$dir/a" --epochs 40 --batch 4 --set nbs=12 --set val_every=20
+    run "$dir/a.log" "${two[@]}" "${common[@]}" --out "$dir/a" --epochs 40 --batch 4 --set nbs=12 --set val_every=20
     interrupted_run "$dir/b" --batch 4 --set nbs=12 --set val_every=20
     python3 -c "import sys; sys.path.insert(0, sys.argv[1]); from embedded_tools import St
 print('pending gradients in the checkpoint:', sum(n.startswith('grad.') for n in St(sys.argv[2]).names()))" \
       "$here/../embedded" "$dir/b/weights/last.state.safetensors"
     cp -r "$dir/b" "$dir/one"  # the same checkpoint, continued by one process below
-    run "$dir/b2.log" "${mpi[@]}" "$train" --resume "$dir/b" --no-progress
+    run "$dir/b2.log" "${two_resume[@]}" --resume "$dir/b" --no-progress
     grep -q "resuming" "$dir/b2.log" || { cat "$dir/b2.log"; fail "did not resume"; }
     same_rank_hashes "$dir/b2.log"
     compare "$dir/a" "$dir/b" model 0 || fail "the resumed run differs from the uninterrupted one"
@@ -139,12 +150,14 @@ print('pending gradients in the checkpoint:', sum(n.startswith('grad.') for n in
       fail "the resumed run's state (optimiser, EMA included) differs from the uninterrupted run's"
     epochs=$(python3 -c "import json; print(len(json.load(open('$dir/b/results.json'))['epochs']))")
     [[ "$epochs" == 40 ]] || fail "expected 40 epochs in results.json after resume, got $epochs"
-    echo "interrupted and resumed under mpirun: the same weights, BN buffers, EMA and optimiser state, bit for bit"
+    echo "interrupted and resumed as 2 ranks ($launcher): the same weights, BN buffers, EMA and optimiser state, bit for bit"
     # Another number of processes may continue it: the ranks' pending gradients as their sum (not bit for bit,
     # and one process normalizes batches of 4 where the ranks normalized 2 + 2: only that it runs is checked).
-    run "$dir/one.log" "$train" --resume "$dir/one" --no-progress
-    grep -q "written by 2 rank(s), this run has 1" "$dir/one.log" && grep -q "done: 40 epochs" "$dir/one.log" ||
-      { cat "$dir/one.log"; fail "one process did not continue the 2-rank checkpoint"; }
+    if [[ "$launcher" != replicas ]]; then
+      run "$dir/one.log" "$train" --resume "$dir/one" --no-progress
+      grep -q "written by 2 rank(s), this run has 1" "$dir/one.log" && grep -q "done: 40 epochs" "$dir/one.log" ||
+        { cat "$dir/one.log"; fail "one process did not continue the 2-rank checkpoint"; }
+    fi
     ;;
   rank-fails)
     # No mosaic: a sample reads its own image only, so exactly one rank meets the broken image.
@@ -154,7 +167,7 @@ print('pending gradients in the checkpoint:', sum(n.startswith('grad.') for n in
     # The PNG signature and IHDR stay (the dataset loads), the pixels go: decoding fails during training.
     head -c 33 "$dir/good.png" > "$dir/data/images/train/$bad"
     set +e
-    timeout 300 "${mpi[@]}" "$train" --resume "$dir/b" --no-progress > "$dir/f.log" 2>&1
+    timeout 300 "${two_resume[@]}" --resume "$dir/b" --no-progress > "$dir/f.log" 2>&1
     rc=$?
     set -e
     cat "$dir/f.log"
@@ -164,7 +177,7 @@ print('pending gradients in the checkpoint:', sum(n.startswith('grad.') for n in
     [[ $n -eq 1 ]] || fail "expected the failing rank's message naming $bad once, got $n"
     # The last good checkpoint is intact: with the image repaired, the run resumes from it and finishes.
     cp "$dir/good.png" "$dir/data/images/train/$bad"
-    run "$dir/r.log" "${mpi[@]}" "$train" --resume "$dir/b" --no-progress
+    run "$dir/r.log" "${two_resume[@]}" --resume "$dir/b" --no-progress
     grep -q "resuming" "$dir/r.log" && grep -q "done: 40 epochs" "$dir/r.log" || { cat "$dir/r.log"; fail "no resume after the failure"; }
     echo "one rank failed: the job stopped (exit $rc) with its message, and its last checkpoint resumed to the end"
     ;;
@@ -186,13 +199,13 @@ print('pending gradients in the checkpoint:', sum(n.startswith('grad.') for n in
     grep -vE "^(epoch|  allreduce)" "$dir/k.log"
     [[ $rc -ne 0 ]] || fail "the job succeeded with a killed rank"
     grep -qE "process rank [01] .*exited on signal 9" "$dir/k.log" || fail "mpirun did not name the killed rank"
-    run "$dir/r.log" "${mpi[@]}" "$train" --resume "$dir/k" --no-progress
+    run "$dir/r.log" "${two_resume[@]}" --resume "$dir/k" --no-progress
     grep -q "done: 40 epochs" "$dir/r.log" || { cat "$dir/r.log"; fail "no resume after the killed rank"; }
     echo "a killed rank stopped the job (exit $rc), and its last checkpoint resumed to the end"
     ;;
   nan)
     set +e
-    timeout 300 "${mpi[@]}" "$train" "${common[@]}" --out "$dir/n" --epochs 3 --batch 4 --set nbs=4 --set lr0=1e30 > "$dir/n.log" 2>&1
+    timeout 300 "${two[@]}" "${common[@]}" --out "$dir/n" --epochs 3 --batch 4 --set nbs=4 --set lr0=1e30 > "$dir/n.log" 2>&1
     rc=$?
     set -e
     cat "$dir/n.log"

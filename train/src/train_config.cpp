@@ -56,7 +56,7 @@ const std::map<std::string, Field>& fields() {
       {"weight_decay", field(&TrainConfig::weight_decay)}, {"warmup_epochs", field(&TrainConfig::warmup_epochs)},
       {"warmup_momentum", field(&TrainConfig::warmup_momentum)}, {"warmup_bias_lr", field(&TrainConfig::warmup_bias_lr)},
       {"nbs", field(&TrainConfig::nbs)}, {"cos_lr", field(&TrainConfig::cos_lr)},
-      {"sync_bn", field(&TrainConfig::sync_bn)}, {"bucket_mb", field(&TrainConfig::bucket_mb)},
+      {"sync_bn", field(&TrainConfig::sync_bn)}, {"replicas", field(&TrainConfig::replicas)}, {"bucket_mb", field(&TrainConfig::bucket_mb)},
       {"precision", field(&TrainConfig::precision)},
       {"ema_decay", field(&TrainConfig::ema_decay)}, {"ema_tau", field(&TrainConfig::ema_tau)},
       {"box", field(&TrainConfig::box)}, {"obj", field(&TrainConfig::obj)}, {"cls", field(&TrainConfig::cls)},
@@ -88,6 +88,7 @@ void validate(const TrainConfig& c, const std::string& src) {
   if (c.crop < 0) bad("crop", "must be 0 (center crop to imgsz) or a positive crop side, got " + std::to_string(c.crop));
   if (c.workers < 1) bad("workers", "must be at least 1");
   if (c.threads < 1) bad("threads", "must be at least 1");
+  if (c.replicas < 1) bad("replicas", "must be at least 1");
   if (!(c.lr0 > 0)) bad("lr0", "must be positive");
   if (!(c.lrf > 0 && c.lrf <= 1)) bad("lrf", "must be in (0, 1]");
   if (c.nbs < 1) bad("nbs", "must be at least 1");
@@ -106,6 +107,16 @@ LossConfig TrainConfig::loss_config() const {
   return l;
 }
 
+void TrainConfig::check_combination(const std::string& src) const {
+  auto bad = [&](const std::string& what) { throw nn::Error(src + ": key \"replicas\": " + what); };
+  if (threads % replicas)
+    bad("threads (" + std::to_string(threads) + ") must be a multiple of replicas (" + std::to_string(replicas) +
+        "): each replica runs threads / replicas threads");
+  if (batch % replicas)
+    bad("batch (" + std::to_string(batch) + ") must be a multiple of replicas (" + std::to_string(replicas) +
+        "): each replica takes batch / replicas images");
+}
+
 TrainConfig TrainConfig::from_json_text(const std::string& text, const std::string& src) {
   json j;
   try {
@@ -121,6 +132,7 @@ TrainConfig TrainConfig::from_json_text(const std::string& text, const std::stri
     f->second.read(c, it.value(), src + ": key \"" + it.key() + "\"");
   }
   validate(c, src);
+  c.check_combination(src);
   return c;
 }
 

@@ -9,8 +9,10 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <sstream>
+#include <thread>
 #include <unistd.h>
 
 #include "aerolite/data/loader.h"
@@ -207,7 +209,8 @@ nn::GemmPrecision train_gemm_precision(const TrainConfig& h) {
 // stages share.
 class Run {
  public:
-  explicit Run(const TrainOptions& opt_in);
+  // resume: opt_in.resume's checkpoint, read once for all the replicas of a process (null: no --resume).
+  Run(const TrainOptions& opt_in, std::shared_ptr<const nn::TensorFile> resume);
   TrainSummary train();
 
  private:
@@ -233,6 +236,9 @@ class Run {
   void report_allreduce();  // the epoch's gradient allreduce time (rank 0's line)
   bool lead() const { return comm_->rank() == 0; }  // rank 0: validates, logs and writes the run directory
   bool distributed() const { return comm_->size() > 1; }
+  // This rank's threads: all of --threads, or its share when the process runs replicas (validation, on
+  // rank 0 alone while the other replicas wait, uses them all).
+  int local_threads() const { return opt_.hyp.threads / opt_.hyp.replicas; }
   // One epoch's batches from st_.batch on; a summary when the run stops inside it (interrupted, or a
   // non-finite loss), with *stop_after_epoch set when a stop came on the epoch's last batch.
   std::optional<TrainSummary> train_epoch(int64_t* images, bool* stop_after_epoch);
@@ -246,7 +252,7 @@ class Run {
 
   TrainOptions opt_;
   State st_;
-  nn::TensorFile resume_file_;
+  std::shared_ptr<const nn::TensorFile> resume_;  // --resume: the checkpoint (shared by the replicas)
   ModelConfig mcfg_;
   fs::path out_;
   std::shared_ptr<const data::CocoDataset> train_ds_, val_ds_;
@@ -271,8 +277,9 @@ class Run {
   Progress bar_;
 };
 
-Run::Run(const TrainOptions& opt_in)
+Run::Run(const TrainOptions& opt_in, std::shared_ptr<const nn::TensorFile> resume)
     : opt_(opt_in),
+      resume_(std::move(resume)),
       own_comm_(opt_in.comm ? nullptr : single_process_comm()),
       comm_(opt_in.comm ? opt_in.comm : own_comm_.get()),
       bar_(opt_in.progress && comm_->rank() == 0) {
@@ -295,10 +302,8 @@ Run::Run(const TrainOptions& opt_in)
 }
 
 void Run::read_checkpoint() {
-  const fs::path sf = fs::path(opt_.resume) / "weights" / "last.state.safetensors";
-  if (!fs::exists(sf)) throw nn::Error("--resume " + opt_.resume + ": no checkpoint " + sf.string());
-  resume_file_ = nn::load_safetensors(sf.string());
-  const auto& md = resume_file_.metadata;
+  const fs::path sf = resume_->path;
+  const auto& md = resume_->metadata;
   for (const char* k : {"hyp", "model_config", "data", "epoch", "batch", "last_opt_step", "best_fitness", "history"})
     if (!md.count(k)) throw nn::Error(sf.string() + ": metadata \"" + std::string(k) + "\" missing (not a training checkpoint?)");
   opt_.hyp = TrainConfig::from_json_text(md.at("hyp"), sf.string() + " (hyp)");
@@ -339,7 +344,7 @@ void Run::setup_data() {
   val_pipe_ = std::make_unique<const data::Pipeline>(val_ds_, vc);
   data::LoaderConfig lc;
   lc.batch_size = h.batch;
-  lc.workers = h.workers;
+  lc.workers = std::max(1, h.workers / h.replicas);  // the process's loader threads, shared by its replicas
   lc.seed = h.seed;
   lc.start_epoch = st_.epoch;
   lc.start_batch = st_.batch;  // a resumed epoch starts at the batch after the checkpoint
@@ -355,7 +360,7 @@ void Run::setup_data() {
 
 void Run::setup_model() {
   const TrainConfig& h = opt_.hyp;
-  ctx_ = std::make_unique<nn::GradContext>(h.threads, h.seed);
+  ctx_ = std::make_unique<nn::GradContext>(local_threads(), h.seed);
   ctx_->set_gemm_precision(train_gemm_precision(h));  // refuses bf16 on a CPU without it, before any work
   graph_ = build_graph(mcfg_);
   Weights init;
@@ -383,7 +388,7 @@ void Run::setup_model() {
     g->beta2 = h.beta2;
   }
   optim_ = std::make_unique<nn::Adam>(std::vector<nn::ParamGroup>{g_bias, g_decay, g_bn});
-  optim_->set_threads(h.threads);
+  optim_->set_threads(local_threads());
   if (distributed()) {
     std::vector<nn::Var> ps;
     for (const auto& [name, v] : model_->parameters()) ps.push_back(v);
@@ -407,7 +412,7 @@ void Run::setup_model() {
 void Run::restore_checkpoint() {
   Weights w;
   std::map<std::string, nn::Tensor> os, es;
-  for (auto& [k, t] : resume_file_.tensors) {
+  for (auto& [k, t] : resume_->tensors) {
     if (k.rfind("model.", 0) == 0) w[k.substr(6)] = t;
     else if (k.rfind("optim.", 0) == 0) os[k.substr(6)] = t;
     else if (k.rfind("ema.", 0) == 0) es[k.substr(4)] = t;
@@ -483,20 +488,20 @@ void Run::add_grads(std::map<std::string, nn::Tensor>& t) {
 }
 
 void Run::restore_grads() {
-  const auto& md = resume_file_.metadata;
+  const auto& md = resume_->metadata;
   const int saved = md.count("world") ? std::stoi(md.at("world")) : 1, N = comm_->size(), r = comm_->rank();
   auto key = [&](int k, const std::string& name) {
     return saved > 1 ? "grad.r" + std::to_string(k) + "." + name : "grad." + name;
   };
   for (auto& [name, v] : model_->parameters()) {
     if (saved == N) {
-      if (resume_file_.has(key(r, name))) v.mutable_grad() = resume_file_.get(key(r, name)).clone();
+      if (resume_->has(key(r, name))) v.mutable_grad() = resume_->get(key(r, name)).clone();
       continue;
     }
     if (r != 0) continue;
     for (int k = 0; k < saved; ++k) {
-      if (!resume_file_.has(key(k, name))) continue;
-      const nn::Tensor& g = resume_file_.get(key(k, name));
+      if (!resume_->has(key(k, name))) continue;
+      const nn::Tensor& g = resume_->get(key(k, name));
       if (v.grad().defined()) v.mutable_grad().add_(g);
       else v.mutable_grad() = g.clone();
     }
@@ -666,9 +671,11 @@ void Run::validate_into(EpochRow& row) {
   Progress vbar(opt_.progress);
   // the model as it is deployed: float32 products whatever the training precision
   const nn::GemmPrecisionGuard fp32(*ctx_, nn::GemmPrecision::F32);
+  ctx_->set_threads(h.threads);  // the other replicas of this process wait: their cores are free
   ValResult v = validate(*ctx_, em, *val_pipe_, vo, [&](int d, int t) {
     vbar.update("  validating " + std::to_string(d) + "/" + std::to_string(t), static_cast<double>(d) / t, d == t);
   });
+  ctx_->set_threads(local_threads());
   vbar.end_line();
   row.p = v.box.mp, row.r = v.box.mr, row.f1 = v.box.mf1, row.map50 = v.box.map50, row.map = v.box.map;
   row.mask_map50 = v.mask.map50, row.mask_map = v.mask.map, row.miou = v.miou, row.class_iou = v.class_iou;
@@ -773,8 +780,55 @@ TrainSummary Run::train() {
   return summary;
 }
 
+// replicas=N: N threads, each the Run of one rank of a thread world. A rank that throws marks the world
+// failed, so the others throw out of their next collective instead of waiting for it; the first failing
+// rank's exception is the one rethrown (the run directory keeps its last complete checkpoint, as always).
+TrainSummary train_replicas(const TrainOptions& opt, std::shared_ptr<const nn::TensorFile> resume, int n) {
+  std::vector<std::unique_ptr<ReplicaComm>> comms = thread_comms(n);
+  std::vector<TrainSummary> out(static_cast<size_t>(n));
+  std::vector<std::exception_ptr> errors(static_cast<size_t>(n));
+  std::mutex first_m;
+  int first = -1;
+  auto rank_main = [&](int r) {
+    try {
+      TrainOptions o = opt;
+      o.comm = comms[static_cast<size_t>(r)].get();
+      out[static_cast<size_t>(r)] = Run(o, resume).train();
+    } catch (const std::exception& e) {  // named as an MPI rank's error is (aerolite-train's message)
+      errors[static_cast<size_t>(r)] =
+          std::make_exception_ptr(nn::Error("rank " + std::to_string(r) + " of " + std::to_string(n) + ": " + e.what()));
+      {
+        std::lock_guard<std::mutex> lock(first_m);
+        if (first < 0) first = r;
+      }
+      comms[static_cast<size_t>(r)]->fail();
+    }
+  };
+  std::vector<std::thread> ts;
+  for (int r = 1; r < n; ++r) ts.emplace_back(rank_main, r);
+  rank_main(0);  // rank 0 on the calling thread
+  for (auto& t : ts) t.join();
+  if (first >= 0) std::rethrow_exception(errors[static_cast<size_t>(first)]);
+  return out[0];
+}
+
 }  // namespace
 
-TrainSummary train(const TrainOptions& opt) { return Run(opt).train(); }
+TrainSummary train(const TrainOptions& opt) {
+  std::shared_ptr<const nn::TensorFile> resume;
+  TrainConfig h = opt.hyp;
+  if (!opt.resume.empty()) {
+    const fs::path sf = fs::path(opt.resume) / "weights" / "last.state.safetensors";
+    if (!fs::exists(sf)) throw nn::Error("--resume " + opt.resume + ": no checkpoint " + sf.string());
+    resume = std::make_shared<const nn::TensorFile>(nn::load_safetensors(sf.string()));
+    if (resume->metadata.count("hyp")) h = TrainConfig::from_json_text(resume->metadata.at("hyp"), sf.string() + " (hyp)");
+  }
+  h.check_combination("the training options");
+  if (h.replicas == 1) return Run(opt, resume).train();
+  if (opt.comm && opt.comm->size() > 1)
+    throw nn::Error("replicas=" + std::to_string(h.replicas) + " runs the ranks as threads of one process; under mpirun (" +
+                    std::to_string(opt.comm->size()) + " ranks) give each rank one replica and start more ranks (mpirun -np)");
+  return train_replicas(opt, resume, h.replicas);
+}
 
 }  // namespace aerolite

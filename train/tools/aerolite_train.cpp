@@ -78,12 +78,13 @@ int main(int argc, char** argv) {
           ->type_name("KEY=VALUE")
           ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll)
           ->expected(1)};
-  for (const std::string key : {"epochs", "batch", "imgsz", "crop", "workers", "threads", "seed"})
+  const std::map<std::string, std::string> more = {
+      {"crop", ": center crop to N, then resize to --imgsz (the warning system's --crop 640 --imgsz 256); default: center "
+               "crop to --imgsz"},
+      {"replicas", ": data-parallel in this process, N model replicas of --threads/N threads each (docs/TRAINING.md)"}};
+  for (const std::string key : {"epochs", "batch", "imgsz", "crop", "workers", "threads", "replicas", "seed"})
     hyp_opts.push_back(app.add_option("--" + key)
-                           ->description("Shortcut for --set " + key + "=N" +
-                                         (key == "crop" ? ": center crop to N, then resize to --imgsz (the warning system's "
-                                                          "--crop 640 --imgsz 256); default: center crop to --imgsz"
-                                                        : ""))
+                           ->description("Shortcut for --set " + key + "=N" + (more.count(key) ? more.at(key) : ""))
                            ->type_name("N")
                            ->check(CLI::TypeValidator<long long>().description("")));
   app.add_option("--out", opt.out_dir, "Run directory: results.csv/json, plots, weights/")->type_name("DIR");

@@ -1,12 +1,14 @@
-// The processes of a data-parallel training run, as the trainer sees them: a rank in a world of
-// size() processes and the few collective operations it needs. One implementation is a single process
-// (every collective a no-op or a copy); the other is MPI's (train/src/comm_mpi.cpp, built only when
-// CMake finds MPI), so the trainer has no MPI code and the binary without MPI no MPI symbols.
+// The ranks of a data-parallel training run, as the trainer sees them: a rank in a world of size()
+// ranks and the few collective operations it needs. Three implementations: a single process (every
+// collective a no-op or a copy); MPI's, a rank a process (train/src/comm_mpi.cpp, built only when CMake
+// finds MPI, so the trainer has no MPI code and the binary without MPI no MPI symbols); and threads of
+// one process, a rank a model replica (train/src/comm_threads.cpp).
 // Every collective must be called by every rank, in the same order, with the same sizes.
 #pragma once
 
 #include <cstdint>
 #include <memory>
+#include <vector>
 
 namespace aerolite {
 
@@ -29,6 +31,18 @@ class Comm {
 
 // One process: rank 0 of 1.
 std::unique_ptr<Comm> single_process_comm();
+
+// A rank that is a thread of this process (the hyperparameter replicas=N, train/src/comm_threads.cpp).
+class ReplicaComm : public Comm {
+ public:
+  // This rank leaves with an exception: every other rank's next (or current) collective throws
+  // instead of waiting for it forever.
+  virtual void fail() = 0;
+};
+
+// N ranks as N threads of one process, their collectives in shared memory, each sum added in rank order
+// (the sums of an MPI run of N ranks, bit for bit for two). Give comms[r] to the thread of rank r.
+std::vector<std::unique_ptr<ReplicaComm>> thread_comms(int n);
 
 // This process's world: MPI's when this binary was built with MPI and started by an MPI launcher
 // (mpirun sets OMPI_COMM_WORLD_SIZE, PMI_SIZE or PMIX_RANK), else a single process, without

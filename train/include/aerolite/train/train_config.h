@@ -23,6 +23,11 @@ struct TrainConfig {
   // Data-parallel runs (mpirun): BatchNorm statistics over the global batch (synchronized BN) instead of
   // each rank's micro-batch (the default, as PyTorch DDP). No effect in one process.
   bool sync_bn = false;
+  // Data-parallel in one process: the step runs as this many replicas of the model, each a thread with
+  // threads / replicas threads of its own (and workers / replicas loader threads, at least one), on its
+  // share of every batch; the gradients are summed in shared memory. The arithmetic of an mpirun run of
+  // as many ranks (sync_bn as there); faster where one model on all threads leaves cores idle.
+  int replicas = 1;
   // Data-parallel runs: the gradients go through the allreduce in buckets of about this many MB (DDP's
   // bucket_cap_mb). Speed only: the sum is the same for any bucket size.
   double bucket_mb = 4.0;
@@ -48,8 +53,11 @@ struct TrainConfig {
   static TrainConfig from_json_text(const std::string& text, const std::string& source);
   static TrainConfig load(const std::string& path);
   std::string to_json_text() const;
-  // "key=value" overrides (value parsed by the key's type). Throws naming the key.
+  // "key=value" overrides (value parsed by the key's type). Throws naming the key. The keys that
+  // constrain each other are checked once all overrides are in: check_combination.
   void set(const std::string& assignment);
+  // threads and batch multiples of replicas; throws naming the key and src.
+  void check_combination(const std::string& src) const;
 };
 
 }  // namespace aerolite
