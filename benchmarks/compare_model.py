@@ -8,6 +8,7 @@ Standard library only (works without torch). Lines it reads, one JSON object eac
   {"task":"peak","gflops":...,"threads":T,...}                              measured FMA peak (aerolite-bench peak)
   {"section":"scaling",...}                                                 a run of run_model.sh --scaling
   {"section":"int8","impl":"aerolite"|"onnxruntime",...}                    an int8 run (the int8 table)
+  {"section":"replicas","impl":"aerolite","task":"train",...}               a training step as replicas (their table)
   {"note":"..."}                                                            printed under the tables
   {"machine":"..."}                                                         printed above them
 Ratios are AeroLite speed / peer speed (= peer ms per image / AeroLite ms per image), next to the goals of
@@ -117,6 +118,26 @@ def main_table(rows, peaks):
         print("\n".join(shortfalls))
 
 
+def replicas_table(rows):
+    """The training step as replicas (aerolite-bench train --replicas R: R models of threads/R threads each,
+    their gradients summed), against the one-model step and PyTorch of the same run."""
+    reps = [r for r in rows if r.get("impl") == "aerolite" and r.get("task") == "train" and r.get("section") == "replicas"]
+    if not reps:
+        return
+    print("\nTraining as replicas (aerolite-train --replicas R: R model copies of threads/R threads, gradients summed):\n")
+    print("| input | threads | replicas | ms | img/s | peak RSS MB | / one model (same threads) | / PyTorch |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for r in reps:
+        same = lambda q: (q.get("task"), q["imgsz"], q["batch"], q["threads"]) == ("train", r["imgsz"], r["batch"], r["threads"])
+        one = next((q for q in rows if q.get("impl") == "aerolite" and not q.get("section") and same(q)), None)
+        pt = next((q for q in rows if q.get("impl") == "pytorch" and not q.get("section") and same(q)), None)
+        cells = [f"{r['imgsz']}x{r['imgsz']}, batch {r['batch']}", str(r["threads"]), str(r.get("replicas", "?")),
+                 fmt(r["ms_per_iter"]), fmt(r["img_per_s"], 2), fmt(r.get("peak_rss_mb"), 0)]
+        for peer in (one, pt):
+            cells.append(f"{ms_per_img(peer) / ms_per_img(r):.2f}x" if peer else "-")
+        print("| " + " | ".join(cells) + " |")
+
+
 def int8_table(rows):
     runs = [r for r in rows if "impl" in r and r.get("task") == "infer" and r.get("section") in (None, "int8")]
     ours_runs = [r for r in runs if r["impl"] == "aerolite" and r.get("section") == "int8"]
@@ -193,6 +214,7 @@ def main():
     if any("impl" in r and r.get("section") != "scaling" for r in rows):
         main_table(rows, peaks)
         int8_table(rows)
+        replicas_table(rows)
     scaling_table(rows, peaks)
     if peaks:
         desc = ", ".join(f"{g:.1f} GFLOP/s on {t} thread{'s' if t != 1 else ''}" for t, g in sorted(peaks.items()))

@@ -253,6 +253,10 @@ fi
 if [[ ",$TASKS," == *",train,"* ]]; then
   A=(--imgsz "$TRAIN_IMGSZ" --batch "$TRAIN_BATCH" --threads "$THREADS" --iters "$ITERS")
   run "train-aerolite" aerolite "" "$BENCH" train "${A[@]}" "${OURS_W[@]}"
+  # the same step as replicas of one thread each (aerolite-train --replicas): the replicas table
+  if [ "$THREADS" -gt 1 ] && [ $((TRAIN_BATCH % THREADS)) = 0 ]; then
+    run "train-aerolite-replicas" aerolite replicas "$BENCH" train "${A[@]}" "${OURS_W[@]}" --replicas "$THREADS"
+  fi
   [ "$HAVE_TORCH" = 1 ] && run "train-pytorch" pytorch "" "${TORCH_ENV[@]}" /usr/bin/python3 benchmarks/model_torch.py --task train --weights "$WEIGHTS" "${A[@]}"
 fi
 PROFILE_OUT=""
