@@ -214,6 +214,7 @@ std::vector<double> time_train_steps(const TrainBench& tb) {
       ctx.backward(L.total);
       if (reducer) reducer->sum_grads();
       const double t_bwd = since(t0) - t_fwd - t_loss;
+      if (reducer && it == 0) reducer->reset_stats();  // the warm-up step's sum is not counted
       opt.step();
       opt.zero_grad();
       const double ms = since(t0);
@@ -227,6 +228,9 @@ std::vector<double> time_train_steps(const TrainBench& tb) {
                    t_fwd, t_loss, R > 1 ? " and gradient sum" : "", t_bwd, ms - t_fwd - t_loss - t_bwd, L.total.item());
     }
     ctx.tape()->set_profile(nullptr);
+    if (reducer && r == 0 && reducer->calls() > 0)
+      std::fprintf(stderr, "gradient sum: %.1f ms a step, %.1f ms of it waiting for the other replicas\n",
+                   1e3 * reducer->seconds() / reducer->calls(), 1e3 * reducer->wait_seconds() / reducer->calls());
     if (tb.profile && r == 0) print_train_profile(tb.g, node_sum, loss_sum, tape_prof, opt_sum, tb.iters, tb.threads);
   };
   std::vector<std::thread> ts;
