@@ -1,5 +1,6 @@
 #include "aerolite/synth/look.h"
 
+#include <iterator>
 #include <stdexcept>
 
 namespace aerolite::synth {
@@ -10,10 +11,18 @@ namespace {
 const char* const kFamilyNames[] = {"nest", "marker", "house", "ground", "camera", "geometry"};
 const char* const kNestNames[] = {"box", "open", "pad", "hangar"};
 const char* const kColorNames[] = {"white", "grey", "yellow", "black"};
-const char* const kMarkerNames[] = {"qr", "aruco", "apriltag"};
+const char* const kMarkerNames[] = {"qr", "aruco", "apriltag", "datamatrix", "aztec"};
 const char* const kRoofNames[] = {"flat", "gable", "hip"};
 const char* const kGroundNames[] = {"mixed", "grass", "dirt", "gravel", "asphalt", "paving", "snow", "water"};
 const char* const kKeyNames[] = {"nest", "color", "marker", "roof", "ground"};
+
+// A value added to an enumeration without its name fails the build here.
+static_assert(std::size(kFamilyNames) == static_cast<size_t>(Family::kCount));
+static_assert(std::size(kNestNames) == static_cast<size_t>(NestDesign::kCount));
+static_assert(std::size(kColorNames) == static_cast<size_t>(NestColor::kCount));
+static_assert(std::size(kMarkerNames) == static_cast<size_t>(MarkerKind::kCount));
+static_assert(std::size(kGroundNames) == static_cast<size_t>(GroundKind::kCount));
+static_assert(std::size(kKeyNames) == static_cast<size_t>(LookKey::kCount));
 
 struct KeyInfo {
   const char* const* names;

@@ -31,7 +31,8 @@ const std::vector<double> kDesignWeights = {0.4, 0.2, 0.2, 0.2};
 // Indexed by NestColor (BGR).
 const cv::Vec3f kNestColors[] = {{224, 226, 228}, {150, 152, 156}, {40, 185, 232}, {42, 42, 45}};
 const std::vector<double> kColorWeights = {0.5, 0.2, 0.15, 0.15};
-const std::vector<double> kMarkerWeights = {0.5, 0.25, 0.25};
+// Indexed by MarkerKind: QR, the bordered grids (ArUco-, AprilTag-like), Data Matrix- and Aztec-like.
+const std::vector<double> kMarkerWeights = {0.4, 0.15, 0.15, 0.15, 0.15};
 const std::vector<double> kQrVersionWeights = {0.15, 0.45, 0.3, 0.1};
 
 // Marker family: side as a share of the deck's short side, and the chances of what falls on it.
@@ -68,6 +69,8 @@ QrGrid make_marker(MarkerKind k, int qr_version, Rng& r) {
   switch (k) {
     case MarkerKind::Aruco: return make_aruco(r.integer(4, 6), r);
     case MarkerKind::AprilTag: return make_apriltag(r);
+    case MarkerKind::DataMatrix: return make_datamatrix(2 * r.integer(5, 9), r);
+    case MarkerKind::Aztec: return make_aztec(r.integer(1, 3), r);
     case MarkerKind::Qr: default: return make_qr(qr_version, r);
   }
 }

@@ -27,7 +27,7 @@ struct Shot {
   std::function<void(Conditions&)> tweak;            // camera effects forced for the picture
 };
 
-// A picture: one shot, or a 2x2 mosaic of shots (family previews).
+// A picture: one shot, or a mosaic of shots two to a row (family previews).
 struct Picture {
   const char* name;
   const char* caption;
@@ -113,9 +113,12 @@ Picture marker_picture() {
   auto marker = [&](MarkerKind k) { return only(b, LookKey::Marker, static_cast<int>(k)); };
   Shot shade = named(b, "shadow band / debris", 214);
   shade.want = [](const StillSample& s) { return s.world->nests[0].marker_shadow || s.world->nests[0].debris > 0; };
-  return {"family_marker", "Marker family: QR / ArUco / AprilTag-like, 15-70 % of the deck, shadow, debris, glare",
+  return {"family_marker",
+          "Marker family: QR / ArUco / AprilTag / Data Matrix / Aztec-like, 15-70 % of the deck, shadow, debris, glare",
           {named(marker(MarkerKind::Qr), "QR code", 211), named(marker(MarkerKind::Aruco), "ArUco-like", 212),
-           named(marker(MarkerKind::AprilTag), "AprilTag-like", 213), shade}};
+           named(marker(MarkerKind::AprilTag), "AprilTag-like", 213),
+           named(marker(MarkerKind::DataMatrix), "Data Matrix-like", 215),
+           named(marker(MarkerKind::Aztec), "Aztec-like", 216), shade}};
 }
 
 // Share of the frame covered by House labels (previews that should show the roofs).
@@ -241,7 +244,7 @@ void put_label(cv::Mat& img, const char* text) {
   cv::putText(img, text, cv::Point(4, ts.height + 3), cv::FONT_HERSHEY_SIMPLEX, scale, cv::Scalar(255, 255, 255), 1, cv::LINE_AA);
 }
 
-// A picture at `width` px: one shot downscaled, or 2x2 tiles of width / 2 with their labels.
+// A picture at `width` px: one shot downscaled, or tiles of width / 2, two to a row, with their labels.
 cv::Mat compose(const Picture& p, int width, uint64_t seed_offset) {
   const int per_row = p.shots.size() > 1 ? 2 : 1;
   const int tw = width / per_row;
@@ -254,15 +257,20 @@ cv::Mat compose(const Picture& p, int width, uint64_t seed_offset) {
     tiles.push_back(small);
   }
   if (tiles.size() == 1) return tiles[0];
-  cv::Mat top, bottom, all;
-  cv::hconcat(tiles[0], tiles[1], top);
-  cv::hconcat(tiles[2], tiles[3], bottom);
-  cv::vconcat(top, bottom, all);
+  if (tiles.size() % 2) tiles.push_back(cv::Mat::zeros(tiles[0].size(), tiles[0].type()));  // a dark last tile
+  std::vector<cv::Mat> rows;
+  for (size_t i = 0; i < tiles.size(); i += 2) {
+    cv::Mat row;
+    cv::hconcat(tiles[i], tiles[i + 1], row);
+    rows.push_back(row);
+  }
+  cv::Mat all;
+  cv::vconcat(rows, all);
   return all;
 }
 
-// Small files for the repository: a light blur and fewer colour levels until the PNG is under 60 KB.
-std::vector<uchar> small_png(cv::Mat img) {
+// Small files for the repository: a light blur and fewer colour levels until the PNG is under max_bytes.
+std::vector<uchar> small_png(cv::Mat img, size_t max_bytes) {
   cv::GaussianBlur(img, img, cv::Size(0, 0), 0.5);
   std::vector<uchar> png;
   for (int bits = 8; bits >= 3; --bits) {
@@ -273,7 +281,7 @@ std::vector<uchar> small_png(cv::Mat img) {
         for (int c = 0; c < 3; ++c) (*p)[c] = static_cast<uchar>(std::min(255, ((*p)[c] & mask) + half));
     }
     cv::imencode(".png", q, png, {cv::IMWRITE_PNG_COMPRESSION, 9});
-    if (png.size() <= 60000) break;
+    if (png.size() <= max_bytes) break;
   }
   return png;
 }
@@ -301,7 +309,9 @@ int run_preview(const std::string& out, int size_px, uint64_t seed_offset, const
   for (const Picture& p : pictures) {
     if (!only_name.empty() && only_name != p.name) continue;
     // mosaics: 1.25 x the width so that each tile stays legible
-    const auto png = small_png(compose(p, p.shots.size() > 1 ? size_px * 5 / 4 : size_px, seed_offset));
+    // 60 KB a picture of up to four tiles, 15 KB a tile beyond
+    const size_t max_bytes = 15000 * std::max<size_t>(4, p.shots.size() + p.shots.size() % 2);
+    const auto png = small_png(compose(p, p.shots.size() > 1 ? size_px * 5 / 4 : size_px, seed_offset), max_bytes);
     const std::string path = (fs::path(out) / (std::string(p.name) + ".png")).string();
     write_file_atomic(path, std::string(png.begin(), png.end()));
     std::printf("%s  %zu bytes  %s\n", path.c_str(), png.size(), p.caption);

@@ -1,5 +1,8 @@
 #include "aerolite/synth/qr.h"
 
+#include <algorithm>
+#include <cstdlib>
+
 #include <stdexcept>
 
 namespace aerolite::synth {
@@ -90,5 +93,44 @@ QrGrid make_aruco(int bits, Rng& rng) {
 }
 
 QrGrid make_apriltag(Rng& rng) { return bordered_grid(8, rng); }
+
+QrGrid make_datamatrix(int n, Rng& rng) {
+  if (n < 10 || n > 18 || n % 2) throw std::invalid_argument("make_datamatrix: side must be 10, 12, ... 18");
+  QrGrid g;
+  g.n = n;
+  g.dark.assign(static_cast<size_t>(n) * n, 0);
+  for (int r = 0; r < n; ++r)
+    for (int c = 0; c < n; ++c) {
+      uint8_t d;
+      if (c == 0 || r == n - 1) d = 1;              // the solid L: left column, bottom row
+      else if (r == 0) d = c % 2 == 0;               // the clock track along the top ...
+      else if (c == n - 1) d = (n - 1 - r) % 2 == 0;  // ... and down the right side
+      else d = rng.chance(0.5) ? 1 : 0;
+      g.dark[static_cast<size_t>(r) * n + c] = d;
+    }
+  return g;
+}
+
+QrGrid make_aztec(int layers, Rng& rng) {
+  if (layers < 1 || layers > 4) throw std::invalid_argument("make_aztec: layers must be 1..4");
+  QrGrid g;
+  g.n = 11 + 4 * layers;
+  const int n = g.n, m = n / 2;
+  g.dark.assign(static_cast<size_t>(n) * n, 0);
+  for (int r = 0; r < n; ++r)
+    for (int c = 0; c < n; ++c) {
+      const int d = std::max(std::abs(r - m), std::abs(c - m));  // ring of the bullseye
+      g.dark[static_cast<size_t>(r) * n + c] = d <= 4 ? (d % 2 == 0) : rng.chance(0.5) ? 1 : 0;
+    }
+  // The orientation marks on the ring around the bullseye (the mode message between them stays random):
+  // three dark modules at its top-left corner, two at the top-right, one at the bottom-right, none at the
+  // bottom-left.
+  auto set = [&](int r, int c, bool v) { g.dark[static_cast<size_t>(m + r) * n + (m + c)] = v ? 1 : 0; };
+  set(-5, -5, true), set(-5, -4, true), set(-4, -5, true);
+  set(-5, 5, true), set(-4, 5, true), set(-5, 4, false);
+  set(5, 5, true), set(4, 5, false), set(5, 4, false);
+  set(5, -5, false), set(4, -5, false), set(5, -4, false);
+  return g;
+}
 
 }  // namespace aerolite::synth

@@ -983,6 +983,42 @@ TEST_CASE("markers: ArUco- and AprilTag-like grids have a dark border and a mixe
   CHECK_THROWS_AS(make_aruco(3, r), std::invalid_argument);
 }
 
+TEST_CASE("markers: Data Matrix-like L finder and clock track, Aztec-like bullseye and orientation marks", "[synth][qr]") {
+  for (int n = 10; n <= 18; n += 2) {
+    Rng r(n);
+    const QrGrid d = make_datamatrix(n, r);
+    REQUIRE(d.n == n);
+    int dark = 0;
+    for (int i = 0; i < n; ++i) {
+      CHECK(d.at(i, 0));      // the solid left column
+      CHECK(d.at(n - 1, i));  // and bottom row
+      CHECK(d.at(0, i) == (i % 2 == 0));              // the clock along the top
+      CHECK(d.at(i, n - 1) == ((n - 1 - i) % 2 == 0));  // and down the right side
+    }
+    for (int y = 1; y < n - 1; ++y)
+      for (int x = 1; x < n - 1; ++x) dark += d.at(y, x);
+    CHECK(dark > 0);
+    CHECK(dark < (n - 2) * (n - 2));
+  }
+  Rng r(4);
+  CHECK_THROWS_AS(make_datamatrix(11, r), std::invalid_argument);
+  CHECK_THROWS_AS(make_datamatrix(20, r), std::invalid_argument);
+  for (int layers = 1; layers <= 4; ++layers) {
+    const QrGrid a = make_aztec(layers, r);
+    REQUIRE(a.n == 11 + 4 * layers);
+    const int m = a.n / 2;
+    for (int y = m - 4; y <= m + 4; ++y)
+      for (int x = m - 4; x <= m + 4; ++x)
+        CHECK(a.at(y, x) == (std::max(std::abs(y - m), std::abs(x - m)) % 2 == 0));  // the rings
+    // orientation: 3 dark at the top-left corner of the next ring, 2 at the top-right, 1 at the bottom-right
+    CHECK((a.at(m - 5, m - 5) && a.at(m - 5, m - 4) && a.at(m - 4, m - 5)));
+    CHECK((a.at(m - 5, m + 5) && a.at(m - 4, m + 5) && !a.at(m - 5, m + 4)));
+    CHECK((a.at(m + 5, m + 5) && !a.at(m + 4, m + 5) && !a.at(m + 5, m + 4)));
+    CHECK((!a.at(m + 5, m - 5) && !a.at(m + 4, m - 5) && !a.at(m + 5, m - 4)));
+  }
+  CHECK_THROWS_AS(make_aztec(5, r), std::invalid_argument);
+}
+
 // Every nest design with every marker kind: the marker (with its printed quiet zone) lies on the
 // deck, the QRcode box inside the Nest polygon, the Nest polygon is the hull of the projected box,
 // and rendering the nest changes the image only inside that polygon.
@@ -1047,7 +1083,7 @@ TEST_CASE("nests: every design and marker gives labels consistent with the rende
         CHECK(changed_in >= 0.5 * nest->area);  // the nest is drawn where its label is
         ++checked;
       }
-  CHECK(checked == 24);
+  CHECK(checked == 2 * static_cast<int>(NestDesign::kCount) * static_cast<int>(MarkerKind::kCount));
   CHECK(shadowed > 0);
 }
 

@@ -26,5 +26,11 @@ QrGrid make_qr(int version, Rng& rng);
 // (8 modules; the tag's white border is the printed quiet zone).
 QrGrid make_aruco(int bits, Rng& rng);
 QrGrid make_apriltag(Rng& rng);
+// Two fiducials of another build: a Data Matrix-like grid (side 10..18, even: the solid L finder along
+// the left and bottom edges, the alternating clock track along the top and right, random data), and
+// an Aztec-like one (compact, 1..4 layers: 15..27 modules; a square bullseye of rings at the centre,
+// orientation marks at its corners, random data around it).
+QrGrid make_datamatrix(int n, Rng& rng);
+QrGrid make_aztec(int layers, Rng& rng);
 
 }  // namespace aerolite::synth
