@@ -1,68 +1,76 @@
 #!/usr/bin/env bash
-# Trains the 8 SCA/CA/SEG combinations of the paper's ablation table and writes it as Markdown and CSV.
-#   scripts/ablate.sh --data DATA [--cfg models/aerolite-mdnet.json] [--out runs/ablate] [aerolite-train options...]
-# Every extra option goes to each aerolite-train run (e.g. --epochs 50 --imgsz 320 --batch 8).
+# Trains SCA/CA/SEG combinations of the paper's ablation table and writes it as Markdown and CSV, next to
+# the paper's figures.
+#   scripts/ablate.sh --data DATA [--cfg models/aerolite-mdnet.json] [--out runs/ablate]
+#                     [--variants all|full,baseline|sca1_ca0_seg1,...] [--seeds 0[,1,...]] [aerolite-train options...]
+# --variants: the combinations to train (default all 8; `full` = sca1_ca1_seg1, `baseline` = sca0_ca0_seg0).
+# --seeds: one run per variant and seed (default 0); with two or more, the table gives the mean and the
+# spread (min-max) over the seeds, so a difference can be told from seed noise.
+# Every other option goes to each aerolite-train run (e.g. --epochs 10 --imgsz 128 --batch 8).
 # Following the paper, with the segmentation branch on, P/R/F1/mAP50:95 come from the segmentation
-# masks; without it, from the boxes. A run that already finished is not trained again.
+# masks; without it, from the boxes; each run's best epoch (by fitness on its validation set) is reported.
+# A run that already finished is not trained again; an interrupted one is resumed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA="" CFG="models/aerolite-mdnet.json" OUT="runs/ablate" BUILD="${BUILD_DIR:-build}"
+DATA="" CFG="models/aerolite-mdnet.json" OUT="runs/ablate" BUILD="${BUILD_DIR:-build}" VARIANTS="all" SEEDS="0"
 EXTRA=()
 while (($#)); do
   case "$1" in
     --data) DATA="$2"; shift 2 ;;
     --cfg) CFG="$2"; shift 2 ;;
     --out) OUT="$2"; shift 2 ;;
-    -h|--help) sed -n 2,7p "$0"; exit 0 ;;
+    --variants) VARIANTS="$2"; shift 2 ;;
+    --seeds) SEEDS="$2"; shift 2 ;;
+    --seed) echo "ablate.sh: use --seeds LIST (one run per seed)" >&2; exit 2 ;;
+    -h|--help) sed -n 2,12p "$0"; exit 0 ;;
     *) EXTRA+=("$1"); shift ;;
   esac
 done
 [[ -n "$DATA" ]] || { echo "ablate.sh: --data is required" >&2; exit 2; }
 TRAIN="$BUILD/train/aerolite-train"
 [[ -x "$TRAIN" ]] || { echo "ablate.sh: $TRAIN not built (run scripts/test.sh or cmake --build $BUILD)" >&2; exit 2; }
+ALL=()
+for sca in 1 0; do for ca in 1 0; do for seg in 1 0; do ALL+=("sca${sca}_ca${ca}_seg${seg}"); done; done; done
+TAGS=()
+IFS=, read -r -a asked <<< "$VARIANTS"
+for v in "${asked[@]}"; do
+  case "$v" in
+    all) TAGS+=("${ALL[@]}") ;;
+    full) TAGS+=(sca1_ca1_seg1) ;;
+    baseline) TAGS+=(sca0_ca0_seg0) ;;
+    sca[01]_ca[01]_seg[01]) TAGS+=("$v") ;;
+    *) echo "ablate.sh: --variants: unknown variant '$v' (all, full, baseline or scaX_caX_segX with X 0 or 1)" >&2; exit 2 ;;
+  esac
+done
+IFS=, read -r -a SEED_LIST <<< "$SEEDS"
+for s in "${SEED_LIST[@]}"; do
+  [[ "$s" =~ ^[0-9]+$ ]] || { echo "ablate.sh: --seeds: '$s' is not a non-negative integer" >&2; exit 2; }
+done
 mkdir -p "$OUT"
-for sca in true false; do for ca in true false; do for seg in true false; do
-  tag="sca$([[ $sca == true ]] && echo 1 || echo 0)_ca$([[ $ca == true ]] && echo 1 || echo 0)_seg$([[ $seg == true ]] && echo 1 || echo 0)"
-  run="$OUT/$tag"
-  if [[ -f "$run/results.json" && -f "$run/weights/best.safetensors" && ! -f "$run/weights/last.state.safetensors.partial" ]] &&
-     python3 -c "import json,sys; r=json.load(open('$run/results.json'))['epochs']; h=json.load(open('$run/hyp.json')); sys.exit(0 if r and r[-1]['epoch']==h['epochs'] else 1)"; then
-    echo "== $tag: done already"; continue
-  fi
-  python3 - "$CFG" "$OUT/$tag.json" "$sca" "$ca" "$seg" <<'PY'
+RUNS=()
+for tag in "${TAGS[@]}"; do
+  python3 - "$CFG" "$OUT/$tag.json" "$tag" <<'PY'
 import json, sys
 c = json.load(open(sys.argv[1]))
-c["sca"], c["ca"], c["seg"] = (v == "true" for v in sys.argv[3:6])
+t = sys.argv[3]  # scaX_caX_segX
+c["sca"], c["ca"], c["seg"] = (t[3] == "1", t[7] == "1", t[12] == "1")
 json.dump(c, open(sys.argv[2], "w"), indent=2)
 PY
-  echo "== $tag"
-  if [[ -f "$run/weights/last.state.safetensors" ]]; then
-    "$TRAIN" --resume "$run"
-  else
-    "$TRAIN" --data "$DATA" --cfg "$OUT/$tag.json" --out "$run" "${EXTRA[@]}"
-  fi
-done; done; done
-python3 - "$OUT" <<'PY'
-import json, os, sys
-out = sys.argv[1]
-rows = []
-for sca in (1, 0):
-    for ca in (1, 0):
-        for seg in (1, 0):
-            tag = f"sca{sca}_ca{ca}_seg{seg}"
-            r = json.load(open(os.path.join(out, tag, "results.json")))["epochs"]
-            best = max((e for e in r if e["fitness"] is not None), key=lambda e: e["fitness"])
-            k = "mask_" if seg else ""
-            src = "masks" if seg else "boxes"
-            p, rr, f1 = best[k + "P"], best[k + "R"], best[k + "F1"]
-            rows.append((sca, ca, seg, p, rr, f1, best[k + "mAP50-95"], src, best["epoch"]))
-md = ["| SCA | CA | SEG | P | R | F1 | mAP50:95 | mAP from | best epoch |", "|---|---|---|---:|---:|---:|---:|---|---:|"]
-csv = ["sca,ca,seg,P,R,F1,mAP50-95,map_from,best_epoch"]
-for sca, ca, seg, p, r, f1, m, src, ep in rows:
-    mark = lambda v: "✓" if v else "✗"
-    md.append(f"| {mark(sca)} | {mark(ca)} | {mark(seg)} | {100*p:.1f} | {100*r:.1f} | {100*f1:.1f} | {100*m:.1f} | {src} | {ep} |")
-    csv.append(f"{sca},{ca},{seg},{p:.4f},{r:.4f},{f1:.4f},{m:.4f},{src},{ep}")
-open(os.path.join(out, "ablation.md"), "w").write("\n".join(md) + "\n")
-open(os.path.join(out, "ablation.csv"), "w").write("\n".join(csv) + "\n")
-print("\n".join(md))
-print(f"\nwrote {out}/ablation.md and {out}/ablation.csv")
-PY
+  for seed in "${SEED_LIST[@]}"; do
+    # one seed keeps the run folder of earlier versions of this script (TAG); several name it TAG_sSEED
+    name=$tag; [[ ${#SEED_LIST[@]} -gt 1 ]] && name="${tag}_s$seed"
+    run="$OUT/$name"
+    RUNS+=("$name")
+    if [[ -f "$run/results.json" && -f "$run/weights/best.safetensors" ]] &&
+       python3 -c "import json,sys; r=json.load(open('$run/results.json'))['epochs']; h=json.load(open('$run/hyp.json')); sys.exit(0 if r and r[-1]['epoch']==h['epochs'] else 1)"; then
+      echo "== $name: done already"; continue
+    fi
+    echo "== $name"
+    if [[ -f "$run/weights/last.state.safetensors" ]]; then
+      "$TRAIN" --resume "$run"
+    else
+      "$TRAIN" --data "$DATA" --cfg "$OUT/$tag.json" --out "$run" --seed "$seed" "${EXTRA[@]}"
+    fi
+  done
+done
+python3 scripts/ablation_table.py "$OUT" "${RUNS[@]}"

@@ -57,6 +57,12 @@ if(TARGET aerolite-synth AND TARGET aerolite-train AND TARGET aerolite-val)
   add_test(NAME sim2real_protocol COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_sim2real.sh ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR})
   set_tests_properties(sim2real_protocol PROPERTIES TIMEOUT 300)
 endif()
+# the ablation script at a tiny size: 2 variants x 2 seeds, the table with spreads and the paper's rows
+if(TARGET aerolite-train)
+  add_test(NAME ablate_script COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_ablate.sh ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR}
+                                      $<TARGET_FILE:make_toy_dataset>)
+  set_tests_properties(ablate_script PROPERTIES TIMEOUT 300)
+endif()
 target_link_libraries(test_blocks PRIVATE aerolite_model_train aerolite_infer)
 target_compile_definitions(test_model PRIVATE AEROLITE_INFER_BIN="$<TARGET_FILE:aerolite-infer>")
 add_dependencies(test_model aerolite-infer)
