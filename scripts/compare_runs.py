@@ -10,6 +10,8 @@ hours, as an SVG line chart and a Markdown table.
 --x: epoch, images (epochs x --train-images) or hours (training time from each epoch's images/s;
      validation time not counted).
 --target T draws a horizontal line at the goal (for example 0.9 for box mAP50).
+--offset LABEL=X (repeatable) shifts that run's x by X (in the x axis' unit): a run that continued
+     from another's weights, drawn where the other stopped.
 Standard library only.
 """
 import argparse
@@ -110,8 +112,16 @@ def main():
     ap.add_argument("--x", choices=["epoch", "images", "hours"], default="epoch", help="x axis (default epoch)")
     ap.add_argument("--train-images", type=int, default=0, help="training images per epoch (for --x images/hours)")
     ap.add_argument("--target", type=float, help="draw the goal as a dashed line")
+    ap.add_argument("--offset", action="append", default=[], metavar="LABEL=X", help="shift a run's x by X")
     ap.add_argument("--out", help="SVG file to write (atomically); the Markdown table goes to stdout")
     a = ap.parse_args()
+    offsets = {}
+    for spec in a.offset:
+        label, _, x = spec.rpartition("=")
+        try:
+            offsets[label] = float(x)
+        except ValueError:
+            sys.exit(f"compare_runs.py: --offset '{spec}': expected LABEL=NUMBER")
     if a.x != "epoch" and a.train_images <= 0:
         sys.exit("compare_runs.py: --x images/hours needs --train-images N (training images per epoch)")
     series = []
@@ -120,7 +130,10 @@ def main():
             sys.exit(f"compare_runs.py: --run '{spec}': expected LABEL=DIR")
         label, path = spec.split("=", 1)
         xs, ys = read_run(path, a.metric, a.x, max(a.train_images, 1))
-        series.append((label, xs, ys))
+        shift = offsets.pop(label, 0.0)
+        series.append((label, [x + shift for x in xs], ys))
+    if offsets:
+        sys.exit(f"compare_runs.py: --offset for no --run label: {', '.join(offsets)}")
     xlabel = {"epoch": "epoch", "images": "training images seen", "hours": "training hours (validation not counted)"}[a.x]
     # Markdown: one row per run, the metric at each x.
     print(f"| run | {xlabel}: {a.metric} |")
