@@ -13,6 +13,9 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
+#include <cmath>
+#include <map>
 #include <memory>
 #include <string>
 #include <thread>
@@ -239,6 +242,99 @@ std::vector<double> time_train_steps(const TrainBench& tb) {
   for (auto& t : ts) t.join();
   return times;
 }
+
+// --grad-error: the same batch's gradient in fp32 and in bf16 precision from the same weights, per
+// parameter tensor the relative error ||g_bf16 - g_fp32|| / ||g_fp32|| (float64 sums), the largest first:
+// what bf16 does to the step, layer by layer (a layer far above the others would be a defect, not rounding).
+// The control column: fp32 on the input rounded to bf16 (a perturbation of 2^-9 relative, of the input
+// alone): how much any perturbation of that size moves this network's gradient (large at random
+// initialisation: deep random nets amplify it).
+void print_grad_error(const TrainBench& tb, int top) {
+  std::map<std::string, std::vector<float>> grads[3];
+  std::vector<std::vector<float>> outputs[3];  // the model's outputs (det.0-2, seg), training mode
+  double losses[3] = {0, 0, 0};
+  for (int pass = 0; pass < 3; ++pass) {
+    nn::GradContext ctx(tb.threads, 1);
+    if (pass == 1) ctx.set_gemm_precision(nn::GemmPrecision::BF16);
+    Weights own;
+    for (const auto& [k, t] : tb.w) own[k] = t.clone();
+    TrainModel m(tb.g, own);
+    nn::GradContext data(1, 7);  // the same input and targets for both passes
+    nn::Tensor x = data.uniform({tb.batch, 3, tb.imgsz, tb.imgsz}, 0, 1);
+    if (pass == 2)
+      for (int64_t i = 0; i < x.numel(); ++i) {
+        float& v = x.data<float>()[i];
+        const uint32_t u = static_cast<uint32_t>(nn::bf16_round(v)) << 16;
+        std::memcpy(&v, &u, sizeof v);
+      }
+    std::vector<double> t;
+    for (int b = 0; b < tb.batch; ++b)
+      for (int k = 0; k < 4; ++k)
+        t.insert(t.end(), {double(b), double(k % tb.cfg.nc), 0.2 + 0.2 * k, 0.5, 0.1 + 0.05 * k, 0.08 + 0.04 * k});
+    const nn::Tensor targets = nn::Tensor::from_data({tb.batch * 4, 6}, t).to(nn::DType::F32);
+    nn::Tensor masks = data.uniform({tb.batch, tb.cfg.nc, tb.imgsz, tb.imgsz}, 0, 1);
+    for (int64_t i = 0; i < masks.numel(); ++i) masks.data<float>()[i] = masks.data<float>()[i] > 0.8f;
+    auto outs = m.forward(ctx, nn::Var(x), true);
+    for (const nn::Var& o : outs) {
+      const nn::Tensor oc = o.value().contiguous();
+      outputs[pass].emplace_back(oc.data<float>(), oc.data<float>() + oc.numel());
+    }
+    TotalLoss L = total_loss(ctx, outs, targets, masks, tb.cfg, tb.imgsz);
+    losses[pass] = L.total.item();
+    ctx.backward(L.total);
+    for (auto& [name, v] : m.parameters()) {
+      if (!v.grad().defined()) continue;
+      const nn::Tensor gc = v.grad().contiguous();
+      grads[pass][name].assign(gc.data<float>(), gc.data<float>() + gc.numel());
+    }
+  }
+  struct Row {
+    std::string name;
+    double rel[2];  // bf16, control
+    int64_t n;
+  };
+  std::vector<Row> rows;
+  double num[2] = {0, 0}, den = 0;
+  auto err = [](const std::vector<float>& a, const std::vector<float>& ref, double* d, double* r) {
+    *d = 0, *r = 0;
+    for (size_t i = 0; i < ref.size(); ++i) *d += (double(a[i]) - ref[i]) * (double(a[i]) - ref[i]), *r += double(ref[i]) * ref[i];
+  };
+  for (const auto& [name, g32] : grads[0]) {
+    Row row{name, {0, 0}, static_cast<int64_t>(g32.size())};
+    double r = 0;
+    for (int j = 0; j < 2; ++j) {
+      double d = 0;
+      err(grads[1 + j].at(name), g32, &d, &r);
+      num[j] += d;
+      row.rel[j] = r > 0 ? std::sqrt(d / r) : (d > 0 ? INFINITY : 0.0);
+    }
+    den += r;
+    rows.push_back(row);
+  }
+  std::sort(rows.begin(), rows.end(), [](const Row& a, const Row& b) { return a.rel[0] > b.rel[0]; });
+  auto median = [&](int j) {
+    std::vector<double> v;
+    for (const Row& r : rows) v.push_back(r.rel[j]);
+    std::sort(v.begin(), v.end());
+    return v[v.size() / 2];
+  };
+  std::printf("bf16 vs fp32 gradient of one batch (%d x %dx%d, the same weights), %zu tensors; loss fp32 %.6f, bf16 %.6f, "
+              "control %.6f\n",
+              tb.batch, tb.imgsz, tb.imgsz, rows.size(), losses[0], losses[1], losses[2]);
+  std::printf("relative error over all parameters: bf16 %.4f, control %.4f; per tensor median: bf16 %.4f, control %.4f\n"
+              "(control: fp32 on the input rounded to bf16, a 2^-9 perturbation of the input alone)\n\n",
+              den > 0 ? std::sqrt(num[0] / den) : 0.0, den > 0 ? std::sqrt(num[1] / den) : 0.0, median(0), median(1));
+  std::printf("forward outputs, relative error bf16 / control:");
+  for (size_t k = 0; k < outputs[0].size(); ++k) {
+    double d[2], r = 0;
+    for (int j = 0; j < 2; ++j) err(outputs[1 + j][k], outputs[0][k], &d[j], &r);
+    std::printf(" output %zu %.4f / %.4f;", k, std::sqrt(d[0] / r), std::sqrt(d[1] / r));
+  }
+  std::printf("\n\n| parameter | elements | bf16 relative error | control |\n|---|---:|---:|---:|\n");
+  for (int i = 0; i < top && i < static_cast<int>(rows.size()); ++i)
+    std::printf("| %s | %lld | %.4f | %.4f |\n", rows[i].name.c_str(), static_cast<long long>(rows[i].n), rows[i].rel[0],
+                rows[i].rel[1]);
+}
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -281,6 +377,10 @@ int main(int argc, char** argv) {
                  "threads/R threads each, on batch/R images each, their gradients summed before Adam")
       ->type_name("R")
       ->check(CLI::PositiveNumber);
+  bool grad_error = false;
+  app.add_flag("--grad-error", grad_error,
+               "train only: instead of timing, the gradient of one batch in bf16 against fp32 from the same weights, "
+               "the relative error per parameter tensor (the --profile-top largest)");
   app.add_option("--precision", precision,
                  "train only: the GEMMs' arithmetic, fp32 or bf16 (bfloat16 products, float32 sums; AVX512_BF16), as "
                  "aerolite-train --set precision=...")
@@ -292,6 +392,7 @@ int main(int argc, char** argv) {
   if (profile && task == "peak") return cli::usage_error(app, "--profile is for the infer and train tasks");
   if (precision != "fp32" && task != "train") return cli::usage_error(app, "--precision is for the train task only");
   if (replicas > 1 && task != "train") return cli::usage_error(app, "--replicas is for the train task only");
+  if (grad_error && task != "train") return cli::usage_error(app, "--grad-error is for the train task only");
   if (replicas > 1 && profile) return cli::usage_error(app, "--profile times one model: use it without --replicas");
   if (threads % replicas) return cli::usage_error(app, "--threads must be a multiple of --replicas (threads/R each)");
   if (imgsz == 0) imgsz = task == "infer" ? 640 : 320;
@@ -366,6 +467,10 @@ int main(int argc, char** argv) {
                                 profile_top);
     } else {
       TrainBench tb{g, cfg, w, imgsz, batch, threads, replicas, iters, precision, profile};
+      if (grad_error) {
+        print_grad_error(tb, profile_top);
+        return 0;
+      }
       times = time_train_steps(tb);
     }
     std::sort(times.begin(), times.end());
