@@ -11,8 +11,8 @@
 # 3. trains on OUT/heldout's train split (model selection on the in-family val split, so the held-out
 #    one is never looked at), validates the best weights on both val splits with aerolite-val;
 # 4. prints mAP50 and mIoU on both and the share kept (held-out / in-family), also in OUT/sim2real.json.
-# Defaults: 2000 train / 400 val images, frames of --imgsz px (default 320), 30 epochs. A run or a
-# dataset that exists already is reused.
+# Defaults: 2000 train / 400 val images, frames of --imgsz px (default 320), 30 epochs. A dataset or a
+# finished run that exists already is reused; an interrupted run (Ctrl-C, the end of a session) is resumed.
 #   scripts/sim2real.sh --report OUT [OUT...]   a Markdown table of finished runs' sim2real.json
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -90,8 +90,15 @@ cat > "$OUT/data.json" <<EOF
  "val": {"annotations": "infamily/annotations/instances_val.json", "images": "infamily/images/val"}}
 EOF
 RUN="$OUT/train"
-if [[ -f "$RUN/weights/best.safetensors" && -f "$RUN/results.json" ]]; then
+finished() {  # the run's last epoch is its schedule's last (an interrupted run has a best.safetensors too)
+  [[ -f "$RUN/weights/best.safetensors" && -f "$RUN/results.json" ]] &&
+    python3 -c "import json,sys; r=json.load(open('$RUN/results.json'))['epochs']; h=json.load(open('$RUN/hyp.json')); sys.exit(0 if r and r[-1]['epoch']==h['epochs'] else 1)"
+}
+if finished; then
   echo "== $RUN: trained already"
+elif [[ -f "$RUN/weights/last.state.safetensors" ]]; then
+  echo "== resuming $RUN (an earlier call was interrupted)"
+  "$TRAIN" --resume "$RUN" --no-progress
 else
   echo "== training $RUN"
   "$TRAIN" --data "$OUT/data.json" --cfg "$CFG" --imgsz "$IMGSZ" --epochs "$EPOCHS" --out "$RUN" --no-progress "${EXTRA[@]}"
