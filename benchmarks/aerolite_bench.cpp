@@ -17,6 +17,7 @@
 #include <cmath>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <thread>
 #include <vector>
@@ -236,10 +237,27 @@ std::vector<double> time_train_steps(const TrainBench& tb) {
                    1e3 * reducer->seconds() / reducer->calls(), 1e3 * reducer->wait_seconds() / reducer->calls());
     if (tb.profile && r == 0) print_train_profile(tb.g, node_sum, loss_sum, tape_prof, opt_sum, tb.iters, tb.threads);
   };
+  // A replica that throws stops the others at their next gradient sum; the first error is rethrown.
+  std::vector<std::exception_ptr> errors(static_cast<size_t>(R));
+  std::mutex first_m;
+  int first = -1;
+  auto guarded = [&](int r) {
+    try {
+      replica(r);
+    } catch (...) {
+      errors[static_cast<size_t>(r)] = std::current_exception();
+      {
+        std::lock_guard<std::mutex> lock(first_m);
+        if (first < 0) first = r;
+      }
+      comms[static_cast<size_t>(r)]->fail();
+    }
+  };
   std::vector<std::thread> ts;
-  for (int r = 1; r < R; ++r) ts.emplace_back(replica, r);
-  replica(0);
+  for (int r = 1; r < R; ++r) ts.emplace_back(guarded, r);
+  guarded(0);
   for (auto& t : ts) t.join();
+  if (first >= 0) std::rethrow_exception(errors[static_cast<size_t>(first)]);
   return times;
 }
 

@@ -315,10 +315,15 @@ TEST_CASE("training hyperparameters: the recipe file, overrides, and refusals", 
   r.set("replicas=4");
   r.set("threads=4");
   CHECK_NOTHROW(r.check_combination("cli"));
-  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"replicas": 2, "threads": 3})", "h.json"),
-                      Contains("h.json") && Contains("replicas") && Contains("threads (3)"));
-  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"replicas": 2, "threads": 2, "batch": 5})", "h.json"),
-                      Contains("replicas") && Contains("batch (5)"));
+  // a --hyp file is checked with the overrides that follow it, not alone
+  TrainConfig f = TrainConfig::from_json_text(R"({"replicas": 4})", "h.json");
+  f.set("threads=4");
+  f.set("batch=8");
+  CHECK_NOTHROW(f.check_combination("h.json + overrides"));
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"replicas": 2, "threads": 3})", "h.json").check_combination("h.json"),
+                      Contains("h.json") && Contains("threads (3)") && Contains("replicas (2)"));
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"replicas": 2, "threads": 2, "batch": 5})", "h.json").check_combination("h.json"),
+                      Contains("batch (5)") && Contains("replicas (2)"));
   REQUIRE_THROWS_WITH(r.set("replicas=0"), Contains("replicas"));
 }
 
@@ -371,4 +376,19 @@ TEST_CASE("thread ranks: sums in rank order, broadcast, gather, and a failing ra
   two[0]->fail();
   waiter.join();
   CHECK_THAT(caught, Contains("rank 0 failed"));
+  // Ranks in different collectives (or sizes): every rank throws instead of touching another's buffer.
+  auto pair = thread_comms(2);
+  std::string said[2];
+  auto mismatched = [&](int r) {
+    try {
+      std::vector<double> v(static_cast<size_t>(2 + r));
+      pair[static_cast<size_t>(r)]->allreduce_sum(v.data(), 2 + r);
+    } catch (const std::exception& e) {
+      said[r] = e.what();
+    }
+  };
+  std::thread other(mismatched, 1);
+  mismatched(0);
+  other.join();
+  for (const std::string& m : said) CHECK_THAT(m, Contains("out of step") && Contains("of 2") && Contains("of 3"));
 }

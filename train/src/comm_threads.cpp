@@ -22,9 +22,21 @@ namespace aerolite {
 namespace {
 
 // What the ranks share: a reusable barrier and the buffers each rank posts for the collective in flight.
+// The collectives, for the check that every rank is in the same one.
+enum class Op : int { SumF32, SumF64, Broadcast, Gather };
+const char* op_name(Op op) {
+  switch (op) {
+    case Op::SumF32: return "allreduce_sum(float)";
+    case Op::SumF64: return "allreduce_sum(double)";
+    case Op::Broadcast: return "broadcast";
+    case Op::Gather: return "gather";
+  }
+  return "?";
+}
+
 class ThreadWorld {
  public:
-  explicit ThreadWorld(int n) : n_(n), posted_(static_cast<size_t>(n), nullptr) {}
+  explicit ThreadWorld(int n) : n_(n), posted_(static_cast<size_t>(n)) {}
   int size() const { return n_; }
 
   // Every rank waits until all have arrived (or one has failed: then it throws, so that no rank waits
@@ -47,21 +59,41 @@ class ThreadWorld {
     if (failed_ < 0) failed_ = rank;
     cv_.notify_all();
   }
-  void post(int rank, void* p) { posted_[static_cast<size_t>(rank)] = p; }  // before a barrier
-  void* posted(int rank) const { return posted_[static_cast<size_t>(rank)]; }  // after it
+  // Before the first barrier of a collective: this rank's buffer, the collective and its size.
+  void post(int rank, void* p, Op op, int64_t n) { posted_[static_cast<size_t>(rank)] = {p, op, n}; }
+  void* posted(int rank) const { return posted_[static_cast<size_t>(rank)].p; }  // after it
+  // After the first barrier: every rank called the same collective with the same size (a mismatch is a
+  // programming error that would otherwise read and write past another thread's buffer).
+  void check_same(int rank) const {
+    const Posted& me = posted_[static_cast<size_t>(rank)];
+    for (int k = 0; k < n_; ++k) {
+      const Posted& o = posted_[static_cast<size_t>(k)];
+      if (o.op != me.op || o.n != me.n)
+        throw nn::Error(std::string("thread ranks out of step: rank ") + std::to_string(rank) + " in " + op_name(me.op) +
+                        " of " + std::to_string(me.n) + ", rank " + std::to_string(k) + " in " + op_name(o.op) + " of " +
+                        std::to_string(o.n));
+    }
+  }
 
  private:
+  struct Posted {
+    void* p = nullptr;
+    Op op = Op::SumF32;
+    int64_t n = 0;
+  };
+  // Once a rank has failed, every collective throws, the failed rank's own too (it must not pass a
+  // barrier the others have left).
   void throw_if_failed(int rank) const {
-    if (failed_ >= 0 && failed_ != rank)
-      throw nn::Error("rank " + std::to_string(rank) + " of " + std::to_string(n_) + ": stopped, rank " +
-                      std::to_string(failed_) + " failed");
+    if (failed_ < 0) return;
+    throw nn::Error("rank " + std::to_string(rank) + " of " + std::to_string(n_) + ": stopped, rank " +
+                    std::to_string(failed_) + " failed");
   }
   const int n_;
   std::mutex m_;
   std::condition_variable cv_;
   int arrived_ = 0, failed_ = -1;
   uint64_t generation_ = 0;
-  std::vector<void*> posted_;
+  std::vector<Posted> posted_;
 };
 
 class ThreadComm final : public ReplicaComm {
@@ -69,17 +101,19 @@ class ThreadComm final : public ReplicaComm {
   ThreadComm(std::shared_ptr<ThreadWorld> w, int rank) : w_(std::move(w)), rank_(rank) {}
   int rank() const override { return rank_; }
   int size() const override { return w_->size(); }
-  void allreduce_sum(double* v, int64_t n) override { sum(v, n); }
-  void allreduce_sum(float* v, int64_t n) override { sum(v, n); }
+  void allreduce_sum(double* v, int64_t n) override { sum(v, n, Op::SumF64); }
+  void allreduce_sum(float* v, int64_t n) override { sum(v, n, Op::SumF32); }
   void broadcast(double* v, int64_t n) override {
-    w_->post(rank_, v);
+    w_->post(rank_, v, Op::Broadcast, n);
     w_->barrier(rank_);
+    w_->check_same(rank_);
     if (rank_ != 0 && n > 0) std::memcpy(v, w_->posted(0), static_cast<size_t>(n) * sizeof(double));
     w_->barrier(rank_);  // rank 0's buffer stays valid until every rank has read it
   }
   void gather(const float* send, int64_t n, float* recv) override {
-    w_->post(rank_, rank_ == 0 ? static_cast<void*>(recv) : const_cast<float*>(send));
+    w_->post(rank_, rank_ == 0 ? static_cast<void*>(recv) : const_cast<float*>(send), Op::Gather, n);
     w_->barrier(rank_);
+    w_->check_same(rank_);
     if (n > 0) {
       float* dst = static_cast<float*>(w_->posted(0)) + static_cast<size_t>(rank_) * static_cast<size_t>(n);
       if (rank_ == 0) std::memmove(dst, send, static_cast<size_t>(n) * sizeof(float));
@@ -98,12 +132,13 @@ class ThreadComm final : public ReplicaComm {
   // Each rank sums one slice of the elements over all ranks' buffers (in rank order) and writes the sum
   // back into every buffer: no element is touched by two ranks, so no scratch and no lock.
   template <class T>
-  void sum(T* v, int64_t n) {
-    w_->post(rank_, v);
-    w_->barrier(rank_);
+  void sum(T* v, int64_t n, Op op) {
     const int N = w_->size();
+    std::vector<T*> p(static_cast<size_t>(N));  // before posting: nothing can throw between the barriers
+    w_->post(rank_, v, op, n);
+    w_->barrier(rank_);
+    w_->check_same(rank_);
     const int64_t lo = n * rank_ / N, hi = n * (rank_ + 1) / N;
-    std::vector<T*> p(static_cast<size_t>(N));
     for (int k = 0; k < N; ++k) p[static_cast<size_t>(k)] = static_cast<T*>(w_->posted(k));
     for (int64_t i = lo; i < hi; ++i) {
       T s = p[0][i];

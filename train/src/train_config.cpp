@@ -132,7 +132,6 @@ TrainConfig TrainConfig::from_json_text(const std::string& text, const std::stri
     f->second.read(c, it.value(), src + ": key \"" + it.key() + "\"");
   }
   validate(c, src);
-  c.check_combination(src);
   return c;
 }
 

@@ -1,6 +1,7 @@
 #include "aerolite/train/trainer.h"
 
 #include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
 
 #include <chrono>
 #include <cmath>
@@ -344,7 +345,9 @@ void Run::setup_data() {
   val_pipe_ = std::make_unique<const data::Pipeline>(val_ds_, vc);
   data::LoaderConfig lc;
   lc.batch_size = h.batch;
-  lc.workers = std::max(1, h.workers / h.replicas);  // the process's loader threads, shared by its replicas
+  lc.workers = std::max(1, h.workers / h.replicas);  // each replica's own loader: its share of --workers
+  // cv::setNumThreads is process-wide: train_replicas sets it once, before the replicas' loaders start
+  if (h.replicas > 1) lc.opencv_threads = -1;
   lc.seed = h.seed;
   lc.start_epoch = st_.epoch;
   lc.start_batch = st_.batch;  // a resumed epoch starts at the batch after the checkpoint
@@ -745,7 +748,10 @@ TrainSummary Run::train() {
   const TrainConfig& h = opt_.hyp;
   setup_data();
   setup_model();
-  if (!opt_.resume.empty()) restore_checkpoint();
+  if (!opt_.resume.empty()) {
+    restore_checkpoint();
+    resume_.reset();  // its tensors are copied: the file's memory (weights, optimiser, EMA, gradients) goes
+  }
   if (lead())
     std::fprintf(stderr, "training %s (%s, %lld params) on %zu images, %lld batches/epoch of %d, %d epochs, out %s%s\n",
                  mcfg_.name.c_str(), mcfg_.variant_tag().c_str(), static_cast<long long>(graph_.trainable_parameters()),
@@ -785,28 +791,41 @@ TrainSummary Run::train() {
 // rank's exception is the one rethrown (the run directory keeps its last complete checkpoint, as always).
 TrainSummary train_replicas(const TrainOptions& opt, std::shared_ptr<const nn::TensorFile> resume, int n) {
   std::vector<std::unique_ptr<ReplicaComm>> comms = thread_comms(n);
+  // one reference a rank, dropped by its Run once restored: the checkpoint is freed when all have read it
+  std::vector<std::shared_ptr<const nn::TensorFile>> files(static_cast<size_t>(n), resume);
+  resume.reset();
   std::vector<TrainSummary> out(static_cast<size_t>(n));
   std::vector<std::exception_ptr> errors(static_cast<size_t>(n));
   std::mutex first_m;
   int first = -1;
+  auto failed = [&](int r, std::exception_ptr e) {
+    errors[static_cast<size_t>(r)] = std::move(e);
+    {
+      std::lock_guard<std::mutex> lock(first_m);
+      if (first < 0) first = r;
+    }
+    comms[static_cast<size_t>(r)]->fail();
+  };
   auto rank_main = [&](int r) {
     try {
       TrainOptions o = opt;
       o.comm = comms[static_cast<size_t>(r)].get();
-      out[static_cast<size_t>(r)] = Run(o, resume).train();
+      out[static_cast<size_t>(r)] = Run(o, std::move(files[static_cast<size_t>(r)])).train();
     } catch (const std::exception& e) {  // named as an MPI rank's error is (aerolite-train's message)
-      errors[static_cast<size_t>(r)] =
-          std::make_exception_ptr(nn::Error("rank " + std::to_string(r) + " of " + std::to_string(n) + ": " + e.what()));
-      {
-        std::lock_guard<std::mutex> lock(first_m);
-        if (first < 0) first = r;
-      }
-      comms[static_cast<size_t>(r)]->fail();
+      failed(r, std::make_exception_ptr(nn::Error("rank " + std::to_string(r) + " of " + std::to_string(n) + ": " + e.what())));
+    } catch (...) {
+      failed(r, std::current_exception());
     }
   };
+  cv::setNumThreads(1);  // process-wide, once: the replicas' loaders leave it alone (opencv_threads -1)
   std::vector<std::thread> ts;
-  for (int r = 1; r < n; ++r) ts.emplace_back(rank_main, r);
-  rank_main(0);  // rank 0 on the calling thread
+  try {
+    for (int r = 1; r < n; ++r) ts.emplace_back(rank_main, r);
+  } catch (...) {  // a thread that could not start: the started ranks stop at their first collective
+    failed(static_cast<int>(ts.size()) + 1, std::current_exception());
+  }
+  if (static_cast<int>(ts.size()) == n - 1) rank_main(0);  // rank 0 on the calling thread
+  else comms[0]->fail();
   for (auto& t : ts) t.join();
   if (first >= 0) std::rethrow_exception(errors[static_cast<size_t>(first)]);
   return out[0];
@@ -824,11 +843,11 @@ TrainSummary train(const TrainOptions& opt) {
     if (resume->metadata.count("hyp")) h = TrainConfig::from_json_text(resume->metadata.at("hyp"), sf.string() + " (hyp)");
   }
   h.check_combination("the training options");
-  if (h.replicas == 1) return Run(opt, resume).train();
+  if (h.replicas == 1) return Run(opt, std::move(resume)).train();
   if (opt.comm && opt.comm->size() > 1)
     throw nn::Error("replicas=" + std::to_string(h.replicas) + " runs the ranks as threads of one process; under mpirun (" +
                     std::to_string(opt.comm->size()) + " ranks) give each rank one replica and start more ranks (mpirun -np)");
-  return train_replicas(opt, resume, h.replicas);
+  return train_replicas(opt, std::move(resume), h.replicas);
 }
 
 }  // namespace aerolite

@@ -56,7 +56,8 @@ struct TrainConfig {
   // "key=value" overrides (value parsed by the key's type). Throws naming the key. The keys that
   // constrain each other are checked once all overrides are in: check_combination.
   void set(const std::string& assignment);
-  // threads and batch multiples of replicas; throws naming the key and src.
+  // threads and batch multiples of replicas; throws naming the key and src. train() checks it on the
+  // final options (a --hyp file, then the overrides; or a checkpoint's).
   void check_combination(const std::string& src) const;
 };
 
