@@ -756,7 +756,8 @@ TrainSummary Run::train() {
     std::fprintf(stderr, "training %s (%s, %lld params) on %zu images, %lld batches/epoch of %d, %d epochs, out %s%s\n",
                  mcfg_.name.c_str(), mcfg_.variant_tag().c_str(), static_cast<long long>(graph_.trainable_parameters()),
                  train_ds_->images.size(), static_cast<long long>(nb_), h.batch, h.epochs, out_.string().c_str(),
-                 distributed() ? (", " + std::to_string(comm_->size()) + " ranks x " + std::to_string(h.batch / comm_->size()) +
+                 distributed() ? (", " + std::to_string(comm_->size()) + (h.replicas > 1 ? " replicas (threads) x " : " ranks x ") +
+                                  std::to_string(h.batch / comm_->size()) +
                                   " images, " + (h.sync_bn ? "synchronized BN" : "per-rank BN"))
                                      .c_str()
                                : "");
