@@ -13,9 +13,10 @@ OUT=${OUT:-$ROOT/runs/main-job}
 LANDINGS=${LANDINGS:-3}
 SEED=${SEED:-13}
 FPS=${FPS:-10}
-WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-synth192.fp16.safetensors}
-# Score threshold for detections (and for the decision): the shipped model's scores are low (focal
-# loss, 10 epochs), at the tools' default 0.25 it recognises too little; 0.1 measured best of 0.25/0.15/0.1.
+WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-rand256.fp16.safetensors}
+# Score threshold for detections (and for the decision): the shipped model's scores are low (focal loss,
+# a short training), at the tools' default 0.25 it recognises too little; 0.1 measured better than 0.2 for
+# aerolite-mdnet-rand256 on 10 landings that are not these (seed 29: ACC 90.9 % against 85.8 %).
 CONF=${CONF:-0.1}
 BUILD_DIR=${BUILD_DIR:-$ROOT/build-main}
 JOBS=${JOBS:-$(nproc)}

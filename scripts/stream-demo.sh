@@ -14,7 +14,7 @@
 set -euo pipefail
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 BUILD_DIR=${BUILD_DIR:-$ROOT/build}
-WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-synth192.fp16.safetensors}
+WEIGHTS=${WEIGHTS:-$ROOT/models/weights/aerolite-mdnet-rand256.fp16.safetensors}
 DURATION=${DURATION:-60}
 OUT=${OUT:-$ROOT/runs/stream-demo}
 CONSOLE=${CONSOLE-127.0.0.1:8080}
