@@ -17,7 +17,6 @@
 #include <cmath>
 #include <map>
 #include <memory>
-#include <mutex>
 #include <string>
 #include <thread>
 #include <vector>
@@ -162,6 +161,23 @@ double peak_rss_mb() {
   return u.ru_maxrss / 1024.0;  // kilobytes on Linux
 }
 
+// One synthetic batch of n images: uniform pixels, a few boxes per image and random masks, so that the
+// losses do their full work.
+struct SyntheticBatch {
+  nn::Tensor x, targets, masks;
+};
+SyntheticBatch synthetic_batch(nn::Context& ctx, int n, int nc, int imgsz) {
+  SyntheticBatch b;
+  b.x = ctx.uniform({n, 3, imgsz, imgsz}, 0, 1);
+  std::vector<double> t;
+  for (int i = 0; i < n; ++i)
+    for (int k = 0; k < 4; ++k) t.insert(t.end(), {double(i), double(k % nc), 0.2 + 0.2 * k, 0.5, 0.1 + 0.05 * k, 0.08 + 0.04 * k});
+  b.targets = nn::Tensor::from_data({n * 4, 6}, t).to(nn::DType::F32);
+  b.masks = ctx.uniform({n, nc, imgsz, imgsz}, 0, 1);
+  for (int64_t i = 0; i < b.masks.numel(); ++i) b.masks.data<float>()[i] = b.masks.data<float>()[i] > 0.8f;
+  return b;
+}
+
 // The training step as aerolite-train runs it: forward, losses, backward, Adam. With replicas R > 1,
 // R threads of threads / R threads each, each its own Context, model copy and Adam on batch / R images,
 // the gradients summed over them before the step (aerolite-train --replicas, the same GradReducer).
@@ -195,15 +211,8 @@ std::vector<double> time_train_steps(const TrainBench& tb) {
     opt.set_threads(tb.threads / R);  // as aerolite-train sets it
     std::unique_ptr<GradReducer> reducer;
     if (R > 1) reducer = std::make_unique<GradReducer>(*comms[static_cast<size_t>(r)], ps, int64_t(4) << 20);
-    const nn::Tensor x = ctx.uniform({sub, 3, tb.imgsz, tb.imgsz}, 0, 1);
-    // A few boxes per image and random masks: the losses do their full work.
-    std::vector<double> t;
-    for (int b = 0; b < sub; ++b)
-      for (int k = 0; k < 4; ++k)
-        t.insert(t.end(), {double(b), double(k % tb.cfg.nc), 0.2 + 0.2 * k, 0.5, 0.1 + 0.05 * k, 0.08 + 0.04 * k});
-    const nn::Tensor targets = nn::Tensor::from_data({sub * 4, 6}, t).to(nn::DType::F32);
-    nn::Tensor masks = ctx.uniform({sub, tb.cfg.nc, tb.imgsz, tb.imgsz}, 0, 1);
-    for (int64_t i = 0; i < masks.numel(); ++i) masks.data<float>()[i] = masks.data<float>()[i] > 0.8f;
+    const SyntheticBatch sb = synthetic_batch(ctx, sub, tb.cfg.nc, tb.imgsz);
+    const nn::Tensor &x = sb.x, &targets = sb.targets, &masks = sb.masks;
     std::vector<double> node_ms, node_sum(tb.g.nodes.size(), 0.0);
     nn::TapeProfile tape_prof;
     double loss_sum = 0, opt_sum = 0;
@@ -237,27 +246,7 @@ std::vector<double> time_train_steps(const TrainBench& tb) {
                    1e3 * reducer->seconds() / reducer->calls(), 1e3 * reducer->wait_seconds() / reducer->calls());
     if (tb.profile && r == 0) print_train_profile(tb.g, node_sum, loss_sum, tape_prof, opt_sum, tb.iters, tb.threads);
   };
-  // A replica that throws stops the others at their next gradient sum; the first error is rethrown.
-  std::vector<std::exception_ptr> errors(static_cast<size_t>(R));
-  std::mutex first_m;
-  int first = -1;
-  auto guarded = [&](int r) {
-    try {
-      replica(r);
-    } catch (...) {
-      errors[static_cast<size_t>(r)] = std::current_exception();
-      {
-        std::lock_guard<std::mutex> lock(first_m);
-        if (first < 0) first = r;
-      }
-      comms[static_cast<size_t>(r)]->fail();
-    }
-  };
-  std::vector<std::thread> ts;
-  for (int r = 1; r < R; ++r) ts.emplace_back(guarded, r);
-  guarded(0);
-  for (auto& t : ts) t.join();
-  if (first >= 0) std::rethrow_exception(errors[static_cast<size_t>(first)]);
+  run_ranks(comms, replica);  // a replica that throws stops the others at their next gradient sum
   return times;
 }
 
@@ -277,21 +266,15 @@ void print_grad_error(const TrainBench& tb, int top) {
     Weights own;
     for (const auto& [k, t] : tb.w) own[k] = t.clone();
     TrainModel m(tb.g, own);
-    nn::GradContext data(1, 7);  // the same input and targets for both passes
-    nn::Tensor x = data.uniform({tb.batch, 3, tb.imgsz, tb.imgsz}, 0, 1);
+    nn::GradContext data(1, 7);  // the same input and targets for every pass
+    SyntheticBatch sb = synthetic_batch(data, tb.batch, tb.cfg.nc, tb.imgsz);
+    nn::Tensor &x = sb.x, &targets = sb.targets, &masks = sb.masks;
     if (pass == 2)
       for (int64_t i = 0; i < x.numel(); ++i) {
         float& v = x.data<float>()[i];
         const uint32_t u = static_cast<uint32_t>(nn::bf16_round(v)) << 16;
         std::memcpy(&v, &u, sizeof v);
       }
-    std::vector<double> t;
-    for (int b = 0; b < tb.batch; ++b)
-      for (int k = 0; k < 4; ++k)
-        t.insert(t.end(), {double(b), double(k % tb.cfg.nc), 0.2 + 0.2 * k, 0.5, 0.1 + 0.05 * k, 0.08 + 0.04 * k});
-    const nn::Tensor targets = nn::Tensor::from_data({tb.batch * 4, 6}, t).to(nn::DType::F32);
-    nn::Tensor masks = data.uniform({tb.batch, tb.cfg.nc, tb.imgsz, tb.imgsz}, 0, 1);
-    for (int64_t i = 0; i < masks.numel(); ++i) masks.data<float>()[i] = masks.data<float>()[i] > 0.8f;
     auto outs = m.forward(ctx, nn::Var(x), true);
     for (const nn::Var& o : outs) {
       const nn::Tensor oc = o.value().contiguous();

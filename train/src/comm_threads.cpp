@@ -12,6 +12,7 @@
 #include <cstring>
 #include <mutex>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "aerolite/train/comm.h"
@@ -21,7 +22,6 @@ namespace aerolite {
 
 namespace {
 
-// What the ranks share: a reusable barrier and the buffers each rank posts for the collective in flight.
 // The collectives, for the check that every rank is in the same one.
 enum class Op : int { SumF32, SumF64, Broadcast, Gather };
 const char* op_name(Op op) {
@@ -34,6 +34,7 @@ const char* op_name(Op op) {
   return "?";
 }
 
+// What the ranks share: a reusable barrier and the buffers each rank posts for the collective in flight.
 class ThreadWorld {
  public:
   explicit ThreadWorld(int n) : n_(n), posted_(static_cast<size_t>(n)) {}
@@ -153,6 +154,38 @@ class ThreadComm final : public ReplicaComm {
 };
 
 }  // namespace
+
+void run_ranks(const std::vector<std::unique_ptr<ReplicaComm>>& comms, const std::function<void(int)>& rank_main) {
+  const int n = static_cast<int>(comms.size());
+  std::vector<std::exception_ptr> errors(static_cast<size_t>(n));
+  std::mutex first_m;
+  int first = -1;
+  auto failed = [&](int r, std::exception_ptr e) {
+    errors[static_cast<size_t>(r)] = std::move(e);
+    {
+      std::lock_guard<std::mutex> lock(first_m);
+      if (first < 0) first = r;
+    }
+    comms[static_cast<size_t>(r)]->fail();
+  };
+  auto guarded = [&](int r) {
+    try {
+      rank_main(r);
+    } catch (...) {
+      failed(r, std::current_exception());
+    }
+  };
+  std::vector<std::thread> ts;
+  try {
+    for (int r = 1; r < n; ++r) ts.emplace_back(guarded, r);
+  } catch (...) {  // a thread that could not start: the started ranks stop at their first collective
+    failed(static_cast<int>(ts.size()) + 1, std::current_exception());
+  }
+  if (static_cast<int>(ts.size()) == n - 1) guarded(0);
+  else comms[0]->fail();
+  for (auto& t : ts) t.join();
+  if (first >= 0) std::rethrow_exception(errors[static_cast<size_t>(first)]);
+}
 
 std::vector<std::unique_ptr<ReplicaComm>> thread_comms(int n) {
   if (n < 1) throw nn::Error("thread_comms: " + std::to_string(n) + " ranks (at least 1)");

@@ -10,10 +10,8 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <sstream>
-#include <thread>
 #include <unistd.h>
 
 #include "aerolite/data/loader.h"
@@ -787,48 +785,25 @@ TrainSummary Run::train() {
   return summary;
 }
 
-// replicas=N: N threads, each the Run of one rank of a thread world. A rank that throws marks the world
-// failed, so the others throw out of their next collective instead of waiting for it; the first failing
-// rank's exception is the one rethrown (the run directory keeps its last complete checkpoint, as always).
+// replicas=N: N threads, each the Run of one rank of a thread world (run_ranks: a rank that throws stops
+// the others at their next collective; the first error is rethrown, and the run directory keeps its last
+// complete checkpoint, as always).
 TrainSummary train_replicas(const TrainOptions& opt, std::shared_ptr<const nn::TensorFile> resume, int n) {
   std::vector<std::unique_ptr<ReplicaComm>> comms = thread_comms(n);
   // one reference a rank, dropped by its Run once restored: the checkpoint is freed when all have read it
   std::vector<std::shared_ptr<const nn::TensorFile>> files(static_cast<size_t>(n), resume);
   resume.reset();
   std::vector<TrainSummary> out(static_cast<size_t>(n));
-  std::vector<std::exception_ptr> errors(static_cast<size_t>(n));
-  std::mutex first_m;
-  int first = -1;
-  auto failed = [&](int r, std::exception_ptr e) {
-    errors[static_cast<size_t>(r)] = std::move(e);
-    {
-      std::lock_guard<std::mutex> lock(first_m);
-      if (first < 0) first = r;
-    }
-    comms[static_cast<size_t>(r)]->fail();
-  };
-  auto rank_main = [&](int r) {
+  cv::setNumThreads(1);  // process-wide, once: the replicas' loaders leave it alone (opencv_threads -1)
+  run_ranks(comms, [&](int r) {
     try {
       TrainOptions o = opt;
       o.comm = comms[static_cast<size_t>(r)].get();
       out[static_cast<size_t>(r)] = Run(o, std::move(files[static_cast<size_t>(r)])).train();
     } catch (const std::exception& e) {  // named as an MPI rank's error is (aerolite-train's message)
-      failed(r, std::make_exception_ptr(nn::Error("rank " + std::to_string(r) + " of " + std::to_string(n) + ": " + e.what())));
-    } catch (...) {
-      failed(r, std::current_exception());
+      throw nn::Error("rank " + std::to_string(r) + " of " + std::to_string(n) + ": " + e.what());
     }
-  };
-  cv::setNumThreads(1);  // process-wide, once: the replicas' loaders leave it alone (opencv_threads -1)
-  std::vector<std::thread> ts;
-  try {
-    for (int r = 1; r < n; ++r) ts.emplace_back(rank_main, r);
-  } catch (...) {  // a thread that could not start: the started ranks stop at their first collective
-    failed(static_cast<int>(ts.size()) + 1, std::current_exception());
-  }
-  if (static_cast<int>(ts.size()) == n - 1) rank_main(0);  // rank 0 on the calling thread
-  else comms[0]->fail();
-  for (auto& t : ts) t.join();
-  if (first >= 0) std::rethrow_exception(errors[static_cast<size_t>(first)]);
+  });
   return out[0];
 }
 

@@ -7,6 +7,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <vector>
 
@@ -43,6 +44,12 @@ class ReplicaComm : public Comm {
 // N ranks as N threads of one process, their collectives in shared memory, each sum added in rank order
 // (the sums of an MPI run of N ranks, bit for bit for two). Give comms[r] to the thread of rank r.
 std::vector<std::unique_ptr<ReplicaComm>> thread_comms(int n);
+
+// Runs rank_main(r) for every rank of comms: rank 0 on the calling thread, the others on threads of their
+// own. A rank that throws marks the world failed (the others throw out of their next collective instead of
+// waiting for it); when all have returned, the first failing rank's exception is rethrown. A thread that
+// cannot be started fails the world the same way.
+void run_ranks(const std::vector<std::unique_ptr<ReplicaComm>>& comms, const std::function<void(int rank)>& rank_main);
 
 // This process's world: MPI's when this binary was built with MPI and started by an MPI launcher
 // (mpirun sets OMPI_COMM_WORLD_SIZE, PMI_SIZE or PMIX_RANK), else a single process, without
