@@ -65,8 +65,7 @@ PY
     name=$tag; [[ -n "$SEEDS" ]] && name="${tag}_s$seed"
     run="$OUT/$name"
     RUNS+=("$name")
-    if [[ -f "$run/results.json" && -f "$run/weights/best.safetensors" ]] &&
-       python3 -c "import json,sys; r=json.load(open('$run/results.json'))['epochs']; h=json.load(open('$run/hyp.json')); sys.exit(0 if r and r[-1]['epoch']==h['epochs'] else 1)"; then
+    if python3 scripts/run_finished.py "$run"; then
       echo "== $name: done already"; continue
     fi
     echo "== $name"

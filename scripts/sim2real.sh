@@ -90,11 +90,7 @@ cat > "$OUT/data.json" <<EOF
  "val": {"annotations": "infamily/annotations/instances_val.json", "images": "infamily/images/val"}}
 EOF
 RUN="$OUT/train"
-finished() {  # the run's last epoch is its schedule's last (an interrupted run has a best.safetensors too)
-  [[ -f "$RUN/weights/best.safetensors" && -f "$RUN/results.json" ]] &&
-    python3 -c "import json,sys; r=json.load(open('$RUN/results.json'))['epochs']; h=json.load(open('$RUN/hyp.json')); sys.exit(0 if r and r[-1]['epoch']==h['epochs'] else 1)"
-}
-if finished; then
+if python3 scripts/run_finished.py "$RUN"; then
   echo "== $RUN: trained already"
 elif [[ -f "$RUN/weights/last.state.safetensors" ]]; then
   echo "== resuming $RUN (an earlier call was interrupted)"
