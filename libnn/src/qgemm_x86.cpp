@@ -27,6 +27,14 @@ inline int32_t load4(const int8_t* p) {
 }
 }  // namespace
 
+// acc += four u8 x s8 products per int32 lane. Inline asm rather than _mm512_dpbusd_epi32: GCC 12
+// copies the accumulator of that builtin into a scratch register and back, which with 24
+// accumulators spills them to the stack on every k group (the kernel ran at about half its speed).
+NN_AVX512_VNNI static inline __m512i dpbusd(__m512i acc, __m512i u8, __m512i s8) {
+  asm("vpdpbusd %2, %1, %0" : "+v"(acc) : "v"(u8), "v"(s8));
+  return acc;
+}
+
 NN_AVX512_VNNI void qgemm_tile_vnni(int64_t gc, const int8_t* Ap, const uint8_t* Bp, int32_t* C, int64_t ldc,
                                     bool store) {
   __m512i c[MR][NV];
@@ -38,14 +46,13 @@ NN_AVX512_VNNI void qgemm_tile_vnni(int64_t gc, const int8_t* Ap, const uint8_t*
     const int8_t* a = Ap + g * MR * 4;
     for (int i = 0; i < MR; ++i) {
       const __m512i ai = _mm512_set1_epi32(load4(a + 4 * i));
-      for (int v = 0; v < NV; ++v) c[i][v] = _mm512_dpbusd_epi32(c[i][v], b[v], ai);
+      for (int v = 0; v < NV; ++v) c[i][v] = dpbusd(c[i][v], b[v], ai);
     }
   }
   for (int i = 0; i < MR; ++i)
     for (int v = 0; v < NV; ++v) {
       int32_t* p = C + i * ldc + 16 * v;
-      const __m512i prev = store ? _mm512_setzero_si512() : _mm512_loadu_si512(p);
-      _mm512_storeu_si512(p, _mm512_add_epi32(prev, c[i][v]));
+      _mm512_storeu_si512(p, store ? c[i][v] : _mm512_add_epi32(_mm512_loadu_si512(p), c[i][v]));
     }
 }
 
