@@ -57,6 +57,8 @@ if(TARGET aerolite-synth AND TARGET aerolite-train AND TARGET aerolite-val)
   add_test(NAME sim2real_protocol COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_sim2real.sh ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR})
   set_tests_properties(sim2real_protocol PROPERTIES TIMEOUT 300)
 endif()
+# scripts/compare_decisions.py (the int8 issue's equal-decisions figure) on hand-made warn-eval outputs
+add_test(NAME compare_decisions_script COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_compare_decisions.sh ${PROJECT_SOURCE_DIR})
 # the ablation script at a tiny size: 2 variants x 2 seeds, the table with spreads and the paper's rows
 if(TARGET aerolite-train)
   add_test(NAME ablate_script COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_ablate.sh ${PROJECT_SOURCE_DIR} ${CMAKE_BINARY_DIR}

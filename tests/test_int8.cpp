@@ -368,7 +368,7 @@ struct Int8Fixture {
     const aerolite::InferModel fm(g, w);
     aerolite::CalibOptions co;
     co.method = aerolite::CalibMethod::MinMax;
-    co.int8_deform = true;  // the deformable convs' int8 GEMM too (aerolite-quantize --int8-deform)
+    co.int8_deform = true;  // the deformable convs' int8 GEMMs and offset convs too (aerolite-quantize --int8-deform)
     table = std::make_shared<const aerolite::QuantTable>(
         aerolite::calibrate(fm, [&](int i) { return calib[static_cast<size_t>(i)]; }, 6, co, 2));
   }
@@ -386,16 +386,18 @@ struct Int8Fixture {
 // images, a seventh as input. The bound: each output's RMS error within 15 % of its variation over
 // the image (relative_rms; measured 1.9-9.0 %) and its largest error within 8 % of its largest value
 // (measured 0.7-4.1 %); the int8 path really ran (every candidate conv on it, the deformable convs'
-// GEMMs included, outputs not float's).
+// GEMMs and their offset convs included, outputs not float's).
 TEST_CASE("int8 model: whole model within the stated bound of float32 of the same weights", "[int8][model]") {
   Int8Fixture f(true);
   const aerolite::InferModel fm(f.g, f.w), qm = f.int8_model();
   CHECK(qm.int8_convs() == static_cast<int>(fm.int8_candidates().size()));
-  CHECK(qm.int8_convs() == 70);  // 66 convs + the 4 deformable convs of the default model
+  CHECK(qm.int8_convs() == 74);  // 66 convs + the 4 deformable convs of the default model and their offset convs
+  CHECK(f.table->count("backbone.down1.offset.weight"));
   // without int8_deform (aerolite-quantize's default) the deformable convs stay float
   const aerolite::QuantTable plain = aerolite::calibrate(fm, [&](int i) { return f.calib[static_cast<size_t>(i)]; }, 1, {}, 2);
   CHECK(plain.size() == 66);
   CHECK_FALSE(plain.count("backbone.down1.weight"));
+  CHECK_FALSE(plain.count("backbone.down1.offset.weight"));
   CHECK(f.table->count("backbone.down1.weight"));
   std::mt19937 rng(33);
   const Tensor x = smooth_image(rng, 64);  // not one of the calibration images
@@ -497,17 +499,18 @@ TEST_CASE("int8 model: tables and options the int8 path cannot run are refused b
   o.int8 = bad;
   CHECK_THROWS_WITH(aerolite::InferModel(f.g, f.w, o),
                     Catch::Matchers::Contains("\"backbone.nothing.weight\" is not the weight of a conv"));
-  // a conv without BatchNorm + SiLU (a deformable conv's offset conv) cannot be int8
-  const std::string offset = "backbone.down1.offset.weight";
-  REQUIRE(f.w.count(offset));
+  // a conv without BatchNorm + SiLU that predicts no offsets (a detection output conv) cannot be int8
+  const std::string head = "detect.0.weight";
+  REQUIRE(f.w.count(head));
   auto off = std::make_shared<aerolite::QuantTable>(*f.table);
   aerolite::QuantConv qc;
-  kernels::Int8ConvWeights::quantize(f.w.at(offset), &qc.q, &qc.scale);
-  qc.bias = Tensor::zeros({f.w.at(offset).size(0)});
-  (*off)[offset] = qc;
+  kernels::Int8ConvWeights::quantize(f.w.at(head), &qc.q, &qc.scale);
+  qc.bias = Tensor::zeros({f.w.at(head).size(0)});
+  (*off)[head] = qc;
   o.int8 = off;
   CHECK_THROWS_WITH(aerolite::InferModel(f.g, f.w, o),
-                    Catch::Matchers::Contains("int8 conv " + offset + " is not a conv + BatchNorm + SiLU"));
+                    Catch::Matchers::Contains("int8 conv " + head + " is not a conv + BatchNorm + SiLU nor a deformable "
+                                              "conv's offset conv"));
 }
 
 // aerolite-quantize --keep-float: the sensitivity pass ranks every table entry, most sensitive

@@ -39,8 +39,9 @@ const char* const kFooter =
     "and run through the float model. --method minmax (default): each input's range is the min and max seen;\n"
     "percentile: the (100 - P)-th and P-th percentiles (--percentile P), which clips rare outliers (on the shipped\n"
     "model it clipped the QR codes' strong activations: docs/PERFORMANCE.md). The float layers are stored as\n"
-    "float16 when that is lossless (weights that came from a float16 file), else float32. The deformable convs stay\n"
-    "float (--int8-deform: their GEMMs on int8, the bilinear sampling still float). --keep-float N leaves float the N\n"
+    "float16 when that is lossless (weights that came from a float16 file), else float32. The deformable convs and\n"
+    "the convs predicting their offsets stay float (--int8-deform: those on int8 too, the bilinear sampling still\n"
+    "float; such a file cannot be exported to ONNX). --keep-float N leaves float the N\n"
     "convs whose int8 error alone moves the model's outputs most (measured on the first 32 images). aerolite-infer,\n"
     "aerolite-warn-eval, aerolite-val and aerolite-bench run the written file on the int8 path (docs/PERFORMANCE.md).";
 
@@ -218,7 +219,7 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"minmax", "percentile"}));
   app.add_option("--percentile", a.percentile, "Percentile of --method percentile (50, 100]")->type_name("P");
   app.add_flag("--int8-deform", a.int8_deform,
-               "The deformable convs' GEMMs on int8 too (their sampling stays float): faster, at some accuracy");
+               "The deformable convs' GEMMs and their offset convs on int8 too (the sampling stays float)");
   app.add_option("--keep-float", a.keep_float,
                  "Leave float the N convs whose int8 error alone moves the outputs most (a sensitivity pass)")
       ->type_name("N")

@@ -58,7 +58,7 @@ void calibration_pass(const InferModel& m, const std::function<nn::Tensor(int)>&
     const nn::Tensor x = image(i);
     m.run_observed(ctx, x, [&](int step, const nn::Tensor& in) {
       const auto it = at.find(step);
-      if (it == at.end()) return;  // a candidate left float (a deformable conv without int8_deform)
+      if (it == at.end()) return;  // a candidate left float (a deformable or offset conv without int8_deform)
       const nn::Tensor c = in.contiguous();  // (a channel slice is a view)
       add(it->second, c.data<float>(), c.numel());
     });
@@ -75,7 +75,7 @@ QuantTable calibrate(const InferModel& m, const std::function<nn::Tensor(int)>& 
            "calibrate: percentile " + std::to_string(opt.percentile) + " must be in (50, 100]");
   std::vector<Int8Candidate> cands;
   for (const Int8Candidate& c : m.int8_candidates())
-    if (opt.int8_deform || !c.deformable) cands.push_back(c);
+    if (opt.int8_deform || (!c.deformable && !c.offsets)) cands.push_back(c);
   std::map<int, size_t> at;
   for (size_t i = 0; i < cands.size(); ++i) at[cands[i].step] = i;
   std::vector<InputStats> stats(cands.size());

@@ -51,6 +51,7 @@ InferModel::InferModel(Graph g, const Weights& w, InferOptions opt) : graph_(std
   const Program prog = lower(graph_);
   prims_ = prog.prims.size();
   load_steps(prog, w);
+  mark_offset_convs();
   node_step_ = prog.node_value;
   output_steps_ = prog.outputs;
   if (opt_.fuse_bn) {
@@ -155,8 +156,21 @@ void InferModel::silu_into_epilogues() {
   compact(absorbed);
 }
 
+// A DeformConv's offsets (input 1) are a channel slice of the conv that predicts them (with the mask:
+// the sigmoid of another slice of it, DCNv2).
+void InferModel::mark_offset_convs() {
+  for (const Step& d : steps_) {
+    if (d.kind != PrimKind::DeformConv || d.inputs.size() < 2) continue;
+    const Step& slice = steps_[idx(d.inputs[1])];
+    if (slice.kind == PrimKind::Slice && steps_[idx(slice.inputs[0])].kind == PrimKind::Conv)
+      steps_[idx(slice.inputs[0])].offsets = true;
+  }
+}
+
+// Convs with BN folded and SiLU in the epilogue, and the convs predicting the deformable convs'
+// offsets (plain conv + bias: their int8 epilogue is the dequantization and the bias alone).
 bool InferModel::int8_candidate(const Step& s) const {
-  return is_conv(s.kind) && s.epilogue == k::ConvEpilogue::SiLU && (s.quant || s.w.defined());
+  return is_conv(s.kind) && (s.epilogue == k::ConvEpilogue::SiLU || s.offsets) && (s.quant || s.w.defined());
 }
 
 // The table's convs: each must be a candidate (BN folded, SiLU in the epilogue); int8 weights
@@ -165,7 +179,8 @@ void InferModel::quantize_convs() {
   for (Step& s : steps_) {
     if (!s.quant) continue;
     NN_CHECK(int8_candidate(s), "InferModel: int8 conv " + s.weight +
-                                    " is not a conv + BatchNorm + SiLU: only those run on the int8 path");
+                                    " is not a conv + BatchNorm + SiLU nor a deformable conv's offset conv: only "
+                                    "those run on the int8 path");
     s.int8 = std::make_shared<const k::Int8ConvWeights>(s.quant->q, s.quant->scale, opt_.int8_kernel);
     if (s.kind == PrimKind::DeformConv) s.w = s.int8->dequantized();  // deform_conv2d's shapes and checks
   }
@@ -176,7 +191,7 @@ std::vector<Int8Candidate> InferModel::int8_candidates() const {
   for (size_t i = 0; i < steps_.size(); ++i)
     if (int8_candidate(steps_[i]) && !steps_[i].quant)
       c.push_back({static_cast<int>(i), steps_[i].weight, steps_[i].w, steps_[i].b,
-                   steps_[i].kind == PrimKind::DeformConv});
+                   steps_[i].kind == PrimKind::DeformConv, steps_[i].offsets});
   return c;
 }
 

@@ -78,7 +78,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
     // (the int8 GEMM runs on tiles only)
     if (fusion.int8 || (multi ? items >= threads : nblocks / B >= 2 * threads)) {
       const int64_t ldcol = multi ? blocks.front().cols() : std::min(N, cap);  // the widest block's columns
-      T* bufs = scratch.alloc<T>(threads * K * ldcol);
+      T* bufs = fusion.int8 ? nullptr : scratch.alloc<T>(threads * K * ldcol);  // int8: the u8 columns only
       T* ybufs = multi ? scratch.alloc<T>(threads * OC * ldcol) : nullptr;
       // int8: per thread the quantized columns and the int32 rows of a work item
       uint8_t* qbufs = fusion.int8 ? scratch.alloc<uint8_t>(threads * K * ldcol) : nullptr;
@@ -91,7 +91,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
 #pragma omp parallel num_threads(threads) if (2.0 * OC * N * K * B > tiling::kConvParallelMinFlops)
       {
         const int tid = team_thread();
-        T* colt = bufs + tid * K * ldcol;
+        T* colt = bufs ? bufs + tid * K * ldcol : nullptr;
         T* ybuf = ybufs ? ybufs + tid * OC * ldcol : nullptr;
         std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * ldcol));
         std::vector<T> wt(static_cast<size_t>(KK * 4 * ldcol));
@@ -99,12 +99,19 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
         for (int64_t it = 0; it < items; ++it) {
           const ColumnBlock& blk = blocks[it / mchunks];
           const int64_t m0 = (it % mchunks) * mstep8, m1 = std::min(OC, m0 + mstep8), ld = blk.cols();
+          uint8_t* qt = qbufs ? qbufs + tid * K * ldcol : nullptr;
           for (int64_t j = 0; j < blk.nb; ++j) {  // the sampled columns of each image of the block
             const int64_t b = blk.b0 + j;
             deform_tap_tables(g, off.data<T>() + b * 2 * KK * N, mask.defined() ? mask.data<T>() + b * KK * N : nullptr,
                               blk.n0, blk.nt, blk.nt, idx.data(), wt.data());
-            deform_gather(g, x.data<T>() + b * g.C * g.H * g.W, blk.nt, 0, g.C, idx.data(), wt.data(), blk.nt,
-                          colt + j * N, ld);
+            const T* xb = x.data<T>() + b * g.C * g.H * g.W;
+            if (qt) {  // int8: quantized as they are sampled
+              const float inv = 1.f / fusion.int8_input.scale, zero = static_cast<float>(fusion.int8_input.zero);
+              deform_gather_as(g, xb, blk.nt, 0, g.C, idx.data(), wt.data(), blk.nt, qt + j * N, ld,
+                               [=](T v) { return quantize_one(static_cast<float>(v), inv, zero); });
+            } else {
+              deform_gather(g, xb, blk.nt, 0, g.C, idx.data(), wt.data(), blk.nt, colt + j * N, ld);
+            }
           }
           // y = epilogue(W col + bias) (+ residual) of rows [m0, m1): into ybuf (several images) or y
           T* yt = blk.nb > 1 ? ybuf : y.data<T>() + blk.b0 * OC * N + blk.n0;
@@ -112,8 +119,8 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
           const T* rt = pr && blk.nb == 1 ? pr + blk.b0 * OC * N + blk.n0 : nullptr;
           if constexpr (std::is_same_v<T, float>) {
             if (fusion.int8)
-              int8_tile_rows(*fusion.int8, fusion.int8_input, colt, K, ld, ld, qbufs + tid * K * ldcol,
-                             accbufs + tid * mstep8 * ldcol, m0, m1, pb, ep, rt, yt, ldy);
+              int8_tile_rows_u8(*fusion.int8, fusion.int8_input, qt, ld, accbufs + tid * mstep8 * ldcol, m0, m1, pb, ep,
+                                rt, yt, ldy);
           }
           if (!fusion.int8) tile_rows(wa, w.data<T>(), K, m0, m1, colt, ld, ld, pb, ep, rt, yt, ldy);
           if (blk.nb > 1) scatter_block_rows(blk, N, OC, 0, m0, m1, ybuf, pr, y.data<T>());

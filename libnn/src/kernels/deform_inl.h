@@ -112,10 +112,11 @@ void deform_tap_tables(const DeformGeom& g, const T* offset, const T* mask, int6
 }
 
 // Columns of positions [p0, p0+np) for channels [c0, c1) from the tables: row (c*KK + k) at
-// out + (c*KK + k) * ld.
-template <class T>
-void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int64_t c1, const int32_t* idx,
-                   const T* wt, int64_t stride, T* out, int64_t ld) {
+// out + (c*KK + k) * ld, each sampled value v stored as put(v): v itself for float columns, the
+// int8 path's quantization for u8 ones (so its sampled columns never exist as floats).
+template <class T, class O, class Put>
+void deform_gather_as(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int64_t c1, const int32_t* idx,
+                      const T* wt, int64_t stride, O* out, int64_t ld, Put put) {
   const int64_t KK = g.KH * g.KW, HW = g.H * g.W;
   int64_t c = c0;
   for (; c + 4 <= c1; c += 4) {
@@ -126,17 +127,17 @@ void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int
     for (int64_t k = 0; k < KK; ++k) {
       const int32_t* I = idx + k * 4 * stride;
       const T* Wt = wt + k * 4 * stride;
-      T* o0 = out + (c * KK + k) * ld;
-      T* o1 = o0 + KK * ld;
-      T* o2 = o1 + KK * ld;
-      T* o3 = o2 + KK * ld;
+      O* o0 = out + (c * KK + k) * ld;
+      O* o1 = o0 + KK * ld;
+      O* o2 = o1 + KK * ld;
+      O* o3 = o2 + KK * ld;
       for (int64_t j = 0; j < np; ++j) {
         const int32_t a = I[j], b = I[stride + j], cc = I[2 * stride + j], d = I[3 * stride + j];
         const T wa = Wt[j], wb = Wt[stride + j], wc = Wt[2 * stride + j], wd = Wt[3 * stride + j];
-        o0[j] = wa * p0[a] + wb * p0[b] + wc * p0[cc] + wd * p0[d];
-        o1[j] = wa * p1[a] + wb * p1[b] + wc * p1[cc] + wd * p1[d];
-        o2[j] = wa * p2[a] + wb * p2[b] + wc * p2[cc] + wd * p2[d];
-        o3[j] = wa * p3[a] + wb * p3[b] + wc * p3[cc] + wd * p3[d];
+        o0[j] = put(wa * p0[a] + wb * p0[b] + wc * p0[cc] + wd * p0[d]);
+        o1[j] = put(wa * p1[a] + wb * p1[b] + wc * p1[cc] + wd * p1[d]);
+        o2[j] = put(wa * p2[a] + wb * p2[b] + wc * p2[cc] + wd * p2[d]);
+        o3[j] = put(wa * p3[a] + wb * p3[b] + wc * p3[cc] + wd * p3[d]);
       }
     }
   }
@@ -145,12 +146,19 @@ void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int
     for (int64_t k = 0; k < KK; ++k) {
       const int32_t* I = idx + k * 4 * stride;
       const T* Wt = wt + k * 4 * stride;
-      T* o = out + (c * KK + k) * ld;
+      O* o = out + (c * KK + k) * ld;
       for (int64_t j = 0; j < np; ++j)
-        o[j] = Wt[j] * plane[I[j]] + Wt[stride + j] * plane[I[stride + j]] +
-               Wt[2 * stride + j] * plane[I[2 * stride + j]] + Wt[3 * stride + j] * plane[I[3 * stride + j]];
+        o[j] = put(Wt[j] * plane[I[j]] + Wt[stride + j] * plane[I[stride + j]] +
+                   Wt[2 * stride + j] * plane[I[2 * stride + j]] + Wt[3 * stride + j] * plane[I[3 * stride + j]]);
     }
   }
+}
+
+// The float columns: deform_gather_as storing each value as is.
+template <class T>
+void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int64_t c1, const int32_t* idx,
+                   const T* wt, int64_t stride, T* out, int64_t ld) {
+  deform_gather_as(g, im, np, c0, c1, idx, wt, stride, out, ld, [](T v) { return v; });
 }
 
 // Deformable im2col for one image: col (C*KH*KW, OH*OW) with leading dimension ld (default OH*OW),

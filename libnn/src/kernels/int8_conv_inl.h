@@ -37,14 +37,11 @@ inline void int8_epilogue(const Int8ConvWeights& w, Int8Quant xq, const float* b
   }
 }
 
-// Rows [m0, m1) of a tile of float columns (K, nt), leading dimension ldc: quantized into q (K x nt
-// bytes), the int8 GEMM into acc ((m1 - m0) x nt), the epilogue into y.
-inline void int8_tile_rows(const Int8ConvWeights& w, Int8Quant xq, const float* cols, int64_t K, int64_t nt, int64_t ldc,
-                           uint8_t* q, int32_t* acc, int64_t m0, int64_t m1, const float* bias, ConvEpilogue ep,
-                           const float* res, float* y, int64_t ldy) {
-  const float inv = 1.f / xq.scale, zero = static_cast<float>(xq.zero);
-  for (int64_t k = 0; k < K; ++k)
-    for (int64_t j = 0; j < nt; ++j) q[k * nt + j] = quantize_one(cols[k * ldc + j], inv, zero);
+// Rows [m0, m1) of a tile of quantized columns q (K, nt) (deform_conv2d's, sampled straight to u8): the int8 GEMM into acc ((m1 - m0) x nt),
+// the epilogue into y.
+inline void int8_tile_rows_u8(const Int8ConvWeights& w, Int8Quant xq, const uint8_t* q, int64_t nt, int32_t* acc,
+                              int64_t m0, int64_t m1, const float* bias, ConvEpilogue ep, const float* res, float* y,
+                              int64_t ldy) {
   gemm_s8u8_packed_rows(w.packed(), m0, m1 - m0, nt, q, nt, acc, nt);
   int8_epilogue(w, xq, bias, ep, m0, m1, nt, acc, res, y, ldy);
 }

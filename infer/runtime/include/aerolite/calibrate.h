@@ -19,8 +19,10 @@ struct CalibOptions {
   // Percentile: each input's range is [the (100 - p)-th, the p-th percentile] of its values over all
   // calibration images (a histogram of kBins bins over the min-max range of a first pass).
   double percentile = 99.99;
-  // The deformable convs' GEMMs on int8 too (their sampling stays float either way). Off by default:
-  // on simulated landings it cost 1.7 points of equal per-frame decisions (docs/PERFORMANCE.md).
+  // The deformable convs' GEMMs and the convs predicting their offsets and masks on int8 too (the
+  // sampling stays float either way). Off by default: on the single-look model, with every candidate on
+  // int8, it cost 1.7 points of equal per-frame decisions; with the sensitivity pass (--keep-float) on
+  // the randomized model it cost none (docs/PERFORMANCE.md).
   bool int8_deform = false;
   static constexpr int kBins = 2048;
 };

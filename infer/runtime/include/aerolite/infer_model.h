@@ -43,6 +43,7 @@ struct Int8Candidate {
   std::string weight;  // the conv's weight name
   nn::Tensor w, b;
   bool deformable = false;  // a deformable conv: only its GEMM can run on int8
+  bool offsets = false;     // the conv that predicts a deformable conv's offsets and mask (no activation)
 };
 // Called with each candidate conv's input before it runs (calibration).
 using StepInputObserver = std::function<void(int step, const nn::Tensor& x)>;
@@ -98,6 +99,7 @@ class InferModel {
     std::string weight;  // Conv, DeformConv: the weight's name
     const QuantConv* quant = nullptr;  // Conv on the int8 path: its table entry (w undefined, b folded)
     std::shared_ptr<const nn::kernels::Int8ConvWeights> int8;  // its weights packed at load time
+    bool offsets = false;  // Conv: predicts the offsets (and mask) of a DeformConv (mark_offset_convs)
   };
   // The fusion passes over the plan (each drops the steps it absorbs; see compact()).
   void fold_batch_norms();
@@ -115,6 +117,7 @@ class InferModel {
                       const std::vector<char>& is_wanted, const StepInputObserver* observer) const;
   bool int8_candidate(const Step& s) const;
   void load_steps(const Program& prog, const Weights& w);
+  void mark_offset_convs();
 
   Graph graph_;
   InferOptions opt_;
