@@ -431,11 +431,13 @@ int main(int argc, char** argv) {
     }
     const nn::Tensor x = ctx.uniform({batch, 3, imgsz, imgsz}, 0, 1);
     std::vector<double> times;
+    int int8_convs = 0;  // convs the int8 path ran (an int8 file)
     if (task == "infer") {
       InferOptions io;
       io.fuse_layers = !unfused;
       io.int8 = mf.quant;
       InferModel m(g, w, io);
+      int8_convs = m.int8_convs();
       InferStats stats;
       const std::vector<double>& node_ms = stats.node_ms;
       std::vector<double> best_ms(g.nodes.size(), 1e300);
@@ -478,10 +480,10 @@ int main(int argc, char** argv) {
     const double med = times[times.size() / 2];
     std::printf("{\"task\":\"%s\",\"impl\":\"aerolite\",\"imgsz\":%d,\"batch\":%d,\"threads\":%d,\"ms_per_iter\":%.2f,"
                 "\"img_per_s\":%.3f,\"peak_rss_mb\":%.0f,\"gflop_per_iter\":%.3f,\"conv_gflop_per_iter\":%.3f,\"gflops\":%.1f,"
-                "\"omp_wait_policy\":\"%s\",\"int8\":%s,\"precision\":\"%s\",\"replicas\":%d}\n",
+                "\"omp_wait_policy\":\"%s\",\"int8\":%s,\"int8_convs\":%d,\"precision\":\"%s\",\"replicas\":%d}\n",
                 task.c_str(), imgsz, batch, threads, med, batch * 1000.0 / med, peak_rss_mb(), gflop, conv_gflop,
                 gflop / (med * 1e-3), std::getenv("OMP_WAIT_POLICY") ? std::getenv("OMP_WAIT_POLICY") : "default",
-                mf.int8() ? "true" : "false", precision.c_str(), replicas);
+                mf.int8() ? "true" : "false", int8_convs, precision.c_str(), replicas);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "aerolite-bench: %s\n", e.what());
     return 1;

@@ -144,13 +144,13 @@ def int8_table(rows):
     if not ours_runs:
         return
     print("\nInt8 (AeroLite's int8 file from aerolite-quantize; ONNX Runtime int8 = the same model as QDQ, aerolite-export --int8):\n")
-    print("| input | threads | AeroLite int8 ms | peak RSS MB | " + " | ".join(f"{n} ms | AeroLite int8 / {n} (goal)" for n, _, _, _ in INT8_PEERS)
-          + " | goals |")
-    print("|---|---:|---:|---:|" + "---:|---|" * len(INT8_PEERS) + "---|")
+    print("| input | threads | int8 convs | AeroLite int8 ms | peak RSS MB | "
+          + " | ".join(f"{n} ms | AeroLite int8 / {n} (goal)" for n, _, _, _ in INT8_PEERS) + " | goals |")
+    print("|---|---:|---:|---:|---:|" + "---:|---|" * len(INT8_PEERS) + "---|")
     for ours in ours_runs:
         key = (ours["imgsz"], ours["batch"], ours["threads"])
-        cells = [f"{ours['imgsz']}x{ours['imgsz']}, batch {ours['batch']}", str(ours["threads"]), fmt(ours["ms_per_iter"]),
-                 fmt(ours.get("peak_rss_mb"), 0)]
+        cells = [f"{ours['imgsz']}x{ours['imgsz']}, batch {ours['batch']}", str(ours["threads"]),
+                 fmt(ours.get("int8_convs"), 0), fmt(ours["ms_per_iter"]), fmt(ours.get("peak_rss_mb"), 0)]
         verdicts = []
         for name, impl, section, goal in INT8_PEERS:
             peer = next((r for r in runs if r["impl"] == impl and r.get("section") == section
