@@ -23,6 +23,10 @@
 namespace nn::kernels {
 
 namespace {
+// int8: channels sampled per pass into a float buffer before they are quantized (deform_gather's
+// group: a vectorizable quantization, and the buffer stays in L2)
+constexpr int64_t kGatherGroup = 4;
+
 DeformGeom check_deform_args(const Tensor& x, const Tensor& offset, const Tensor& mask, const Tensor& w,
                              const Tensor& bias, const DeformConv2dParams& p) {
   NN_CHECK(x.dim() == 4, "deform_conv2d: input must be (B,C,H,W), got " + x.str());
@@ -78,7 +82,9 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
     // (the int8 GEMM runs on tiles only)
     if (fusion.int8 || (multi ? items >= threads : nblocks / B >= 2 * threads)) {
       const int64_t ldcol = multi ? blocks.front().cols() : std::min(N, cap);  // the widest block's columns
-      T* bufs = fusion.int8 ? nullptr : scratch.alloc<T>(threads * K * ldcol);  // int8: the u8 columns only
+      // int8: the u8 columns, and per thread the float samples of kGatherGroup channels
+      T* bufs = fusion.int8 ? nullptr : scratch.alloc<T>(threads * K * ldcol);
+      T* gbufs = fusion.int8 ? scratch.alloc<T>(threads * kGatherGroup * KK * ldcol) : nullptr;
       T* ybufs = multi ? scratch.alloc<T>(threads * OC * ldcol) : nullptr;
       // int8: per thread the quantized columns and the int32 rows of a work item
       uint8_t* qbufs = fusion.int8 ? scratch.alloc<uint8_t>(threads * K * ldcol) : nullptr;
@@ -92,6 +98,7 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
       {
         const int tid = team_thread();
         T* colt = bufs ? bufs + tid * K * ldcol : nullptr;
+        T* gbuf = gbufs ? gbufs + tid * kGatherGroup * KK * ldcol : nullptr;
         T* ybuf = ybufs ? ybufs + tid * OC * ldcol : nullptr;
         std::vector<int32_t> idx(static_cast<size_t>(KK * 4 * ldcol));
         std::vector<T> wt(static_cast<size_t>(KK * 4 * ldcol));
@@ -105,13 +112,18 @@ Tensor deform_conv2d(Context& ctx, const Tensor& x_in, const Tensor& off_in, con
             deform_tap_tables(g, off.data<T>() + b * 2 * KK * N, mask.defined() ? mask.data<T>() + b * KK * N : nullptr,
                               blk.n0, blk.nt, blk.nt, idx.data(), wt.data());
             const T* xb = x.data<T>() + b * g.C * g.H * g.W;
-            if (qt) {  // int8: quantized as they are sampled
-              const float inv = 1.f / fusion.int8_input.scale, zero = static_cast<float>(fusion.int8_input.zero);
-              deform_gather_as(g, xb, blk.nt, 0, g.C, idx.data(), wt.data(), blk.nt, qt + j * N, ld,
-                               [=](T v) { return quantize_one(static_cast<float>(v), inv, zero); });
-            } else {
-              deform_gather(g, xb, blk.nt, 0, g.C, idx.data(), wt.data(), blk.nt, colt + j * N, ld);
+            if constexpr (std::is_same_v<T, float>) {
+              if (qt) {  // int8: four channels at a time sampled into gbuf (in L2), then quantized
+                for (int64_t c0 = 0; c0 < g.C; c0 += kGatherGroup) {
+                  const int64_t cn = std::min(kGatherGroup, g.C - c0);
+                  deform_gather(g, xb + c0 * g.H * g.W, blk.nt, 0, cn, idx.data(), wt.data(), blk.nt, gbuf, blk.nt);
+                  for (int64_t r = 0; r < cn * KK; ++r)
+                    quantize_row(gbuf + r * blk.nt, blk.nt, fusion.int8_input, qt + (c0 * KK + r) * ld + j * N);
+                }
+                continue;
+              }
             }
+            deform_gather(g, xb, blk.nt, 0, g.C, idx.data(), wt.data(), blk.nt, colt + j * N, ld);
           }
           // y = epilogue(W col + bias) (+ residual) of rows [m0, m1): into ybuf (several images) or y
           T* yt = blk.nb > 1 ? ybuf : y.data<T>() + blk.b0 * OC * N + blk.n0;

@@ -77,7 +77,9 @@ struct DeformGeom {
 // image contributes weight 0 times pixel (0,0) rather than an exact 0 (differs only in the sign of
 // an exact zero, or when that pixel is not finite).
 //
-// Tables of positions [p0, p0+np) for all taps: tap k's corner c at I/Wt[(k*4 + c)*stride + j].
+// Tables of positions [p0, p0+np) for all taps: tap k's corner c at I/Wt[(k*stride + j)*4 + c] (a
+// position's four corners side by side: one pointer each for the gather's loop, which with four
+// pointers per table ran out of registers).
 // offset (2*KH*KW, OH*OW); mask (KH*KW, OH*OW) or nullptr.
 template <class T>
 void deform_tap_tables(const DeformGeom& g, const T* offset, const T* mask, int64_t p0, int64_t np, int64_t stride,
@@ -104,19 +106,18 @@ void deform_tap_tables(const DeformGeom& g, const T* offset, const T* mask, int6
         if (y1 <= g.H - 1 && x1 <= g.W - 1) w11 = ly * lx, i11 = y1 * g.W + x1;
       }
       if (m) w00 *= m[j], w01 *= m[j], w10 *= m[j], w11 *= m[j];
-      I[j] = static_cast<int32_t>(i00), I[stride + j] = static_cast<int32_t>(i01);
-      I[2 * stride + j] = static_cast<int32_t>(i10), I[3 * stride + j] = static_cast<int32_t>(i11);
-      Wt[j] = w00, Wt[stride + j] = w01, Wt[2 * stride + j] = w10, Wt[3 * stride + j] = w11;
+      I[4 * j] = static_cast<int32_t>(i00), I[4 * j + 1] = static_cast<int32_t>(i01);
+      I[4 * j + 2] = static_cast<int32_t>(i10), I[4 * j + 3] = static_cast<int32_t>(i11);
+      Wt[4 * j] = w00, Wt[4 * j + 1] = w01, Wt[4 * j + 2] = w10, Wt[4 * j + 3] = w11;
     }
   }
 }
 
 // Columns of positions [p0, p0+np) for channels [c0, c1) from the tables: row (c*KK + k) at
-// out + (c*KK + k) * ld, each sampled value v stored as put(v): v itself for float columns, the
-// int8 path's quantization for u8 ones (so its sampled columns never exist as floats).
-template <class T, class O, class Put>
-void deform_gather_as(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int64_t c1, const int32_t* idx,
-                      const T* wt, int64_t stride, O* out, int64_t ld, Put put) {
+// out + (c*KK + k) * ld.
+template <class T>
+void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int64_t c1, const int32_t* idx,
+                   const T* wt, int64_t stride, T* out, int64_t ld) {
   const int64_t KK = g.KH * g.KW, HW = g.H * g.W;
   int64_t c = c0;
   for (; c + 4 <= c1; c += 4) {
@@ -127,17 +128,17 @@ void deform_gather_as(const DeformGeom& g, const T* im, int64_t np, int64_t c0, 
     for (int64_t k = 0; k < KK; ++k) {
       const int32_t* I = idx + k * 4 * stride;
       const T* Wt = wt + k * 4 * stride;
-      O* o0 = out + (c * KK + k) * ld;
-      O* o1 = o0 + KK * ld;
-      O* o2 = o1 + KK * ld;
-      O* o3 = o2 + KK * ld;
+      T* o0 = out + (c * KK + k) * ld;
+      T* o1 = o0 + KK * ld;
+      T* o2 = o1 + KK * ld;
+      T* o3 = o2 + KK * ld;
       for (int64_t j = 0; j < np; ++j) {
-        const int32_t a = I[j], b = I[stride + j], cc = I[2 * stride + j], d = I[3 * stride + j];
-        const T wa = Wt[j], wb = Wt[stride + j], wc = Wt[2 * stride + j], wd = Wt[3 * stride + j];
-        o0[j] = put(wa * p0[a] + wb * p0[b] + wc * p0[cc] + wd * p0[d]);
-        o1[j] = put(wa * p1[a] + wb * p1[b] + wc * p1[cc] + wd * p1[d]);
-        o2[j] = put(wa * p2[a] + wb * p2[b] + wc * p2[cc] + wd * p2[d]);
-        o3[j] = put(wa * p3[a] + wb * p3[b] + wc * p3[cc] + wd * p3[d]);
+        const int32_t a = I[4 * j], b = I[4 * j + 1], cc = I[4 * j + 2], d = I[4 * j + 3];
+        const T wa = Wt[4 * j], wb = Wt[4 * j + 1], wc = Wt[4 * j + 2], wd = Wt[4 * j + 3];
+        o0[j] = wa * p0[a] + wb * p0[b] + wc * p0[cc] + wd * p0[d];
+        o1[j] = wa * p1[a] + wb * p1[b] + wc * p1[cc] + wd * p1[d];
+        o2[j] = wa * p2[a] + wb * p2[b] + wc * p2[cc] + wd * p2[d];
+        o3[j] = wa * p3[a] + wb * p3[b] + wc * p3[cc] + wd * p3[d];
       }
     }
   }
@@ -146,19 +147,12 @@ void deform_gather_as(const DeformGeom& g, const T* im, int64_t np, int64_t c0, 
     for (int64_t k = 0; k < KK; ++k) {
       const int32_t* I = idx + k * 4 * stride;
       const T* Wt = wt + k * 4 * stride;
-      O* o = out + (c * KK + k) * ld;
+      T* o = out + (c * KK + k) * ld;
       for (int64_t j = 0; j < np; ++j)
-        o[j] = put(Wt[j] * plane[I[j]] + Wt[stride + j] * plane[I[stride + j]] +
-                   Wt[2 * stride + j] * plane[I[2 * stride + j]] + Wt[3 * stride + j] * plane[I[3 * stride + j]]);
+        o[j] = Wt[4 * j] * plane[I[4 * j]] + Wt[4 * j + 1] * plane[I[4 * j + 1]] +
+               Wt[4 * j + 2] * plane[I[4 * j + 2]] + Wt[4 * j + 3] * plane[I[4 * j + 3]];
     }
   }
-}
-
-// The float columns: deform_gather_as storing each value as is.
-template <class T>
-void deform_gather(const DeformGeom& g, const T* im, int64_t np, int64_t c0, int64_t c1, const int32_t* idx,
-                   const T* wt, int64_t stride, T* out, int64_t ld) {
-  deform_gather_as(g, im, np, c0, c1, idx, wt, stride, out, ld, [](T v) { return v; });
 }
 
 // Deformable im2col for one image: col (C*KH*KW, OH*OW) with leading dimension ld (default OH*OW),

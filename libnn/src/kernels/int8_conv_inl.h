@@ -37,7 +37,13 @@ inline void int8_epilogue(const Int8ConvWeights& w, Int8Quant xq, const float* b
   }
 }
 
-// Rows [m0, m1) of a tile of quantized columns q (K, nt) (deform_conv2d's, sampled straight to u8): the int8 GEMM into acc ((m1 - m0) x nt),
+// x (n) -> out (n) u8 on the calling thread (quantize_u8's loop, for rows already in cache).
+inline void quantize_row(const float* x, int64_t n, Int8Quant q, uint8_t* out) {
+  const float inv = 1.f / q.scale, zero = static_cast<float>(q.zero);
+  for (int64_t i = 0; i < n; ++i) out[i] = quantize_one(x[i], inv, zero);
+}
+
+// Rows [m0, m1) of a tile of quantized columns q (K, nt) (deform_conv2d's): the int8 GEMM into acc ((m1 - m0) x nt),
 // the epilogue into y.
 inline void int8_tile_rows_u8(const Int8ConvWeights& w, Int8Quant xq, const uint8_t* q, int64_t nt, int32_t* acc,
                               int64_t m0, int64_t m1, const float* bias, ConvEpilogue ep, const float* res, float* y,
