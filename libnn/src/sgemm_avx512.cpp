@@ -46,18 +46,19 @@ struct F32Kernel {
         }
       } else {
         // rows of B are columns of op(B) (the weight gradients: gy x col^T): 16 x 16 blocks read
-        // along k and transposed in registers; the rest element by element
+        // along k and transposed in registers; the rest element by element, after the panel's
+        // columns from j16 on are zeroed a row at a time (one float per row at a stride of NR
+        // took 5 % of the weight-gradient GEMMs where a panel is mostly padding)
         const int64_t k16 = kc / 16 * 16;
         for (int64_t jb = 0; jb + 16 <= nr; jb += 16)
           for (int64_t kb = 0; kb < k16; kb += 16)
             blocked::transpose16(B + (j0 + jb) * ldb + kb, ldb, dst + kb * NR + jb, NR);
         const int64_t j16 = nr / 16 * 16;
-        for (int64_t j = 0; j < NR; ++j) {
+        if (nr < NR)
+          for (int64_t k = 0; k < kc; ++k)
+            for (int64_t v = j16 / 16; v < NV; ++v) _mm512_storeu_ps(dst + k * NR + 16 * v, _mm512_setzero_ps());
+        for (int64_t j = 0; j < nr; ++j) {
           float* d = dst + j;
-          if (j >= nr) {
-            for (int64_t k = 0; k < kc; ++k) d[k * NR] = 0.f;
-            continue;
-          }
           const float* src = B + (j0 + j) * ldb;
           for (int64_t k = j < j16 ? k16 : 0; k < kc; ++k) d[k * NR] = src[k];
         }
