@@ -92,10 +92,15 @@ struct BF16Kernel {
                                  NR);
           }
       }
-      // the rest element by element: pairs past p_done of every column, all pairs of columns past j_done
-      for (int64_t j = 0; j < NR; ++j)
+      // the rest element by element: pairs past p_done of every column, all pairs of the columns
+      // past j_done up to nr; the padding columns [nr, NR) zeroed a row at a time first (one word
+      // per row at a stride of NR was slow where a panel is mostly padding, as in sgemm's pack_b)
+      if (nr < NR)
+        for (int64_t p = 0; p < kp; ++p)
+          for (int64_t v = j_done / 16; v < NV; ++v) _mm512_storeu_si512(dst + p * NR + 16 * v, _mm512_setzero_si512());
+      for (int64_t j = 0; j < nr; ++j)
         for (int64_t p = j < j_done ? p_done : 0; p < kp; ++p)
-          dst[p * NR + j] = j < nr ? pair_word(at(2 * p, j0 + j), at(2 * p + 1, j0 + j)) : 0u;
+          dst[p * NR + j] = pair_word(at(2 * p, j0 + j), at(2 * p + 1, j0 + j));
     }
   }
 
