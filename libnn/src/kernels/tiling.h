@@ -35,7 +35,9 @@ constexpr int64_t kChannelSumChunk = 1024;    // positions per accumulator of th
 constexpr size_t kCopyPieceBytes = 256 * 1024;  // largest memcpy job of concat / slice copies
 
 // ---- when a loop is split over threads (below: one thread, the fork and join would cost more) ----
-constexpr int64_t kElementwiseParallelMin = 32768;  // values: elementwise ops and their backward, losses, deform sampling
+constexpr int64_t kElementwiseParallelMin = 262144;  // values: elementwise ops and their backward, losses, deform sampling
+// (below, one thread is faster than waking the second: the tools use the passive OpenMP wait, and an
+// int8 pass at 256 was 3 % faster with this bound than with 32768)
 constexpr int64_t kCopyParallelMin = 65536;  // values: im2col, reductions, weight flips, upsampling, concat backward
 constexpr int64_t kPoolParallelMin = 1 << 18;  // values: max pooling (a cheap window per value)
 constexpr size_t kConcatParallelMinBytes = 512 * 1024;  // bytes of a concat's output
