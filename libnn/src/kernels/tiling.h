@@ -38,7 +38,8 @@ constexpr size_t kCopyPieceBytes = 256 * 1024;  // largest memcpy job of concat 
 constexpr int64_t kElementwiseParallelMin = 262144;  // values: elementwise ops and their backward, losses, deform sampling
 // (below, one thread is faster than waking the second: the tools use the passive OpenMP wait, and an
 // int8 pass at 256 was 3 % faster with this bound than with 32768)
-constexpr int64_t kCopyParallelMin = 65536;  // values: im2col, reductions, weight flips, upsampling, concat backward
+constexpr int64_t kCopyParallelMin = 262144;  // values: im2col, reductions, weight flips, upsampling, concat backward
+// (65536 before: 262144 made the int8 pass at 256 about 2 % faster, training unchanged)
 constexpr int64_t kPoolParallelMin = 1 << 18;  // values: max pooling (a cheap window per value)
 constexpr size_t kConcatParallelMinBytes = 512 * 1024;  // bytes of a concat's output
 constexpr double kConvParallelMinFlops = 4e6;  // a conv's (or deformable conv's) GEMM work over the batch
