@@ -240,6 +240,73 @@ TEST_CASE("int8 conv: equals the exact integer conv to float rounding on odd sha
   }
 }
 
+// deform_conv2d's int8 GEMM (aerolite-quantize --int8-deform): with whole-pixel offsets and
+// power-of-two masks every bilinear sample is exactly mask * pixel (or 0 off the image), so the
+// quantized columns, and with them the int32 sums, are known exactly. Channel counts that leave a
+// partial group of the four-channel sampling (5, 13), two column tiles, several small images in one
+// block, no mask (DCNv1), 1 and 2 threads.
+TEST_CASE("int8 deformable conv: the quantized samples times the int8 weights, to float rounding", "[int8][conv]") {
+  struct DCase {
+    Shape x;
+    int64_t OC;
+    bool masked;
+  };
+  const std::vector<DCase> cases = {{{1, 5, 50, 50}, 7, true}, {{3, 13, 9, 9}, 17, true}, {{2, 13, 21, 17}, 9, false}};
+  std::mt19937 rng(26);
+  for (const DCase& c : cases)
+    for (int threads : {1, 2}) {
+      Context ctx(threads);
+      const int64_t B = c.x[0], C = c.x[1], H = c.x[2], W = c.x[3], OH = (H - 1) / 2 + 1, OW = (W - 1) / 2 + 1;
+      const Tensor x = random_tensor(c.x, rng, -0.279, 2.0), wf = random_tensor({c.OC, C, 3, 3}, rng, -0.5, 0.5);
+      const Tensor bias = random_tensor({c.OC}, rng, -1, 1);
+      std::vector<double> offv(static_cast<size_t>(B * 18 * OH * OW)), maskv(static_cast<size_t>(B * 9 * OH * OW));
+      std::uniform_int_distribution<int> doff(-3, 3), dmask(0, 3);
+      for (auto& v : offv) v = doff(rng);
+      for (auto& v : maskv) v = std::ldexp(1.0, -dmask(rng));  // 1, 1/2, 1/4, 1/8
+      const Tensor off = Tensor::from_data({B, 18, OH, OW}, offv).to(DType::F32);
+      const Tensor mask = c.masked ? Tensor::from_data({B, 9, OH, OW}, maskv).to(DType::F32) : Tensor();
+      Tensor q, ws;
+      kernels::Int8ConvWeights::quantize(wf, &q, &ws);
+      const kernels::Int8ConvWeights w(q, ws);
+      const kernels::Int8Quant xq = kernels::int8_quant_of_range(-0.279, 2.0);
+      kernels::ConvFusion f;
+      f.int8 = &w, f.int8_input = xq;
+      DeformConv2dParams p;
+      p.stride = {2, 2}, p.padding = {1, 1};
+      const std::vector<double> y =
+          kernels::deform_conv2d(ctx, x, off, mask, w.dequantized(), bias, p, kernels::ConvEpilogue::SiLU, f).to_vector();
+      // the reference: each sample quantized as the kernel does (q = clamp(x / s + zero) + 1/2, truncated)
+      const std::vector<double> xv = x.to_vector(), qw = q.to_vector(), bv = bias.to_vector();
+      const float inv = 1.f / xq.scale, zero = static_cast<float>(xq.zero);
+      int bad = 0;
+      for (int64_t b = 0; b < B; ++b)
+        for (int64_t o = 0; o < c.OC; ++o)
+          for (int64_t oh = 0; oh < OH; ++oh)
+            for (int64_t ow = 0; ow < OW; ++ow) {
+              int64_t S = 0;
+              const int64_t pos = oh * OW + ow;
+              for (int64_t ci = 0; ci < C; ++ci)
+                for (int64_t k = 0; k < 9; ++k) {
+                  const int64_t iy = oh * 2 - 1 + k / 3 + static_cast<int64_t>(offv[static_cast<size_t>((b * 18 + 2 * k) * OH * OW + pos)]);
+                  const int64_t ix = ow * 2 - 1 + k % 3 + static_cast<int64_t>(offv[static_cast<size_t>((b * 18 + 2 * k + 1) * OH * OW + pos)]);
+                  const float m = c.masked ? static_cast<float>(maskv[static_cast<size_t>((b * 9 + k) * OH * OW + pos)]) : 1.f;
+                  const float sample = iy >= 0 && iy < H && ix >= 0 && ix < W
+                                           ? m * static_cast<float>(xv[static_cast<size_t>(((b * C + ci) * H + iy) * W + ix)])
+                                           : 0.f;
+                  const float cl = std::min(255.f, std::max(0.f, sample * inv + zero));
+                  const int64_t qs = static_cast<int32_t>(cl + 0.5f);
+                  S += (qs - xq.zero) * static_cast<int64_t>(qw[static_cast<size_t>((o * C + ci) * 9 + k)]);
+                }
+              const double sc = static_cast<double>(xq.scale * w.scales()[static_cast<size_t>(o)]);
+              const double v = static_cast<double>(S) * sc + bv[static_cast<size_t>(o)], want = silu(v);
+              const double bound = 1.1 * std::ldexp(2 * std::abs(S * sc) + std::abs(v), -24) * 1.1 + 2.5e-7 * std::abs(want);
+              bad += std::abs(y[static_cast<size_t>(((b * c.OC + o) * OH + oh) * OW + ow)] - want) > bound;
+            }
+      INFO("x " << shape_str(c.x) << " OC " << c.OC << (c.masked ? "" : " no mask") << ", threads " << threads);
+      CHECK(bad == 0);
+    }
+}
+
 TEST_CASE("int8 conv: every kernel and thread count gives the same output bit for bit", "[int8][conv]") {
   std::mt19937 rng(25);
   const Tensor x = random_tensor({2, 19, 13, 15}, rng, -0.279, 3.0), wf = random_tensor({21, 19, 3, 3}, rng, -1, 1);
