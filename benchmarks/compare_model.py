@@ -8,6 +8,7 @@ Standard library only (works without torch). Lines it reads, one JSON object eac
   {"task":"peak","gflops":...,"threads":T,...}                              measured FMA peak (aerolite-bench peak)
   {"section":"scaling",...}                                                 a run of run_model.sh --scaling
   {"section":"int8","impl":"aerolite"|"onnxruntime",...}                    an int8 run (the int8 table)
+  {"section":"int8-deform","impl":"aerolite",...}                           an --int8-deform file's run (no QDQ peer)
   {"section":"replicas","impl":"aerolite","task":"train",...}               a training step as replicas (their table)
   {"note":"..."}                                                            printed under the tables
   {"machine":"..."}                                                         printed above them
@@ -139,22 +140,26 @@ def replicas_table(rows):
 
 
 def int8_table(rows):
-    runs = [r for r in rows if "impl" in r and r.get("task") == "infer" and r.get("section") in (None, "int8")]
-    ours_runs = [r for r in runs if r["impl"] == "aerolite" and r.get("section") == "int8"]
+    runs = [r for r in rows if "impl" in r and r.get("task") == "infer" and r.get("section") in (None, "int8", "int8-deform")]
+    ours_runs = [r for r in runs if r["impl"] == "aerolite" and r.get("section") in ("int8", "int8-deform")]
     if not ours_runs:
         return
     print("\nInt8 (AeroLite's int8 file from aerolite-quantize; ONNX Runtime int8 = the same model as QDQ, aerolite-export --int8):\n")
-    print("| input | threads | int8 convs | AeroLite int8 ms | peak RSS MB | "
+    print("| input | threads | file | int8 convs | AeroLite int8 ms | peak RSS MB | "
           + " | ".join(f"{n} ms | AeroLite int8 / {n} (goal)" for n, _, _, _ in INT8_PEERS) + " | goals |")
-    print("|---|---:|---:|---:|---:|" + "---:|---|" * len(INT8_PEERS) + "---|")
+    print("|---|---:|---|---:|---:|---:|" + "---:|---|" * len(INT8_PEERS) + "---|")
     for ours in ours_runs:
         key = (ours["imgsz"], ours["batch"], ours["threads"])
+        deform = ours.get("section") == "int8-deform"
         cells = [f"{ours['imgsz']}x{ours['imgsz']}, batch {ours['batch']}", str(ours["threads"]),
-                 fmt(ours.get("int8_convs"), 0), fmt(ours["ms_per_iter"]), fmt(ours.get("peak_rss_mb"), 0)]
+                 "--int8-deform" if deform else "default", fmt(ours.get("int8_convs"), 0), fmt(ours["ms_per_iter"]),
+                 fmt(ours.get("peak_rss_mb"), 0)]
         verdicts = []
         for name, impl, section, goal in INT8_PEERS:
-            peer = next((r for r in runs if r["impl"] == impl and r.get("section") == section
-                         and (r["imgsz"], r["batch"], r["threads"]) == key), None)
+            # ONNX Runtime's QDQ file is the default file's model: an --int8-deform file has no ONNX form
+            peer = None if deform and section == "int8" else next(
+                (r for r in runs if r["impl"] == impl and r.get("section") == section
+                 and (r["imgsz"], r["batch"], r["threads"]) == key), None)
             g = f" (>= {goal:g}x)" if goal else ""
             if peer:
                 ratio = ms_per_img(peer) / ms_per_img(ours)

@@ -146,7 +146,7 @@ if [[ ",$TASKS," == *",infer,"* ]] && [ "$SCALING" = 0 ]; then
         --int8-deform --out "$INT8_DEFORM" > "$WORK/logs/quantize-deform.log" 2>&1 \
         || { tail -5 "$WORK/logs/quantize-deform.log" >&2; note "int8 --int8-deform: quantization failed"; rm -f "$INT8_DEFORM"; }
     fi
-    [ -s "$INT8_DEFORM" ] || INT8_DEFORM=""
+    [ -n "$INT8" ] && [ -s "$INT8_DEFORM" ] || INT8_DEFORM=""
   fi
 fi
 
@@ -258,7 +258,7 @@ if [[ ",$TASKS," == *",infer,"* ]]; then
   [ "$HAVE_TORCH" = 1 ] && run "infer-pytorch" pytorch "" "${TORCH_ENV[@]}" /usr/bin/python3 benchmarks/model_torch.py --task infer --weights "$WEIGHTS" "${A[@]}"
   [ "$HAVE_ORT" = 1 ] && run "infer-onnxruntime" onnxruntime "" node benchmarks/ort_bench.js --model "$ONNX" "${A[@]}"
   [ -n "$INT8" ] && run "infer-aerolite-int8" aerolite int8 "$BENCH" infer "${A[@]}" --weights "$INT8"
-  [ -n "$INT8_DEFORM" ] && run "infer-aerolite-int8-deform" aerolite int8 "$BENCH" infer "${A[@]}" --weights "$INT8_DEFORM"
+  [ -n "$INT8_DEFORM" ] && run "infer-aerolite-int8-deform" aerolite int8-deform "$BENCH" infer "${A[@]}" --weights "$INT8_DEFORM"
   [ "$HAVE_ORT_INT8" = 1 ] && run "infer-onnxruntime-int8" onnxruntime int8 node benchmarks/ort_bench.js --model "$QDQ" "${A[@]}"
 fi
 if [[ ",$TASKS," == *",train,"* ]]; then

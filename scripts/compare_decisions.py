@@ -20,10 +20,16 @@ def load(path):
         with open(path) as f:
             j = json.load(f)
     except (OSError, ValueError) as e:
-        sys.exit(f"compare_decisions.py: cannot read {path}: {e}")
-    if not isinstance(j.get("decisions"), dict) or "offline" not in j:
-        sys.exit(f"compare_decisions.py: {path} has no 'decisions' / 'offline' (not an aerolite-warn-eval warning.json)")
+        fail(f"cannot read {path}: {e}")
+    if not isinstance(j, dict) or not isinstance(j.get("decisions"), dict) or "offline" not in j:
+        fail(f"{path} has no 'decisions' / 'offline' (not an aerolite-warn-eval warning.json)")
     return j
+
+
+def fail(msg):
+    """The runs cannot be compared: exit status 2 (1 is --min-equal's)."""
+    print(f"compare_decisions.py: {msg}", file=sys.stderr)
+    sys.exit(2)
 
 
 def runs_of(diff):

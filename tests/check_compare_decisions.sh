@@ -35,8 +35,8 @@ err=$(python3 "$tool" "$work/a.json" "$work/d.json" 2>&1 >/dev/null); rc=$?
 [[ $rc == 2 && $err == *"l0 has 10 frames"*"9 in"* ]] || fail "other frame count: rc $rc, $err"
 echo '{"x": 1}' > "$work/e.json"
 err=$(python3 "$tool" "$work/a.json" "$work/e.json" 2>&1 >/dev/null); rc=$?
-[[ $rc != 0 && $err == *"e.json has no 'decisions'"* ]] || fail "not a warning.json: rc $rc, $err"
+[[ $rc == 2 && $err == *"e.json has no 'decisions'"* ]] || fail "not a warning.json: rc $rc, $err"
 err=$(python3 "$tool" "$work/a.json" "$work/missing.json" 2>&1 >/dev/null); rc=$?
-[[ $rc != 0 && $err == *"cannot read"*"missing.json"* ]] || fail "missing file: rc $rc, $err"
+[[ $rc == 2 && $err == *"cannot read"*"missing.json"* ]] || fail "missing file: rc $rc, $err"
 ((fails == 0)) && echo "compare_decisions: all checks passed"
 exit $((fails > 0))

@@ -170,6 +170,14 @@ TEST_CASE("check_request routes the fixed table and rejects the rest", "[console
   CHECK(check_request(get("/index.html"), "").status == 404);  // only the table's paths, not file names
   CHECK(check_request(get("/api/ack"), "").status == 405);
   CHECK(check_request(RequestView{"POST", "/api/state", "", false, "", ""}, "").status == 405);
+  // too many header lines: 431 before anything else, at the limit still served
+  RequestView many = get("/");
+  many.header_count = kMaxRequestHeaders + 1;
+  const Verdict v431 = check_request(many, "");
+  CHECK(v431.status == 431);
+  CHECK(v431.error.find("request headers") != std::string::npos);
+  many.header_count = kMaxRequestHeaders;
+  CHECK(check_request(many, "").status == 200);
   for (const char* traversal : {"/../etc/passwd", "/..", "/web/../../x", "/a\\b", "/\x01", "relative", ""}) {
     INFO(traversal);
     CHECK(check_request(get(traversal), "").status == 400);
@@ -288,6 +296,8 @@ TEST_CASE("ConsoleServer serves the embedded page and survives malformed request
   // Garbage, truncated and oversized requests: answered with an error or closed, never a crash or a hang.
   const std::string huge_header = "GET / HTTP/1.1\r\nHost: x\r\nX-Big: " + std::string(70000, 'a') + "\r\n\r\n";
   const std::string huge_uri = "GET /" + std::string(70000, 'a') + " HTTP/1.1\r\nHost: x\r\n\r\n";
+  // 5000 header lines (no Host): 431 from the header limit, whether or not the server read them all
+  // in time (before the limit it answered 200 when it did, under load)
   const std::string many_headers = [] {
     std::string r = "GET / HTTP/1.1\r\n";
     for (int i = 0; i < 5000; ++i) r += "X-" + std::to_string(i) + ": y\r\n";
@@ -302,6 +312,7 @@ TEST_CASE("ConsoleServer serves the embedded page and survives malformed request
         std::string("GET /\r\n\r\n"), huge_header, huge_uri, many_headers}) {
     INFO(bad.substr(0, 60));
     const std::string reply = raw_request(port, bad);
+    INFO("reply (" << reply.size() << " bytes): " << reply.substr(0, 120));  // what came back, if it fails
     CHECK((reply.empty() || status_of(reply) >= 400));
     CHECK(status_of(http(port, "GET", "/api/state")) == 200);  // still serving
   }

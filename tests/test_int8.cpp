@@ -243,15 +243,20 @@ TEST_CASE("int8 conv: equals the exact integer conv to float rounding on odd sha
 // deform_conv2d's int8 GEMM (aerolite-quantize --int8-deform): with whole-pixel offsets and
 // power-of-two masks every bilinear sample is exactly mask * pixel (or 0 off the image), so the
 // quantized columns, and with them the int32 sums, are known exactly. Channel counts that leave a
-// partial group of the four-channel sampling (5, 13), two column tiles, several small images in one
-// block, no mask (DCNv1), 1 and 2 threads.
+// partial group of the four-channel sampling (5, 13), several column tiles (a 100 x 100 input: 2,500
+// positions against tiles of 528, and enough work to split over threads), several small images in
+// one block, no mask (DCNv1), 1 and 2 threads. The samples are quantized by kernels::quantize_u8,
+// the library's own rounding.
 TEST_CASE("int8 deformable conv: the quantized samples times the int8 weights, to float rounding", "[int8][conv]") {
   struct DCase {
     Shape x;
     int64_t OC;
     bool masked;
   };
-  const std::vector<DCase> cases = {{{1, 5, 50, 50}, 7, true}, {{3, 13, 9, 9}, 17, true}, {{2, 13, 21, 17}, 9, false}};
+  const std::vector<DCase> cases = {{{1, 5, 50, 50}, 7, true},
+                                    {{1, 13, 100, 100}, 32, true},
+                                    {{3, 13, 9, 9}, 17, true},
+                                    {{2, 13, 21, 17}, 9, false}};
   std::mt19937 rng(26);
   for (const DCase& c : cases)
     for (int threads : {1, 2}) {
@@ -275,9 +280,25 @@ TEST_CASE("int8 deformable conv: the quantized samples times the int8 weights, t
       p.stride = {2, 2}, p.padding = {1, 1};
       const std::vector<double> y =
           kernels::deform_conv2d(ctx, x, off, mask, w.dequantized(), bias, p, kernels::ConvEpilogue::SiLU, f).to_vector();
-      // the reference: each sample quantized as the kernel does (q = clamp(x / s + zero) + 1/2, truncated)
+      // the reference: the samples (B, C, 9, N), exact, quantized by the library's quantize_u8
+      const int64_t N = OH * OW;
       const std::vector<double> xv = x.to_vector(), qw = q.to_vector(), bv = bias.to_vector();
-      const float inv = 1.f / xq.scale, zero = static_cast<float>(xq.zero);
+      std::vector<float> samples(static_cast<size_t>(B * C * 9 * N));
+      for (int64_t b = 0; b < B; ++b)
+        for (int64_t ci = 0; ci < C; ++ci)
+          for (int64_t k = 0; k < 9; ++k)
+            for (int64_t pos = 0; pos < N; ++pos) {
+              const int64_t oh = pos / OW, ow = pos % OW;
+              const int64_t iy = oh * 2 - 1 + k / 3 + static_cast<int64_t>(offv[static_cast<size_t>((b * 18 + 2 * k) * N + pos)]);
+              const int64_t ix = ow * 2 - 1 + k % 3 + static_cast<int64_t>(offv[static_cast<size_t>((b * 18 + 2 * k + 1) * N + pos)]);
+              const float m = c.masked ? static_cast<float>(maskv[static_cast<size_t>((b * 9 + k) * N + pos)]) : 1.f;
+              samples[static_cast<size_t>(((b * C + ci) * 9 + k) * N + pos)] =
+                  iy >= 0 && iy < H && ix >= 0 && ix < W
+                      ? m * static_cast<float>(xv[static_cast<size_t>(((b * C + ci) * H + iy) * W + ix)])
+                      : 0.f;
+            }
+      std::vector<uint8_t> qs(samples.size());
+      kernels::quantize_u8(ctx, samples.data(), static_cast<int64_t>(samples.size()), xq, qs.data());
       int bad = 0;
       for (int64_t b = 0; b < B; ++b)
         for (int64_t o = 0; o < c.OC; ++o)
@@ -286,17 +307,9 @@ TEST_CASE("int8 deformable conv: the quantized samples times the int8 weights, t
               int64_t S = 0;
               const int64_t pos = oh * OW + ow;
               for (int64_t ci = 0; ci < C; ++ci)
-                for (int64_t k = 0; k < 9; ++k) {
-                  const int64_t iy = oh * 2 - 1 + k / 3 + static_cast<int64_t>(offv[static_cast<size_t>((b * 18 + 2 * k) * OH * OW + pos)]);
-                  const int64_t ix = ow * 2 - 1 + k % 3 + static_cast<int64_t>(offv[static_cast<size_t>((b * 18 + 2 * k + 1) * OH * OW + pos)]);
-                  const float m = c.masked ? static_cast<float>(maskv[static_cast<size_t>((b * 9 + k) * OH * OW + pos)]) : 1.f;
-                  const float sample = iy >= 0 && iy < H && ix >= 0 && ix < W
-                                           ? m * static_cast<float>(xv[static_cast<size_t>(((b * C + ci) * H + iy) * W + ix)])
-                                           : 0.f;
-                  const float cl = std::min(255.f, std::max(0.f, sample * inv + zero));
-                  const int64_t qs = static_cast<int32_t>(cl + 0.5f);
-                  S += (qs - xq.zero) * static_cast<int64_t>(qw[static_cast<size_t>((o * C + ci) * 9 + k)]);
-                }
+                for (int64_t k = 0; k < 9; ++k)
+                  S += (static_cast<int64_t>(qs[static_cast<size_t>(((b * C + ci) * 9 + k) * N + pos)]) - xq.zero) *
+                       static_cast<int64_t>(qw[static_cast<size_t>((o * C + ci) * 9 + k)]);
               const double sc = static_cast<double>(xq.scale * w.scales()[static_cast<size_t>(o)]);
               const double v = static_cast<double>(S) * sc + bv[static_cast<size_t>(o)], want = silu(v);
               const double bound = 1.1 * std::ldexp(2 * std::abs(S * sc) + std::abs(v), -24) * 1.1 + 2.5e-7 * std::abs(want);

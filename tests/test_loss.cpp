@@ -121,13 +121,14 @@ TEST_CASE("total loss = L_det + lambda_seg * L_seg * batch", "[loss]") {
 
 // The loss kernels split large inputs over threads (elementwise losses element by element, Dice
 // plane by plane with the plane sums combined in order): values and gradients equal one thread's
-// bit for bit, at a size above the threading threshold (8 x 3 x 64 x 64 = 98,304 elements).
+// bit for bit, at a size above the threading threshold (8 x 3 x 128 x 128 = 393,216 elements;
+// tiling::kElementwiseParallelMin is 262,144).
 TEST_CASE("loss kernels give the same values on 1 and 2 threads", "[loss]") {
   nn::Context c1(1, 91), c2(2, 91);
-  const nn::Tensor x = c1.uniform({8, 3, 64, 64}, -6, 6), t = c1.uniform({8, 3, 64, 64}, 0, 1);
+  const nn::Tensor x = c1.uniform({8, 3, 128, 128}, -6, 6), t = c1.uniform({8, 3, 128, 128}, 0, 1);
   nn::Tensor hard = t.contiguous();
   for (int64_t i = 0; i < hard.numel(); ++i) hard.data<float>()[i] = hard.data<float>()[i] > 0.7f ? 1.0f : 0.0f;
-  const nn::Tensor w = c1.uniform({8, 3, 64, 64}, 0.5, 2), gy = c1.uniform({8, 3, 64, 64}, -1, 1);
+  const nn::Tensor w = c1.uniform({8, 3, 128, 128}, 0.5, 2), gy = c1.uniform({8, 3, 128, 128}, -1, 1);
   auto same = [](const nn::Tensor& a, const nn::Tensor& b) {
     return a.shape() == b.shape() && std::memcmp(a.raw_data(), b.raw_data(), a.numel() * nn::dtype_size(a.dtype())) == 0;
   };

@@ -589,17 +589,19 @@ TEST_CASE("threaded concat, upsample (and its backward), channel_mean_max and sp
       REQUIRE(u1.shape() == u2.shape());
       CHECK(std::memcmp(u1.raw_data(), u2.raw_data(), u1.numel() * 4) == 0);
     }
-    Tensor x = c.randn({2, 37, 33, 35});
+    // 2 x 37 x 66 x 70 = 341,880 values: above tiling::kCopyParallelMin (262,144), so split over threads
+    constexpr int64_t H = 66, W = 70;
+    Tensor x = c.randn({2, 37, H, W});
     x.data<float>()[5] = std::nanf("");  // NaN propagates into the max as in max()
-    for (int64_t ch = 0; ch < 37; ++ch) x.data<float>()[(37 + ch) * 33 * 35 + 7] = -0.0f;  // image 1, position 7: mean +0
+    for (int64_t ch = 0; ch < 37; ++ch) x.data<float>()[(37 + ch) * H * W + 7] = -0.0f;  // image 1, position 7: mean +0
     const Tensor want = kernels::concat({kernels::mean(x, {1}, true), kernels::max(x, {1}, true)}, 1);
     const Tensor got = kernels::channel_mean_max(c, x);
-    REQUIRE(got.shape() == Shape{2, 2, 33, 35});
+    REQUIRE(got.shape() == Shape{2, 2, H, W});
     CHECK(std::memcmp(want.raw_data(), got.raw_data(), want.numel() * 4) == 0);
     const Tensor sm = kernels::spatial_mean(c, x), sm_want = kernels::mean(x, {2, 3}, false);
     REQUIRE(sm.shape() == Shape{2, 37});
     CHECK(std::memcmp(sm.raw_data(), sm_want.raw_data(), sm.numel() * 4) == 0);
-    CHECK(std::isnan(got.data<float>()[33 * 35 + 5]));  // image 0, max channel, position 5
+    CHECK(std::isnan(got.data<float>()[H * W + 5]));  // image 0, max channel, position 5
     // the training op's backward of nearest upsampling: planes over threads, the same sums
     for (int64_t sc : {2, 3}) {
       const Tensor gy = c.randn({2, 40, 30 * sc, 31 * sc});  // 2 x 40 planes: above the threaded size

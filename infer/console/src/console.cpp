@@ -255,8 +255,13 @@ void ConsoleServer::Impl::respond_error(httplib::Response& res, int status, cons
 
 httplib::Server::HandlerResponse ConsoleServer::Impl::route(const httplib::Request& req, httplib::Response& res) {
   using HR = httplib::Server::HandlerResponse;
-  console::RequestView v{req.method, req.path, req.get_header_value("Authorization"), req.has_param("token"),
-                         req.get_param_value("token"), req.get_header_value("Content-Type")};
+  console::RequestView v{req.method,
+                         req.path,
+                         req.get_header_value("Authorization"),
+                         req.has_param("token"),
+                         req.get_param_value("token"),
+                         req.get_header_value("Content-Type"),
+                         req.headers.size()};
   const console::Verdict verdict = console::check_request(v, o.token);
   if (verdict.status != 200) {
     respond_error(res, verdict.status, verdict.error);

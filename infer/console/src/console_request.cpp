@@ -132,6 +132,8 @@ const char* route_asset(Route r) {
 }
 
 Verdict check_request(const RequestView& r, const std::string& token) {
+  if (r.header_count > kMaxRequestHeaders)
+    return reject(431, "more than " + std::to_string(kMaxRequestHeaders) + " request headers");
   if (suspicious_path(r.path)) return reject(400, "bad path");
   // The token before the routes: without it, a client learns nothing, not even which paths exist.
   if (!token.empty()) {

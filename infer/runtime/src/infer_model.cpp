@@ -173,8 +173,8 @@ bool InferModel::int8_candidate(const Step& s) const {
   return is_conv(s.kind) && (s.epilogue == k::ConvEpilogue::SiLU || s.offsets) && (s.quant || s.w.defined());
 }
 
-// The table's convs: each must be a candidate (BN folded, SiLU in the epilogue); int8 weights
-// packed for the int8 GEMM once, here.
+// The table's convs: each must be a candidate (BN folded and SiLU in the epilogue, or an offset
+// conv); int8 weights packed for the int8 GEMM once, here.
 void InferModel::quantize_convs() {
   for (Step& s : steps_) {
     if (!s.quant) continue;

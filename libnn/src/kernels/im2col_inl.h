@@ -6,7 +6,6 @@
 
 #include <algorithm>
 #include <cstdint>
-#include <string>
 #include <type_traits>
 #ifdef __SSE2__
 #include <emmintrin.h>
@@ -74,28 +73,22 @@ inline void strided_copy(const T* in, int64_t st, int64_t n, T* out) {
 // Columns [n0, n0+nt) of im2col (output positions pos = oh*OW + ow) into tile (C*KH*KW, nt) with
 // leading dimension ldt (default nt), on the calling thread: the conv forward builds and consumes
 // one cache-sized tile at a time. pad: the value of the padding (the int8 path's zero point).
-// No division inside the loops: on the small maps a row segment is a few dozen values, and the
-// divisions that located it (row -> c, kh, kw; pos -> oh, ow) cost more than copying it.
+// No division per row piece: on the small maps a piece is a few dozen values, and the divisions
+// that located it (row -> c, kh, kw; pos -> oh, ow) cost more than copying it.
 template <class T>
 void im2col_tile(const T* im, int64_t C, int64_t H, int64_t W, int64_t KH, int64_t KW, const Conv2dParams& p,
                  int64_t OH, int64_t OW, int64_t n0, int64_t nt, T* tile, int64_t ldt = -1, T pad = T(0)) {
   const int64_t st = p.stride[1];
   if (ldt < 0) ldt = nt;
-  // per kw: the input column offset and the run [lo, hi) of ow with 0 <= ow*st + off < W
-  constexpr int64_t kMaxKW = 16;
-  NN_CHECK(KW <= kMaxKW, "im2col_tile: kernel width " + std::to_string(KW) + " above " + std::to_string(kMaxKW));
-  int64_t offs[kMaxKW], los[kMaxKW], his[kMaxKW];
-  for (int64_t kw = 0; kw < KW; ++kw) {
-    const int64_t off = kw * p.dilation[1] - p.padding[1];
-    offs[kw] = off;
-    los[kw] = std::min<int64_t>(OW, off >= 0 ? 0 : (-off + st - 1) / st);
-    his[kw] = std::max<int64_t>(los[kw], W - 1 - off < 0 ? 0 : std::min<int64_t>(OW, (W - 1 - off) / st + 1));
-  }
+  if (C * KH * KW == 0 || nt <= 0) return;
   const int64_t oh_first = n0 / OW, ow_first = n0 - oh_first * OW;
   int64_t c = 0, kh = 0, kw = 0;  // of row r = (c*KH + kh)*KW + kw
   for (T* out = tile; c < C; out += ldt) {
     const T* plane = im + c * H * W;
-    const int64_t off = offs[kw], lo = los[kw], hi = his[kw];
+    // the input column offset of kw and the run [lo, hi) of ow with 0 <= ow*st + off < W
+    const int64_t off = kw * p.dilation[1] - p.padding[1];
+    const int64_t lo = std::min<int64_t>(OW, off >= 0 ? 0 : (-off + st - 1) / st);
+    const int64_t hi = std::max<int64_t>(lo, W - 1 - off < 0 ? 0 : std::min<int64_t>(OW, (W - 1 - off) / st + 1));
     int64_t oh = oh_first, ow0 = ow_first;
     for (int64_t done = 0; done < nt; ++oh, ow0 = 0) {  // the tile's pieces of output rows
       const int64_t ow1 = std::min(OW, ow0 + (nt - done));

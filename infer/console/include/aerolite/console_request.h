@@ -44,7 +44,12 @@ struct RequestView {
   bool has_query_token = false;
   std::string query_token;    // ?token=
   std::string content_type;   // the Content-Type header ("" if absent)
+  size_t header_count = 0;    // how many header lines the request had
 };
+
+// More header lines than this: 431 (a browser sends about 20; thousands are an attack, and without
+// this the answer to one depended on how fast the server read them).
+constexpr size_t kMaxRequestHeaders = 100;
 
 struct Verdict {
   int status = 200;  // 200: serve `route`; else the HTTP status to answer with

@@ -37,7 +37,8 @@ struct InferOptions {
 };
 
 // A conv the int8 path may run (aerolite-quantize calibrates and quantizes these): a conv or
-// deformable conv with a BatchNorm folded in and SiLU in its epilogue. w, b: its folded float weights.
+// deformable conv with a BatchNorm folded in and SiLU in its epilogue, or the conv that predicts a
+// deformable conv's offsets and mask (conv + bias). w, b: its folded float weights.
 struct Int8Candidate {
   int step = -1;
   std::string weight;  // the conv's weight name

@@ -9,9 +9,11 @@
 // into half its codes; and it is the operand VNNI's vpdpbusd wants (u8 x s8).
 //
 // Which convs: those that fold a BatchNorm and end in SiLU (the backbone, neck and attention-free
-// convs of every block). Float stay: the deformable convs (bilinear sampling at fractional offsets
-// of the float input, then their GEMM), the convs that predict their offsets and masks (an offset
-// error moves the sampling point: a small error becomes a different pixel), the detection and
+// convs of every block). Float by default, on int8 with aerolite-quantize --int8-deform: the
+// deformable convs' GEMMs (their bilinear sampling at fractional offsets of the float input stays
+// float) and the convs that predict their offsets and masks (an offset error moves the sampling
+// point: a small error becomes a different pixel; the sensitivity pass, --keep-float, decides which
+// of them stay float). Always float: the detection and
 // segmentation outputs (1x1 + bias, no activation: the logits and box regressions themselves, 0.6 %
 // of the time), and the attention blocks (linear, sigmoid, a 7x7 conv of 2 channels: tiny work).
 //
