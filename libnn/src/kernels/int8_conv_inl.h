@@ -43,8 +43,8 @@ inline void quantize_row(const float* x, int64_t n, Int8Quant q, uint8_t* out) {
   for (int64_t i = 0; i < n; ++i) out[i] = quantize_one(x[i], inv, zero);
 }
 
-// Rows [m0, m1) of a tile of quantized columns q (K, nt) (deform_conv2d's): the int8 GEMM into acc ((m1 - m0) x nt),
-// the epilogue into y.
+// Rows [m0, m1) of a tile of quantized columns q (K, nt) (deform_conv2d's): the int8 GEMM into acc
+// ((m1 - m0) x nt), the epilogue into y.
 inline void int8_tile_rows_u8(const Int8ConvWeights& w, Int8Quant xq, const uint8_t* q, int64_t nt, int32_t* acc,
                               int64_t m0, int64_t m1, const float* bias, ConvEpilogue ep, const float* res, float* y,
                               int64_t ldy) {
