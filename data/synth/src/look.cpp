@@ -11,7 +11,7 @@ namespace {
 const char* const kFamilyNames[] = {"nest", "marker", "house", "ground", "camera", "geometry"};
 const char* const kNestNames[] = {"box", "open", "pad", "hangar"};
 const char* const kColorNames[] = {"white", "grey", "yellow", "black"};
-const char* const kMarkerNames[] = {"qr", "aruco", "apriltag", "datamatrix", "aztec"};
+const char* const kMarkerNames[] = {"qr", "aruco", "apriltag", "datamatrix", "aztec", "hpad", "rings"};
 const char* const kRoofNames[] = {"flat", "gable", "hip"};
 const char* const kGroundNames[] = {"mixed", "grass", "dirt", "gravel", "asphalt", "paving", "snow", "water"};
 const char* const kKeyNames[] = {"nest", "color", "marker", "roof", "ground"};

@@ -5,6 +5,8 @@
 #include "scene_util.h"
 #include "aerolite/synth/textures.h"
 
+#include <iterator>
+
 namespace aerolite::synth {
 
 using namespace scene;
@@ -31,8 +33,11 @@ const std::vector<double> kDesignWeights = {0.4, 0.2, 0.2, 0.2};
 // Indexed by NestColor (BGR).
 const cv::Vec3f kNestColors[] = {{224, 226, 228}, {150, 152, 156}, {40, 185, 232}, {42, 42, 45}};
 const std::vector<double> kColorWeights = {0.5, 0.2, 0.15, 0.15};
-// Indexed by MarkerKind: QR, the bordered grids (ArUco-, AprilTag-like), Data Matrix- and Aztec-like.
-const std::vector<double> kMarkerWeights = {0.4, 0.15, 0.15, 0.15, 0.15};
+// Indexed by MarkerKind: QR, the bordered grids (ArUco-, AprilTag-like), Data Matrix- and Aztec-like,
+// the H pad and the ring target (a kind without a weight would never be drawn: the count is checked).
+constexpr double kMarkerW[] = {0.3, 0.12, 0.12, 0.12, 0.12, 0.11, 0.11};
+static_assert(std::size(kMarkerW) == static_cast<size_t>(MarkerKind::kCount));
+const std::vector<double> kMarkerWeights(std::begin(kMarkerW), std::end(kMarkerW));
 const std::vector<double> kQrVersionWeights = {0.15, 0.45, 0.3, 0.1};
 
 // Marker family: side as a share of the deck's short side, and the chances of what falls on it.
@@ -71,6 +76,11 @@ QrGrid make_marker(MarkerKind k, int qr_version, Rng& r) {
     case MarkerKind::AprilTag: return make_apriltag(r);
     case MarkerKind::DataMatrix: return make_datamatrix(2 * r.integer(5, 9), r);
     case MarkerKind::Aztec: return make_aztec(r.integer(1, 3), r);
+    case MarkerKind::HPad: {
+      const int n = 2 * r.integer(3, 6) + 1;
+      return make_hpad(n, n >= 11 ? r.integer(1, 2) : 1);
+    }
+    case MarkerKind::Rings: return make_rings(2 * r.integer(3, 7) + 1);
     case MarkerKind::Qr: default: return make_qr(qr_version, r);
   }
 }

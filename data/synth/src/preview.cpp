@@ -114,11 +114,12 @@ Picture marker_picture() {
   Shot shade = named(b, "shadow band / debris", 214);
   shade.want = [](const StillSample& s) { return s.world->nests[0].marker_shadow || s.world->nests[0].debris > 0; };
   return {"family_marker",
-          "Marker family: QR / ArUco / AprilTag / Data Matrix / Aztec-like, 15-70 % of the deck, shadow, debris, glare",
+          "Marker family: QR / ArUco / AprilTag / Data Matrix / Aztec-like, H pad, rings, 15-70 % of the deck, shadow, debris",
           {named(marker(MarkerKind::Qr), "QR code", 211), named(marker(MarkerKind::Aruco), "ArUco-like", 212),
            named(marker(MarkerKind::AprilTag), "AprilTag-like", 213),
            named(marker(MarkerKind::DataMatrix), "Data Matrix-like", 215),
-           named(marker(MarkerKind::Aztec), "Aztec-like", 216), shade}};
+           named(marker(MarkerKind::Aztec), "Aztec-like", 216), named(marker(MarkerKind::HPad), "H pad", 217),
+           named(marker(MarkerKind::Rings), "ring target", 218), shade}};
 }
 
 // Share of the frame covered by House labels (previews that should show the roofs).

@@ -133,4 +133,36 @@ QrGrid make_aztec(int layers, Rng& rng) {
   return g;
 }
 
+QrGrid make_hpad(int n, int bar) {
+  if (n < 7 || n > 13 || n % 2 == 0) throw std::invalid_argument("make_hpad: side must be 7, 9, ... 13");
+  if (bar < 1 || bar > 2 || 2 * bar + 5 > n) throw std::invalid_argument("make_hpad: bar must be 1..2 and fit the side");
+  QrGrid g;
+  g.n = n;
+  g.dark.assign(static_cast<size_t>(n) * n, 0);
+  const int m = n / 2, lo = 2, hi = n - 3;  // the H spans rows and columns lo..hi, inside the frame and margin
+  for (int r = 0; r < n; ++r)
+    for (int c = 0; c < n; ++c) {
+      const bool frame = r == 0 || c == 0 || r == n - 1 || c == n - 1;
+      const bool inside = r >= lo && r <= hi && c >= lo && c <= hi;
+      const bool bars = c < lo + bar || c > hi - bar;     // the two uprights
+      const bool cross = std::abs(r - m) <= (bar - 1);  // the cross bar, centred
+      g.dark[static_cast<size_t>(r) * n + c] = frame || (inside && (bars || cross)) ? 1 : 0;
+    }
+  return g;
+}
+
+QrGrid make_rings(int n) {
+  if (n < 7 || n > 15 || n % 2 == 0) throw std::invalid_argument("make_rings: side must be 7, 9, ... 15");
+  QrGrid g;
+  g.n = n;
+  g.dark.assign(static_cast<size_t>(n) * n, 0);
+  const int m = n / 2;
+  for (int r = 0; r < n; ++r)
+    for (int c = 0; c < n; ++c) {
+      const int ring = m - std::max(std::abs(r - m), std::abs(c - m));  // 0 = the border
+      g.dark[static_cast<size_t>(r) * n + c] = ring % 2 == 0 ? 1 : 0;
+    }
+  return g;
+}
+
 }  // namespace aerolite::synth

@@ -1019,6 +1019,34 @@ TEST_CASE("markers: Data Matrix-like L finder and clock track, Aztec-like bullse
   CHECK_THROWS_AS(make_aztec(5, r), std::invalid_argument);
 }
 
+TEST_CASE("markers: the H pad and the ring target are dark-bordered and carry their shape", "[synth][qr]") {
+  for (int n = 7; n <= 13; n += 2)
+    for (int bar = 1; bar <= (n >= 11 ? 2 : 1); ++bar) {
+      const QrGrid h = make_hpad(n, bar);
+      REQUIRE(h.n == n);
+      const int m = n / 2;
+      for (int i = 0; i < n; ++i) CHECK((h.at(0, i) && h.at(n - 1, i) && h.at(i, 0) && h.at(i, n - 1)));  // frame
+      for (int i = 1; i < n - 1; ++i) CHECK((!h.at(1, i) && !h.at(n - 2, i) && !h.at(i, 1) && !h.at(i, n - 2)));  // margin
+      for (int r = 2; r <= n - 3; ++r) CHECK((h.at(r, 2) && h.at(r, n - 3)));  // the uprights
+      for (int c = 2; c <= n - 3; ++c) CHECK(h.at(m, c));                     // the cross bar
+      CHECK(!h.at(2, m));      // open above the cross bar ...
+      CHECK(!h.at(n - 3, m));  // ... and below it
+      for (int r = 0; r < n; ++r)
+        for (int c = 0; c < n; ++c) CHECK(h.at(r, c) == h.at(n - 1 - r, n - 1 - c));  // symmetric
+    }
+  CHECK_THROWS_AS(make_hpad(8, 1), std::invalid_argument);
+  CHECK_THROWS_AS(make_hpad(9, 3), std::invalid_argument);
+  for (int n = 7; n <= 15; n += 2) {
+    const QrGrid g = make_rings(n);
+    REQUIRE(g.n == n);
+    const int m = n / 2;
+    for (int r = 0; r < n; ++r)
+      for (int c = 0; c < n; ++c) CHECK(g.at(r, c) == ((m - std::max(std::abs(r - m), std::abs(c - m))) % 2 == 0));
+    for (int i = 0; i < n; ++i) CHECK((g.at(0, i) && g.at(i, 0) && !g.at(1, std::clamp(i, 1, n - 2))));
+  }
+  CHECK_THROWS_AS(make_rings(17), std::invalid_argument);
+}
+
 // Every nest design with every marker kind: the marker (with its printed quiet zone) lies on the
 // deck, the QRcode box inside the Nest polygon, the Nest polygon is the hull of the projected box,
 // and rendering the nest changes the image only inside that polygon.

@@ -20,7 +20,7 @@ enum class Family : int { Nest = 0, Marker, House, Ground, Camera, Geometry, kCo
 // Discrete values that can be held out. Each key's values are bits of a mask.
 enum class NestDesign : int { Box = 0, Open, Pad, Hangar, kCount };
 enum class NestColor : int { White = 0, Grey, Yellow, Black, kCount };
-enum class MarkerKind : int { Qr = 0, Aruco, AprilTag, DataMatrix, Aztec, kCount };
+enum class MarkerKind : int { Qr = 0, Aruco, AprilTag, DataMatrix, Aztec, HPad, Rings, kCount };
 // Roof values are the RoofType order (flat, gable, hip).
 enum class GroundKind : int { Mixed = 0, Grass, Dirt, Gravel, Asphalt, Paving, Snow, Water, kCount };
 

@@ -32,5 +32,12 @@ QrGrid make_apriltag(Rng& rng);
 // orientation marks at its corners, random data around it).
 QrGrid make_datamatrix(int n, Rng& rng);
 QrGrid make_aztec(int layers, Rng& rng);
+// Two bordered marks that carry no random bits: a helipad-like H in a dark frame (side 7..13, odd: the
+// one-module frame, a light margin, two bars and the cross bar of `bar` modules, 1..2), and a target of
+// nested square rings (side 7..15, odd: dark and light rings of one module from the border inward, so
+// the centre is dark or light by the side). They teach "a dark-bordered square on the lid" without
+// the random grid inside, which is what the held-out ArUco/AprilTag-like kinds add.
+QrGrid make_hpad(int n, int bar);
+QrGrid make_rings(int n);
 
 }  // namespace aerolite::synth
