@@ -221,9 +221,8 @@ int cli_main(const std::vector<std::string>& argv) {
       ->type_name("0|1|random");
   std::vector<std::string> holdout, exclude;
   still->add_option("--holdout", holdout,
-                    "Held-out family value: never in train, the only value in val (repeatable); keys and values:\n"
-                    "nest=box|open|pad|hangar, color=white|grey|yellow|black, marker=qr|aruco|apriltag,\n"
-                    "roof=flat|gable|hip|pitched, ground=mixed|grass|dirt|gravel|asphalt|paving|snow|water")
+                    "Held-out family value: never in train, the only value in val (repeatable); keys and values: " +
+                        look_values_help())
       ->type_name("KEY=V[+V]")
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll)
       ->expected(1);

@@ -111,6 +111,16 @@ unsigned parse_families(const std::string& option, const std::string& v) {
   return m;
 }
 
+std::string look_values_help() {
+  std::string s;
+  for (int k = 0; k < static_cast<int>(LookKey::kCount); ++k) {
+    s += (k ? ", " : "") + std::string(kKeyNames[k]) + "=" + join(kKeys[k].names, kKeys[k].count, "|");
+    for (const Alias& a : kAliases)
+      if (static_cast<int>(a.key) == k) s += std::string("|") + a.name;
+  }
+  return s;
+}
+
 std::string families_list(unsigned families) {
   std::string s;
   for (int i = 0; i < kFamilies; ++i)

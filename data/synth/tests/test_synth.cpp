@@ -904,6 +904,16 @@ ChangeCount darkened_change(const World& world, const Camera& cam, const std::fu
 
 }  // namespace
 
+TEST_CASE("look: the help lists every key's values from the name tables", "[synth][look]") {
+  const std::string h = look_values_help();
+  CHECK(h.find("marker=qr|aruco|apriltag|datamatrix|aztec|hpad|rings") != std::string::npos);
+  CHECK(h.find("roof=flat|gable|hip|pitched") != std::string::npos);
+  for (int k = 0; k < static_cast<int>(LookKey::kCount); ++k)
+    CHECK(h.find(std::string(look_key_name(static_cast<LookKey>(k))) + "=") != std::string::npos);
+  // every listed value parses
+  CHECK(parse_look_filter("--holdout", "marker=hpad+rings").mask == 0b1100000u);
+}
+
 TEST_CASE("look: families and held-out values are parsed with clear errors", "[synth][look]") {
   CHECK(parse_families("--families", "all") == 63u);
   CHECK(parse_families("--families", "none") == 0u);

@@ -71,6 +71,8 @@ struct LookFilter {
   std::string text;  // as given
 };
 LookFilter parse_look_filter(const std::string& option, const std::string& v);
+// Every key with its values and group names, from the name tables: "nest=box|open|..., marker=qr|...".
+std::string look_values_help();
 
 // Split-specific looks. `holdout`: train never draws it, val draws only it. `exclude`: neither
 // split draws it. Throws std::invalid_argument when a filter's family is off or a split would
