@@ -29,10 +29,14 @@ const DesignSpec kDesigns[] = {
     {0.6, 2.2, 0.85, 1.00, 0.08, 0.25, 0.04, 0.10, 0.60},  // pad: flat pad on a dark base
     {1.4, 2.5, 0.55, 0.85, 0.70, 1.30, 0.12, 0.22, 0.85},  // hangar: tall shelter, roof halves retracted
 };
-const std::vector<double> kDesignWeights = {0.4, 0.2, 0.2, 0.2};
+constexpr double kDesignW[] = {0.4, 0.2, 0.2, 0.2};
+static_assert(std::size(kDesignW) == static_cast<size_t>(NestDesign::kCount));
+const std::vector<double> kDesignWeights(std::begin(kDesignW), std::end(kDesignW));
 // Indexed by NestColor (BGR).
 const cv::Vec3f kNestColors[] = {{224, 226, 228}, {150, 152, 156}, {40, 185, 232}, {42, 42, 45}};
-const std::vector<double> kColorWeights = {0.5, 0.2, 0.15, 0.15};
+constexpr double kColorW[] = {0.5, 0.2, 0.15, 0.15};
+static_assert(std::size(kColorW) == static_cast<size_t>(NestColor::kCount));
+const std::vector<double> kColorWeights(std::begin(kColorW), std::end(kColorW));
 // Indexed by MarkerKind: QR, the bordered grids (ArUco-, AprilTag-like), Data Matrix- and Aztec-like,
 // the H pad and the ring target (a kind without a weight would never be drawn: the count is checked).
 constexpr double kMarkerW[] = {0.3, 0.12, 0.12, 0.12, 0.12, 0.11, 0.11};

@@ -114,7 +114,7 @@ Picture marker_picture() {
   Shot shade = named(b, "shadow band / debris", 214);
   shade.want = [](const StillSample& s) { return s.world->nests[0].marker_shadow || s.world->nests[0].debris > 0; };
   return {"family_marker",
-          "Marker family: QR / ArUco / AprilTag / Data Matrix / Aztec-like, H pad, rings, 15-70 % of the deck, shadow, debris",
+          "Marker family: QR / ArUco / AprilTag / Data Matrix / Aztec-like, H pad, rings, 15-70 % of the deck, shadow, debris, glare",
           {named(marker(MarkerKind::Qr), "QR code", 211), named(marker(MarkerKind::Aruco), "ArUco-like", 212),
            named(marker(MarkerKind::AprilTag), "AprilTag-like", 213),
            named(marker(MarkerKind::DataMatrix), "Data Matrix-like", 215),

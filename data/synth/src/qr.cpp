@@ -135,7 +135,9 @@ QrGrid make_aztec(int layers, Rng& rng) {
 
 QrGrid make_hpad(int n, int bar) {
   if (n < 7 || n > 13 || n % 2 == 0) throw std::invalid_argument("make_hpad: side must be 7, 9, ... 13");
-  if (bar < 1 || bar > 2 || 2 * bar + 5 > n) throw std::invalid_argument("make_hpad: bar must be 1..2 and fit the side");
+  // Side 4*bar+3 at least: two uprights, the gap between them and the margin keep one module each.
+  if (bar < 1 || bar > 2 || n < 4 * bar + 3)
+    throw std::invalid_argument("make_hpad: bar must be 1 (side >= 7) or 2 (side >= 11)");
   QrGrid g;
   g.n = n;
   g.dark.assign(static_cast<size_t>(n) * n, 0);
@@ -144,8 +146,8 @@ QrGrid make_hpad(int n, int bar) {
     for (int c = 0; c < n; ++c) {
       const bool frame = r == 0 || c == 0 || r == n - 1 || c == n - 1;
       const bool inside = r >= lo && r <= hi && c >= lo && c <= hi;
-      const bool bars = c < lo + bar || c > hi - bar;     // the two uprights
-      const bool cross = std::abs(r - m) <= (bar - 1);  // the cross bar, centred
+      const bool bars = c < lo + bar || c > hi - bar;   // the two uprights, bar wide
+      const bool cross = std::abs(r - m) <= bar - 1;  // the cross bar, 2*bar-1 thick, centred
       g.dark[static_cast<size_t>(r) * n + c] = frame || (inside && (bars || cross)) ? 1 : 0;
     }
   return g;

@@ -910,7 +910,29 @@ TEST_CASE("look: the help lists every key's values from the name tables", "[synt
   CHECK(h.find("roof=flat|gable|hip|pitched") != std::string::npos);
   for (int k = 0; k < static_cast<int>(LookKey::kCount); ++k)
     CHECK(h.find(std::string(look_key_name(static_cast<LookKey>(k))) + "=") != std::string::npos);
-  // every listed value parses
+  // every listed value parses as a filter of its key
+  int values = 0;
+  size_t at = 0;
+  while (at < h.size()) {
+    size_t end = h.find(", ", at);
+    if (end == std::string::npos) end = h.size();
+    const std::string item = h.substr(at, end - at);  // key=v1|v2|...
+    const size_t eq = item.find('=');
+    REQUIRE(eq != std::string::npos);
+    size_t v0 = eq + 1;
+    for (;;) {
+      const size_t bar = item.find('|', v0);
+      const std::string value = item.substr(v0, bar == std::string::npos ? std::string::npos : bar - v0);
+      const LookFilter f = parse_look_filter("--holdout", item.substr(0, eq + 1) + value);
+      CHECK(std::string(look_key_name(f.key)) == item.substr(0, eq));
+      CHECK(f.mask != 0);
+      ++values;
+      if (bar == std::string::npos) break;
+      v0 = bar + 1;
+    }
+    at = end + 2;
+  }
+  CHECK(values == 4 + 4 + 7 + 4 + 8);  // designs, colours, marker kinds, roofs + "pitched", grounds
   CHECK(parse_look_filter("--holdout", "marker=hpad+rings").mask == 0b1100000u);
 }
 
@@ -1029,31 +1051,55 @@ TEST_CASE("markers: Data Matrix-like L finder and clock track, Aztec-like bullse
   CHECK_THROWS_AS(make_aztec(5, r), std::invalid_argument);
 }
 
+namespace {
+// A grid drawn as text ('#' dark, '.' light), row by row.
+void check_grid(const QrGrid& g, const std::vector<std::string>& rows) {
+  REQUIRE(g.n == static_cast<int>(rows.size()));
+  for (int r = 0; r < g.n; ++r) {
+    std::string got;
+    for (int c = 0; c < g.n; ++c) got += g.at(r, c) ? '#' : '.';
+    CHECK(got == rows[static_cast<size_t>(r)]);
+  }
+}
+}  // namespace
+
 TEST_CASE("markers: the H pad and the ring target are dark-bordered and carry their shape", "[synth][qr]") {
+  check_grid(make_hpad(7, 1), {"#######", "#.....#", "#.#.#.#", "#.###.#", "#.#.#.#", "#.....#", "#######"});
+  check_grid(make_hpad(11, 2), {"###########", "#.........#", "#.##...##.#", "#.##...##.#", "#.#######.#",
+                                "#.#######.#", "#.#######.#", "#.##...##.#", "#.##...##.#", "#.........#",
+                                "###########"});
+  check_grid(make_rings(7), {"#######", "#.....#", "#.###.#", "#.#.#.#", "#.###.#", "#.....#", "#######"});
+  // Every size make_marker draws: frame, light margin, the uprights and cross bar, open above and below it.
   for (int n = 7; n <= 13; n += 2)
     for (int bar = 1; bar <= (n >= 11 ? 2 : 1); ++bar) {
       const QrGrid h = make_hpad(n, bar);
       REQUIRE(h.n == n);
       const int m = n / 2;
-      for (int i = 0; i < n; ++i) CHECK((h.at(0, i) && h.at(n - 1, i) && h.at(i, 0) && h.at(i, n - 1)));  // frame
-      for (int i = 1; i < n - 1; ++i) CHECK((!h.at(1, i) && !h.at(n - 2, i) && !h.at(i, 1) && !h.at(i, n - 2)));  // margin
-      for (int r = 2; r <= n - 3; ++r) CHECK((h.at(r, 2) && h.at(r, n - 3)));  // the uprights
-      for (int c = 2; c <= n - 3; ++c) CHECK(h.at(m, c));                     // the cross bar
-      CHECK(!h.at(2, m));      // open above the cross bar ...
-      CHECK(!h.at(n - 3, m));  // ... and below it
-      for (int r = 0; r < n; ++r)
-        for (int c = 0; c < n; ++c) CHECK(h.at(r, c) == h.at(n - 1 - r, n - 1 - c));  // symmetric
+      for (int i = 0; i < n; ++i) CHECK((h.at(0, i) && h.at(n - 1, i) && h.at(i, 0) && h.at(i, n - 1)));
+      for (int i = 1; i < n - 1; ++i) CHECK((!h.at(1, i) && !h.at(n - 2, i) && !h.at(i, 1) && !h.at(i, n - 2)));
+      for (int r = 2; r <= n - 3; ++r)
+        for (int w = 0; w < bar; ++w) CHECK((h.at(r, 2 + w) && h.at(r, n - 3 - w)));  // uprights, bar wide
+      for (int c = 2; c <= n - 3; ++c) CHECK(h.at(m, c));                                 // the cross bar
+      CHECK(!h.at(2, m));
+      CHECK(!h.at(n - 3, m));
+      CHECK(!h.at(m - bar, m));  // the cross bar is 2*bar-1 thick
     }
+  CHECK_THROWS_AS(make_hpad(5, 1), std::invalid_argument);
   CHECK_THROWS_AS(make_hpad(8, 1), std::invalid_argument);
-  CHECK_THROWS_AS(make_hpad(9, 3), std::invalid_argument);
+  CHECK_THROWS_AS(make_hpad(15, 1), std::invalid_argument);
+  CHECK_THROWS_AS(make_hpad(7, 2), std::invalid_argument);
+  CHECK_THROWS_AS(make_hpad(9, 2), std::invalid_argument);  // no H left: the gap and openings one module
+  CHECK_THROWS_AS(make_hpad(11, 3), std::invalid_argument);
   for (int n = 7; n <= 15; n += 2) {
     const QrGrid g = make_rings(n);
     REQUIRE(g.n == n);
     const int m = n / 2;
-    for (int r = 0; r < n; ++r)
-      for (int c = 0; c < n; ++c) CHECK(g.at(r, c) == ((m - std::max(std::abs(r - m), std::abs(c - m))) % 2 == 0));
-    for (int i = 0; i < n; ++i) CHECK((g.at(0, i) && g.at(i, 0) && !g.at(1, std::clamp(i, 1, n - 2))));
+    for (int i = 0; i < n; ++i) CHECK((g.at(0, i) && g.at(i, 0) && g.at(n - 1, i) && g.at(i, n - 1)));  // border
+    for (int i = 1; i < n - 1; ++i) CHECK((!g.at(1, i) && !g.at(i, 1)));                              // light ring
+    for (int i = 2; i < n - 2; ++i) CHECK((g.at(2, i) && g.at(i, 2)));                                 // dark ring
+    CHECK(g.at(m, m) == (m % 2 == 0));  // the centre: dark when an even number of rings lies outside it
   }
+  CHECK_THROWS_AS(make_rings(5), std::invalid_argument);
   CHECK_THROWS_AS(make_rings(17), std::invalid_argument);
 }
 

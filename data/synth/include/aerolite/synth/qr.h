@@ -33,9 +33,11 @@ QrGrid make_apriltag(Rng& rng);
 QrGrid make_datamatrix(int n, Rng& rng);
 QrGrid make_aztec(int layers, Rng& rng);
 // Two bordered marks that carry no random bits: a helipad-like H in a dark frame (side 7..13, odd: the
-// one-module frame, a light margin, two bars and the cross bar of `bar` modules, 1..2), and a target of
+// one-module frame, a light margin, uprights `bar` modules wide (1..2, 2 from side 11) and a centred
+// cross bar 2*bar-1 modules thick), and a target of
 // nested square rings (side 7..15, odd: dark and light rings of one module from the border inward, so
-// the centre is dark or light by the side). They teach "a dark-bordered square on the lid" without
+// the centre is dark or light by the side; at sides 9 and 13 it is the Aztec-like bullseye, so an
+// aztec hold-out should exclude rings too). They teach "a dark-bordered square on the lid" without
 // the random grid inside, which is what the held-out ArUco/AprilTag-like kinds add.
 QrGrid make_hpad(int n, int bar);
 QrGrid make_rings(int n);

@@ -227,7 +227,7 @@ struct SlopeItem {
 
 struct Pad {  // concrete landing pad under a ground nest, or a decoy pad without one (hard negative)
   Poly rect;
-  int marking = 0;  // 0 none, 1 yellow border, 2 circle + H
+  int marking = 0;  // 0 none, 1 yellow border, 2 circle (no H: an H in a frame is a labelled marker kind)
   Pt center;
   double yaw = 0, size = 4;
 };
