@@ -5,8 +5,6 @@
 #include "scene_util.h"
 #include "aerolite/synth/textures.h"
 
-#include <iterator>
-
 namespace aerolite::synth {
 
 using namespace scene;
@@ -22,6 +20,14 @@ struct DesignSpec {
   double frame_lo, frame_hi;  // frame around the deck, share of the width
   double lower_band;          // walls: share of the height in the body colour (the rest: lid colour)
 };
+// The draw weights of an enum's values, one per value: a value added without a weight (which would
+// never be drawn) fails the build here.
+template <class E, size_t N>
+std::vector<double> weights_of(const double (&w)[N]) {
+  static_assert(N == static_cast<size_t>(E::kCount), "one weight per value of the enum");
+  return std::vector<double>(w, w + N);
+}
+
 // Indexed by NestDesign. Sizes span the 0.6-2.5 m.
 const DesignSpec kDesigns[] = {
     {0.6, 1.9, 0.46, 0.75, 0.30, 0.60, 0.00, 0.00, 1.00},  // box: closed box with lids
@@ -29,19 +35,13 @@ const DesignSpec kDesigns[] = {
     {0.6, 2.2, 0.85, 1.00, 0.08, 0.25, 0.04, 0.10, 0.60},  // pad: flat pad on a dark base
     {1.4, 2.5, 0.55, 0.85, 0.70, 1.30, 0.12, 0.22, 0.85},  // hangar: tall shelter, roof halves retracted
 };
-constexpr double kDesignW[] = {0.4, 0.2, 0.2, 0.2};
-static_assert(std::size(kDesignW) == static_cast<size_t>(NestDesign::kCount));
-const std::vector<double> kDesignWeights(std::begin(kDesignW), std::end(kDesignW));
+const std::vector<double> kDesignWeights = weights_of<NestDesign>({0.4, 0.2, 0.2, 0.2});
 // Indexed by NestColor (BGR).
 const cv::Vec3f kNestColors[] = {{224, 226, 228}, {150, 152, 156}, {40, 185, 232}, {42, 42, 45}};
-constexpr double kColorW[] = {0.5, 0.2, 0.15, 0.15};
-static_assert(std::size(kColorW) == static_cast<size_t>(NestColor::kCount));
-const std::vector<double> kColorWeights(std::begin(kColorW), std::end(kColorW));
+const std::vector<double> kColorWeights = weights_of<NestColor>({0.5, 0.2, 0.15, 0.15});
 // Indexed by MarkerKind: QR, the bordered grids (ArUco-, AprilTag-like), Data Matrix- and Aztec-like,
-// the H pad and the ring target (a kind without a weight would never be drawn: the count is checked).
-constexpr double kMarkerW[] = {0.3, 0.12, 0.12, 0.12, 0.12, 0.11, 0.11};
-static_assert(std::size(kMarkerW) == static_cast<size_t>(MarkerKind::kCount));
-const std::vector<double> kMarkerWeights(std::begin(kMarkerW), std::end(kMarkerW));
+// the H pad and the ring target.
+const std::vector<double> kMarkerWeights = weights_of<MarkerKind>({0.3, 0.12, 0.12, 0.12, 0.12, 0.11, 0.11});
 const std::vector<double> kQrVersionWeights = {0.15, 0.45, 0.3, 0.1};
 
 // Marker family: side as a share of the deck's short side, and the chances of what falls on it.
