@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # Held-out-family protocol (issue 17): how much of its accuracy a model trained on aerolite-synth
 # keeps on a look it has never seen.
-#   scripts/sim2real.sh --holdout KEY=VALUE [--train N] [--val N] [--frame PX] [--seed N] [--out DIR]
-#                       [--cfg MODEL.json] [aerolite-train options, e.g. --epochs 30 --imgsz 320 --batch 8]
+#   scripts/sim2real.sh --holdout KEY=VALUE [--exclude KEY=VALUE]... [--train N] [--val N] [--frame PX]
+#                       [--seed N] [--out DIR] [--cfg MODEL.json]
+#                       [aerolite-train options, e.g. --epochs 30 --imgsz 320 --batch 8]
 #   KEY=VALUE as aerolite-synth --holdout: roof=pitched, nest=hangar, marker=aruco+apriltag, ground=snow...
+#   --exclude (repeatable) keeps a value out of every split, e.g. a look too close to the held-out one:
+#   --holdout marker=aztec --exclude marker=rings (the ring target at sides 9/13 is the Aztec bullseye).
 # 1. OUT/heldout: aerolite-synth still --holdout KEY=VALUE (train split without the value, val split
 #    with only it);
 # 2. OUT/infamily: aerolite-synth still --exclude KEY=VALUE --train 0 (a val split of the training look,
@@ -32,7 +35,8 @@ for out in sys.argv[1:]:
     k = r["kept"]
     pct = lambda x: "n/a" if x is None else f"{100 * x:.1f} %"
     met = k["mAP50"] is not None and k["mIoU"] is not None and k["mAP50"] >= 0.9 and k["mIoU"] >= 0.9
-    print(f"| `{r['holdout']}` | {r['infamily']['mAP50']:.3f} | {r['heldout']['mAP50']:.3f} | {pct(k['mAP50'])} | "
+    label = f"`{r['holdout']}`" + "".join(f" (without `{e}`)" for e in r.get("exclude", []))
+    print(f"| {label} | {r['infamily']['mAP50']:.3f} | {r['heldout']['mAP50']:.3f} | {pct(k['mAP50'])} | "
           f"{r['infamily']['mIoU']:.3f} | {r['heldout']['mIoU']:.3f} | {pct(k['mIoU'])} | {'met' if met else '**NOT met**'} |")
     runs.append(r)
 per = [r for r in runs if "AP50" in r["infamily"] and "AP50" in r["heldout"]]
@@ -45,12 +49,13 @@ if per:  # per class: box AP50 / mask IoU, in-family -> held-out
         print(f"| `{r['holdout']}` | " + " | ".join(f"{f(r['infamily'], c)} -> {f(r['heldout'], c)}" for c in names) + " |")
 PY
 fi
-HOLDOUT="" NTRAIN=2000 NVAL=400 FRAME="" SEED=1 OUT="" CFG="models/aerolite-mdnet.json" BUILD="${BUILD_DIR:-build}"
+HOLDOUT="" EXCLUDE=() NTRAIN=2000 NVAL=400 FRAME="" SEED=1 OUT="" CFG="models/aerolite-mdnet.json" BUILD="${BUILD_DIR:-build}"
 IMGSZ=320 EPOCHS=30
 EXTRA=()
 while (($#)); do
   case "$1" in
     --holdout) HOLDOUT="$2"; shift 2 ;;
+    --exclude) EXCLUDE+=(--exclude "$2"); shift 2 ;;
     --train) NTRAIN="$2"; shift 2 ;;
     --val) NVAL="$2"; shift 2 ;;
     --frame) FRAME="$2"; shift 2 ;;
@@ -59,7 +64,7 @@ while (($#)); do
     --cfg) CFG="$2"; shift 2 ;;
     --imgsz) IMGSZ="$2"; shift 2 ;;
     --epochs) EPOCHS="$2"; shift 2 ;;
-    -h|--help) sed -n 2,16p "$0"; exit 0 ;;
+    -h|--help) sed -n 2,19p "$0"; exit 0 ;;
     *) EXTRA+=("$1"); shift ;;
   esac
 done
@@ -81,8 +86,8 @@ generate() {
   echo "== generating $dir"
   "$SYNTH" still --out "$dir" --imgsz "$FRAME" --quiet "$@" > "$dir.summary.json"
 }
-generate "$OUT/heldout" --holdout "$HOLDOUT" --train "$NTRAIN" --val "$NVAL" --seed "$SEED"
-generate "$OUT/infamily" --exclude "$HOLDOUT" --train 0 --val "$NVAL" --seed "$((SEED + 1000))"
+generate "$OUT/heldout" --holdout "$HOLDOUT" "${EXCLUDE[@]}" --train "$NTRAIN" --val "$NVAL" --seed "$SEED"
+generate "$OUT/infamily" --exclude "$HOLDOUT" "${EXCLUDE[@]}" --train 0 --val "$NVAL" --seed "$((SEED + 1000))"
 
 # paths relative to the JSON file (aerolite-train's rule)
 cat > "$OUT/data.json" <<EOF
@@ -106,9 +111,10 @@ for split in infamily heldout; do
     --images "$OUT/$split/images/val" --imgsz "$IMGSZ" --out "$OUT/val_$split"
 done
 
-python3 - "$OUT" "$HOLDOUT" <<'PY'
+python3 - "$OUT" "$HOLDOUT" "${EXCLUDE[@]}" <<'PY'
 import json, os, sys
 out, holdout = sys.argv[1], sys.argv[2]
+exclude = sys.argv[4::2]  # the values of the "--exclude V" pairs
 m = {s: json.load(open(f"{out}/val_{s}/metrics.json")) for s in ("infamily", "heldout")}
 def kept(key):  # None (JSON null, printed n/a) when the in-family value is 0
     a, b = m["infamily"][key], m["heldout"][key]
@@ -120,14 +126,14 @@ def split(s):  # the means, and per class box AP50 and mask IoU (the held-out cl
         r["AP50"] = x["AP50_per_class"]
         r["IoU"] = dict(zip(x["classes"], x["IoU"]))
     return r
-res = {"holdout": holdout, "infamily": split("infamily"), "heldout": split("heldout"),
+res = {"holdout": holdout, "exclude": exclude, "infamily": split("infamily"), "heldout": split("heldout"),
        "kept": {"mAP50": kept("mAP50"), "mIoU": kept("mIoU")}}
 tmp = f"{out}/.sim2real.json.tmp"
 json.dump(res, open(tmp, "w"), indent=1)
 os.replace(tmp, f"{out}/sim2real.json")
 def pct(x):
     return "n/a" if x is None else f"{100 * x:.1f} %"
-print(f"sim2real {holdout}:  in-family mAP50 {res['infamily']['mAP50']:.3f} mIoU {res['infamily']['mIoU']:.3f}  |  "
+print(f"sim2real {holdout}{''.join(' without ' + e for e in exclude)}:  in-family mAP50 {res['infamily']['mAP50']:.3f} mIoU {res['infamily']['mIoU']:.3f}  |  "
       f"held-out mAP50 {res['heldout']['mAP50']:.3f} mIoU {res['heldout']['mIoU']:.3f}  |  "
       f"kept mAP50 {pct(res['kept']['mAP50'])}  mIoU {pct(res['kept']['mIoU'])}")
 PY
