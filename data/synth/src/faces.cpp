@@ -125,6 +125,7 @@ void FaceBuilder::houses() {
     const double tex_l = h.length + 2 * h.overhang + 0.5, tex_w = std::max(h.width + 2 * h.overhang + 0.5, tex_l);
     const cv::Size ts(round16(tex_l / rmpp), round16((h.roof == RoofType::Flat ? h.width + 0.5 : tex_w) / rmpp));
     cv::Mat roof = render_roof_texture(h, ts, rmpp, r);
+    add_roof_grime(roof, rmpp, w.roof_grime, r);
     if (w.ground_kind == GroundKind::Snow) cover_with_snow(roof);
     w.textures.push_back(make_texture(roof, rmpp));
     const int tex = static_cast<int>(w.textures.size()) - 1;

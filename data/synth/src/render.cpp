@@ -371,6 +371,13 @@ void Renderer::shade_pixels(const World& w, const Camera& cam) {
   }
   const float off = pivot * (1 - con);
   const int n_oct = static_cast<int>(octs.size());
+  // The detail's strength per material, the ground's and the roads' scaled by the ground's grain and
+  // the roofs' raised by their grime (World::ground_grain, roof_grime; 1 and 0: kDetailAmp as is).
+  float detail_amp[kMatCount];
+  std::copy(std::begin(kDetailAmp), std::end(kDetailAmp), detail_amp);
+  detail_amp[kMatGround] *= w.ground_grain;
+  detail_amp[kMatRoad] *= w.ground_grain;
+  detail_amp[kMatRoof] += w.roof_grime;
   for (int y = 0; y < H; ++y) {
     const cv::Vec3b* col = color_.ptr<cv::Vec3b>(y);
     const float* hm = hmap_.ptr<float>(y);
@@ -388,7 +395,7 @@ void Renderer::shade_pixels(const World& w, const Camera& cam) {
       const float X = Cx + t * rx, Y = Cy + t * ry;
       const uint8_t m = mt[x];
       float d = 1.f;
-      const float amp = kDetailAmp[m < kMatCount ? m : 0];
+      const float amp = detail_amp[m < kMatCount ? m : 0];
       if (amp > 0) {
         float s = 0;
         for (int k = 0; k < n_oct; ++k) {

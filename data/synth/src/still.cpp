@@ -225,6 +225,9 @@ nlohmann::ordered_json look_json(const World& w) {
       }
   j["roofs"] = roofs;
   j["ground"] = ground_kind_name(w.ground_kind);
+  // the surface grain (World::ground_grain, roof_grime), rounded to what a reader needs
+  j["ground_grain"] = std::round(static_cast<double>(w.ground_grain) * 100) / 100;
+  j["roof_grime"] = std::round(static_cast<double>(w.roof_grime) * 100) / 100;
   return j;
 }
 

@@ -269,20 +269,25 @@ void GroundPainter::base(const Palette& pal) {
   const cv::Vec3f yellowish(70, 150, 165);
   const float A[3] = {pal.a[0], pal.a[1], pal.a[2]}, B[3] = {pal.b[0], pal.b[1], pal.b[2]}, Cc[3] = {pal.c[0], pal.c[1], pal.c[2]};
   const float Y[3] = {yellowish[0], yellowish[1], yellowish[2]};
+  const float s = w.ground_grain;
   for (int y = 0; y < size.height; ++y) {
     const float* a1 = M1.ptr<float>(y);
     const float* a2 = M2.ptr<float>(y);
     const float* a3 = M3.ptr<float>(y);
     uchar* o = img.ptr<uchar>(y);
     for (int x = 0; x < size.width; ++x) {
-      const float wb = smoothstep(pal.tb - 0.05f, pal.tb + 0.05f, a1[x]);
-      const float wc = 0.8f * smoothstep(pal.tc - 0.07f, pal.tc + 0.07f, a2[x]);
-      const float ky = pal.yellow * a3[x] * (1 - wc);
-      const float g = 0.89f + 0.11f * a2[x] + 0.11f * a3[x];
+      // the second material's blotches, the patches, the dry tint and the mottling scale with the
+      // ground's grain (s = 1: the original; small s: the dominant material nearly uniform)
+      const float wb = s * smoothstep(pal.tb - 0.05f, pal.tb + 0.05f, a1[x]);
+      const float wc = s * 0.8f * smoothstep(pal.tc - 0.07f, pal.tc + 0.07f, a2[x]);
+      const float yellow = s * pal.yellow;
+      const float ky = yellow * a3[x] * (1 - wc);
+      float g = 0.89f + 0.11f * a2[x] + 0.11f * a3[x];
+      if (s != 1.f) g = 1.f + s * (g - 1.f);
       for (int k = 0; k < 3; ++k) {
         float c = A[k] + (B[k] - A[k]) * wb;
         c += (Cc[k] - c) * wc;
-        c = c * (1 - pal.yellow * a3[x]) + Y[k] * ky;
+        c = c * (1 - yellow * a3[x]) + Y[k] * ky;
         const float v = c * g;
         o[3 * x + k] = static_cast<uchar>(v < 0 ? 0 : (v > 255 ? 255 : v + 0.5f));
       }
@@ -466,7 +471,7 @@ void GroundPainter::stains() {
     cv::Rect roi(static_cast<int>(c.x) - R, static_cast<int>(c.y) - R, 2 * R, 2 * R);
     roi &= cv::Rect(0, 0, size.width, size.height);
     if (roi.area() <= 0) continue;
-    const float k = static_cast<float>(rng.uniform(0.06, 0.22));
+    const float k = w.ground_grain * static_cast<float>(rng.uniform(0.06, 0.22));
     cv::Mat sub = img(roi);
     for (int y = 0; y < sub.rows; ++y) {
       cv::Vec3b* p = sub.ptr<cv::Vec3b>(y);
@@ -528,12 +533,20 @@ void GroundPainter::grain() {
   cv::Mat mid = fbm(size, std::max(2.0, 1.5 * px_per_m), 3, 0.6, rng);
   cv::Mat fine = fbm(size, std::max(1.5, 0.25 * px_per_m), 2, 0.6, rng);
   cv::addWeighted(mid, 0.07 / 0.16, fine, 0.09 / 0.16, 0.5 - 0.5 * (0.07 + 0.09) / 0.16, mid);  // same as both modulations
-  modulate(img, mid, 0.16);
+  modulate(img, mid, 0.16 * w.ground_grain);
 }
 }  // namespace
 
 cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, cv::Size size, Rng& rng) {
   return GroundPainter(w, x0, y1, mpp, size, rng).paint();
+}
+
+void add_roof_grime(cv::Mat& img, double mpp, float amount, Rng& rng) {
+  if (amount <= 0) return;
+  const double ppm = 1.0 / mpp;
+  // stains of 2-6 m and a fine grain, like the ground's mottling (GroundPainter::base / grain)
+  modulate(img, fbm(img.size(), std::max(2.0, rng.uniform(2.0, 6.0) * ppm), 4, 0.55, rng), amount);
+  modulate(img, fbm(img.size(), std::max(1.5, 0.3 * ppm), 2, 0.6, rng), 0.5 * amount);
 }
 
 // ---------------------------------------------------------------------------------------------

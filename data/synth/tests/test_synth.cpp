@@ -8,6 +8,7 @@
 #include "aerolite/synth/look.h"
 #include "aerolite/synth/qr.h"
 #include "aerolite/synth/still.h"
+#include "aerolite/synth/textures.h"
 #include "aerolite/synth/util.h"
 
 #include <nlohmann/json.hpp>
@@ -1329,6 +1330,88 @@ TEST_CASE("render: camera family effects change the image as expected", "[synth]
   const cv::Mat banded = render([](Conditions& c) { c.rolling_amp = 0.08; c.rolling_period = 0.1; });
   CHECK(row_spread(banded, base) > 0.03);
   CHECK(row_spread(base, base) < 1e-6);
+}
+
+// Surface grain (issue 17): a model that saw grainy ground and clean roofs only took clean ground for
+// roofs. The ground family draws the ground's grain and the house family the roofs' grime per image;
+// each changes the textures and the render-time detail the way it says, and off they are the original.
+TEST_CASE("look: the ground's grain and the roofs' grime", "[synth][render][look]") {
+  StillPlanItem plan;
+  plan.houses = 2;
+  StillConfig on = look_cfg(LookKey::Ground, static_cast<int>(GroundKind::Grass));
+  int clean = 0, grimy = 0;
+  for (int seed = 0; seed < 40; ++seed) {
+    const StillSample s = make_still(5000 + seed, plan, on);
+    INFO("seed " << seed);
+    CHECK(s.world->ground_grain >= 0.1f);
+    CHECK(s.world->ground_grain <= 1.f);
+    CHECK((s.world->roof_grime == 0.f || (s.world->roof_grime >= 0.05f && s.world->roof_grime <= 0.22f)));
+    clean += s.world->ground_grain < 0.5f;
+    grimy += s.world->roof_grime > 0.f;
+  }
+  CHECK(clean >= 5);  // about 40 % of 40 below 0.5 (60 % drawn in [0.1, 1], 40 % at 1)
+  CHECK(clean <= 30);
+  CHECK(grimy >= 8);  // about half
+  CHECK(grimy <= 32);
+  StillConfig off = on;
+  off.look.families = 0;
+  const StillSample s0 = make_still(5000, plan, off);
+  CHECK(s0.world->ground_grain == 1.f);
+  CHECK(s0.world->roof_grime == 0.f);
+
+  // contrast: the standard deviation of the grey image, and of its fine part (minus a 9x9 box blur)
+  auto contrast = [](const cv::Mat& img, bool fine) {
+    cv::Mat g, b;
+    cv::cvtColor(img, g, cv::COLOR_BGR2GRAY);
+    g.convertTo(g, CV_32F);
+    if (fine) {
+      cv::blur(g, b, cv::Size(9, 9));
+      g = g - b;
+    }
+    cv::Scalar m, sd;
+    cv::meanStdDev(g, m, sd);
+    return sd[0];
+  };
+  // the ground's own texture (a world without roads, houses or trees: only the material's grain)
+  World bare;
+  bare.ground_kind = GroundKind::Grass;
+  bare.type = SceneType::Rural;  // no verges or garden beds
+  auto ground = [&](float grain) {
+    bare.ground_grain = grain;
+    Rng rng(9);
+    return render_ground_texture(bare, 0, 25.6, 0.05, cv::Size(512, 512), rng);
+  };
+  const cv::Mat grainy = ground(1.f), smooth = ground(0.1f);
+  CHECK(contrast(smooth, false) < 0.6 * contrast(grainy, false));
+  CHECK(contrast(smooth, true) < 0.6 * contrast(grainy, true));
+
+  const StillSample s = make_still(5100, plan, on);
+  const World& w = *s.world;
+  REQUIRE(!w.houses.empty());
+  Rng r1(4);
+  const cv::Mat roof = render_roof_texture(w.houses[0], cv::Size(256, 256), 0.05, r1);
+  cv::Mat same = roof.clone(), stained = roof.clone();
+  Rng r2 = r1;
+  add_roof_grime(same, 0.05, 0.f, r2);
+  CHECK(cv::norm(same, roof, cv::NORM_INF) == 0);
+  CHECK(r2.next() == r1.next());  // no grime, no draws: the rest of the world is unchanged
+  add_roof_grime(stained, 0.05, 0.2f, r2);
+  CHECK(contrast(stained, false) > contrast(roof, false) + 2);
+  CHECK(contrast(stained, true) > contrast(roof, true));
+
+  // render-time detail: the same world (textures built already) with less ground grain is smoother
+  auto frame = [&](float grain) {
+    World v = *s.world;
+    v.ground_grain = grain;
+    v.cond.noise_read = v.cond.noise_shot = 0;
+    Renderer ren;
+    FrameEffects fx;
+    fx.seed = 3;
+    cv::Mat img;
+    ren.render(v, s.cam, fx, img);
+    return img;
+  };
+  CHECK(contrast(frame(0.1f), true) < contrast(frame(1.f), true));
 }
 
 TEST_CASE("holdout: train never shows the held-out value, val shows only it", "[synth][look][holdout]") {

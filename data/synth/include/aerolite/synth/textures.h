@@ -22,6 +22,9 @@ cv::Mat render_ground_texture(const World& w, double x0, double y1, double mpp, 
 
 // Roof texture for a house (one image used by all its roof planes), size in texels.
 cv::Mat render_roof_texture(const HouseModel& h, cv::Size size, double mpp, Rng& rng);
+// Multiplies stains and grain of relative strength `amount` (0: nothing, no random draws) into a
+// roof texture of `mpp` metres per texel (World::roof_grime).
+void add_roof_grime(cv::Mat& img, double mpp, float amount, Rng& rng);
 
 // Nest lid: white, faint noise and dirt (the original look).
 cv::Mat render_lid_texture(cv::Size size, Rng& rng);

@@ -273,6 +273,12 @@ struct World {
   std::vector<Poly> water;       // ponds drawn into the ground texture (ground family, "water")
   std::vector<Glare> glares;
   GroundKind ground_kind = GroundKind::Mixed;  // ground family: dominant ground material
+  // Surface grain (issue 17): a model trained on grainy ground and clean roofs learned "grain =
+  // ground, clean = roof" and flooded the clean lawns of another renderer with House. So the ground
+  // family draws how grainy the ground is (1 = the original mottling and grain, 0.1 = nearly clean)
+  // and the house family how stained the roofs are (0 = the original clean roofs).
+  float ground_grain = 1.f;
+  float roof_grime = 0.f;
   LookOptions look;
   SceneType type = SceneType::Urban;
   double grid_yaw = 0;  // orientation of the street grid
