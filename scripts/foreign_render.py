@@ -418,6 +418,18 @@ def seg_dist(u, v, a, b):
     return np.hypot(u - a[0] - t * ab[0], v - a[1] - t * ab[1])
 
 
+def trim_dist(q):
+    """Distance of the face points (q.u, q.v) to the nearest ridge / hip trim segment of the face, or
+    None when the face has no trims."""
+    f = q.face
+    if f is None or not f.trims:
+        return None
+    d = np.full(len(q.u), np.inf, np.float32)
+    for (a, b) in f.trims:
+        d = np.minimum(d, seg_dist(q.u, q.v, a, b))
+    return d
+
+
 def lin(c):
     return np.clip(np.asarray(c, np.float32), 0, 1) ** 2.2
 
@@ -868,11 +880,8 @@ class RoofTiles:
         if self.moss > 0:
             m = smooth(0.3, 0.8, fbm(u, v, 1.2, fp, 3, self.seed + 2)) * self.moss
             col = mixc(col, lin((0.35, 0.38, 0.2))[None, :], m)
-        f = q.face
-        if f is not None and f.trims:
-            d = np.full(len(u), np.inf, np.float32)
-            for (a, bb) in f.trims:
-                d = np.minimum(d, seg_dist(u, v, a, bb))
+        d = trim_dist(q)
+        if d is not None:
             cap = band(d, 2 * self.capw, fp)
             if cap.any():
                 cc = self.cap[None, :] * (1 - 0.15 * lines(u + v, 0.33, 0.02, fp))[:, None]
@@ -902,11 +911,8 @@ class RoofMetal:
         if self.rust > 0:
             r = smooth(0.3, 0.8, fbm(u, v, 2.0, fp, 4, self.seed + 1)) * self.rust
             col = mixc(col, lin((0.45, 0.25, 0.13))[None, :], r)
-        f = q.face
-        if f is not None and f.trims:
-            d = np.full(len(u), np.inf, np.float32)
-            for (a, bb) in f.trims:
-                d = np.minimum(d, seg_dist(u, v, a, bb))
+        d = trim_dist(q)
+        if d is not None:
             col = col * (1 + 0.12 * band(d, 0.3, fp))[:, None]
         return col, self.spec
 

@@ -847,6 +847,16 @@ P2 nest_frame(const NestModel& n, const Vec3& p) {
   return {dx * std::cos(n.yaw) + dy * std::sin(n.yaw), -dx * std::sin(n.yaw) + dy * std::cos(n.yaw)};
 }
 
+// One frame of `w` seen by `cam`, with the frame effects of seed `fx_seed`.
+cv::Mat render_frame(const World& w, const Camera& cam, uint64_t fx_seed) {
+  Renderer ren;
+  FrameEffects fx;
+  fx.seed = fx_seed;
+  cv::Mat img;
+  ren.render(w, cam, fx, img);
+  return img;
+}
+
 StillConfig look_cfg(LookKey key, int value) {
   StillConfig cfg;
   cfg.width = 320;
@@ -1293,12 +1303,7 @@ TEST_CASE("render: camera family effects change the image as expected", "[synth]
     w.cond.noise_read = w.cond.noise_shot = 0;  // sensor noise would dominate the sharpness measure
     w.glares.clear();
     tweak(w.cond);
-    Renderer ren;
-    FrameEffects fx;
-    fx.seed = 3;
-    cv::Mat img;
-    ren.render(w, s.cam, fx, img);
-    return img;
+    return render_frame(w, s.cam, 3);
   };
   auto sharpness = [](const cv::Mat& img) {
     cv::Mat g, lap;
@@ -1404,12 +1409,7 @@ TEST_CASE("look: the ground's grain and the roofs' grime", "[synth][render][look
     World v = *s.world;
     v.ground_grain = grain;
     v.cond.noise_read = v.cond.noise_shot = 0;
-    Renderer ren;
-    FrameEffects fx;
-    fx.seed = 3;
-    cv::Mat img;
-    ren.render(v, s.cam, fx, img);
-    return img;
+    return render_frame(v, s.cam, 3);
   };
   CHECK(contrast(frame(0.1f), true) < contrast(frame(1.f), true));
 }
