@@ -27,11 +27,14 @@ struct UsageError : std::invalid_argument {
   using std::invalid_argument::invalid_argument;
 };
 
-void parse_hfov(const std::string& opt, const std::string& v, double& a, double& b) {
+// A fixed value or a MIN:MAX range of [lo, hi] (in unit), as --hfov and --altitude take it.
+void parse_range(const std::string& opt, const std::string& v, double lo, double hi, const char* unit, double& a,
+                 double& b) {
   auto num = [&](const std::string& t) {
     double x = 0;
-    if (!CLI::detail::lexical_cast(t, x) || !(x >= 10 && x <= 170))
-      throw UsageError(opt + ": expected degrees in [10, 170] (DEG or MIN:MAX), got '" + v + "'");
+    if (!CLI::detail::lexical_cast(t, x) || !(x >= lo && x <= hi))
+      throw UsageError(opt + ": expected " + unit + " in [" + CLI::detail::to_string(lo) + ", " +
+                       CLI::detail::to_string(hi) + "] (X or MIN:MAX), got '" + v + "'");
     return x;
   };
   const auto c = v.find(':');
@@ -42,6 +45,10 @@ void parse_hfov(const std::string& opt, const std::string& v, double& a, double&
     b = num(v.substr(c + 1));
     if (b < a) throw UsageError(opt + ": range '" + v + "' must be MIN:MAX with MIN <= MAX");
   }
+}
+
+void parse_hfov(const std::string& opt, const std::string& v, double& a, double& b) {
+  parse_range(opt, v, 10, 170, "degrees", a, b);
 }
 
 int parse_switch(const std::string& opt, const std::string& v) {
@@ -102,7 +109,7 @@ void add_common(CLI::App* app, Common& c) {
   cli::add_parsed(
       *app, "--hfov", [&c](const std::string& o, const std::string& v) { parse_hfov(o, v, c.hfov_min, c.hfov_max); },
       "Horizontal field of view, fixed or drawn per image/video (default 65:85; still with the\n"
-      "geometry family: 55:95)")
+      "geometry family: 35:95)")
       ->type_name("DEG|MIN:MAX");
   app->add_option("--qr-min-px", c.qr_min_px, "Label a QR code when its shortest projected side is >= X px")
       ->type_name("X")
@@ -213,6 +220,15 @@ int cli_main(const std::vector<std::string>& argv) {
   StillOptions so;
   int blur = -1;
   add_common(still, sc);
+  cli::add_parsed(
+      *still, "--altitude",
+      [&so](const std::string& o, const std::string& v) {
+        parse_range(o, v, 0.3, 40, "metres", so.cfg.altitude_min, so.cfg.altitude_max);
+      },
+      "Camera height above the nest top, fixed or drawn per image (default: time-weighted like landing\n"
+      "videos, 0.35-35 m; 40 m with the geometry family, the highest); images with several houses\n"
+      "or without a nest may go higher, small QR codes lower")
+      ->type_name("M|MIN:MAX");
   still->add_option("--train", so.train, "Train split size")->type_name("N")->check(CLI::Range(0, 10000000));
   still->add_option("--val", so.val, "Val split size")->type_name("N")->check(CLI::Range(0, 10000000));
   cli::add_parsed(

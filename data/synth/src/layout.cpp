@@ -208,7 +208,7 @@ bool WorldBuilder::populate(const PopulateOptions& opt) {
   // Ground family: the dominant ground material (fields belong to the scene's own mix).
   if (w.look.on(Family::Ground)) {
     w.ground_kind = static_cast<GroundKind>(w.look.pick(LookKey::Ground, kGroundWeights, r));
-    w.ground_grain = r.uniform() < 0.4 ? 1.f : static_cast<float>(r.uniform(0.1, 1.0));
+    w.ground_grain = r.uniform() < 0.3 ? 1.f : static_cast<float>(r.log_uniform(0.03, 1.0));
   }
   if (w.look.on(Family::House)) w.roof_grime = r.uniform() < 0.5 ? 0.f : static_cast<float>(r.uniform(0.05, 0.22));
   if (w.ground_kind == GroundKind::Mixed) add_fields(area);

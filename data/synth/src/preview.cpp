@@ -201,12 +201,12 @@ Picture camera_picture() {
 Picture geometry_picture() {
   Shot low = shot("2 m", 1, true, false, 0, "day", 2, 2.2, 251);
   Shot high = shot("40 m", 1, false, false, 2, "day", 38, 40, 252);
-  Shot narrow = shot("hfov 55, 10 m", 1, true, true, 1, "day", 10, 10.5, 253);
-  narrow.cfg.hfov_min = narrow.cfg.hfov_max = 55;
+  Shot narrow = shot("hfov 40, 10 m", 1, true, true, 1, "day", 10, 10.5, 253);
+  narrow.cfg.hfov_min = narrow.cfg.hfov_max = 40;
   Shot wide = narrow;
   wide.label = "hfov 95, 10 m";
   wide.cfg.hfov_min = wide.cfg.hfov_max = 95;
-  return {"family_geometry", "Geometry family: altitude 0.35-40 m, yaw, tilt up to 15 deg, field of view 55-95 deg", {low, high, narrow, wide}};
+  return {"family_geometry", "Geometry family: altitude 0.35-40 m, yaw, tilt up to 15 deg, field of view 35-95 deg", {low, high, narrow, wide}};
 }
 
 std::vector<Picture> all_pictures() {

@@ -91,7 +91,7 @@ struct GeometryRanges {
   double tilt_sigma_deg, tilt_max_deg;
   double hfov_min, hfov_max;
 };
-constexpr GeometryRanges kGeometry[2] = {{35, 3, 10, 65, 85}, {40, 4.5, 15, 55, 95}};
+constexpr GeometryRanges kGeometry[2] = {{35, 3, 10, 65, 85}, {40, 4.5, 15, 35, 95}};
 
 double sample_altitude(Rng& rng, double lo, double hi, double top) {
   // Time-weighted like frames sampled from landing videos: P5, P4, P3, P2.
@@ -203,7 +203,7 @@ StillSample make_still(uint64_t seed, const StillPlanItem& plan, const StillConf
   if (!best.world)
     throw std::runtime_error("aerolite-synth: no scene could be built for the plan (" + std::to_string(plan.nests) +
                              " nests, " + std::to_string(plan.houses) + " houses) at " + std::to_string(cfg.width) + "x" +
-                             std::to_string(cfg.height) + " in 64 tries; try a larger --imgsz or other --hfov");
+                             std::to_string(cfg.height) + " in 64 tries; try a larger --imgsz, other --hfov or other --altitude");
   return best;
 }
 

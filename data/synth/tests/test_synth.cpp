@@ -734,10 +734,44 @@ TEST_CASE("cli: bad options are reported with their name", "[synth][cli]") {
   CHECK(err.find("--width: missing value") != std::string::npos);
   CHECK(run({"landing", "--out", "/tmp/x", "--hfov", "90:40"}, err) == 2);
   CHECK(err.find("--hfov") != std::string::npos);
+  CHECK(run({"still", "--out", "/tmp/x", "--altitude", "50"}, err) == 2);
+  CHECK(err.find("--altitude: expected metres in [0.3, 40]") != std::string::npos);
+  CHECK(run({"still", "--out", "/tmp/x", "--altitude", "30:8"}, err) == 2);
+  CHECK(err.find("--altitude: range '30:8'") != std::string::npos);
   CHECK(run({"still", "--out", "/tmp/x", "--lighting", "dusk"}, err) == 2);
   CHECK(err.find("--lighting") != std::string::npos);
   CHECK(run({"fly"}, err) == 2);
   CHECK(run({"--help"}, err) == 0);
+}
+
+// --altitude MIN:MAX: every image at MIN or above; a nest image with few houses at MAX or below
+// (more houses in view need a higher camera, see the option's help).
+TEST_CASE("cli: still --altitude bounds the camera height", "[synth][cli]") {
+  const fs::path out = temp_dir("altitude");
+  std::string err;
+  REQUIRE(run_cli({"still", "--out", out.string(), "--train", "0", "--val", "12", "--imgsz", "320", "--altitude", "6:9",
+                   "--quiet"},
+                  err) == 0);
+  const json j = read_json(out / "annotations" / "instances_val.json");
+  std::map<int, std::pair<int, int>> counts;  // image id -> (nests, houses)
+  for (const auto& a : j["annotations"]) {
+    auto& c = counts[a["image_id"].get<int>()];
+    const int cat = a["category_id"].get<int>();
+    if (cat == 1) ++c.first;
+    if (cat == 3) ++c.second;
+  }
+  int bounded = 0;
+  for (const auto& im : j["images"]) {
+    const double h = im["synth"]["altitude_m"].get<double>();
+    INFO("image " << im["id"] << " at " << h << " m");
+    CHECK(h >= 6.0 - 1e-3);
+    const auto c = counts[im["id"].get<int>()];
+    if (c.first > 0 && c.second <= 1) {
+      CHECK(h <= 9.0 + 1e-3);
+      ++bounded;
+    }
+  }
+  CHECK(bounded >= 3);
 }
 
 #if AEROLITE_SYNTH_HAVE_COCO
@@ -1348,14 +1382,14 @@ TEST_CASE("look: the ground's grain and the roofs' grime", "[synth][render][look
   for (int seed = 0; seed < 40; ++seed) {
     const StillSample s = make_still(5000 + seed, plan, on);
     INFO("seed " << seed);
-    CHECK(s.world->ground_grain >= 0.1f);
+    CHECK(s.world->ground_grain >= 0.03f);
     CHECK(s.world->ground_grain <= 1.f);
     CHECK((s.world->roof_grime == 0.f || (s.world->roof_grime >= 0.05f && s.world->roof_grime <= 0.22f)));
     clean += s.world->ground_grain < 0.5f;
     grimy += s.world->roof_grime > 0.f;
   }
-  CHECK(clean >= 5);  // about 40 % of 40 below 0.5 (60 % drawn in [0.1, 1], 40 % at 1)
-  CHECK(clean <= 30);
+  CHECK(clean >= 10);  // about 56 % of 40 below 0.5 (70 % drawn log-uniform in [0.03, 1], 30 % at 1)
+  CHECK(clean <= 35);
   CHECK(grimy >= 8);  // about half
   CHECK(grimy <= 32);
   StillConfig off = on;

@@ -32,7 +32,7 @@ std::vector<StillPlanItem> make_plan(int n, const ClassTargets& t, uint64_t seed
 
 struct StillConfig {
   int width = 1280, height = 720;
-  double hfov_min = -1, hfov_max = -1;   // degrees, drawn per image; < 0: 55-95 with the geometry
+  double hfov_min = -1, hfov_max = -1;   // degrees, drawn per image; < 0: 35-95 with the geometry
                                          // family on, else 65-85
   LookOptions look;                      // appearance families and allowed values
   LabelOptions labels;

@@ -275,7 +275,7 @@ struct World {
   GroundKind ground_kind = GroundKind::Mixed;  // ground family: dominant ground material
   // Surface grain (issue 17): a model trained on grainy ground and clean roofs learned "grain =
   // ground, clean = roof" and flooded the clean lawns of another renderer with House. So the ground
-  // family draws how grainy the ground is (1 = the original mottling and grain, 0.1 = nearly clean)
+  // family draws how grainy the ground is (1 = the original mottling and grain, 0.03 = clean)
   // and the house family how stained the roofs are (0 = the original clean roofs).
   float ground_grain = 1.f;
   float roof_grime = 0.f;
