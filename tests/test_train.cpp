@@ -287,6 +287,11 @@ TEST_CASE("training hyperparameters: the recipe file, overrides, and refusals", 
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_alpha": 1.5})", "h.json"),
                       Contains("h.json") && Contains("fl_alpha"));
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_gamma": -1})", "h.json"), Contains("fl_gamma"));
+  // random convolution (data::PipelineConfig::randconv): a share of the samples, off by default
+  CHECK(file.randconv == 0.0);
+  c.set("randconv=0.5");
+  CHECK(c.randconv == 0.5);
+  REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"randconv": 1.5})", "h.json"), Contains("h.json") && Contains("randconv"));
   REQUIRE_THROWS_WITH(TrainConfig::from_json_text(R"({"fl_alfa": 0.3})", "h.json"), Contains("fl_alfa"));
   // Found by fuzzing (tests/fuzz/regressions/train_config): a number too large for a double escaped as nlohmann's
   // out_of_range instead of nn::Error, in the file and in a key=value override.

@@ -233,6 +233,48 @@ void hsv_apply(cv::Mat& rgb, double gain_h, double gain_s, double gain_v) {
   cv::cvtColor(hsv, rgb, cv::COLOR_HSV2RGB);
 }
 
+void randconv_apply(cv::Mat& rgb, int k, const std::vector<float>& kernel, double alpha) {
+  CV_Assert(rgb.type() == CV_8UC3);
+  if (k < 1 || k % 2 == 0 || kernel.size() != static_cast<size_t>(9 * k * k))
+    throw DataError("randconv: kernel of " + std::to_string(kernel.size()) + " weights for k = " + std::to_string(k) +
+                    " (expected odd k and 3 * 3 * k * k weights)");
+  cv::Mat f;
+  rgb.convertTo(f, CV_32FC3);
+  std::vector<cv::Mat> in(3), out(3);
+  cv::split(f, in);
+  for (int c = 0; c < 3; ++c) {
+    out[c] = cv::Mat::zeros(rgb.size(), CV_32F);
+    for (int i = 0; i < 3; ++i) {
+      const cv::Mat K(k, k, CV_32F, const_cast<float*>(kernel.data() + (c * 3 + i) * k * k));
+      cv::Mat t;
+      cv::filter2D(in[i], t, CV_32F, K, cv::Point(-1, -1), 0, cv::BORDER_REFLECT_101);
+      out[c] += t;
+    }
+    // the input channel's mean and contrast: a filter changes texture and colour, not exposure
+    cv::Scalar mi, si, mo, so;
+    cv::meanStdDev(in[c], mi, si);
+    cv::meanStdDev(out[c], mo, so);
+    const double g = so[0] > 1e-6 ? si[0] / so[0] : 0.0;
+    out[c] = (out[c] - mo[0]) * g + mi[0];
+    out[c] = alpha * in[c] + (1 - alpha) * out[c];
+  }
+  cv::merge(out, f);
+  f.convertTo(rgb, CV_8UC3);  // rounds and saturates
+}
+
+void randconv_random(cv::Mat& rgb, Rng& rng) {
+  static const int kSizes[] = {1, 3, 5, 7};
+  const int k = kSizes[rng.randint(4)];
+  const double sigma = 1.0 / std::sqrt(3.0 * k * k);
+  std::vector<float> kernel(9 * k * k);
+  // Box-Muller from our own uniforms (identical on every platform)
+  for (size_t j = 0; j < kernel.size(); ++j) {
+    const double u1 = 1.0 - rng.uniform(), u2 = rng.uniform();
+    kernel[j] = static_cast<float>(sigma * std::sqrt(-2.0 * std::log(u1)) * std::cos(6.283185307179586 * u2));
+  }
+  randconv_apply(rgb, k, kernel, rng.uniform());
+}
+
 namespace {
 
 // The instances moved by the 2x3 matrix m (pixel centers at integers) onto a canvas of `size`: masks
@@ -483,6 +525,8 @@ Sample Pipeline::train_sample(uint64_t seed, int64_t epoch, size_t index) const 
   if (cfg_.hsv_h || cfg_.hsv_s || cfg_.hsv_v) hsv_apply(w.image, gh, gs, gv);
   if (rng.uniform() < cfg_.flipud) w = flip_ud(w);
   if (rng.uniform() < cfg_.fliplr) w = flip_lr(w);
+  // last, and drawn only when on: randconv = 0 leaves every sample as it was
+  if (cfg_.randconv > 0 && rng.uniform() < cfg_.randconv) randconv_random(w.image, rng);
   return finish(std::move(w), num_classes());
 }
 

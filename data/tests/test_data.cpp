@@ -1019,6 +1019,59 @@ TEST_CASE("full training pipeline: every sample keeps boxes and masks on the pai
   for (size_t k = 0; k < a.instances.size(); ++k) CHECK(same(full_mask(a.instances[k], a.image.size()), full_mask(b.instances[k], b.image.size())));
 }
 
+// Random convolution (issue 17): a k x k colour filter with the input's channel statistics, blended.
+TEST_CASE("random convolution changes texture and colour - never geometry", "[data][pipeline]") {
+  // R and G hold the same values in reverse order (same mean and deviation), B is flat.
+  cv::Mat img(8, 8, CV_8UC3);
+  for (int i = 0; i < 64; ++i) img.at<cv::Vec3b>(i / 8, i % 8) = {static_cast<uint8_t>(3 * i), static_cast<uint8_t>(3 * (63 - i)), 90};
+  auto k1 = [](std::array<std::array<float, 3>, 3> m) {
+    std::vector<float> k;
+    for (auto& row : m) k.insert(k.end(), row.begin(), row.end());
+    return k;
+  };
+  cv::Mat same_img = img.clone();
+  randconv_apply(same_img, 1, k1({{{1, 0, 0}, {0, 1, 0}, {0, 0, 1}}}), 0.0);  // identity filter
+  CHECK(same(same_img, img));
+  cv::Mat swapped = img.clone();
+  randconv_apply(swapped, 1, k1({{{0, 1, 0}, {1, 0, 0}, {0, 0, 1}}}), 0.0);  // R <- G, G <- R
+  for (int i = 0; i < 64; ++i) {
+    CHECK(swapped.at<cv::Vec3b>(i / 8, i % 8)[0] == img.at<cv::Vec3b>(i / 8, i % 8)[1]);
+    CHECK(swapped.at<cv::Vec3b>(i / 8, i % 8)[1] == img.at<cv::Vec3b>(i / 8, i % 8)[0]);
+  }
+  cv::Mat scaled = img.clone();
+  randconv_apply(scaled, 1, k1({{{-2, 0, 0}, {0, 0.5f, 0}, {0, 0, 1}}}), 0.0);  // R inverted: contrast and mean kept
+  for (int i = 0; i < 64; ++i) CHECK(scaled.at<cv::Vec3b>(i / 8, i % 8)[0] == 189 - 3 * i);
+  cv::Mat kept = img.clone();
+  randconv_apply(kept, 3, std::vector<float>(81, 0.3f), 1.0);  // alpha 1: the input
+  CHECK(same(kept, img));
+  cv::Mat flat = img.clone();  // a constant channel stays constant (its deviation is 0)
+  randconv_apply(flat, 3, std::vector<float>(81, 0.1f), 0.0);
+  for (int i = 0; i < 64; ++i) CHECK(flat.at<cv::Vec3b>(i / 8, i % 8)[2] == 90);
+  CHECK_THROWS_WITH(randconv_apply(flat, 2, std::vector<float>(36, 0.f), 0.0), Catch::Contains("randconv") && Catch::Contains("k = 2"));
+  CHECK_THROWS_WITH(randconv_apply(flat, 3, std::vector<float>(9, 0.f), 0.0), Catch::Contains("9 weights"));
+
+  // Through the pipeline: every sample's image changes, its instances do not (drawn last).
+  PaintedSet set(3, 96, 80);
+  PipelineConfig off = no_aug_config(96);
+  off.fliplr = 0.5;
+  PipelineConfig on = off;
+  on.randconv = 1.0;
+  Pipeline p_off(set.ds, off), p_on(set.ds, on);
+  for (size_t i = 0; i < 3; ++i) {
+    Sample a = p_on.train_sample(11, 0, i), ref = p_off.train_sample(11, 0, i);
+    CHECK_FALSE(same(a.image, ref.image));
+    cv::Scalar ma = cv::mean(a.image), mr = cv::mean(ref.image);
+    for (int c = 0; c < 3; ++c) CHECK(std::abs(ma[c] - mr[c]) < 12);  // exposure kept (up to saturation)
+    REQUIRE(a.instances.size() == ref.instances.size());
+    for (size_t k = 0; k < a.instances.size(); ++k) {
+      CHECK(a.instances[k].mask.roi == ref.instances[k].mask.roi);
+      CHECK(same(a.instances[k].mask.mask, ref.instances[k].mask.mask));
+      for (int j = 0; j < 4; ++j) CHECK(a.instances[k].box[j] == ref.instances[k].box[j]);
+    }
+    for (int c = 0; c < 3; ++c) CHECK(same(a.class_masks[c], ref.class_masks[c]));
+  }
+}
+
 TEST_CASE("samples are a function of (seed - epoch - index)", "[data][pipeline][determinism]") {
   PaintedSet set(5, 120, 100);
   PipelineConfig cfg;

@@ -51,7 +51,7 @@ std::optional<int> parse(int argc, char** argv, Args& a) {
   show->add_option("--seed", a.seed, "Augmentation seed")->type_name("S")->check(CLI::Range(0L, 0x7fffffffL));
   show->add_option("--imgsz", a.imgsz, "Sample size (even)")->type_name("N")->check(CLI::Range(32, 8192));
   show->add_flag("--no-augment", a.no_augment, "The validation pipeline (center crop only)");
-  for (const char* p : {"mosaic", "mixup", "flipud", "fliplr"})
+  for (const char* p : {"mosaic", "mixup", "flipud", "fliplr", "randconv"})
     show->add_option_function<double>(std::string("--") + p, [&a, p](double v) { a.hyp[p] = v; },
                                       std::string("Probability of ") + p + " (default: the pipeline's)")
         ->type_name("P")
@@ -144,6 +144,7 @@ int cmd_show(const Args& a) {
     if (k == "mixup") cfg.mixup = v;
     if (k == "flipud") cfg.flipud = v;
     if (k == "fliplr") cfg.fliplr = v;
+    if (k == "randconv") cfg.randconv = v;
   }
   Pipeline pipe(ds, cfg);
   std::error_code ec;

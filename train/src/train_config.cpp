@@ -67,7 +67,7 @@ const std::map<std::string, Field>& fields() {
       {"degrees", field(&TrainConfig::degrees)}, {"translate", field(&TrainConfig::translate)},
       {"scale", field(&TrainConfig::scale)}, {"flipud", field(&TrainConfig::flipud)},
       {"fliplr", field(&TrainConfig::fliplr)}, {"mosaic", field(&TrainConfig::mosaic)},
-      {"mixup", field(&TrainConfig::mixup)}, {"val_conf", field(&TrainConfig::val_conf)},
+      {"mixup", field(&TrainConfig::mixup)}, {"randconv", field(&TrainConfig::randconv)}, {"val_conf", field(&TrainConfig::val_conf)},
       {"val_iou", field(&TrainConfig::val_iou)}, {"val_every", field(&TrainConfig::val_every)},
       {"val_images", field(&TrainConfig::val_images)}, {"plot_images", field(&TrainConfig::plot_images)},
   };
@@ -97,6 +97,7 @@ void validate(const TrainConfig& c, const std::string& src) {
   if (c.precision != "fp32" && c.precision != "bf16") bad("precision", "must be \"fp32\" or \"bf16\", got \"" + c.precision + "\"");
   if (!(c.fl_gamma >= 0)) bad("fl_gamma", "must be >= 0");
   if (!(c.fl_alpha > 0 && c.fl_alpha < 1)) bad("fl_alpha", "must be in (0, 1)");
+  if (!(c.randconv >= 0 && c.randconv <= 1)) bad("randconv", "must be a share in [0, 1]");
 }
 }  // namespace
 

@@ -337,6 +337,7 @@ void Run::setup_data() {
   pc.crop = h.crop;
   pc.hsv_h = h.hsv_h, pc.hsv_s = h.hsv_s, pc.hsv_v = h.hsv_v, pc.degrees = h.degrees, pc.translate = h.translate;
   pc.scale = h.scale, pc.flipud = h.flipud, pc.fliplr = h.fliplr, pc.mosaic = h.mosaic, pc.mixup = h.mixup;
+  pc.randconv = h.randconv;
   auto train_pipe = std::make_shared<const data::Pipeline>(train_ds_, pc);
   data::PipelineConfig vc = pc;
   vc.augment = false;

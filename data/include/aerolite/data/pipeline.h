@@ -34,6 +34,11 @@ struct PipelineConfig {
   double degrees = 0, translate = 0.1, scale = 0.5, shear = 0;
   double flipud = 0.0, fliplr = 0.5;
   double mosaic = 1.0, mixup = 0.0;
+  // Random convolution (RandConv, Xu et al. 2021; not in YOLOv5): the share of training samples whose
+  // pixels pass through a random k x k colour filter, blended with the original. It scrambles local
+  // texture and colour while keeping every shape, so a model cannot key on one renderer's texture
+  // (issue 17: the shipped model learned "grainy = ground"). 0 = off (the rest of a sample unchanged).
+  double randconv = 0.0;
   bool augment = true;
   // YOLOv5 box_candidates after the affine step: a box is kept as a detection target when it is
   // wider and taller than wh_thr pixels, keeps more than area_thr of its (scaled) area and has an
@@ -67,6 +72,8 @@ struct Sample {
   std::vector<SampleInstance> instances;  // every instance with pixels in the sample
 };
 
+class Rng;
+
 // --- Transforms (the building blocks; exposed for tests and tools) ---------------------------------
 // The image being transformed with its instances, in the current canvas' pixels.
 struct Work {
@@ -97,6 +104,13 @@ Work flip_lr(const Work& w);
 Work flip_ud(const Work& w);
 // Image only: YOLOv5 augment_hsv with gains (1 + r * g) already drawn (gains near 1).
 void hsv_apply(cv::Mat& rgb, double gain_h, double gain_s, double gain_v);
+// Image only: out_c = sum_i K[c][i] * in_i (k x k correlation, reflected border), each output channel
+// then scaled to the input channel's mean and standard deviation, and the result blended as
+// alpha * in + (1 - alpha) * out. kernel: 3 * 3 * k * k weights [c][i][y][x], k odd.
+void randconv_apply(cv::Mat& rgb, int k, const std::vector<float>& kernel, double alpha);
+// Draws one random convolution (k in {1, 3, 5, 7}, weights N(0, 1 / (3 k^2)), alpha in [0, 1)) and
+// applies it.
+void randconv_random(cv::Mat& rgb, Rng& rng);
 // Warps with a 2x3 matrix to `size` (bilinear, border `pad`). With `filter`, box candidates are
 // checked against the warped boxes before (scaled by `scale`) using the config's thresholds.
 Work warp_affine(const Work& w, const cv::Matx23d& m, cv::Size size, int pad, bool filter = false,

@@ -41,6 +41,7 @@ struct TrainConfig {
   // augmentation (YOLOv5 hyp.scratch names)
   double hsv_h = 0.015, hsv_s = 0.7, hsv_v = 0.4, degrees = 0.0, translate = 0.1, scale = 0.5;
   double flipud = 0.0, fliplr = 0.5, mosaic = 1.0, mixup = 0.0;
+  double randconv = 0.0;  // share of samples through a random colour filter (data::PipelineConfig::randconv)
   // validation
   double val_conf = 0.001, val_iou = 0.6;
   int val_every = 1;    // validate every N epochs (and always after the last)
