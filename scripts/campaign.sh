@@ -3,7 +3,7 @@
 # pieces: each piece trains until it is stopped (Ctrl-C, or SIGINT from `stop`, saves a resumable
 # checkpoint) and the next one continues with --resume, bit for bit.
 #
-#   (env: RUN, DATA, INIT, EPOCHS; WARMUP and LR0 for a restart from committed weights, see below)
+#   (env: RUN, DATA, INIT, EPOCHS, SET; WARMUP and LR0 for a restart from committed weights, see below)
 #   scripts/campaign.sh data      generate the randomized training set (once; about 4 minutes on 2 cores)
 #   scripts/campaign.sh start     first piece (refuses when the run folder exists: use resume)
 #   scripts/campaign.sh resume    next piece, from the run folder's last checkpoint
@@ -39,6 +39,8 @@ WARMUP=${WARMUP:-1}
 TRAIN_ARGS=(--data "$DATA" --cfg models/aerolite-mdnet.json --weights "$INIT" --crop 640 --imgsz 256 --epochs "$EPOCHS"
             --batch 8 --workers 1 --threads 2 --seed 0 --set nbs=8 --set warmup_epochs="$WARMUP" --set mosaic=0.3 --set scale=0.3)
 if [ -n "${LR0:-}" ]; then TRAIN_ARGS+=(--set lr0="$LR0"); fi
+# More hyperparameters for a start: SET="randconv=0.5 mosaic=0" (space-separated key=value, each a --set)
+for kv in ${SET:-}; do TRAIN_ARGS+=(--set "$kv"); done
 
 log_piece() { echo "$(date -u +%FT%TZ) $*" >> "$RUN/pieces.log"; }
 

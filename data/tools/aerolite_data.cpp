@@ -26,7 +26,7 @@ struct Args {
   std::string cmd, coco, images, out, classes;
   int n = 8, imgsz = 640, max_warnings = 50;
   uint64_t seed = 0;
-  bool no_augment = false, decode = false;
+  bool no_augment = false, decode = false, plain = false;
   std::map<std::string, double> hyp;
 };
 
@@ -51,6 +51,7 @@ std::optional<int> parse(int argc, char** argv, Args& a) {
   show->add_option("--seed", a.seed, "Augmentation seed")->type_name("S")->check(CLI::Range(0L, 0x7fffffffL));
   show->add_option("--imgsz", a.imgsz, "Sample size (even)")->type_name("N")->check(CLI::Range(32, 8192));
   show->add_flag("--no-augment", a.no_augment, "The validation pipeline (center crop only)");
+  show->add_flag("--plain", a.plain, "The sample's pixels only (no masks or boxes drawn)");
   for (const char* p : {"mosaic", "mixup", "flipud", "fliplr", "randconv"})
     show->add_option_function<double>(std::string("--") + p, [&a, p](double v) { a.hyp[p] = v; },
                                       std::string("Probability of ") + p + " (default: the pipeline's)")
@@ -156,7 +157,7 @@ int cmd_show(const Args& a) {
   for (int i = 0; i < a.n; ++i) {
     const size_t idx = static_cast<size_t>(i) % pipe.size();
     Sample s = pipe.sample(a.seed, i / static_cast<int>(pipe.size()), idx);
-    cv::Mat drawn = draw_sample(s, ds->class_names), bgr;
+    cv::Mat drawn = a.plain ? s.image : draw_sample(s, ds->class_names), bgr;
     cv::cvtColor(drawn, bgr, cv::COLOR_RGB2BGR);
     char name[64];
     std::snprintf(name, sizeof name, "sample_%03d.png", i);
