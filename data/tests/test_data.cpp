@@ -1448,5 +1448,13 @@ TEST_CASE("aerolite-data stats and show", "[data][tool]") {
   const cv::Vec3b plain_bgr(30, 20, 10);
   CHECK(v.at<cv::Vec3b>(17 + 12, 12 + 30) == plain_bgr);  // background of image 1, nothing drawn
   CHECK(v.at<cv::Vec3b>(17 + 6, 12 + 7) != plain_bgr);     // inside the nest: mask overlay
+  // --plain: the sample's pixels only, nothing drawn over the nest
+  Run plain = run(tool + " show --coco " + (d / "annotations/instances_train.json") + " --images " + (d / "images") + " --out " +
+                  (d / "plain") + " --n 1 --imgsz 64 --no-augment --plain");
+  CHECK(plain.status == 0);
+  cv::Mat pv = cv::imread(d / "plain/sample_000.png");
+  REQUIRE(pv.size() == cv::Size(64, 64));
+  CHECK(pv.at<cv::Vec3b>(17 + 6, 12 + 7) == plain_bgr);
+  CHECK(pv.at<cv::Vec3b>(17 + 12, 12 + 30) == plain_bgr);
 }
 #endif
