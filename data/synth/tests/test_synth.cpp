@@ -699,16 +699,20 @@ TEST_CASE("render: conditions change the image as expected", "[synth][render]") 
   cfg.altitude_min = 8;
   cfg.altitude_max = 9;
   cfg.look.families &= ~(1u << static_cast<int>(Family::Camera));  // lighting only (gamma etc. tested below)
+  // One scene under each lighting (forcing the lighting in make_still would draw another world each time).
+  cfg.lighting = "day";
+  const StillSample s = make_still(42, plan, cfg);
   auto mean_of = [&](const std::string& light) {
-    cfg.lighting = light;
-    StillSample s = make_still(42, plan, cfg);
+    World w = *s.world;
+    Rng cr(7);
+    w.cond = sample_conditions(cr, light, 0, 0, 0, cfg.look);
     Renderer r;
     cv::Mat img;
     FrameEffects fx;
     fx.seed = 1;
-    r.render(*s.world, s.cam, fx, img);
+    r.render(w, s.cam, fx, img);
     cv::Mat img2;
-    r.render(*s.world, s.cam, fx, img2);
+    r.render(w, s.cam, fx, img2);
     CHECK(cv::norm(img, img2, cv::NORM_INF) == 0);  // deterministic
     return cv::mean(img);
   };
